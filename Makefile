@@ -1,0 +1,53 @@
+# One virtual environment per checkout (.venv), made from pyproject.toml by the targets
+# that need it. The package is installed NON-editable, so the tests exercise what
+# `pip install .` gives a user: DBC, parameter files and scenarios found inside the
+# installed package, not the source tree. Sources changing re-install it (no-deps, quick).
+
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+DEMO   ?= demo-out
+SOURCES := pyproject.toml $(shell find dbc plant gateway -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
+
+.PHONY: demo test lint bench plot-step clean venv
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+$(VENV)/.deps: $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet '.[dev]'
+	touch $@
+
+$(VENV)/.installed: $(VENV)/.deps $(SOURCES)
+	$(BIN)/python -m pip install --quiet --no-deps --force-reinstall .
+	touch $@
+
+venv: $(VENV)/.installed
+
+# The main job on the embedded default (no CAN hardware, no vcan): record the seed's
+# step and the 1-2 upshift, check every frame of the logs against the DBC, plot the step.
+demo: $(VENV)/.installed
+	mkdir -p $(DEMO)
+	$(BIN)/clutch-plant scenarios
+	$(BIN)/clutch-plant record --scenario step --out $(DEMO)/step.log --mismatch 0.05 --seed 1
+	$(BIN)/clutch-plant record --scenario shift-1-2 --out $(DEMO)/shift-1-2.log --mismatch 0.05 --seed 1
+	$(BIN)/clutch-gateway check $(DEMO)/shift-1-2.log
+	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
+	@echo "demo output in $(DEMO)/"
+
+test: $(VENV)/.installed
+	CLUTCH_TEST_INSTALLED=1 $(BIN)/pytest
+
+lint: $(VENV)/.installed
+	$(BIN)/ruff check dbc plant gateway tests benchmarks
+	$(BIN)/mypy
+
+bench: $(VENV)/.installed
+	$(BIN)/python benchmarks/bench_plant.py
+
+plot-step: $(VENV)/.installed
+	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
+
+clean:
+	rm -rf $(VENV) $(DEMO) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,36 @@
+"""The signal contract between the rig (``plant``) and the TCU role (``gateway``).
+
+``clutch_rig.dbc`` is the one file both sides read; this package ships it inside the
+installed distribution and holds the helpers that interpret what it declares: the
+AUTOSAR E2E protection of every frame (:mod:`dbc.e2e`) and the bus load of the default
+schedule (:mod:`dbc.busload`).
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+import cantools
+
+#: File name of the contract inside this package.
+DBC_NAME = "clutch_rig.dbc"
+
+
+def dbc_path() -> Path:
+    """Return the file-system path of the shipped ``clutch_rig.dbc``."""
+    return Path(str(resources.files("dbc") / DBC_NAME))
+
+
+def load_database(*, strict: bool = True) -> cantools.database.can.Database:
+    """Load the contract with cantools.
+
+    Parameters
+    ----------
+    strict : bool
+        cantools' strict loading (overlapping or out-of-frame signals are an error).
+        Leniency exists only for tools that inspect foreign DBCs; the product keeps it on.
+    """
+    db = cantools.database.load_file(str(dbc_path()), strict=strict)
+    assert isinstance(db, cantools.database.can.Database)
+    return db

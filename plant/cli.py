@@ -1,0 +1,174 @@
+"""``clutch-plant``: the rig emulator's command line.
+
+Thin: every command parses its arguments, calls a pure function of the package and
+prints its summary. Errors a user can cause end with one ``error: ...`` line and exit
+status 1 (2 for malformed arguments, as argparse does); ``--debug`` shows the traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+import can
+
+from dbc import load_database
+from plant.errors import OutputError, PlantError
+from plant.frames import RigFramer
+from plant.parameters import SOURCE_MARKS, load_parameters
+from plant.recorder import record
+from plant.rig import Rig
+from plant.scenario import list_scenarios, load_scenario
+
+
+def _add_model_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="seed of model error and sensor noise (default 0)")
+    p.add_argument("--params", action="append", default=[], metavar="FILE",
+                   help="parameter file replacing the shipped one of the model it names (repeatable)")
+    p.add_argument("--mismatch", type=float, default=0.0, metavar="FRACTION",
+                   help="perturb every physical parameter by up to this fraction (default 0)")
+    p.add_argument("--noiseless", action="store_true", help="ideal sensors: no noise")
+
+
+def _add_scenario_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", required=True, help="shipped scenario name or path of a .toml scenario")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="seconds to simulate (default: the scenario's duration)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``clutch-plant``."""
+    parser = argparse.ArgumentParser(
+        prog="clutch-plant",
+        description="Emulated electro-hydraulic clutch rig (two clutches, 2-speed AT powertrain) on CAN.",
+    )
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sub.add_parser("scenarios", help="list the shipped scenarios")
+
+    p_params = sub.add_parser("params", help="list every model parameter with unit and source")
+    p_params.add_argument("--params", action="append", default=[], metavar="FILE")
+
+    p_rec = sub.add_parser("record", help="write a scenario's frames to a log, as fast as possible")
+    _add_scenario_arguments(p_rec)
+    p_rec.add_argument("--out", required=True, type=Path,
+                       help="log file; format by suffix: .log (candump), .asc, .blf, .csv, .trc, .db")
+    p_rec.add_argument("--channel", default="vcan0", help="channel name written into the log (default vcan0)")
+    p_rec.add_argument("--start-time", type=float, default=0.0, metavar="S",
+                       help="timestamp of scenario time 0 in the log (default 0)")
+    _add_model_arguments(p_rec)
+
+    p_run = sub.add_parser("run", help="broadcast a scenario in real time on a python-can bus")
+    _add_scenario_arguments(p_run)
+    p_run.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan or virtual")
+    p_run.add_argument("--channel", required=True, help="python-can channel, e.g. vcan0")
+    p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
+    _add_model_arguments(p_run)
+
+    p_plot = sub.add_parser("plot-step", help="plot the seed's Fig. 11 step response of one clutch (PNG)")
+    p_plot.add_argument("--out", required=True, type=Path, help="PNG file")
+    p_plot.add_argument("--params", action="append", default=[], metavar="FILE")
+    return parser
+
+
+def _rig(args: argparse.Namespace) -> tuple[Rig, float]:
+    scenario = load_scenario(args.scenario)
+    duration = scenario.duration if args.duration is None else args.duration
+    if not duration > 0:
+        raise PlantError(f"--duration must be positive, got {duration!r}")
+    params = load_parameters(args.params)
+    rig = Rig(scenario, params, seed=args.seed, mismatch=args.mismatch, noiseless=args.noiseless)
+    return rig, duration
+
+
+def _cmd_scenarios() -> int:
+    for sc in list_scenarios():
+        print(f"{sc.name:12s} {sc.duration:6.1f} s  {sc.description}")
+    return 0
+
+
+def _cmd_params(args: argparse.Namespace) -> int:
+    for model, ps in load_parameters(args.params).items():
+        print(f"# {model} {ps.version}: {ps.title} ({ps.origin})")
+        for par in ps.parameters.values():
+            value = par.value if isinstance(par.value, float) else "table[" + str(len(par.value)) + "]"
+            print(f"{par.name:28s} {value!s:>14} {par.unit:10s} [{par.source}] {par.note}")
+    print("# sources: " + "; ".join(f"{k} = {v}" for k, v in SOURCE_MARKS.items()))
+    return 0
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    rig, duration = _rig(args)
+    if args.out.is_dir():
+        raise OutputError(f"cannot write {args.out}: it is a directory")
+    framer = RigFramer(load_database(), channel=args.channel)
+    summary = record(rig, framer, args.out, duration, start_time=args.start_time)
+    print(f"recorded {rig.scenario.name}: {summary.duration:.3f} s, {summary.frames} frames -> {summary.path} "
+          f"in {summary.wall_time:.2f} s ({summary.speed_factor:.1f}x real time)"
+          + (f", {summary.clamped} values clamped to their DBC range" if summary.clamped else ""))
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from plant.realtime import run_live
+
+    rig, duration = _rig(args)
+    framer = RigFramer(load_database(), channel=args.channel)
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, _stop)
+    kwargs = {} if args.bitrate is None else {"bitrate": args.bitrate}
+    try:
+        bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
+    except (can.CanError, ValueError, OSError, ImportError) as err:
+        raise PlantError(f"cannot open bus {args.interface}:{args.channel}: {err}") from err
+    try:
+        print(f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
+              flush=True)
+        s = run_live(rig, framer, bus, duration, stop=stop)
+    finally:
+        bus.shutdown()
+    p50, p99, worst = s.percentiles()
+    print(f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "
+          f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
+          f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us")
+    return 0
+
+
+def _cmd_plot_step(args: argparse.Namespace) -> int:
+    from plant.step_response import plot_step
+
+    params = load_parameters(args.params)
+    plot_step(args.out, params["hydraulics"])
+    print(f"wrote {args.out}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``clutch-plant``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "scenarios":
+            return _cmd_scenarios()
+        if args.command == "params":
+            return _cmd_params(args)
+        if args.command == "record":
+            return _cmd_record(args)
+        if args.command == "run":
+            return _cmd_run(args)
+        return _cmd_plot_step(args)
+    except PlantError as err:
+        if args.debug:
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        return 1

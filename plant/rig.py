@@ -1,0 +1,134 @@
+"""The rig emulator: two clutch actuators and the powertrain, stepped on the 1 ms tick.
+
+The hydraulics of clutches A and B (:mod:`plant.hydraulics`, 8 states each) drive the
+powertrain (:mod:`plant.powertrain`) through the normal force on each plate pack; the
+powertrain does not act back on the hydraulics, so the three models are stepped in turn
+inside each powertrain step (hydraulics first, with its finer step if it has one).
+All of a block of ticks runs in one compiled call, so Python costs nothing per substep.
+
+A tick ``k`` reports the state at ``t_k = k * TICK`` and then applies command ``k`` over
+``[t_k, t_k + TICK)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from plant import hydraulics, powertrain
+from plant.parameters import ParameterSet, check_mismatch
+from plant.scenario import Scenario
+from plant.sensors import CHANNELS, SensorModel
+
+#: The rig's tick: command and pressure-frame period, s.
+TICK = 1e-3
+
+#: Time the hydraulics are settled at the first command before t = 0, s.
+SETTLE_TIME = 1.0
+
+_H_SUB = round(TICK / hydraulics.DEFAULT_STEP)
+_P_SUB = round(TICK / powertrain.DEFAULT_STEP)
+if _H_SUB * hydraulics.DEFAULT_STEP != TICK or _P_SUB * powertrain.DEFAULT_STEP != TICK or _H_SUB % _P_SUB:
+    raise ImportError("the model steps must divide the 1 ms tick, the hydraulic one the powertrain one")
+_H_PER_P = _H_SUB // _P_SUB
+
+_N_TRUTH = len(CHANNELS)
+
+
+@njit(cache=True)
+def _simulate(xa, xb, y, commands, pa, pb, pp, truth):  # type: ignore[no-untyped-def]
+    """Run ``len(commands)`` ticks; fill ``truth`` (SI, :data:`CHANNELS` order)."""
+    u = np.zeros(5)
+    for k in range(commands.shape[0]):
+        ps_a = hydraulics.sensor_pressures(xa)
+        ps_b = hydraulics.sensor_pressures(xb)
+        w = powertrain.sensor_speeds(y, pp)
+        truth[k, 0] = commands[k, 0]
+        truth[k, 1] = commands[k, 1]
+        for j in range(4):
+            truth[k, 2 + j] = ps_a[j]
+            truth[k, 6 + j] = ps_b[j]
+        for j in range(3):
+            truth[k, 10 + j] = w[j]
+        u[2] = commands[k, 2]
+        u[3] = commands[k, 3]
+        u[4] = commands[k, 4]
+        for _ in range(_P_SUB):
+            xa = hydraulics.advance(xa, commands[k, 0], pa, hydraulics.DEFAULT_STEP, _H_PER_P)
+            xb = hydraulics.advance(xb, commands[k, 1], pb, hydraulics.DEFAULT_STEP, _H_PER_P)
+            u[0] = hydraulics.pack_force(xa, pa)
+            u[1] = hydraulics.pack_force(xb, pb)
+            y = powertrain.advance(y, u, pp, powertrain.DEFAULT_STEP, 1)
+    return xa, xb, y
+
+
+@dataclass(frozen=True)
+class RigBlock:
+    """Output of a block of ticks: times, true and measured channels (SI)."""
+
+    ticks: np.ndarray
+    times: np.ndarray
+    commands: np.ndarray
+    truth: np.ndarray
+    measured: np.ndarray
+
+
+class Rig:
+    """The emulated rig running one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Command inputs and initial condition.
+    params : mapping
+        ``{"hydraulics", "powertrain", "sensors"}`` -> validated parameter set.
+    seed : int
+        Seeds both the model error (``mismatch``) and the sensor noise, independently.
+    mismatch : float
+        Each physical parameter of each clutch's hydraulics and of the powertrain is
+        scaled by ``1 + U(-mismatch, mismatch)``: the rig is not the TCU's nominal model.
+    noiseless : bool
+        Ideal sensors (offset and quantisation kept, no noise).
+    """
+
+    def __init__(self, scenario: Scenario, params: Mapping[str, ParameterSet], *, seed: int = 0,
+                 mismatch: float = 0.0, noiseless: bool = False) -> None:
+        check_mismatch(mismatch)
+        model_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
+        self.scenario = scenario
+        self.hydraulics_a = params["hydraulics"].perturbed(mismatch, model_rng)
+        self.hydraulics_b = params["hydraulics"].perturbed(mismatch, model_rng)
+        self.powertrain = params["powertrain"].perturbed(mismatch, model_rng)
+        self._pa = hydraulics.pack(self.hydraulics_a)
+        self._pb = hydraulics.pack(self.hydraulics_b)
+        self._pp = powertrain.pack(self.powertrain)
+        self.sensors = SensorModel.from_parameters(params["sensors"], noiseless=noiseless)
+        self._noise_rng = noise_rng
+        first = scenario.commands(1)[0]
+        n_settle = round(SETTLE_TIME / hydraulics.DEFAULT_STEP)
+        self._xa = hydraulics.advance(hydraulics.initial_state(self._pa), first[0], self._pa,
+                                      hydraulics.DEFAULT_STEP, n_settle)
+        self._xb = hydraulics.advance(hydraulics.initial_state(self._pb), first[1], self._pb,
+                                      hydraulics.DEFAULT_STEP, n_settle)
+        self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
+        self.tick = 0
+
+    @property
+    def time(self) -> float:
+        """Scenario time of the next tick, s."""
+        return self.tick * TICK
+
+    def run(self, n_ticks: int) -> RigBlock:
+        """Advance ``n_ticks`` ticks and return what they reported."""
+        commands = self.scenario.commands(n_ticks, self.tick)
+        truth = np.empty((n_ticks, _N_TRUTH))
+        self._xa, self._xb, self._y = _simulate(self._xa, self._xb, self._y, commands,
+                                                self._pa, self._pb, self._pp, truth)
+        ticks = self.tick + np.arange(n_ticks)
+        self.tick += n_ticks
+        measured = self.sensors.measure(truth, self._noise_rng)
+        return RigBlock(ticks, ticks * TICK, commands, truth, measured)
+

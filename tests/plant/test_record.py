@@ -1,0 +1,98 @@
+"""Recorded logs: every python-can format reads back, decodes, and passes its E2E checks."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import can
+import cantools
+import numpy as np
+import pytest
+from cantools.autosar.end_to_end import check_profile2_crc
+
+from dbc.e2e import counter_of, data_id
+from plant.errors import OutputError
+from plant.frames import RigFramer
+from plant.recorder import open_log_writer
+from plant.sensors import CHANNELS
+
+DURATION = 0.2  # s: 200 ticks, 3 frames per tick plus a speeds frame every 10
+
+
+def _read(path: Path) -> list[can.Message]:
+    with can.LogReader(str(path)) as reader:
+        return list(reader)
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".csv", ".trc"])
+def test_log_reads_back_decodes_and_checks(record_log, db: cantools.database.can.Database,  # type: ignore[no-untyped-def]
+                                           suffix: str) -> None:
+    frames = _read(record_log("step", suffix, duration=DURATION))
+    assert len(frames) == 3 * 200 + 20
+    last_counter: dict[int, int] = {}
+    per_id: dict[int, list[float]] = defaultdict(list)
+    for frame in frames:
+        msg = db.get_message_by_frame_id(frame.arbitration_id)
+        msg.decode(frame.data)
+        assert check_profile2_crc(bytes(frame.data), data_id(msg)), msg.name
+        c = counter_of(frame.data)
+        if frame.arbitration_id in last_counter:
+            assert c == (last_counter[frame.arbitration_id] + 1) % 16, msg.name
+        last_counter[frame.arbitration_id] = c
+        per_id[frame.arbitration_id].append(frame.timestamp)
+    for frame_id, stamps in per_id.items():
+        period = db.get_message_by_frame_id(frame_id).cycle_time * 1e-3
+        assert np.allclose(np.diff(stamps), period, atol=1e-5)
+
+
+def test_timestamps_follow_scenario_time(record_log, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
+    frames = _read(record_log("step", ".log", duration=DURATION))
+    solenoid = [f for f in frames if f.arbitration_id == db.get_message_by_name("RIG_Solenoid").frame_id]
+    # Tick k is reported at k ms, each frame stamped as it completes on a 1 Mbit/s bus.
+    assert solenoid[0].timestamp == pytest.approx(111e-6, abs=2e-6)
+    assert solenoid[150].timestamp == pytest.approx(0.150 + 111e-6, abs=2e-6)
+    stamps = [f.timestamp for f in frames]
+    assert stamps == sorted(stamps)
+
+
+def test_same_seed_same_log_other_seed_other_noise(record_log) -> None:  # type: ignore[no-untyped-def]
+    a = record_log("step", ".log", duration=DURATION, seed=5).read_bytes()
+    again = record_log("step", ".csv", duration=DURATION, seed=5)
+    b = record_log("step", ".log", duration=DURATION, seed=6).read_bytes()
+    assert a != b
+    # Same seed through another format: same frames.
+    frames_a = [(f.arbitration_id, bytes(f.data)) for f in _read(record_log("step", ".log", duration=DURATION,
+                                                                           seed=5))]
+    frames_c = [(f.arbitration_id, bytes(f.data)) for f in _read(again)]
+    assert frames_a == frames_c
+
+
+def test_mismatch_changes_the_plant_reproducibly(record_log, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
+    def ps3_at_fill(path: Path) -> list[float]:
+        pid = db.get_message_by_name("RIG_PressuresA").frame_id
+        return [db.decode_message(pid, f.data)["PS3"] for f in _read(path) if f.arbitration_id == pid]
+
+    nominal = ps3_at_fill(record_log("step", ".log", seed=1))
+    wrong = ps3_at_fill(record_log("step", ".log", seed=1, mismatch=0.1))
+    assert len(nominal) == len(wrong)
+    assert max(abs(a - b) for a, b in zip(nominal, wrong, strict=True)) > 0.01
+
+
+@pytest.mark.parametrize("name", ["out.xyz", "missing-dir/out.log"])
+def test_unwritable_outputs_are_output_errors(tmp_path: Path, name: str) -> None:
+    with pytest.raises(OutputError, match="cannot write"):
+        open_log_writer(tmp_path / name)
+
+
+def test_out_of_range_values_are_clamped_and_counted(db: cantools.database.can.Database) -> None:
+    framer = RigFramer(db)
+    row = np.zeros(len(CHANNELS))
+    row[CHANNELS.index("ps3_a")] = 5.0e6  # above the 4 MPa full scale
+    row[CHANNELS.index("current_b")] = -0.01  # a noisy zero current
+    frames = {f.arbitration_id: f for f in framer.frames(0, row, 0.0)}
+    pressures = db.decode_message("RIG_PressuresA", frames[db.get_message_by_name("RIG_PressuresA").frame_id].data)
+    solenoid = db.decode_message("RIG_Solenoid", frames[db.get_message_by_name("RIG_Solenoid").frame_id].data)
+    assert pressures["PS3"] == pytest.approx(3.9955)
+    assert solenoid["CurrentB"] == 0.0
+    assert framer.clamped == 2
