@@ -1,17 +1,20 @@
 """AUTOSAR E2E Profile 2 protection of the contract's frames.
 
 Layout (declared in ``clutch_rig.dbc``): ``CRC`` in byte 0, a 4-bit ``Counter`` in the
-low nibble of byte 1, the CRC computed by
-:func:`cantools.autosar.end_to_end.compute_profile2_crc` over bytes 1..7 and the
-message's data ID, which the DBC declares in the message attribute ``E2EDataID``.
+low nibble of byte 1, and the CRC-8H2F (polynomial 0x2F, initial value and final XOR
+0xFF) over bytes 1..7 followed by the message's data ID, which the DBC declares in the
+message attribute ``E2EDataID``. This is what
+:func:`cantools.autosar.end_to_end.compute_profile2_crc` computes for an integer data ID.
+
+The CRC here is table-driven and vectorised over blocks of frames: cantools' version
+(through ``crccheck``) costs about 8 µs a frame, which alone would use a third of the
+time budget of recording at 10x real time (3 100 frames per simulated second) and more
+than the whole budget of a 50x log replay. The tests check the two against each other.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-
-from cantools.autosar.end_to_end import compute_profile2_crc
+import numpy as np
 from cantools.database.can import Message
 
 #: The counter runs 0..15 and wraps.
@@ -19,6 +22,24 @@ COUNTER_MODULO = 16
 
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
+
+_POLY = 0x2F
+_INIT = 0xFF
+_XOR_OUT = 0xFF
+
+
+def _crc8h2f_table() -> np.ndarray:
+    table = np.empty(256, dtype=np.uint8)
+    for i in range(256):
+        c = i
+        for _ in range(8):
+            c = ((c << 1) ^ _POLY) & 0xFF if c & 0x80 else (c << 1) & 0xFF
+        table[i] = c
+    return table
+
+
+_TABLE = _crc8h2f_table()
+_TABLE_LIST = [int(v) for v in _TABLE]
 
 
 def data_id(message: Message) -> int:
@@ -33,46 +54,27 @@ def data_id(message: Message) -> int:
     return int(message.dbc.attributes["E2EDataID"].value)
 
 
-def protect(payload: bytes | bytearray, data_id_: int) -> bytes:
-    """Return ``payload`` with its Profile 2 CRC written into byte 0."""
-    crc = compute_profile2_crc(bytes(payload), data_id_)
-    assert crc is not None
-    out = bytearray(payload)
-    out[0] = crc
-    return bytes(out)
+def profile2_crc(payload: bytes | bytearray, data_id_: int) -> int:
+    """Profile 2 CRC of one frame (byte 0 is not covered)."""
+    crc = _INIT
+    for b in payload[1:]:
+        crc = _TABLE_LIST[crc ^ b]
+    return _TABLE_LIST[crc ^ data_id_] ^ _XOR_OUT
+
+
+def profile2_crc_block(payloads: np.ndarray, data_id_: int) -> np.ndarray:
+    """Profile 2 CRCs of a block of frames, ``payloads`` of shape ``(n, length)`` uint8."""
+    crc = np.full(payloads.shape[0], _INIT, dtype=np.uint8)
+    for col in range(1, payloads.shape[1]):
+        crc = _TABLE[crc ^ payloads[:, col]]
+    return _TABLE[crc ^ np.uint8(data_id_)] ^ np.uint8(_XOR_OUT)
 
 
 def crc_ok(payload: bytes | bytearray, data_id_: int) -> bool:
     """True when byte 0 of ``payload`` holds its Profile 2 CRC."""
-    return len(payload) >= 2 and compute_profile2_crc(bytes(payload), data_id_) == payload[0]
+    return len(payload) >= 2 and profile2_crc(payload, data_id_) == payload[0]
 
 
 def counter_of(payload: bytes | bytearray) -> int:
     """The E2E counter of ``payload`` (low nibble of byte 1)."""
     return payload[1] & 0x0F
-
-
-@dataclass(frozen=True)
-class Sealer:
-    """Encodes one message strictly and seals it with counter and CRC.
-
-    Parameters
-    ----------
-    message : cantools Message
-        The DBC message; its ``E2EDataID`` attribute gives the data ID.
-    """
-
-    message: Message
-
-    @property
-    def data_id(self) -> int:
-        """The message's E2E data ID."""
-        return data_id(self.message)
-
-    def seal(self, values: Mapping[str, float], counter: int) -> bytes:
-        """Encode ``values`` (strict: every signal, inside its DBC range) with ``counter``."""
-        signals = dict(values)
-        signals[CRC_SIGNAL] = 0
-        signals[COUNTER_SIGNAL] = counter % COUNTER_MODULO
-        raw = self.message.encode(signals, strict=True)
-        return protect(raw, self.data_id)

@@ -2,7 +2,9 @@
 
 Which channel feeds which DBC signal, and the unit conversion at the interface
 (SI inside the plant; MPa, A and rpm on the bus, as the DBC says), live here and only
-here. Cycle times come from the DBC's ``GenMsgCycleTime``.
+here. Cycle times come from the DBC's ``GenMsgCycleTime``. Frames are built a block of
+ticks at a time (:class:`dbc.codec.MessageCodec`), which is what lets ``record`` run
+far faster than real time.
 """
 
 from __future__ import annotations
@@ -17,7 +19,8 @@ import numpy as np
 from cantools.database.can import Database
 
 from dbc.busload import DEFAULT_BITRATE, frame_bits
-from dbc.e2e import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, Sealer
+from dbc.codec import MessageCodec
+from dbc.e2e import COUNTER_MODULO
 from plant.sensors import CHANNEL_INDEX
 
 PA_PER_MPA = 1.0e6
@@ -40,14 +43,14 @@ SIGNAL_MAP: Mapping[str, Mapping[str, tuple[str, float]]] = MappingProxyType(
 
 @dataclass
 class _Outgoing:
-    sealer: Sealer
+    codec: MessageCodec
     period_ticks: int
     signals: tuple[tuple[str, int, float, float, float], ...]  # name, column, factor, min, max
     counter: int = 0
 
 
 class RigFramer:
-    """Builds the rig's frames tick by tick, with per-message E2E counters.
+    """Builds the rig's frames for blocks of ticks, with per-message E2E counters.
 
     Parameters
     ----------
@@ -58,8 +61,8 @@ class RigFramer:
     channel : str
         Channel name written into each ``can.Message`` (what a log shows, e.g. ``vcan0``).
     bitrate : int
-        Bus bit rate, to stamp the frames of one tick one after another as they would
-        leave the controller.
+        Bus bit rate: the frames of one tick are stamped one after another, each when its
+        last bit would have left the controller.
     """
 
     def __init__(self, db: Database, *, tick: float = 1e-3, channel: str = "vcan0",
@@ -67,49 +70,58 @@ class RigFramer:
         self.channel = channel
         self._out: list[_Outgoing] = []
         for name in sorted(SIGNAL_MAP, key=lambda n: db.get_message_by_name(n).frame_id):
-            msg = db.get_message_by_name(name)
-            period_ticks = round(msg.cycle_time * 1e-3 / tick)
-            if period_ticks < 1 or abs(period_ticks * tick - msg.cycle_time * 1e-3) > 1e-9:
-                raise ValueError(f"{name}: cycle time {msg.cycle_time} ms is not a multiple of the tick")
-            carried = {s.name for s in msg.signals} - {CRC_SIGNAL, COUNTER_SIGNAL}
-            if carried != set(SIGNAL_MAP[name]):
-                raise ValueError(f"{name}: DBC signals {sorted(carried)} differ from the rig's map")
-            sigs = tuple(
-                (sig, CHANNEL_INDEX[ch], factor,
-                 float(msg.get_signal_by_name(sig).minimum), float(msg.get_signal_by_name(sig).maximum))
-                for sig, (ch, factor) in SIGNAL_MAP[name].items()
-            )
-            self._out.append(_Outgoing(Sealer(msg), period_ticks, sigs))
+            codec = MessageCodec(db.get_message_by_name(name))
+            period = codec.message.cycle_time * 1e-3
+            period_ticks = round(period / tick)
+            if period_ticks < 1 or abs(period_ticks * tick - period) > 1e-9:
+                raise ValueError(f"{name}: cycle time {period * 1e3:g} ms is not a multiple of the tick")
+            if set(codec.signal_names) != set(SIGNAL_MAP[name]):
+                raise ValueError(f"{name}: DBC signals {sorted(codec.signal_names)} differ from the rig's map")
+            ranges = codec.ranges()
+            sigs = tuple((sig, CHANNEL_INDEX[ch], factor, *ranges[sig]) for sig, (ch, factor) in SIGNAL_MAP[name].items())
+            self._out.append(_Outgoing(codec, period_ticks, sigs))
         self._slot = frame_bits(8, worst_case_stuffing=False) / bitrate
         self.clamped = 0
 
-    def frames(self, tick: int, measured: np.ndarray, time: float) -> list[can.Message]:
-        """Frames due at ``tick``, carrying the ``measured`` row (SI), stamped from ``time``.
+    def frames(self, ticks: np.ndarray, measured: np.ndarray, times: np.ndarray) -> list[can.Message]:
+        """Frames due in a block of ticks, in bus order.
 
-        Values outside a signal's DBC range are clamped to it (and counted in
-        :attr:`clamped`): a transducer reports its full scale, it does not wrap.
+        Parameters
+        ----------
+        ticks : ndarray of int, shape (n,)
+            Tick indices; a message is due at the ticks that are multiples of its period.
+        measured : ndarray, shape (n, len(CHANNELS))
+            Measured channels (SI) at those ticks.
+        times : ndarray, shape (n,)
+            Timestamp of each tick, s.
+
+        Values outside a signal's DBC range are clamped to it and counted in
+        :attr:`clamped`: a transducer reports its full scale, it does not wrap.
         """
-        out: list[can.Message] = []
+        ticks = np.asarray(ticks)
+        due_before = np.zeros(len(ticks), dtype=np.int64)
+        parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         for item in self._out:
-            if tick % item.period_ticks:
+            due = ticks % item.period_ticks == 0
+            rows = np.flatnonzero(due)
+            # Position of this frame among the tick's frames, in ID (arbitration) order.
+            position = due_before[rows] + 1
+            due_before += due
+            if rows.size == 0:
                 continue
             values = {}
             for sig, col, factor, lo, hi in item.signals:
-                v = float(measured[col]) * factor
-                if v < lo or v > hi:
-                    self.clamped += 1
-                    v = min(max(v, lo), hi)
-                values[sig] = v
-            data = item.sealer.seal(values, item.counter)
-            item.counter = (item.counter + 1) % COUNTER_MODULO
-            out.append(
-                can.Message(
-                    timestamp=time + (len(out) + 1) * self._slot,
-                    arbitration_id=item.sealer.message.frame_id,
-                    is_extended_id=False,
-                    dlc=8,
-                    data=data,
-                    channel=self.channel,
-                )
-            )
-        return out
+                v = measured[rows, col] * factor
+                self.clamped += int(np.count_nonzero((v < lo) | (v > hi)))
+                values[sig] = np.clip(v, lo, hi)
+            counters = item.counter + np.arange(rows.size)
+            item.counter = int(counters[-1] + 1) % COUNTER_MODULO
+            parts.append((rows, position, item.codec.encode(values, counters), item.codec.frame_id))
+        order_keys = [(int(r), int(p), payload, fid) for rows, pos, payloads, fid in parts
+                      for r, p, payload in zip(rows, pos, payloads, strict=True)]
+        order_keys.sort(key=lambda e: (e[0], e[1]))
+        return [
+            can.Message(timestamp=float(times[r]) + p * self._slot, arbitration_id=fid, is_extended_id=False,
+                        dlc=8, data=payload.tobytes(), channel=self.channel)
+            for r, p, payload, fid in order_keys
+        ]

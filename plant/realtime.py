@@ -82,7 +82,7 @@ def run_live(
     last_error_log = -np.inf
     stop = stop or threading.Event()
     block = rig.run(1)
-    pending = framer.frames(0, block.measured[0], 0.0)
+    pending = framer.frames(block.ticks, block.measured, block.times)
     t0 = clock() + 10 * TICK
     k = 0
     while k < n_total and not stop.is_set():
@@ -114,7 +114,7 @@ def run_live(
         k = next_k
         if k < n_total:
             block = rig.run(1)
-            pending = framer.frames(k, block.measured[0], 0.0)
+            pending = framer.frames(block.ticks, block.measured, block.times)
     late = lateness[:n_sent]
     # With absolute deadlines the schedule itself cannot drift; what is measured is
     # whether the send instants moved against it from the first to the last second.

@@ -65,10 +65,9 @@ def record(rig: Rig, framer: RigFramer, path: Path, duration: float, *, start_ti
         done = 0
         while done < n_total:
             block = rig.run(min(BLOCK_TICKS, n_total - done))
-            for tick, t, row in zip(block.ticks, block.times, block.measured, strict=True):
-                for msg in framer.frames(int(tick), row, start_time + float(t)):
-                    writer.on_message_received(msg)
-                    frames += 1
+            for msg in framer.frames(block.ticks, block.measured, start_time + block.times):
+                writer.on_message_received(msg)
+                frames += 1
             done += len(block.ticks)
     except OSError as err:
         raise OutputError(f"writing {path} failed: {err}") from err

@@ -10,7 +10,8 @@ import pytest
 
 from dbc import dbc_path
 from dbc.busload import bus_load, frame_bits
-from dbc.e2e import Sealer, counter_of, crc_ok, data_id
+from dbc.codec import MessageCodec
+from dbc.e2e import counter_of, crc_ok, data_id
 
 EXPECTED = {
     "RIG_Solenoid": ({"CurrentA", "CurrentB"}, 1),
@@ -94,8 +95,7 @@ def test_e2e_layout_and_data_ids(db: cantools.database.can.Database) -> None:
 
 def test_sealed_frame_checks_with_cantools_profile2(db: cantools.database.can.Database) -> None:
     msg = db.get_message_by_name("RIG_PressuresA")
-    sealer = Sealer(msg)
-    payload = sealer.seal({"PS1": 0.8, "PS2": 1.1, "PS3": 0.35, "PS4": 1.2}, counter=21)
+    payload = MessageCodec(msg).encode_one({"PS1": 0.8, "PS2": 1.1, "PS3": 0.35, "PS4": 1.2}, counter=21)
     assert counter_of(payload) == 21 % 16
     assert cantools.autosar.end_to_end.check_profile2_crc(payload, data_id(msg))
     corrupted = bytes([payload[0], payload[1], payload[2] ^ 0x04]) + payload[3:]
@@ -105,9 +105,11 @@ def test_sealed_frame_checks_with_cantools_profile2(db: cantools.database.can.Da
 
 
 def test_strict_encoding_rejects_out_of_range(db: cantools.database.can.Database) -> None:
-    sealer = Sealer(db.get_message_by_name("RIG_Solenoid"))
+    msg = db.get_message_by_name("RIG_Solenoid")
     with pytest.raises(cantools.database.EncodeError):
-        sealer.seal({"CurrentA": -0.5, "CurrentB": 0.0}, counter=0)
+        msg.encode({"CRC": 0, "Counter": 0, "CurrentA": -0.5, "CurrentB": 0.0}, strict=True)
+    with pytest.raises(ValueError, match=r"CurrentA: -0.5 outside \[0, 6.5535\]"):
+        MessageCodec(msg).encode_one({"CurrentA": -0.5, "CurrentB": 0.0}, counter=0)
 
 
 def test_bus_load_under_70_percent_of_1_mbit(db: cantools.database.can.Database) -> None:

@@ -8,7 +8,7 @@ import can
 import cantools
 import pytest
 
-from dbc.e2e import Sealer
+from dbc.codec import MessageCodec
 from gateway.cli import main
 from gateway.logcheck import check_messages
 
@@ -18,7 +18,7 @@ SPEEDS = {"EngineSpeed": 800.0, "TurbineSpeed": 0.0, "OutputSpeed": 0.0}
 def _speeds(db: cantools.database.can.Database, counter: int, t: float) -> can.Message:
     msg = db.get_message_by_name("RIG_Speeds")
     return can.Message(timestamp=t, arbitration_id=msg.frame_id, is_extended_id=False,
-                       data=Sealer(msg).seal(SPEEDS, counter))
+                       data=MessageCodec(msg).encode_one(SPEEDS, counter))
 
 
 def _frames(db: cantools.database.can.Database) -> list[can.Message]:
