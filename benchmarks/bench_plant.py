@@ -39,8 +39,10 @@ def bench_record(names: list[str], out_dir: Path) -> None:
     db = load_database()
     # Compile (or load from numba's cache) before timing anything.
     record(Rig(load_scenario("step"), params), RigFramer(db), out_dir / "warm.log", 0.01)
-    print(f"{'scenario':10s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'factor':>7s} "
-          f"{'write-only s':>12s} {'share':>6s}")
+    print(
+        f"{'scenario':10s} {'sim s':>6s} {'frames':>7s} {'wall s':>7s} {'factor':>7s} "
+        f"{'write-only s':>12s} {'share':>6s}"
+    )
     for name in names:
         sc = load_scenario(name)
         path = out_dir / f"{name}.log"
@@ -52,8 +54,10 @@ def bench_record(names: list[str], out_dir: Path) -> None:
             for msg in frames:
                 writer.on_message_received(msg)
         baseline = time.perf_counter() - started
-        print(f"{name:10s} {summary.duration:6.1f} {summary.frames:7d} {summary.wall_time:7.3f} "
-              f"{summary.speed_factor:6.1f}x {baseline:12.3f} {baseline / summary.wall_time:6.1%}")
+        print(
+            f"{name:10s} {summary.duration:6.1f} {summary.frames:7d} {summary.wall_time:7.3f} "
+            f"{summary.speed_factor:6.1f}x {baseline:12.3f} {baseline / summary.wall_time:6.1%}"
+        )
 
 
 def _idle_loop(duration: float, spin: float) -> np.ndarray:
@@ -100,8 +104,10 @@ def bench_live(seconds: float) -> None:
         reader.join()
         tx.shutdown()
         rx.shutdown()
-    print(f"live {seconds:g} s on virtual bus: {_fmt(s.lateness)}  skipped ticks {s.skipped_ticks}  "
-          f"drift {s.drift * 1e6:+.0f} us  frames sent {s.frames_sent} received {received}")
+    print(
+        f"live {seconds:g} s on virtual bus: {_fmt(s.lateness)}  skipped ticks {s.skipped_ticks}  "
+        f"drift {s.drift * 1e6:+.0f} us  frames sent {s.frames_sent} received {received}"
+    )
     base = _idle_loop(seconds / 10, DEFAULT_SPIN)
     print(f"baseline idle deadline loop {seconds / 10:g} s:   {_fmt(base)}")
 

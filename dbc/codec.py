@@ -53,9 +53,14 @@ class MessageCodec:
         fields = []
         for sig in message.signals:
             if sig.byte_order != "little_endian" or sig.is_signed or sig.is_float or sig.is_multiplexer:
-                raise ValueError(f"{message.name}.{sig.name}: only little-endian unsigned integers are supported")
-            fields.append(_Field(sig.name, sig.start, sig.length, float(sig.scale), float(sig.offset),
-                                 float(sig.minimum), float(sig.maximum)))
+                raise ValueError(
+                    f"{message.name}.{sig.name}: only little-endian unsigned integers are supported"
+                )
+            scale, offset = float(sig.scale), float(sig.offset)
+            # A signal without a declared range may take every value its bits hold.
+            lo = offset if sig.minimum is None else float(sig.minimum)
+            hi = offset + scale * ((1 << sig.length) - 1) if sig.maximum is None else float(sig.maximum)
+            fields.append(_Field(sig.name, sig.start, sig.length, scale, offset, lo, hi))
         self.message = message
         self.name: str = message.name
         self.frame_id: int = message.frame_id
@@ -91,10 +96,13 @@ class MessageCodec:
             not finite (cantools' ``strict`` encoding, for a block).
         """
         if set(values) != set(self.signal_names):
-            raise ValueError(f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}")
+            raise ValueError(
+                f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}"
+            )
         n = len(counters)
         word = (np.asarray(counters, dtype=np.uint64) % np.uint64(COUNTER_MODULO)) << np.uint64(
-            self._fields[COUNTER_SIGNAL].start)
+            self._fields[COUNTER_SIGNAL].start
+        )
         for name in self.signal_names:
             f = self._fields[name]
             v = np.asarray(values[name], dtype=np.float64)
@@ -112,12 +120,14 @@ class MessageCodec:
     def encode_one(self, values: Mapping[str, float], counter: int) -> bytes:
         """Encode and seal one frame (strict, as :meth:`encode`)."""
         block = self.encode({k: np.array([v]) for k, v in values.items()}, np.array([counter]))
-        return block[0].tobytes()
+        return bytes(block[0])
 
     def decode(self, payloads: np.ndarray) -> dict[str, np.ndarray]:
         """Physical values of every signal of a block of payloads ``(n, length)`` uint8."""
         if payloads.ndim != 2 or payloads.shape[1] != self.length:
-            raise ValueError(f"{self.name}: expected payloads of shape (n, {self.length}), got {payloads.shape}")
+            raise ValueError(
+                f"{self.name}: expected payloads of shape (n, {self.length}), got {payloads.shape}"
+            )
         padded = np.zeros((payloads.shape[0], 8), dtype=np.uint8)
         padded[:, : self.length] = payloads
         word = padded.view("<u8").reshape(-1)

@@ -67,7 +67,8 @@ def profile2_crc_block(payloads: np.ndarray, data_id_: int) -> np.ndarray:
     crc = np.full(payloads.shape[0], _INIT, dtype=np.uint8)
     for col in range(1, payloads.shape[1]):
         crc = _TABLE[crc ^ payloads[:, col]]
-    return _TABLE[crc ^ np.uint8(data_id_)] ^ np.uint8(_XOR_OUT)
+    out: np.ndarray = _TABLE[crc ^ np.uint8(data_id_)] ^ np.uint8(_XOR_OUT)
+    return out
 
 
 def crc_ok(payload: bytes | bytearray, data_id_: int) -> bool:

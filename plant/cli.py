@@ -28,17 +28,32 @@ from plant.scenario import list_scenarios, load_scenario
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of model error and sensor noise (default 0)")
-    p.add_argument("--params", action="append", default=[], metavar="FILE",
-                   help="parameter file replacing the shipped one of the model it names (repeatable)")
-    p.add_argument("--mismatch", type=float, default=0.0, metavar="FRACTION",
-                   help="perturb every physical parameter by up to this fraction (default 0)")
+    p.add_argument(
+        "--params",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="parameter file replacing the shipped one of the model it names (repeatable)",
+    )
+    p.add_argument(
+        "--mismatch",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="perturb every physical parameter by up to this fraction (default 0)",
+    )
     p.add_argument("--noiseless", action="store_true", help="ideal sensors: no noise")
 
 
 def _add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="shipped scenario name or path of a .toml scenario")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="seconds to simulate (default: the scenario's duration)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="seconds to simulate (default: the scenario's duration)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,11 +72,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_rec = sub.add_parser("record", help="write a scenario's frames to a log, as fast as possible")
     _add_scenario_arguments(p_rec)
-    p_rec.add_argument("--out", required=True, type=Path,
-                       help="log file; format by suffix: .log (candump), .asc, .blf, .csv, .trc, .db")
+    p_rec.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        help="log file; format by suffix: .log (candump), .asc, .blf, .csv, .trc, .db",
+    )
     p_rec.add_argument("--channel", default="vcan0", help="channel name written into the log (default vcan0)")
-    p_rec.add_argument("--start-time", type=float, default=0.0, metavar="S",
-                       help="timestamp of scenario time 0 in the log (default 0)")
+    p_rec.add_argument(
+        "--start-time",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="timestamp of scenario time 0 in the log (default 0)",
+    )
     _add_model_arguments(p_rec)
 
     p_run = sub.add_parser("run", help="broadcast a scenario in real time on a python-can bus")
@@ -109,9 +133,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
         raise OutputError(f"cannot write {args.out}: it is a directory")
     framer = RigFramer(load_database(), channel=args.channel)
     summary = record(rig, framer, args.out, duration, start_time=args.start_time)
-    print(f"recorded {rig.scenario.name}: {summary.duration:.3f} s, {summary.frames} frames -> {summary.path} "
-          f"in {summary.wall_time:.2f} s ({summary.speed_factor:.1f}x real time)"
-          + (f", {summary.clamped} values clamped to their DBC range" if summary.clamped else ""))
+    print(
+        f"recorded {rig.scenario.name}: {summary.duration:.3f} s, {summary.frames} frames -> {summary.path} "
+        f"in {summary.wall_time:.2f} s ({summary.speed_factor:.1f}x real time)"
+        + (f", {summary.clamped} values clamped to their DBC range" if summary.clamped else "")
+    )
     return 0
 
 
@@ -133,15 +159,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (can.CanError, ValueError, OSError, ImportError) as err:
         raise PlantError(f"cannot open bus {args.interface}:{args.channel}: {err}") from err
     try:
-        print(f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
-              flush=True)
+        print(
+            f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
+            flush=True,
+        )
         s = run_live(rig, framer, bus, duration, stop=stop)
     finally:
         bus.shutdown()
     p50, p99, worst = s.percentiles()
-    print(f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "
-          f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
-          f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us")
+    print(
+        f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "
+        f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
+        f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us"
+    )
     return 0
 
 

@@ -65,20 +65,28 @@ class RigFramer:
         last bit would have left the controller.
     """
 
-    def __init__(self, db: Database, *, tick: float = 1e-3, channel: str = "vcan0",
-                 bitrate: int = DEFAULT_BITRATE) -> None:
+    def __init__(
+        self, db: Database, *, tick: float = 1e-3, channel: str = "vcan0", bitrate: int = DEFAULT_BITRATE
+    ) -> None:
         self.channel = channel
         self._out: list[_Outgoing] = []
         for name in sorted(SIGNAL_MAP, key=lambda n: db.get_message_by_name(n).frame_id):
             codec = MessageCodec(db.get_message_by_name(name))
+            if not codec.message.cycle_time:
+                raise ValueError(f"{name}: the DBC gives no GenMsgCycleTime")
             period = codec.message.cycle_time * 1e-3
             period_ticks = round(period / tick)
             if period_ticks < 1 or abs(period_ticks * tick - period) > 1e-9:
                 raise ValueError(f"{name}: cycle time {period * 1e3:g} ms is not a multiple of the tick")
             if set(codec.signal_names) != set(SIGNAL_MAP[name]):
-                raise ValueError(f"{name}: DBC signals {sorted(codec.signal_names)} differ from the rig's map")
+                raise ValueError(
+                    f"{name}: DBC signals {sorted(codec.signal_names)} differ from the rig's map"
+                )
             ranges = codec.ranges()
-            sigs = tuple((sig, CHANNEL_INDEX[ch], factor, *ranges[sig]) for sig, (ch, factor) in SIGNAL_MAP[name].items())
+            sigs = tuple(
+                (sig, CHANNEL_INDEX[ch], factor, *ranges[sig])
+                for sig, (ch, factor) in SIGNAL_MAP[name].items()
+            )
             self._out.append(_Outgoing(codec, period_ticks, sigs))
         self._slot = frame_bits(8, worst_case_stuffing=False) / bitrate
         self.clamped = 0
@@ -117,11 +125,20 @@ class RigFramer:
             counters = item.counter + np.arange(rows.size)
             item.counter = int(counters[-1] + 1) % COUNTER_MODULO
             parts.append((rows, position, item.codec.encode(values, counters), item.codec.frame_id))
-        order_keys = [(int(r), int(p), payload, fid) for rows, pos, payloads, fid in parts
-                      for r, p, payload in zip(rows, pos, payloads, strict=True)]
+        order_keys = [
+            (int(r), int(p), payload, fid)
+            for rows, pos, payloads, fid in parts
+            for r, p, payload in zip(rows, pos, payloads, strict=True)
+        ]
         order_keys.sort(key=lambda e: (e[0], e[1]))
         return [
-            can.Message(timestamp=float(times[r]) + p * self._slot, arbitration_id=fid, is_extended_id=False,
-                        dlc=8, data=payload.tobytes(), channel=self.channel)
+            can.Message(
+                timestamp=float(times[r]) + p * self._slot,
+                arbitration_id=fid,
+                is_extended_id=False,
+                dlc=8,
+                data=payload.tobytes(),
+                channel=self.channel,
+            )
             for r, p, payload, fid in order_keys
         ]

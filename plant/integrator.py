@@ -14,6 +14,22 @@ Rosenbrock-W method ROS2 of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Com
 * it is linearly implicit: two solves with one LU factorisation per step, no Newton loop,
   hence a fixed, predictable cost per step, which is what a real-time emulator needs.
 
+A model writes its step from the stages here, calling its own right-hand side::
+
+    f0 = rhs(x, u, p)
+    xs, dx = fd_points(x, SCALE)
+    fs = np.empty_like(xs)
+    for j in range(x.shape[0]):
+        fs[j] = rhs(xs[j], u, p)
+    lu, piv, k1 = ros2_first_stage(f0, fs, dx, h)
+    x_new = ros2_second_stage(lu, piv, x, k1, rhs(x + h * k1, u, p), h)
+
+rather than passing ``rhs`` to one generic step: numba cannot cache a function that takes
+another compiled function as an argument (nor anything that calls it), and a factory of
+closures is worse, since closures made by one factory share a cache entry and one model
+would silently run the other's compiled code. Written this way, every model's step and
+the whole rig load from numba's disk cache in a fresh process.
+
 Inputs are held constant over each step (zero-order hold). Callers align steps with the
 1 ms command grid so that every input step falls on a step boundary, which is the
 breakpoint handling an adaptive solver would otherwise need.
@@ -82,47 +98,72 @@ def lu_solve(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def ros2_step(rhs, x, u, p, scale, h):  # type: ignore[no-untyped-def]
-    """Advance ``dx/dt = rhs(x, u, p)`` by one ROS2 step of length ``h``.
+def fd_points(x: np.ndarray, scale: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """States perturbed one component at a time, for a forward-difference Jacobian.
+
+    Returns
+    -------
+    xs : ndarray, shape (n, n)
+        Row ``j`` is ``x`` with component ``j`` moved by ``dx[j]``.
+    dx : ndarray, shape (n,)
+        The perturbations, relative to ``max(|x_j|, scale_j)`` so that pressures in Pa
+        and positions in m are perturbed alike.
+    """
+    n = x.shape[0]
+    xs = np.empty((n, n))
+    dx = np.empty(n)
+    for j in range(n):
+        dx[j] = FD_RELATIVE_STEP * max(abs(x[j]), scale[j])
+        xs[j, :] = x
+        xs[j, j] = x[j] + dx[j]
+    return xs, dx
+
+
+@njit(cache=True)
+def ros2_first_stage(
+    f0: np.ndarray, fs: np.ndarray, dx: np.ndarray, h: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Factor ``W = I - gamma h J`` and solve the first ROS2 stage.
 
     Parameters
     ----------
-    rhs : numba-compiled function
-        Right-hand side ``rhs(x, u, p) -> dx/dt`` (float64 arrays, SI units).
-    x : ndarray, shape (n,)
-        State at the start of the step.
-    u : ndarray
-        Inputs, held constant over the step.
-    p : ndarray
-        Packed model parameters.
-    scale : ndarray, shape (n,)
-        Typical magnitude of each state, used for the finite-difference perturbation
-        so that pressures in Pa and positions in m are perturbed alike.
+    f0 : ndarray, shape (n,)
+        ``rhs(x)``.
+    fs : ndarray, shape (n, n)
+        Row ``j`` is ``rhs(xs[j])`` at the points of :func:`fd_points`.
+    dx : ndarray, shape (n,)
+        The perturbations of :func:`fd_points`.
     h : float
         Step length in s.
 
     Returns
     -------
-    ndarray, shape (n,)
-        State at the end of the step.
+    lu, piv : the factors of W
+    k1 : ndarray, shape (n,)
+        First stage, ``W k1 = f0``.
     """
-    n = x.shape[0]
-    f0 = rhs(x, u, p)
+    n = f0.shape[0]
     w = np.empty((n, n))
-    xp = x.copy()
     for j in range(n):
-        dj = FD_RELATIVE_STEP * max(abs(x[j]), scale[j])
-        xp[j] = x[j] + dj
-        fj = rhs(xp, u, p)
-        xp[j] = x[j]
         for i in range(n):
-            w[i, j] = -GAMMA * h * (fj[i] - f0[i]) / dj
+            w[i, j] = -GAMMA * h * (fs[j, i] - f0[i]) / dx[j]
         w[j, j] += 1.0
     piv = np.empty(n, dtype=np.int64)
     lu_factor(w, piv)
     k1 = f0.copy()
     lu_solve(w, piv, k1)
-    f1 = rhs(x + h * k1, u, p)
+    return w, piv, k1
+
+
+@njit(cache=True)
+def ros2_second_stage(
+    lu: np.ndarray, piv: np.ndarray, x: np.ndarray, k1: np.ndarray, f1: np.ndarray, h: float
+) -> np.ndarray:
+    """Solve the second ROS2 stage and return the state at the end of the step.
+
+    ``f1`` is ``rhs(x + h k1)``; ``W k2 = f1 - 2 k1``; ``x_new = x + h (3/2 k1 + 1/2 k2)``.
+    """
     k2 = f1 - 2.0 * k1
-    lu_solve(w, piv, k2)
-    return x + h * (1.5 * k1 + 0.5 * k2)
+    lu_solve(lu, piv, k2)
+    x_new: np.ndarray = x + h * (1.5 * k1 + 0.5 * k2)
+    return x_new

@@ -154,9 +154,7 @@ class ParameterSet:
 def check_mismatch(fraction: float) -> None:
     """Raise :class:`ParameterError` unless ``0 <= fraction <= MAX_MISMATCH``."""
     if not (math.isfinite(fraction) and 0.0 <= fraction <= MAX_MISMATCH):
-        raise ParameterError(
-            f"mismatch fraction must lie in [0, {MAX_MISMATCH}], got {fraction!r}"
-        )
+        raise ParameterError(f"mismatch fraction must lie in [0, {MAX_MISMATCH}], got {fraction!r}")
 
 
 def _check_range(origin: str, par: Parameter) -> None:
@@ -230,9 +228,7 @@ def parse_parameters(text: str, origin: str) -> ParameterSet:
         if not isinstance(meta.get(key), str):
             raise ParameterError(f"{origin}: [meta] lacks the string '{key}'")
     if meta["model"] not in MODELS:
-        raise ParameterError(
-            f"{origin}: [meta] model {meta['model']!r} is not one of {', '.join(MODELS)}"
-        )
+        raise ParameterError(f"{origin}: [meta] model {meta['model']!r} is not one of {', '.join(MODELS)}")
     raw_pars = doc.get("parameters")
     if not isinstance(raw_pars, dict) or not raw_pars:
         raise ParameterError(f"{origin}: lacks the [parameters.*] tables")

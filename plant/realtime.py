@@ -120,5 +120,6 @@ def run_live(
     # whether the send instants moved against it from the first to the last second.
     window = min(n_sent, round(1.0 / TICK))
     drift = float(np.median(late[-window:]) - np.median(late[:window])) if n_sent else 0.0
-    return LiveSummary(int(sent_ticks[n_sent - 1]) + 1 if n_sent else 0, frames_sent, skipped,
-                       send_errors, late, drift)
+    return LiveSummary(
+        int(sent_ticks[n_sent - 1]) + 1 if n_sent else 0, frames_sent, skipped, send_errors, late, drift
+    )

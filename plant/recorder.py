@@ -53,7 +53,9 @@ def open_log_writer(path: Path) -> can.io.generic.MessageWriter:
         raise OutputError(f"cannot write {path}: {err}") from err
 
 
-def record(rig: Rig, framer: RigFramer, path: Path, duration: float, *, start_time: float = 0.0) -> RecordSummary:
+def record(
+    rig: Rig, framer: RigFramer, path: Path, duration: float, *, start_time: float = 0.0
+) -> RecordSummary:
     """Simulate ``duration`` s of ``rig`` and write every frame to ``path``."""
     n_total = round(duration / TICK)
     if n_total < 1:

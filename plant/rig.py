@@ -94,8 +94,15 @@ class Rig:
         Ideal sensors (offset and quantisation kept, no noise).
     """
 
-    def __init__(self, scenario: Scenario, params: Mapping[str, ParameterSet], *, seed: int = 0,
-                 mismatch: float = 0.0, noiseless: bool = False) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: Mapping[str, ParameterSet],
+        *,
+        seed: int = 0,
+        mismatch: float = 0.0,
+        noiseless: bool = False,
+    ) -> None:
         check_mismatch(mismatch)
         model_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self.scenario = scenario
@@ -109,10 +116,12 @@ class Rig:
         self._noise_rng = noise_rng
         first = scenario.commands(1)[0]
         n_settle = round(SETTLE_TIME / hydraulics.DEFAULT_STEP)
-        self._xa = hydraulics.advance(hydraulics.initial_state(self._pa), first[0], self._pa,
-                                      hydraulics.DEFAULT_STEP, n_settle)
-        self._xb = hydraulics.advance(hydraulics.initial_state(self._pb), first[1], self._pb,
-                                      hydraulics.DEFAULT_STEP, n_settle)
+        self._xa = hydraulics.advance(
+            hydraulics.initial_state(self._pa), first[0], self._pa, hydraulics.DEFAULT_STEP, n_settle
+        )
+        self._xb = hydraulics.advance(
+            hydraulics.initial_state(self._pb), first[1], self._pb, hydraulics.DEFAULT_STEP, n_settle
+        )
         self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
         self.tick = 0
 
@@ -125,10 +134,10 @@ class Rig:
         """Advance ``n_ticks`` ticks and return what they reported."""
         commands = self.scenario.commands(n_ticks, self.tick)
         truth = np.empty((n_ticks, _N_TRUTH))
-        self._xa, self._xb, self._y = _simulate(self._xa, self._xb, self._y, commands,
-                                                self._pa, self._pb, self._pp, truth)
+        self._xa, self._xb, self._y = _simulate(
+            self._xa, self._xb, self._y, commands, self._pa, self._pb, self._pp, truth
+        )
         ticks = self.tick + np.arange(n_ticks)
         self.tick += n_ticks
         measured = self.sensors.measure(truth, self._noise_rng)
         return RigBlock(ticks, ticks * TICK, commands, truth, measured)
-

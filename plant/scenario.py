@@ -36,6 +36,7 @@ of the integrator (the breakpoints an adaptive solver would need).
 
 from __future__ import annotations
 
+import itertools
 import math
 import tomllib
 from collections.abc import Mapping
@@ -160,9 +161,9 @@ def _parse_signal(origin: str, name: str, raw: object) -> Signal:
         raise ScenarioError(f"{origin}: {where} needs lists t and v of the same, non-zero length")
     tt = tuple(_float(origin, f"{where} t", x) for x in t)
     vv = tuple(_float(origin, f"{where} v", x) for x in v)
-    if any(b < a for a, b in zip(tt, tt[1:], strict=False)):
+    if any(b < a for a, b in itertools.pairwise(tt)):
         raise ScenarioError(f"{origin}: {where} times must not decrease")
-    if kind == "hold" and any(b == a for a, b in zip(tt, tt[1:], strict=False)):
+    if kind == "hold" and any(b == a for a, b in itertools.pairwise(tt)):
         raise ScenarioError(f"{origin}: {where} hold times must increase strictly")
     if any(not lo <= x <= hi for x in vv):
         raise ScenarioError(f"{origin}: {where} values leave the input's range [{lo:g}, {hi:g}]")

@@ -67,4 +67,5 @@ class SensorModel:
     def measure(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Measured values of ``truth`` (shape ``(n, len(CHANNELS))``, SI units)."""
         noisy = truth + self.offset + self.noise * rng.standard_normal(truth.shape)
-        return np.round(noisy / self.resolution) * self.resolution
+        measured: np.ndarray = np.round(noisy / self.resolution) * self.resolution
+        return measured

@@ -20,8 +20,18 @@ def _random_values(codec: MessageCodec, n: int, rng: np.random.Generator) -> dic
     return out
 
 
-@pytest.mark.parametrize("name", ["RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds",
-                                  "TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "RIG_Solenoid",
+        "RIG_PressuresA",
+        "RIG_PressuresB",
+        "RIG_Speeds",
+        "TCU_EstimateA",
+        "TCU_EstimateB",
+        "TCU_GatewayStatus",
+    ],
+)
 def test_block_encode_matches_cantools_strict(db: cantools.database.can.Database, name: str) -> None:
     msg = db.get_message_by_name(name)
     codec = MessageCodec(msg)
@@ -34,8 +44,12 @@ def test_block_encode_matches_cantools_strict(db: cantools.database.can.Database
     counters = rng.integers(0, 1000, 300)
     block = codec.encode(values, counters)
     for i in range(300):
-        expected = bytearray(msg.encode({**{k: float(v[i]) for k, v in values.items()},
-                                         "CRC": 0, "Counter": int(counters[i]) % 16}, strict=True))
+        expected = bytearray(
+            msg.encode(
+                {**{k: float(v[i]) for k, v in values.items()}, "CRC": 0, "Counter": int(counters[i]) % 16},
+                strict=True,
+            )
+        )
         expected[0] = compute_profile2_crc(bytes(expected), codec.data_id)
         assert block[i].tobytes() == bytes(expected), (name, i)
 
@@ -56,7 +70,7 @@ def test_table_crc_matches_cantools_profile2() -> None:
     rng = np.random.default_rng(3)
     payloads = rng.integers(0, 256, (500, 8), dtype=np.uint8)
     ids = rng.integers(0, 256, 500)
-    block = [int(profile2_crc_block(payloads[i:i + 1], int(ids[i]))[0]) for i in range(500)]
+    block = [int(profile2_crc_block(payloads[i : i + 1], int(ids[i]))[0]) for i in range(500)]
     for i in range(500):
         ref = compute_profile2_crc(payloads[i].tobytes(), int(ids[i]))
         assert profile2_crc(payloads[i].tobytes(), int(ids[i])) == ref == block[i]

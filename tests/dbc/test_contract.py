@@ -22,9 +22,19 @@ EXPECTED = {
     "TCU_EstimateB": ({"ClutchPressure", "ClutchPressureStd", "Source", "Status"}, None),
     "TCU_GatewayStatus": ({"CrcErrors", "CounterErrors", "Timeouts", "Overruns", "State"}, 100),
 }
-UNITS = {"CurrentA": "A", "CurrentB": "A", "PS1": "MPa", "PS2": "MPa", "PS3": "MPa", "PS4": "MPa",
-         "EngineSpeed": "rpm", "TurbineSpeed": "rpm", "OutputSpeed": "rpm",
-         "ClutchPressure": "MPa", "ClutchPressureStd": "MPa"}
+UNITS = {
+    "CurrentA": "A",
+    "CurrentB": "A",
+    "PS1": "MPa",
+    "PS2": "MPa",
+    "PS3": "MPa",
+    "PS4": "MPa",
+    "EngineSpeed": "rpm",
+    "TurbineSpeed": "rpm",
+    "OutputSpeed": "rpm",
+    "ClutchPressure": "MPa",
+    "ClutchPressureStd": "MPa",
+}
 # (resolution at most, range at least covered) per physical quantity
 RESOLUTION = {"MPa": (0.001, (0.0, 2.5)), "A": (0.001, (0.0, 2.0)), "rpm": (0.5, (0.0, 8000.0))}
 
@@ -128,8 +138,12 @@ def test_frame_bits_match_the_can_standard() -> None:
 
 
 def test_cantools_dump_and_strict_load_pass() -> None:
-    run = subprocess.run([sys.executable, "-m", "cantools", "dump", str(dbc_path())],
-                         capture_output=True, text=True, check=False)
+    run = subprocess.run(
+        [sys.executable, "-m", "cantools", "dump", str(dbc_path())],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     assert run.returncode == 0, run.stderr
     assert "TCU_GatewayStatus" in run.stdout
     cantools.database.load_file(str(dbc_path()), strict=True)

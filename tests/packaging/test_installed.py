@@ -30,8 +30,10 @@ def test_data_files_are_inside_the_imported_packages() -> None:
     assert all((plant_dir / "scenarios" / f"{s.name}.toml").is_file() for s in list_scenarios())
 
 
-@pytest.mark.skipif(os.environ.get("CLUTCH_TEST_INSTALLED") != "1",
-                    reason="only meaningful under `make test`, which installs the package non-editable")
+@pytest.mark.skipif(
+    os.environ.get("CLUTCH_TEST_INSTALLED") != "1",
+    reason="only meaningful under `make test`, which installs the package non-editable",
+)
 def test_tests_run_against_the_installed_copy_not_the_checkout() -> None:
     for pkg in (dbc, plant, gateway):
         assert Path(pkg.__file__).resolve().parent != REPO / pkg.__name__, pkg.__file__

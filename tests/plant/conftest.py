@@ -22,8 +22,14 @@ def record_log(tmp_path_factory: pytest.TempPathFactory) -> Recorder:
     """Record a scenario to a log (cached per argument set) and return its path."""
     cache: dict[tuple[object, ...], Path] = {}
 
-    def _record(scenario: str, suffix: str = ".log", *, duration: float | None = None, seed: int = 0,
-                mismatch: float = 0.0) -> Path:
+    def _record(
+        scenario: str,
+        suffix: str = ".log",
+        *,
+        duration: float | None = None,
+        seed: int = 0,
+        mismatch: float = 0.0,
+    ) -> Path:
         key = (scenario, suffix, duration, seed, mismatch)
         if key not in cache:
             sc = load_scenario(scenario)

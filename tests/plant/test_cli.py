@@ -47,7 +47,15 @@ def test_unknown_scenario(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_unreadable_parameter_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    args = ["record", "--scenario", "step", "--out", str(tmp_path / "x.log"), "--params", str(tmp_path / "no.toml")]
+    args = [
+        "record",
+        "--scenario",
+        "step",
+        "--out",
+        str(tmp_path / "x.log"),
+        "--params",
+        str(tmp_path / "no.toml"),
+    ]
     assert main(args) == 1
     assert "cannot read parameter file" in _error_line(capsys)
 
@@ -78,16 +86,34 @@ def test_bad_mismatch(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 
 
 def test_python_dash_m_plant_runs() -> None:
-    run = subprocess.run([sys.executable, "-m", "plant", "scenarios"], capture_output=True, text=True,
-                         check=False, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-m", "plant", "scenarios"], capture_output=True, text=True, check=False, timeout=120
+    )
     assert run.returncode == 0, run.stderr
     assert "shift-1-2" in run.stdout
 
 
 def test_run_on_a_virtual_bus_exits_cleanly() -> None:
-    run = subprocess.run([sys.executable, "-m", "plant", "run", "--interface", "virtual", "--channel", "cli-test",
-                          "--scenario", "step", "--duration", "0.2"],
-                         capture_output=True, text=True, check=False, timeout=120)
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "plant",
+            "run",
+            "--interface",
+            "virtual",
+            "--channel",
+            "cli-test",
+            "--scenario",
+            "step",
+            "--duration",
+            "0.2",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     m = re.search(r"sent (\d+) frames in (\d+) ticks; skipped ticks (\d+); send errors (\d+)", run.stdout)
     assert m, run.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 from collections import defaultdict
 
@@ -45,7 +46,7 @@ def test_live_frames_arrive_with_valid_e2e(buses, db: cantools.database.can.Data
         counters[msg.arbitration_id].append(counter_of(msg.data))
     for seq in counters.values():
         # Skipped ticks send nothing, so the counters stay continuous.
-        assert all((b - a) % 16 == 1 for a, b in zip(seq, seq[1:], strict=False))
+        assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(seq))
     assert summary.lateness.size == sent_ticks
 
 

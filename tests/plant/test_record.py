@@ -26,8 +26,11 @@ def _read(path: Path) -> list[can.Message]:
 
 
 @pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".csv", ".trc"])
-def test_log_reads_back_decodes_and_checks(record_log, db: cantools.database.can.Database,  # type: ignore[no-untyped-def]
-                                           suffix: str) -> None:
+def test_log_reads_back_decodes_and_checks(
+    record_log,
+    db: cantools.database.can.Database,  # type: ignore[no-untyped-def]
+    suffix: str,
+) -> None:
     frames = _read(record_log("step", suffix, duration=DURATION))
     assert len(frames) == 3 * 200 + 20
     last_counter: dict[int, int] = {}
@@ -62,8 +65,10 @@ def test_same_seed_same_log_other_seed_other_noise(record_log) -> None:  # type:
     b = record_log("step", ".log", duration=DURATION, seed=6).read_bytes()
     assert a != b
     # Same seed through another format: same frames.
-    frames_a = [(f.arbitration_id, bytes(f.data)) for f in _read(record_log("step", ".log", duration=DURATION,
-                                                                           seed=5))]
+    frames_a = [
+        (f.arbitration_id, bytes(f.data))
+        for f in _read(record_log("step", ".log", duration=DURATION, seed=5))
+    ]
     frames_c = [(f.arbitration_id, bytes(f.data)) for f in _read(again)]
     assert frames_a == frames_c
 
@@ -90,8 +95,10 @@ def test_out_of_range_values_are_clamped_and_counted(db: cantools.database.can.D
     row = np.zeros(len(CHANNELS))
     row[CHANNELS.index("ps3_a")] = 5.0e6  # above the 4 MPa full scale
     row[CHANNELS.index("current_b")] = -0.01  # a noisy zero current
-    frames = {f.arbitration_id: f for f in framer.frames(0, row, 0.0)}
-    pressures = db.decode_message("RIG_PressuresA", frames[db.get_message_by_name("RIG_PressuresA").frame_id].data)
+    frames = {f.arbitration_id: f for f in framer.frames(np.array([0]), row[None, :], np.zeros(1))}
+    pressures = db.decode_message(
+        "RIG_PressuresA", frames[db.get_message_by_name("RIG_PressuresA").frame_id].data
+    )
     solenoid = db.decode_message("RIG_Solenoid", frames[db.get_message_by_name("RIG_Solenoid").frame_id].data)
     assert pressures["PS3"] == pytest.approx(3.9955)
     assert solenoid["CurrentB"] == 0.0
