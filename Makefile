@@ -7,7 +7,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO   ?= demo-out
-SOURCES := pyproject.toml $(shell find dbc plant gateway -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
+SOURCES := pyproject.toml $(shell find calib dbc plant gateway -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
 
 .PHONY: demo test lint bench plot-step clean venv
 
@@ -40,7 +40,7 @@ test: $(VENV)/.installed
 	CLUTCH_TEST_INSTALLED=1 $(BIN)/pytest
 
 lint: $(VENV)/.installed
-	$(BIN)/ruff check dbc plant gateway tests benchmarks
+	$(BIN)/ruff check calib dbc plant gateway tests benchmarks
 	$(BIN)/mypy
 
 bench: $(VENV)/.installed

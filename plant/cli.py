@@ -17,10 +17,11 @@ from types import FrameType
 
 import can
 
+from calib.parameters import SOURCE_MARKS, ParameterError
 from dbc import load_database
 from plant.errors import OutputError, PlantError
 from plant.frames import RigFramer
-from plant.parameters import SOURCE_MARKS, load_parameters
+from plant.parameters import load_parameters
 from plant.recorder import record
 from plant.rig import Rig
 from plant.scenario import list_scenarios, load_scenario
@@ -197,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "run":
             return _cmd_run(args)
         return _cmd_plot_step(args)
-    except PlantError as err:
+    except (PlantError, ParameterError) as err:
         if args.debug:
             raise
         print(f"error: {err}", file=sys.stderr)

@@ -1,22 +1,26 @@
 """Exceptions of the rig emulator.
 
 Every error a user can cause (a bad scenario name, a parameter file that cannot be read
-or holds an unphysical value, an output that cannot be written) is a :class:`PlantError`;
-the CLI turns it into a one-line ``error: ...`` and a non-zero exit status.
+or holds an unphysical value, an output that cannot be written) is a :class:`PlantError`
+or a :class:`calib.parameters.ParameterError`; the CLI turns it into a one-line
+``error: ...`` and a non-zero exit status.
 """
 
 from __future__ import annotations
+
+import calib.parameters
 
 
 class PlantError(Exception):
     """Base class of every error raised by the rig emulator."""
 
 
-class ParameterError(PlantError, ValueError):
-    """A parameter file is unreadable, malformed, or holds a value outside its range.
+class ParameterError(PlantError, calib.parameters.ParameterError):
+    """A parameter set is unusable by a model of the rig (file-level errors are
+    :class:`calib.parameters.ParameterError`, of which this is a kind).
 
-    Example scenarios: the TOML does not parse; a parameter lacks its ``source`` mark;
-    ``orifice_2_diameter`` is negative; ``--mismatch 2`` is asked for.
+    Example scenarios: a table's breakpoints do not increase; the kiss stroke exceeds
+    the piston stroke.
     """
 
 

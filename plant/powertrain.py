@@ -71,9 +71,9 @@ import math
 import numpy as np
 from numba import njit
 
+from calib.parameters import ParameterSet
 from plant.errors import ParameterError
 from plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
-from plant.parameters import ParameterSet
 
 #: Names of the states, in state-vector order (rad/s, rad, m/s).
 STATE_NAMES: tuple[str, ...] = (

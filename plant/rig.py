@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from calib.parameters import ParameterSet, check_mismatch
 from plant import hydraulics, powertrain
-from plant.parameters import ParameterSet, check_mismatch
 from plant.scenario import Scenario
 from plant.sensors import CHANNELS, SensorModel
 

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from calib.parameters import ParameterSet
 from plant import hydraulics
 from plant.errors import OutputError
-from plant.parameters import ParameterSet, default_parameters
+from plant.parameters import default_parameters
 
 #: Times of the step in s: current on, current off, end of record.
 STEP_ON = 1.0

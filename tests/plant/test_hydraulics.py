@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from calib.parameters import ParameterError, ParameterSet
 from plant import hydraulics as hy
-from plant.errors import ParameterError
-from plant.parameters import ParameterSet, default_parameters
+from plant.parameters import default_parameters
 from plant.step_response import (
     FRAME,
     STEP_CURRENT,

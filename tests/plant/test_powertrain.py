@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from calib.parameters import ParameterError, parse_parameters
 from plant import hydraulics, powertrain
-from plant.errors import ParameterError
-from plant.parameters import default_parameters, parse_parameters
+from plant.parameters import MODELS, default_parameters
 from plant.scenario import COMMAND_PERIOD, INPUT_NAMES, load_scenario
 
 RPM = 30.0 / math.pi
@@ -150,13 +150,13 @@ def test_pack_rejects_another_models_parameters() -> None:
 def test_pack_rejects_an_engine_map_of_the_wrong_shape() -> None:
     text = _edited("value = [\n    -22.8,", "value = [\n")
     with pytest.raises(ParameterError, match="engine_map_torque needs 10 x 11"):
-        powertrain.pack(parse_parameters(text, "edited"))
+        powertrain.pack(parse_parameters(text, "edited", MODELS))
 
 
 def test_pack_rejects_a_speed_ratio_axis_that_does_not_increase() -> None:
     text = _edited("0.0, 0.01, 0.02", "0.0, 0.02, 0.01")
     with pytest.raises(ParameterError, match="tc_speed_ratio must increase"):
-        powertrain.pack(parse_parameters(text, "edited"))
+        powertrain.pack(parse_parameters(text, "edited", MODELS))
 
 
 # --- engine and converter -----------------------------------------------------------------

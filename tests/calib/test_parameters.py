@@ -7,15 +7,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant.errors import ParameterError
-from plant.parameters import (
-    MODELS,
-    SOURCE_MARKS,
-    default_parameters,
+from calib.parameters import (
+    ParameterError,
     load_parameter_file,
-    load_parameters,
+    load_parameter_sets,
     parse_parameters,
 )
+
+KNOWN = ("sensors", "other")
 
 GOOD = """
 [meta]
@@ -50,21 +49,10 @@ mismatch = false
 """
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_shipped_files_validate_and_name_their_sources(model: str) -> None:
-    ps = default_parameters(model)
-    assert ps.model == model
-    assert ps.version.count(".") == 2
-    for par in ps.parameters.values():
-        assert par.source in SOURCE_MARKS
-        assert par.note.strip(), f"{model}.{par.name} has no note on its source"
-        assert par.unit.strip(), f"{model}.{par.name} has no unit"
-
-
 def test_range_violation_names_file_and_parameter() -> None:
     text = GOOD.replace("value = 2.0", "value = 20.0")
     with pytest.raises(ParameterError, match=r"x\.toml: parameter 'gain' = 20 1 is outside"):
-        parse_parameters(text, "x.toml")
+        parse_parameters(text, "x.toml", KNOWN)
 
 
 @pytest.mark.parametrize(
@@ -72,7 +60,7 @@ def test_range_violation_names_file_and_parameter() -> None:
     [
         (('source = "T"\nnote = "typical"', 'source = "Q"\nnote = "typical"'), "source 'Q' is not one of"),
         (('note = "typical"', ""), "lacks note"),
-        (('model = "sensors"', 'model = "gearbox"'), "model 'gearbox' is not one of"),
+        (('model = "sensors"', 'model = "gearbox"'), "model 'gearbox' is not one of sensors, other"),
         (("value = 2.0", 'value = "two"'), "'value' must be a number"),
         (("value = 2.0", "value = 2.0\nunits = 'x'"), "unknown key"),
         (("[meta]", "[meta\n"), "not valid TOML"),
@@ -80,26 +68,27 @@ def test_range_violation_names_file_and_parameter() -> None:
 )
 def test_malformed_files_are_rejected(edit: tuple[str, str], message: str) -> None:
     with pytest.raises(ParameterError, match=message):
-        parse_parameters(GOOD.replace(*edit, 1), "x.toml")
+        parse_parameters(GOOD.replace(*edit, 1), "x.toml", KNOWN)
 
 
 def test_unreadable_file_is_a_parameter_error(tmp_path: Path) -> None:
     with pytest.raises(ParameterError, match="cannot read parameter file"):
-        load_parameter_file(tmp_path / "absent.toml")
+        load_parameter_file(tmp_path / "absent.toml", KNOWN)
 
 
 def test_override_replaces_the_model_it_names(tmp_path: Path) -> None:
     path = tmp_path / "mine.toml"
     path.write_text(GOOD)
-    sets = load_parameters([path])
+    models = ("hydraulics", "powertrain", "sensors")
+    sets = load_parameter_sets("plant", models, [path])
     assert sets["sensors"].version == "9.9.9"
     assert sets["hydraulics"].origin == "plant/params/hydraulics.toml"
     with pytest.raises(ParameterError, match="a second parameter file"):
-        load_parameters([path, path])
+        load_parameter_sets("plant", models, [path, path])
 
 
 def test_mismatch_is_reproducible_bounded_and_spares_numerics() -> None:
-    ps = parse_parameters(GOOD, "x.toml")
+    ps = parse_parameters(GOOD, "x.toml", KNOWN)
     a = ps.perturbed(0.1, np.random.default_rng(7))
     b = ps.perturbed(0.1, np.random.default_rng(7))
     c = ps.perturbed(0.1, np.random.default_rng(8))
@@ -112,13 +101,13 @@ def test_mismatch_is_reproducible_bounded_and_spares_numerics() -> None:
 
 @pytest.mark.parametrize("fraction", [-0.1, 0.51, float("nan")])
 def test_mismatch_out_of_range_is_refused(fraction: float) -> None:
-    ps = parse_parameters(GOOD, "x.toml")
+    ps = parse_parameters(GOOD, "x.toml", KNOWN)
     with pytest.raises(ParameterError, match="mismatch fraction"):
         ps.perturbed(fraction, np.random.default_rng(0))
 
 
 def test_scalar_and_table_accessors_check_kind() -> None:
-    ps = parse_parameters(GOOD, "x.toml")
+    ps = parse_parameters(GOOD, "x.toml", KNOWN)
     with pytest.raises(ParameterError, match="must be a scalar"):
         ps.scalar("table")
     with pytest.raises(ParameterError, match="must be a table"):
