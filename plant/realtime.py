@@ -35,8 +35,9 @@ SEND_ERROR_LOG_INTERVAL = 1.0
 class LiveSummary:
     """Timing and counts of a live run.
 
-    ``lateness`` holds, per sent tick, send start minus deadline in s; ``drift`` is the
-    median lateness of the last second minus that of the first.
+    ``ticks`` counts the ticks simulated (sent or skipped); ``lateness`` holds, per sent
+    tick, send start minus deadline in s; ``drift`` is the median lateness of the last
+    second minus that of the first.
     """
 
     ticks: int
@@ -77,7 +78,6 @@ def run_live(
     """
     n_total = round(duration / TICK)
     lateness = np.empty(n_total)
-    sent_ticks = np.empty(n_total, dtype=np.int64)
     n_sent = frames_sent = skipped = send_errors = 0
     last_error_log = -np.inf
     stop = stop or threading.Event()
@@ -94,7 +94,6 @@ def run_live(
             pass
         now = clock()
         lateness[n_sent] = now - deadline
-        sent_ticks[n_sent] = k
         n_sent += 1
         for msg in pending:
             try:
@@ -120,6 +119,4 @@ def run_live(
     # whether the send instants moved against it from the first to the last second.
     window = min(n_sent, round(1.0 / TICK))
     drift = float(np.median(late[-window:]) - np.median(late[:window])) if n_sent else 0.0
-    return LiveSummary(
-        int(sent_ticks[n_sent - 1]) + 1 if n_sent else 0, frames_sent, skipped, send_errors, late, drift
-    )
+    return LiveSummary(k, frames_sent, skipped, send_errors, late, drift)
