@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from cantools.database.can import Message
 
-from dbc.e2e import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, data_id, profile2_crc_block
+from dbc.e2e import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, data_id, profile2_crc, profile2_crc_block
 
 
 @dataclass(frozen=True)
@@ -30,6 +30,11 @@ class _Field:
     offset: float
     minimum: float
     maximum: float
+
+    @property
+    def mask(self) -> int:
+        """Bit mask of the raw value."""
+        return (1 << self.length) - 1
 
 
 class MessageCodec:
@@ -68,6 +73,9 @@ class MessageCodec:
         self.data_id = data_id(message)
         self._fields = {f.name: f for f in fields}
         self.signal_names = tuple(f.name for f in fields if f.name not in (CRC_SIGNAL, COUNTER_SIGNAL))
+        self._data_fields = tuple(self._fields[n] for n in self.signal_names)
+        self._data_names = frozenset(self.signal_names)
+        self._counter_start = self._fields[COUNTER_SIGNAL].start
 
     def ranges(self) -> dict[str, tuple[float, float]]:
         """The DBC range [min, max] of each data signal (physical units)."""
@@ -118,9 +126,29 @@ class MessageCodec:
         return payloads
 
     def encode_one(self, values: Mapping[str, float], counter: int) -> bytes:
-        """Encode and seal one frame (strict, as :meth:`encode`)."""
-        block = self.encode({k: np.array([v]) for k, v in values.items()}, np.array([counter]))
-        return bytes(block[0])
+        """Encode and seal one frame, strictly as :meth:`encode` does for a block.
+
+        The same arithmetic on one Python integer: about 3 µs a frame with its CRC,
+        against some 60 µs for a one-row block (numpy's per-call overhead).
+        """
+        if values.keys() != self._data_names:
+            raise ValueError(
+                f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}"
+            )
+        word = (counter % COUNTER_MODULO) << self._counter_start
+        for f in self._data_fields:
+            v = values[f.name]
+            if not f.minimum <= v <= f.maximum:
+                raise ValueError(f"{self.name}.{f.name}: {float(v)!r} outside [{f.minimum:g}, {f.maximum:g}]")
+            word |= round((v - f.offset) / f.scale) << f.start
+        payload = bytearray(word.to_bytes(self.length, "little"))
+        payload[0] = profile2_crc(payload, self.data_id)
+        return bytes(payload)
+
+    def decode_one(self, data: bytes | bytearray) -> list[float]:
+        """Physical values of the data signals of one payload, in :attr:`signal_names` order."""
+        word = int.from_bytes(data, "little")
+        return [((word >> f.start) & f.mask) * f.scale + f.offset for f in self._data_fields]
 
     def decode(self, payloads: np.ndarray) -> dict[str, np.ndarray]:
         """Physical values of every signal of a block of payloads ``(n, length)`` uint8."""

@@ -1,18 +1,67 @@
 """``clutch-gateway``: the gateway's command line.
 
-Today it checks logs against the contract; the estimating daemon joins it next.
+Thin: each command merges its options into the configuration
+(:func:`gateway.config.load_config`: options > ``CLUTCH_GATEWAY_*`` environment >
+``--config`` file > defaults), calls a pure function of the package and prints its
+summary. Errors a user can cause end with one ``error: ...`` line and exit status 1
+(2 for malformed arguments, as argparse does); ``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
+from types import FrameType
 
 from dbc import load_database
+from gateway.config import GatewayConfig, load_config
+from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import GatewayError
 from gateway.logcheck import check_log
+
+_LOG_FORMATS = ".log .asc .blf .csv .trc ..."
+
+
+def _add_config_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="TOML configuration (default: $CLUTCH_GATEWAY_CONFIG, else none)",
+    )
+    p.add_argument(
+        "--estimator",
+        default=None,
+        metavar="E",
+        help="estimator of both clutches (ukf) or per clutch (A=ukf,B=iss)",
+    )
+    p.add_argument(
+        "--rate", type=float, default=None, metavar="HZ", help="estimator loop rate (default 1000)"
+    )
+
+
+def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", type=Path, help=f"input log in any format python-can reads ({_LOG_FORMATS})")
+    p.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        metavar="OUT",
+        help="write the input frames and the gateway's frames here; format by suffix",
+    )
+    p.add_argument(
+        "--skip-bad",
+        action="store_true",
+        default=None,
+        help="skip and count unreadable log records instead of stopping",
+    )
+    _add_config_arguments(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -20,28 +69,124 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clutch-gateway", description="Clutch-pressure gateway (TCU role).")
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
-    p_check = sub.add_parser("check", help="decode a CAN log with the DBC and verify every frame's CRC and counter")
-    p_check.add_argument("log", type=Path, help="log in any format python-can reads (.log .asc .blf .csv .trc ...)")
+
+    p_check = sub.add_parser(
+        "check", help="decode a CAN log with the DBC, verify every frame's CRC and counter"
+    )
+    p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
+
+    p_run = sub.add_parser("run", help="run the gateway on a live python-can bus until SIGINT/SIGTERM")
+    p_run.add_argument("--interface", default=None, help="python-can interface, e.g. socketcan or virtual")
+    p_run.add_argument("--channel", default=None, help="python-can channel, e.g. vcan0")
+    p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
+    _add_config_arguments(p_run)
+
+    p_replay = sub.add_parser("replay", help="run the gateway over a CAN log on log time, as fast as it goes")
+    _add_replay_arguments(p_replay)
     return parser
+
+
+def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
+    options = {"rate_hz": args.rate, "estimator": args.estimator}
+    options.update({k: getattr(args, k) for k in keys})
+    return load_config(options, os.environ, args.config)
 
 
 def _cmd_check(log: Path) -> int:
     result = check_log(load_database(), log)
-    print(f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}")
+    print(
+        f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}"
+    )
     for st in result.messages.values():
         period = f"{st.mean_period * 1e3:.3f}" if st.mean_period is not None else "-"
-        print(f"{st.name:20s} {st.frames:8d} {period:>10s} {st.crc_errors:8d} "
-              f"{st.counter_errors:8d} {st.decode_errors:8d}")
-    print(f"unknown {result.unknown}, error frames {result.error_frames}, "
-          f"remote {result.remote_frames}, CAN FD {result.fd_frames}; failures {result.failures}")
+        print(
+            f"{st.name:20s} {st.frames:8d} {period:>10s} {st.crc_errors:8d} "
+            f"{st.counter_errors:8d} {st.decode_errors:8d}"
+        )
+    print(
+        f"unknown {result.unknown}, error frames {result.error_frames}, "
+        f"remote {result.remote_frames}, CAN FD {result.fd_frames}; failures {result.failures}"
+    )
     return 1 if result.failures else 0
+
+
+def _counts_line(c: GatewayCounts) -> str:
+    i = c.inputs
+    return (
+        f"crc errors {i.crc_errors}, counter errors {i.counter_errors}, timeouts {i.timeouts}, "
+        f"malformed {i.malformed}; unknown {i.unknown}, not inputs {i.ignored}, "
+        f"error frames {i.error_frames}, "
+        f"remote {i.remote_frames}, CAN FD {i.fd_frames}; clamped to DBC range {c.range_clamps}, "
+        f"to physical range {c.physical_clamps}; estimator errors {c.estimator_errors}, "
+        f"rejected outputs {c.rejected_outputs}, covariance repairs {c.covariance_repairs}"
+    )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from gateway.live import open_bus, run_live
+
+    config = _config(args, ("interface", "channel", "bitrate"))
+    db = load_database()
+    core = GatewayCore(db, config, channel=config.channel)
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    bus = open_bus(config, db)
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        estimators = ", ".join(f"{c}={n}" for c, n in config.estimators.items())
+        print(
+            f"gateway on {config.interface}:{config.channel} at {config.rate_hz:g} Hz ({estimators})",
+            flush=True,
+        )
+        s = run_live(core, bus, stop=stop, report=lambda line: print(line, flush=True))
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        bus.shutdown()
+    p50, p99, worst = s.percentiles()
+    print(
+        f"ran {s.ticks} ticks, skipped {s.overruns} (overruns); received {s.frames_received} frames, "
+        f"sent {s.frames_sent}; send errors {s.send_errors}, receive errors {s.receive_errors}; "
+        f"lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
+    )
+    print(_counts_line(s.counts))
+    for clutch, fault in core.faults.items():
+        print(f"clutch {clutch}: estimator out of service after {fault}")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from gateway.replay import replay
+
+    config = _config(args, ("skip_bad",))
+    result = replay(args.log, args.out, config)
+    print(
+        f"replayed {result.path}: {result.end - result.start:.3f} s of log, {result.frames_in} frames, "
+        f"{result.ticks} ticks, {result.frames_out} gateway frames in {result.wall_time:.2f} s "
+        f"({result.speed_factor:.1f}x real time)" + (f" -> {result.out_path}" if result.out_path else "")
+    )
+    if result.bad_records or result.truncated or result.reordered:
+        print(
+            f"bad records skipped {result.bad_records}"
+            + ("; input ended early at one" if result.truncated else "")
+            + f"; out of order {result.reordered}"
+        )
+    print(_counts_line(result.counts))
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-gateway``; returns the exit status."""
     args = build_parser().parse_args(argv)
     try:
-        return _cmd_check(args.log)
+        if args.command == "check":
+            return _cmd_check(args.log)
+        if args.command == "run":
+            return _cmd_run(args)
+        return _cmd_replay(args)
     except GatewayError as err:
         if args.debug:
             raise

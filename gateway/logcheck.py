@@ -83,7 +83,7 @@ def check_messages(db: Database, frames: Iterable[can.Message]) -> LogCheck:
         stats.first = frame.timestamp if stats.first is None else stats.first
         stats.last = frame.timestamp
         try:
-            msg.decode(frame.data, decode_choices=False)
+            msg.decode(bytes(frame.data), decode_choices=False)
         except (cantools.database.DecodeError, ValueError):
             stats.decode_errors += 1
             continue

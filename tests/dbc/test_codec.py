@@ -89,3 +89,21 @@ def test_encode_refuses_missing_signals_and_non_finite(db: cantools.database.can
         codec.encode({"CurrentA": np.zeros(1)}, np.zeros(1))
     with pytest.raises(ValueError, match="outside"):
         codec.encode({"CurrentA": np.array([np.nan]), "CurrentB": np.zeros(1)}, np.zeros(1))
+
+
+@pytest.mark.parametrize("name", ["RIG_PressuresA", "RIG_Speeds", "TCU_EstimateA", "TCU_GatewayStatus"])
+def test_single_frame_paths_match_the_block_paths(db: cantools.database.can.Database, name: str) -> None:
+    msg = db.get_message_by_name(name)
+    codec = MessageCodec(msg)
+    rng = np.random.default_rng(11)
+    values = _random_values(codec, 100, rng)
+    for sig in codec.signal_names:
+        if msg.get_signal_by_name(sig).scale == 1:
+            values[sig] = np.round(values[sig])
+    counters = np.arange(100)
+    block = codec.encode(values, counters)
+    decoded = codec.decode(block)
+    for i in range(100):
+        one = codec.encode_one({k: float(v[i]) for k, v in values.items()}, i)
+        assert one == block[i].tobytes()
+        assert codec.decode_one(one) == pytest.approx([decoded[s][i] for s in codec.signal_names], abs=1e-12)

@@ -17,21 +17,31 @@ SPEEDS = {"EngineSpeed": 800.0, "TurbineSpeed": 0.0, "OutputSpeed": 0.0}
 
 def _speeds(db: cantools.database.can.Database, counter: int, t: float) -> can.Message:
     msg = db.get_message_by_name("RIG_Speeds")
-    return can.Message(timestamp=t, arbitration_id=msg.frame_id, is_extended_id=False,
-                       data=MessageCodec(msg).encode_one(SPEEDS, counter))
+    return can.Message(
+        timestamp=t,
+        arbitration_id=msg.frame_id,
+        is_extended_id=False,
+        data=MessageCodec(msg).encode_one(SPEEDS, counter),
+    )
 
 
 def _frames(db: cantools.database.can.Database) -> list[can.Message]:
     frames = [_speeds(db, c, 0.01 * c) for c in range(5)]
     bad = frames[2]
-    frames[2] = can.Message(timestamp=bad.timestamp, arbitration_id=bad.arbitration_id, is_extended_id=False,
-                            data=bytes([bad.data[0] ^ 0x01]) + bytes(bad.data[1:]))
+    frames[2] = can.Message(
+        timestamp=bad.timestamp,
+        arbitration_id=bad.arbitration_id,
+        is_extended_id=False,
+        data=bytes([bad.data[0] ^ 0x01]) + bytes(bad.data[1:]),
+    )
     frames += [
         can.Message(timestamp=0.05, arbitration_id=0x7FF, is_extended_id=False, data=b"\x00" * 8),
         can.Message(timestamp=0.05, arbitration_id=0x120, is_extended_id=True, data=b"\x00" * 8),
         can.Message(timestamp=0.05, is_error_frame=True),
         can.Message(timestamp=0.05, arbitration_id=0x110, is_remote_frame=True, is_extended_id=False),
-        can.Message(timestamp=0.05, arbitration_id=0x110, is_fd=True, is_extended_id=False, data=b"\x00" * 12),
+        can.Message(
+            timestamp=0.05, arbitration_id=0x110, is_fd=True, is_extended_id=False, data=b"\x00" * 12
+        ),
         can.Message(timestamp=0.06, arbitration_id=0x120, is_extended_id=False, data=b"\x00" * 3),
     ]
     return frames
@@ -54,8 +64,9 @@ def test_a_skipped_counter_is_an_error(db: cantools.database.can.Database) -> No
     assert check_messages(db, frames).messages["RIG_Speeds"].counter_errors == 1
 
 
-def test_cli_on_a_good_and_a_corrupt_log(tmp_path: Path, db: cantools.database.can.Database,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_on_a_good_and_a_corrupt_log(
+    tmp_path: Path, db: cantools.database.can.Database, capsys: pytest.CaptureFixture[str]
+) -> None:
     good = tmp_path / "good.log"
     with can.Logger(str(good)) as writer:
         for c in range(20):

@@ -1,0 +1,268 @@
+"""One tick of the gateway, shared by the live daemon and the log replay.
+
+:class:`GatewayCore` is pure logic on a time it is given: :meth:`GatewayCore.on_frame`
+feeds a received frame to the input checks, :meth:`GatewayCore.tick` steps each
+clutch's estimator on the zero-order hold of the inputs and returns the frames to send:
+``TCU_EstimateA``, ``TCU_EstimateB`` and, once per status period, ``TCU_GatewayStatus``.
+
+What goes out is never better than what came in: an estimator returns ``ok`` only on
+inputs that passed every check (the base class in :mod:`gateway.estimators.base`
+enforces it), a clutch whose estimator raised is ``invalid`` from then on while the
+other clutch keeps running, and a value outside its DBC range is clamped and counted
+before the strict encoder sees it (a transmitter reports its full scale; it does not
+wrap or refuse to send).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import can
+from cantools.database.can import Database, Message
+
+from dbc.codec import MessageCodec
+from dbc.e2e import COUNTER_MODULO
+from gateway import estimators
+from gateway.config import GatewayConfig
+from gateway.errors import ConfigError
+from gateway.estimators.base import CLUTCHES, Estimate, Estimator, Status
+from gateway.inputs import PA_PER_MPA, TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
+
+#: Name of the estimate message of each clutch.
+ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
+STATUS_MESSAGE = "TCU_GatewayStatus"
+
+
+class GatewayState(enum.IntEnum):
+    """State of the gateway: the DBC's ``TCU_GatewayStatus.State`` value table."""
+
+    STARTING = 0
+    RUNNING = 1
+    DEGRADED = 2
+    STOPPING = 3
+    FAULT = 4
+
+
+class _Packer:
+    """Strict single-frame encoder of one DBC message with its running E2E counter."""
+
+    def __init__(self, message: Message) -> None:
+        self._codec = MessageCodec(message)
+        self.frame_id = self._codec.frame_id
+        self.ranges = self._codec.ranges()
+        self.counter = 0
+
+    def pack(self, values: Mapping[str, float]) -> bytes:
+        """Encode ``values`` (every data signal, inside its range) with the next counter and seal it.
+
+        Raises
+        ------
+        ValueError
+            If a value is outside its DBC range or not finite.
+        """
+        payload = self._codec.encode_one(values, self.counter)
+        self.counter = (self.counter + 1) % COUNTER_MODULO
+        return payload
+
+
+@dataclass(frozen=True)
+class GatewayCounts:
+    """Everything the gateway has counted, for ``TCU_GatewayStatus`` and the summaries."""
+
+    inputs: InputCounts
+    overruns: int
+    range_clamps: int
+    estimator_errors: int
+    physical_clamps: int
+    rejected_outputs: int
+    covariance_repairs: int
+
+
+class GatewayCore:
+    """The gateway's logic for one tick, on a clock it is given.
+
+    Parameters
+    ----------
+    db : cantools Database
+        The contract.
+    config : GatewayConfig
+        Validated configuration; its estimators are built from the registry unless
+        ``estimator_instances`` is given.
+    estimator_instances : mapping, optional
+        Clutch -> ready estimator, replacing the registry (tests, tools).
+    channel : str, optional
+        Channel written into the frames it returns (what a log of them shows).
+    """
+
+    def __init__(
+        self,
+        db: Database,
+        config: GatewayConfig,
+        *,
+        estimator_instances: Mapping[str, Estimator] | None = None,
+        channel: str | None = None,
+    ) -> None:
+        self.config = config
+        self.channel = channel
+        self.inputs = InputMonitor(
+            db, timeout_periods=config.timeout_periods, max_bad_counters=config.max_bad_counters
+        )
+        if estimator_instances is None:
+            estimator_instances = {c: _build(c, name, config) for c, name in config.estimators.items()}
+        self.estimators: Mapping[str, Estimator] = dict(estimator_instances)
+        self._packers = {c: _Packer(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators}
+        self._status = _Packer(db.get_message_by_name(STATUS_MESSAGE))
+        status_msg = db.get_message_by_name(STATUS_MESSAGE)
+        if config.status_period is not None:
+            self.status_period = config.status_period
+        elif status_msg.cycle_time:
+            self.status_period = status_msg.cycle_time * 1e-3
+        else:
+            raise ValueError(f"{STATUS_MESSAGE}: the DBC gives no cycle time and none is configured")
+        self.count_max = int(self._status.ranges["CrcErrors"][1])
+        self.last_estimates: dict[str, Estimate] = {
+            c: Estimate.empty(e.source, Status.INIT) for c, e in self.estimators.items()
+        }
+        #: Clutch -> the exception that put its estimator out of service.
+        self.faults: dict[str, str] = {}
+        self.state = GatewayState.STARTING
+        self.overruns = 0
+        self.range_clamps = 0
+        self.estimator_errors = 0
+        self._first_status: float | None = None
+        self._status_slot = 0
+
+    def on_frame(self, msg: can.Message, now: float) -> FrameKind:
+        """Feed one received frame, received at ``now`` (s), to the input checks."""
+        return self.inputs.on_frame(msg, now)
+
+    def count_overruns(self, n: int) -> None:
+        """Record ``n`` ticks the loop skipped because it was late."""
+        self.overruns += n
+
+    def tick(self, now: float) -> list[can.Message]:
+        """Step every estimator at ``now`` and return the frames to send, in ID order."""
+        self.inputs.poll(now)
+        out = []
+        for clutch, est in self.estimators.items():
+            estimate = self._estimate(clutch, est, now)
+            self.last_estimates[clutch] = estimate
+            out.append(self._estimate_frame(clutch, estimate, now))
+        self.state = self._judge()
+        if self._status_due(now):
+            out.append(self._status_frame(self.state, now))
+        return out
+
+    def stop(self, now: float) -> can.Message:
+        """The last status frame, state ``stopping``, for a clean shutdown at ``now``."""
+        self.state = GatewayState.STOPPING
+        return self._status_frame(GatewayState.STOPPING, now)
+
+    def counts(self) -> GatewayCounts:
+        """Every count so far."""
+        stats = [e.stats for e in self.estimators.values()]
+        return GatewayCounts(
+            self.inputs.counts(),
+            self.overruns,
+            self.range_clamps,
+            self.estimator_errors,
+            sum(s.clamps for s in stats),
+            sum(s.rejected_outputs for s in stats),
+            sum(s.covariance_repairs for s in stats),
+        )
+
+    def _estimate(self, clutch: str, est: Estimator, now: float) -> Estimate:
+        if clutch in self.faults:
+            return Estimate.empty(est.source, Status.INVALID)
+        try:
+            return est.step(self.inputs.clutch_inputs(clutch, now), now)
+        except Exception as err:
+            # Whatever one estimator raises must not stop the other clutch. Its state can no
+            # longer be trusted, so it stays out of service for the rest of the run, as a
+            # TCU disables a failed function.
+            self.estimator_errors += 1
+            self.faults[clutch] = f"{type(err).__name__}: {err}"
+            return Estimate.empty(est.source, Status.INVALID)
+
+    def _judge(self) -> GatewayState:
+        statuses = [e.status for e in self.last_estimates.values()]
+        if self.faults and len(self.faults) == len(self.estimators):
+            return GatewayState.FAULT
+        if self.faults or any(s in (Status.DEGRADED, Status.INVALID) for s in statuses):
+            return GatewayState.DEGRADED
+        if any(s is Status.INIT for s in statuses):
+            return GatewayState.STARTING
+        return GatewayState.RUNNING
+
+    def _clamped(self, packer: _Packer, name: str, value: float) -> float:
+        lo, hi = packer.ranges[name]
+        if lo <= value <= hi:
+            return value
+        self.range_clamps += 1
+        return min(max(value, lo), hi)
+
+    def _estimate_frame(self, clutch: str, e: Estimate, now: float) -> can.Message:
+        packer = self._packers[clutch]
+        if math.isnan(e.pressure):
+            # No estimate: zero pressure with the largest std the frame can carry, so a
+            # receiver that ignores Status still sees that the value is worthless.
+            pressure, std = 0.0, packer.ranges["ClutchPressureStd"][1]
+        else:
+            pressure = self._clamped(packer, "ClutchPressure", e.pressure / PA_PER_MPA)
+            std = self._clamped(packer, "ClutchPressureStd", e.std / PA_PER_MPA)
+        payload = packer.pack(
+            {
+                "ClutchPressure": pressure,
+                "ClutchPressureStd": std,
+                "Source": int(e.source),
+                "Status": int(e.status),
+            }
+        )
+        return self._message(packer.frame_id, payload, now)
+
+    def _status_due(self, now: float) -> bool:
+        # Slots on an absolute schedule from the first tick; after skipped ticks one frame
+        # goes out for the slots missed, not a burst.
+        if self._first_status is None:
+            self._first_status = now
+        due = self._first_status + self._status_slot * self.status_period
+        if now < due - TIME_TOLERANCE:
+            return False
+        self._status_slot = math.floor((now - self._first_status) / self.status_period + TIME_TOLERANCE) + 1
+        return True
+
+    def _status_frame(self, state: GatewayState, now: float) -> can.Message:
+        c = self.inputs.counts()
+        cap = self.count_max
+        payload = self._status.pack(
+            {
+                "State": int(state),
+                "CrcErrors": min(c.crc_errors, cap),
+                "CounterErrors": min(c.counter_errors, cap),
+                "Timeouts": min(c.timeouts, cap),
+                "Overruns": min(self.overruns, cap),
+            }
+        )
+        return self._message(self._status.frame_id, payload, now)
+
+    def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:
+        return can.Message(
+            timestamp=now,
+            arbitration_id=frame_id,
+            is_extended_id=False,
+            dlc=len(payload),
+            data=payload,
+            channel=self.channel,
+            is_rx=False,
+        )
+
+
+def _build(clutch: str, name: str, config: GatewayConfig) -> Estimator:
+    spec = estimators.lookup(name)
+    if spec is None or clutch not in spec.clutches:
+        # load_config has checked this; a config built by hand may not have been.
+        raise ConfigError(f"estimator.{clutch}: {name!r} is not a registered estimator for clutch {clutch}")
+    return spec.factory(clutch, config.rate_hz, config)

@@ -1,0 +1,292 @@
+"""The seam between the gateway and its clutch-pressure estimators.
+
+The gateway hands an estimator one :class:`ClutchInputs` per tick and sends the
+:class:`Estimate` it gets back. The checks every estimator needs are done once, here,
+in :meth:`Estimator.step` around the subclass hook :meth:`Estimator._step` (the way
+python-can's ``BusABC.recv`` wraps ``_recv_internal``):
+
+* inputs the gateway cannot vouch for never reach the hook: a required input that is
+  invalid, or any usable input that is not finite, gives an estimate with status
+  ``init`` (never seen yet) or ``invalid``;
+* an estimate built on stale inputs goes out ``degraded``, never ``ok``;
+* the hook's output must be finite with a non-negative standard deviation; the pressure
+  is clamped to the physical range ``[0, line pressure + margin]`` and the clamps counted;
+* :meth:`Estimator._repair_covariance` keeps a filter's covariance symmetric positive
+  semi-definite, counting repairs (filterpy's issue #62 advice, ``P = (P + P') / 2``,
+  plus an eigenvalue floor).
+
+Units are SI throughout: Pa, A, rad/s, s.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, ClassVar, NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.errors import EstimatorError
+
+if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+
+#: The clutches of the rig: A (off-going in a 1-2 upshift) and B (on-coming).
+CLUTCHES: tuple[str, ...] = ("A", "B")
+
+#: Names of the fields of :class:`ClutchInputs` an estimator may declare it requires.
+INPUT_NAMES: tuple[str, ...] = ("current", "ps4", "engine_speed", "turbine_speed", "output_speed")
+
+#: Relative asymmetry of a covariance above which it counts as repaired, not just rounded.
+_ASYMMETRY_TOLERANCE = 1e-9
+
+
+class Source(enum.IntEnum):
+    """Estimator that produced an estimate: the DBC's ``Source`` value table."""
+
+    NONE = 0
+    MODEL = 1
+    VALVE = 2
+    UKF = 3
+    ISS = 4
+    SMO = 5
+
+
+class Status(enum.IntEnum):
+    """Validity of an estimate: the DBC's ``Status`` value table."""
+
+    INIT = 0
+    OK = 1
+    DEGRADED = 2
+    INVALID = 3
+
+
+#: How bad each status is, for combining them: ``init`` (no estimate yet) is worse than
+#: ``degraded`` (an estimate, flagged), better than ``invalid``.
+_SEVERITY = {Status.OK: 0, Status.DEGRADED: 1, Status.INIT: 2, Status.INVALID: 3}
+
+
+def worst(a: Status, b: Status) -> Status:
+    """The more severe of two statuses."""
+    return a if _SEVERITY[a] >= _SEVERITY[b] else b
+
+
+class InputState(enum.IntEnum):
+    """How far the gateway vouches for an input value.
+
+    ``OK``: its last frame passed the E2E checks and is younger than the timeout, and
+    its counter-fault score is below the limit. ``STALE``: it failed one of those, but
+    its value was accepted less than two timeouts ago; an estimator may coast on it and
+    the estimate goes out ``degraded``. ``INVALID``: never seen or older than that; its
+    value is NaN.
+    """
+
+    OK = 0
+    STALE = 1
+    INVALID = 2
+
+
+class Measurement(NamedTuple):
+    """The latest accepted value of one input (SI), how old it is (s), and its state.
+
+    ``age`` is infinite and ``value`` NaN until the first frame is accepted.
+    """
+
+    value: float
+    state: InputState
+    age: float
+
+
+@dataclass(frozen=True, slots=True)
+class ClutchInputs:
+    """What an estimator of one clutch may see.
+
+    PS1-PS3 are not here: they are rig instrumentation, and a production TCU has no
+    clutch-pressure sensor. PS4 (the pressure control valve's output) is.
+
+    Attributes
+    ----------
+    clutch : str
+        ``"A"`` or ``"B"``.
+    current : Measurement
+        Solenoid current of this clutch's valve, A.
+    ps4 : Measurement
+        Output pressure of this clutch's pressure control valve, Pa.
+    engine_speed, turbine_speed, output_speed : Measurement
+        Powertrain speeds, rad/s.
+    """
+
+    clutch: str
+    current: Measurement
+    ps4: Measurement
+    engine_speed: Measurement
+    turbine_speed: Measurement
+    output_speed: Measurement
+
+    def measurements(self) -> tuple[Measurement, ...]:
+        """The inputs in the order of :data:`INPUT_NAMES`."""
+        return (self.current, self.ps4, self.engine_speed, self.turbine_speed, self.output_speed)
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One clutch-pressure estimate, as ``TCU_EstimateA/B`` carries it (SI units).
+
+    ``pressure`` and ``std`` are NaN when ``status`` is ``init`` or ``invalid``: there
+    is no estimate, and nothing downstream should mistake a placeholder for one.
+    """
+
+    pressure: float
+    std: float
+    source: Source
+    status: Status
+
+    @classmethod
+    def empty(cls, source: Source, status: Status) -> Estimate:
+        """An estimate without a value (status ``init`` or ``invalid``)."""
+        return cls(math.nan, math.nan, source, status)
+
+
+class StepOutput(NamedTuple):
+    """What :meth:`Estimator._step` returns: pressure (Pa), its std (Pa), and a status.
+
+    The status is the estimator's own view (``init`` while converging, ``degraded``
+    after a repair it does not trust); the base makes it worse when the inputs were.
+    """
+
+    pressure: float
+    std: float
+    status: Status = Status.OK
+
+
+@dataclass
+class EstimatorStats:
+    """Counts kept by :class:`Estimator` itself."""
+
+    steps: int = 0
+    nonfinite_inputs: int = 0
+    rejected_outputs: int = 0
+    clamps: int = 0
+    covariance_repairs: int = 0
+
+
+class Estimator(ABC):
+    """Base class of the clutch-pressure estimators.
+
+    Subclasses set :attr:`source`, optionally narrow :attr:`requires`, and implement
+    :meth:`_step`. The gateway calls :meth:`step` once per tick.
+
+    Parameters
+    ----------
+    clutch : str
+        The clutch this instance estimates.
+    rate_hz : float
+        Nominal tick rate; ``dt`` of the first :meth:`_step` call is ``1 / rate_hz``.
+    config : GatewayConfig
+        The gateway's configuration (line pressure and margin for the physical clamp,
+        and the estimator's own ``options`` table).
+    """
+
+    #: The DBC ``Source`` value this estimator's frames carry.
+    source: ClassVar[Source]
+    #: Inputs without which the estimator cannot coast: if one of them is INVALID the
+    #: hook is not called. Inputs left out may be INVALID (NaN) when the hook runs.
+    requires: ClassVar[frozenset[str]] = frozenset(INPUT_NAMES)
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig) -> None:
+        self.clutch = clutch
+        self.rate_hz = rate_hz
+        self.pressure_max = config.line_pressure + config.pressure_margin
+        self.stats = EstimatorStats()
+        self._last_step: float | None = None
+        self._required = tuple(name in self.requires for name in INPUT_NAMES)
+
+    def step(self, inputs: ClutchInputs, now: float) -> Estimate:
+        """Check ``inputs``, run :meth:`_step` on them, check and clamp its output.
+
+        Parameters
+        ----------
+        inputs : ClutchInputs
+            This tick's zero-order hold of the inputs.
+        now : float
+            Time of the tick, s; strictly increasing from call to call.
+        """
+        degraded = False
+        blocked: Status | None = None
+        for needed, m in zip(self._required, inputs.measurements(), strict=True):
+            if m.state is InputState.INVALID:
+                if needed:
+                    why = Status.INIT if math.isinf(m.age) else Status.INVALID
+                    blocked = why if blocked is None else worst(blocked, why)
+                degraded = True
+            elif not math.isfinite(m.value):
+                self.stats.nonfinite_inputs += 1
+                return Estimate.empty(self.source, Status.INVALID)
+            elif m.state is InputState.STALE:
+                degraded = True
+        if blocked is not None:
+            return Estimate.empty(self.source, blocked)
+        return self._checked_step(inputs, now, Status.DEGRADED if degraded else Status.OK)
+
+    def _checked_step(self, inputs: ClutchInputs, now: float, floor: Status) -> Estimate:
+        dt = 1.0 / self.rate_hz if self._last_step is None else now - self._last_step
+        if not dt > 0:
+            raise ValueError(f"clutch {self.clutch}: tick at {now!r} s is not after the previous one")
+        self._last_step = now
+        self.stats.steps += 1
+        out = self._step(inputs, dt)
+        pressure, std = float(out.pressure), float(out.std)
+        if not (math.isfinite(pressure) and math.isfinite(std) and std >= 0.0):
+            self.stats.rejected_outputs += 1
+            return Estimate.empty(self.source, Status.INVALID)
+        if not 0.0 <= pressure <= self.pressure_max:
+            self.stats.clamps += 1
+            pressure = min(max(pressure, 0.0), self.pressure_max)
+        return Estimate(pressure, std, self.source, worst(Status(out.status), floor))
+
+    @abstractmethod
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        """Advance the estimate by ``dt`` s and take in ``inputs``.
+
+        Called only with finite values for every input that is not INVALID, and with
+        every input of :attr:`requires` usable (OK or STALE). ``dt`` is the time since
+        the previous call: longer than ``1 / rate_hz`` after ticks on which the inputs
+        were unusable.
+        """
+
+    def _repair_covariance(self, P: NDArray[np.float64], *, floor: float) -> NDArray[np.float64]:
+        """Return ``P`` symmetrised, with eigenvalues below ``floor`` raised to it.
+
+        A repair (asymmetry beyond rounding, or an eigenvalue below ``floor``) is counted
+        in ``stats.covariance_repairs``; a healthy ``P`` comes back unchanged.
+
+        Parameters
+        ----------
+        P : ndarray, shape (n, n)
+            Covariance in the estimator's units.
+        floor : float
+            Smallest variance allowed along any direction, in those units squared.
+
+        Raises
+        ------
+        gateway.errors.EstimatorError
+            If ``P`` is not finite: no repair recovers it.
+        """
+        if not np.all(np.isfinite(P)):
+            raise EstimatorError(f"clutch {self.clutch}: covariance is not finite")
+        sym = 0.5 * (P + P.T)
+        scale = float(np.max(np.abs(sym))) or 1.0
+        asymmetric = float(np.max(np.abs(P - P.T))) > _ASYMMETRY_TOLERANCE * scale
+        eigval, eigvec = np.linalg.eigh(sym)
+        if eigval[0] >= floor:
+            if asymmetric:
+                self.stats.covariance_repairs += 1
+                return sym
+            return P
+        self.stats.covariance_repairs += 1
+        clipped = np.maximum(eigval, floor)
+        repaired: NDArray[np.float64] = (eigvec * clipped) @ eigvec.T
+        return 0.5 * (repaired + repaired.T)

@@ -1,0 +1,209 @@
+"""The gateway daemon's loop on a live python-can bus. The only module that reads the clock.
+
+The loop owns reception: no Notifier thread that could die silently (python-can
+#1039, #1667). Each tick it drains the receive queue without blocking, runs
+:meth:`~gateway.core.GatewayCore.tick` and sends the frames. Deadlines are absolute,
+``t0 + k / rate_hz`` on the monotonic clock, so the schedule cannot drift. The loop
+sleeps until shortly before a deadline and spins the rest, because ``time.sleep``
+overshoots by 50-100 µs on a stock kernel.
+
+When a tick ends after the next deadline has passed, the loop runs the newest tick
+that is due and skips the ones in between, counting them as overruns: estimates of
+instants already past are worth nothing, and a burst of them would only load the bus.
+Frames received are stamped with the deadline of the tick that drains them, the same
+time base as a replay.
+
+Send and receive errors (interface down, transmit buffer full) are counted, reported
+at most once per second, and the loop goes on: the interface may come back.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import can
+import numpy as np
+from cantools.database.can import Database
+from numpy.typing import NDArray
+
+from gateway.config import GatewayConfig
+from gateway.core import GatewayCore, GatewayCounts
+from gateway.errors import BusError, ConfigError
+from gateway.inputs import RIG_INPUTS
+
+#: Margin before a deadline below which the loop spins instead of sleeping, s.
+DEFAULT_SPIN = 2e-4
+#: A send or receive failure is reported at most this often, s.
+ERROR_REPORT_INTERVAL = 1.0
+#: Lateness samples kept for the percentiles: the last ten minutes at 1 kHz. A daemon
+#: runs for days; the maximum is kept over the whole run.
+LATENESS_WINDOW = 600_000
+#: Mask of an 11-bit identifier for the kernel's receive filters.
+STANDARD_ID_MASK = 0x7FF
+
+
+def rig_filters(db: Database) -> list[can.typechecking.CanFilter]:
+    """Receive filters passing only the rig's messages (the kernel drops the rest)."""
+    return [
+        {"can_id": db.get_message_by_name(name).frame_id, "can_mask": STANDARD_ID_MASK, "extended": False}
+        for name in RIG_INPUTS
+    ]
+
+
+def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
+    """Open the configured bus with the rig's receive filters.
+
+    Raises
+    ------
+    ConfigError
+        If no interface or channel is configured.
+    BusError
+        If python-can cannot open it.
+    """
+    for key in ("interface", "channel"):
+        if getattr(config, key) is None:
+            raise ConfigError(
+                f"{key}: not set (give --{key}, CLUTCH_GATEWAY_{key.upper()} or {key} in the config file)"
+            )
+    kwargs: dict[str, Any] = {} if config.bitrate is None else {"bitrate": config.bitrate}
+    try:
+        return can.Bus(
+            interface=config.interface, channel=config.channel, can_filters=rig_filters(db), **kwargs
+        )
+    except (can.CanError, ValueError, OSError, ImportError) as err:
+        raise BusError(f"cannot open bus {config.interface}:{config.channel}: {err}") from err
+
+
+@dataclass(frozen=True)
+class LiveSummary:
+    """Timing and counts of a live run.
+
+    ``lateness`` holds the start of each run tick minus its deadline, s, for the last
+    :data:`LATENESS_WINDOW` ticks; ``max_lateness`` is over the whole run.
+    """
+
+    ticks: int
+    overruns: int
+    frames_received: int
+    frames_sent: int
+    send_errors: int
+    receive_errors: int
+    lateness: NDArray[np.float64]
+    max_lateness: float
+    counts: GatewayCounts
+
+    def percentiles(self) -> tuple[float, float, float]:
+        """(p50, p99, max) lateness in s."""
+        if self.lateness.size == 0:
+            return (0.0, 0.0, 0.0)
+        p50, p99 = np.percentile(self.lateness, [50, 99])
+        return float(p50), float(p99), self.max_lateness
+
+
+class _RateLimited:
+    """Counts failures of one kind and reports them at most once per interval."""
+
+    def __init__(self, what: str, report: Callable[[str], None]) -> None:
+        self.what = what
+        self.report = report
+        self.count = 0
+        self._last = -math.inf
+
+    def __call__(self, err: can.CanError, now: float) -> None:
+        self.count += 1
+        if now - self._last >= ERROR_REPORT_INTERVAL:
+            self.report(f"{self.what} failed ({self.count} so far): {err}")
+            self._last = now
+
+
+def run_live(
+    core: GatewayCore,
+    bus: can.BusABC,
+    *,
+    stop: threading.Event,
+    report: Callable[[str], None] = lambda line: None,
+    spin: float = DEFAULT_SPIN,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+) -> LiveSummary:
+    """Run the gateway on ``bus`` at ``core.config.rate_hz`` until ``stop`` is set.
+
+    Parameters
+    ----------
+    core : GatewayCore
+        The gateway's logic.
+    bus : can.BusABC
+        An open bus (the caller shuts it down); :func:`open_bus` sets its filters.
+    stop : threading.Event
+        Set it (from a signal handler, another thread) to end the run; a last status
+        frame with state ``stopping`` is sent.
+    report : callable
+        Receives one line per rate-limited error report.
+    spin : float
+        Busy-wait margin before each deadline, s.
+    clock, sleep : callable
+        Monotonic clock and sleep, s; replaced by fakes in tests.
+    """
+    period = 1.0 / core.config.rate_hz
+    lateness = np.empty(LATENESS_WINDOW)
+    max_late = 0.0
+    n_run = received = sent = 0
+    send_failed = _RateLimited("send", report)
+    recv_failed = _RateLimited("receive", report)
+
+    def send(msg: can.Message, now: float) -> None:
+        nonlocal sent
+        try:
+            bus.send(msg)
+            sent += 1
+        except can.CanError as err:
+            send_failed(err, now)
+
+    t0 = clock() + period
+    k = 0
+    deadline = t0
+    while not stop.is_set():
+        deadline = t0 + k * period
+        remaining = deadline - clock()
+        if remaining > spin:
+            sleep(remaining - spin)
+        while clock() < deadline:
+            pass
+        late = clock() - deadline
+        lateness[n_run % LATENESS_WINDOW] = late
+        max_late = max(max_late, late)
+        n_run += 1
+        while True:
+            try:
+                msg = bus.recv(timeout=0)
+            except can.CanError as err:
+                recv_failed(err, deadline)
+                break
+            if msg is None:
+                break
+            received += 1
+            core.on_frame(msg, deadline)
+        for out in core.tick(deadline):
+            send(out, deadline)
+        newest_due = math.floor((clock() - t0) / period)
+        next_k = max(k + 1, newest_due)
+        core.count_overruns(next_k - k - 1)
+        k = next_k
+    send(core.stop(deadline), deadline)
+    kept = lateness[: min(n_run, LATENESS_WINDOW)].copy()
+    return LiveSummary(
+        n_run,
+        core.overruns,
+        received,
+        sent,
+        send_failed.count,
+        recv_failed.count,
+        kept,
+        max_late,
+        core.counts(),
+    )

@@ -1,0 +1,128 @@
+"""Configuration: one precedence (option > environment > file > default), errors naming key and origin."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from gateway import estimators
+from gateway.config import DEFAULT_TIMEOUT_PERIODS, load_config
+from gateway.errors import ConfigError
+
+
+def _toml(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "gateway.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_each_layer_overrides_the_one_below(tmp_path: Path, echo: str) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\nrate_hz = 250\ntimeout_periods = 7\n')
+    env = {"CLUTCH_GATEWAY_RATE_HZ": "500", "CLUTCH_GATEWAY_MAX_BAD_COUNTERS": "3"}
+    cfg = load_config({"rate_hz": 750.0}, env, path)
+    assert (cfg.rate_hz, cfg.max_bad_counters, cfg.timeout_periods) == (750.0, 3, 7)
+    assert cfg.origins["rate_hz"] == "option --rate"
+    assert cfg.origins["max_bad_counters"] == "environment CLUTCH_GATEWAY_MAX_BAD_COUNTERS"
+    assert cfg.origins["timeout_periods"] == f"file {path}"
+    assert load_config({"rate_hz": None}, env, path).rate_hz == 500.0
+    assert load_config({}, {}, path).rate_hz == 250.0
+    defaults = load_config({"estimator": "echo"}, {}, None)
+    assert defaults.timeout_periods == DEFAULT_TIMEOUT_PERIODS
+    assert defaults.origins["timeout_periods"] == "default"
+
+
+def test_estimators_merge_clutch_by_clutch(tmp_path: Path, echo: str) -> None:
+    path = _toml(tmp_path, '[estimator]\nA = "echo"\nB = "echo"\n')
+    cfg = load_config({"estimator": "B=echo_b"}, {}, path)
+    assert dict(cfg.estimators) == {"A": "echo", "B": "echo_b"}
+    assert cfg.origins["estimator.A"] == f"file {path}"
+    assert cfg.origins["estimator.B"] == "option --estimator"
+
+
+def test_config_file_from_the_environment(tmp_path: Path, echo: str) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\nskip_bad = true\n')
+    assert load_config({}, {"CLUTCH_GATEWAY_CONFIG": str(path)}).skip_bad is True
+
+
+def test_boolean_from_the_environment(echo: str) -> None:
+    env = {"CLUTCH_GATEWAY_SKIP_BAD": "yes", "CLUTCH_GATEWAY_ESTIMATOR": "A=echo,B=echo_b"}
+    cfg = load_config({}, env)
+    assert cfg.skip_bad is True
+    assert dict(cfg.estimators) == {"A": "echo", "B": "echo_b"}
+
+
+@pytest.mark.parametrize(
+    ("options", "env", "file_text", "expected"),
+    [
+        ({"rate_hz": 0.0}, {}, None, "rate_hz: 0.0 must be a positive number of Hz (from option --rate)"),
+        (
+            {},
+            {"CLUTCH_GATEWAY_TIMEOUT_PERIODS": "five"},
+            None,
+            "timeout_periods: expected an int, got 'five' (from environment CLUTCH_GATEWAY_TIMEOUT_PERIODS)",
+        ),
+        (
+            {},
+            {"CLUTCH_GATEWAY_RATEHZ": "500"},
+            None,
+            "unknown key 'ratehz' (from environment CLUTCH_GATEWAY_RATEHZ)",
+        ),
+        ({}, {}, "max_bad_counters = 0\n", "max_bad_counters: 0 must be at least 1 (from file"),
+        ({}, {}, "timeout_period = 5\n", "unknown key 'timeout_period' (from file"),
+        ({}, {}, 'rate_hz = "fast"\n', "rate_hz: expected a float, got 'fast' (from file"),
+        ({}, {}, "skip_bad = 1\n", "skip_bad: expected a bool, got 1 (from file"),
+        (
+            {"estimator": "A=iss"},
+            {},
+            None,
+            "estimator.A: unknown estimator 'iss' (registered: echo, echo_b) (from option --estimator)",
+        ),
+        ({"estimator": "A=echo_b"}, {}, None, "estimator.A: 'echo_b' cannot serve clutch A (it serves B)"),
+        ({"estimator": "C=echo"}, {}, None, "estimator: unknown clutch 'C'"),
+        ({"estimator": "echo,B=echo"}, {}, None, "estimator: 'echo' is not CLUTCH=NAME"),
+        ({"estimator": "echo"}, {}, "[options.ukf]\nq = 1.0\n", "options.ukf: unknown estimator 'ukf'"),
+    ],
+)
+def test_bad_values_name_key_and_origin(
+    tmp_path: Path,
+    echo: str,
+    options: dict[str, object],
+    env: dict[str, str],
+    file_text: str | None,
+    expected: str,
+) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\n' + file_text) if file_text is not None else None
+    with pytest.raises(ConfigError) as info:
+        load_config({"estimator": "echo"} | options, env, path)
+    assert expected in str(info.value)
+
+
+def test_the_default_estimator_must_be_registered() -> None:
+    assert "ukf" not in estimators.registered()
+    with pytest.raises(
+        ConfigError,
+        match=r"estimator.A: unknown estimator 'ukf' \(registered: none\) "
+        r"\(from default\)",
+    ):
+        load_config()
+
+
+def test_unreadable_and_malformed_files(tmp_path: Path, echo: str) -> None:
+    with pytest.raises(ConfigError, match=r"cannot read config file .*absent\.toml"):
+        load_config({}, {}, tmp_path / "absent.toml")
+    with pytest.raises(ConfigError, match=r"gateway\.toml"):
+        load_config({}, {}, _toml(tmp_path, "rate_hz = \n"))
+
+
+def test_estimator_options_reach_the_config(tmp_path: Path, echo: str) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\n[options.echo]\ngain = 0.5\nmode = "fast"\n')
+    assert dict(load_config({}, {}, path).options["echo"]) == {"gain": 0.5, "mode": "fast"}
+
+
+def test_registry_refuses_duplicates_and_unknown_clutches(echo: str) -> None:
+    with pytest.raises(ValueError, match="already registered"):
+        estimators.register("echo", estimators.registered()["echo"].factory)
+    with pytest.raises(ValueError, match="subset"):
+        estimators.register("other", estimators.registered()["echo"].factory, clutches=("C",))
+    assert "other" not in estimators.registered()

@@ -1,0 +1,198 @@
+"""One gateway tick: estimates and status encoded, sealed, never better than their inputs."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from dbc.codec import MessageCodec
+from gateway.config import GatewayConfig
+from gateway.core import GatewayCore, GatewayState, _Packer
+from gateway.e2e import E2EReceiver, E2EStatus
+from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+
+from .conftest import RIG_ORDER, EchoPS4, RigFrames, corrupted
+
+PERIOD = 1e-3
+
+
+class Exploding(Estimator):
+    source = Source.ISS
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        raise np.linalg.LinAlgError("leading minor not positive definite")
+
+
+class HugeStd(Estimator):
+    source = Source.SMO
+    requires = frozenset({"ps4"})
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        return StepOutput(inputs.ps4.value, 10e6)
+
+
+def _core(
+    db: cantools.database.can.Database,
+    a: type[Estimator] = EchoPS4,
+    b: type[Estimator] = EchoPS4,
+    **config: Any,
+) -> GatewayCore:
+    cfg = GatewayConfig(**config)
+    return GatewayCore(db, cfg, estimator_instances={"A": a("A", 1000.0, cfg), "B": b("B", 1000.0, cfg)})
+
+
+def _run(
+    core: GatewayCore, rig: RigFrames, n: int, t0: float = 1.0, feed_until: int | None = None
+) -> list[can.Message]:
+    sent: list[can.Message] = []
+    for k in range(n):
+        t = t0 + k * PERIOD
+        if feed_until is None or k < feed_until:
+            for msg in rig.tick(k, t - PERIOD):
+                core.on_frame(msg, msg.timestamp)
+        sent.extend(core.tick(t))
+    return sent
+
+
+def _by_name(
+    db: cantools.database.can.Database, sent: list[can.Message], name: str
+) -> list[dict[str, float]]:
+    msg = db.get_message_by_name(name)
+    return [msg.decode(m.data, decode_choices=False) for m in sent if m.arbitration_id == msg.frame_id]
+
+
+def test_packer_is_byte_identical_to_the_block_codec(db: cantools.database.can.Database) -> None:
+    rng = np.random.default_rng(11)
+    for name in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus"):
+        msg = db.get_message_by_name(name)
+        codec, packer = MessageCodec(msg), _Packer(msg)
+        ranges = codec.ranges()
+        for i in range(300):
+            # Edges first, then random values on the signal's grid and between grid points.
+            vals = {}
+            for sig in codec.signal_names:
+                lo, hi = ranges[sig]
+                scale = float(msg.get_signal_by_name(sig).scale)
+                vals[sig] = [lo, hi, lo + scale][i] if i < 3 else float(lo + rng.uniform(0, 1) * (hi - lo))
+                if scale == 1:
+                    vals[sig] = float(round(vals[sig]))
+            assert bytes(packer.pack(vals)) == codec.encode_one(vals, i % 16), (name, vals)
+        with pytest.raises(ValueError, match="outside"):
+            packer.pack(dict.fromkeys(codec.signal_names, ranges[codec.signal_names[0]][1] + 1.0))
+
+
+def test_fresh_inputs_give_ok_estimates_with_their_own_counters(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    core = _core(db)
+    sent = _run(core, rig, 20)
+    for clutch, ps4 in (("A", 0.8), ("B", 0.35)):
+        name = f"TCU_Estimate{clutch}"
+        frames = [m for m in sent if m.arbitration_id == db.get_message_by_name(name).frame_id]
+        decoded = _by_name(db, sent, name)
+        assert len(frames) == 20
+        assert [d["Status"] for d in decoded[1:]] == [int(Status.OK)] * 19
+        assert decoded[-1]["ClutchPressure"] == pytest.approx(ps4, abs=1e-4)
+        assert decoded[-1]["ClutchPressureStd"] == pytest.approx(1e-3, abs=1e-4)
+        assert decoded[-1]["Source"] == int(Source.MODEL)
+        rx = E2EReceiver(MessageCodec(db.get_message_by_name(name)).data_id)
+        assert [rx.check(m.data) for m in frames][1:] == [E2EStatus.OK] * 19
+    assert core.state is GatewayState.RUNNING
+
+
+def test_stale_inputs_degrade_then_invalidate(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    core = _core(db, timeout_periods=5)
+    sent = _run(core, rig, 40, feed_until=10)
+    status = [d["Status"] for d in _by_name(db, sent, "TCU_EstimateA")]
+    # The last PS4 frame is stamped 0.9 ms before tick 9: timed out from tick 14 (>= 5 ms),
+    # invalid from tick 19 (>= 10 ms).
+    assert status[1:14] == [int(Status.OK)] * 13
+    assert status[14:19] == [int(Status.DEGRADED)] * 5
+    assert status[19:] == [int(Status.INVALID)] * 21
+    invalid = _by_name(db, sent, "TCU_EstimateA")[-1]
+    assert invalid["ClutchPressure"] == 0.0 and invalid["ClutchPressureStd"] == pytest.approx(6.5535)
+    assert core.state is GatewayState.DEGRADED
+
+
+def test_before_any_input_the_estimates_are_init(db: cantools.database.can.Database) -> None:
+    core = _core(db)
+    decoded = _by_name(db, core.tick(1.0), "TCU_EstimateB")
+    assert decoded[0]["Status"] == int(Status.INIT)
+    assert core.state is GatewayState.STARTING
+
+
+def test_status_frame_carries_the_counts(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    core = _core(db)
+    for k in range(3):
+        core.on_frame(corrupted(rig.frame("RIG_Solenoid", 1.0)), 1.0 + k * 1e-4)
+    core.on_frame(rig.frame("RIG_Speeds", 1.0, counter=7), 1.0)
+    core.on_frame(rig.frame("RIG_Speeds", 1.0, counter=7), 1.0)
+    core.on_frame(rig.frame("RIG_Speeds", 1.0, counter=2), 1.0)
+    core.count_overruns(7)
+    core.tick(1.0)
+    sent = core.tick(1.1)
+    (status,) = _by_name(db, sent, "TCU_GatewayStatus")
+    # The speeds last accepted at 1.0 have timed out (50 ms) by 1.1.
+    assert (status["CrcErrors"], status["CounterErrors"], status["Timeouts"], status["Overruns"]) == (
+        3,
+        2,
+        1,
+        7,
+    )
+    assert status["State"] == int(GatewayState.STARTING)
+    core.count_overruns(5000)
+    (status,) = _by_name(db, core.tick(1.2), "TCU_GatewayStatus")
+    assert status["Overruns"] == 4095
+    (final,) = _by_name(db, [core.stop(1.25)], "TCU_GatewayStatus")
+    assert final["State"] == int(GatewayState.STOPPING)
+
+
+def test_status_every_period_on_an_absolute_schedule(db: cantools.database.can.Database) -> None:
+    core = _core(db)
+    status_id = db.get_message_by_name("TCU_GatewayStatus").frame_id
+    times = [1.0 + k * PERIOD for k in range(351) if k not in (100, 101)]  # two ticks skipped
+    stamps = [m.timestamp for t in times for m in core.tick(t) if m.arbitration_id == status_id]
+    assert stamps == pytest.approx([1.0, 1.102, 1.2, 1.3])
+
+
+def test_one_estimator_raising_leaves_the_other_running(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    core = _core(db, b=Exploding)
+    sent = _run(core, rig, 10)
+    assert [d["Status"] for d in _by_name(db, sent, "TCU_EstimateB")][1:] == [int(Status.INVALID)] * 9
+    assert [d["Source"] for d in _by_name(db, sent, "TCU_EstimateB")][-1] == int(Source.ISS)
+    assert [d["Status"] for d in _by_name(db, sent, "TCU_EstimateA")][1:] == [int(Status.OK)] * 9
+    assert core.counts().estimator_errors == 1
+    assert "LinAlgError" in core.faults["B"]
+    assert core.state is GatewayState.DEGRADED
+    both = _core(db, a=Exploding, b=Exploding)
+    _run(both, rig, 2)
+    assert both.state is GatewayState.FAULT
+
+
+def test_values_outside_the_dbc_range_are_clamped_and_counted(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    core = _core(db, b=HugeStd)
+    sent = _run(core, rig, 3)
+    assert _by_name(db, sent, "TCU_EstimateB")[-1]["ClutchPressureStd"] == pytest.approx(6.5535)
+    assert core.counts().range_clamps == 3
+
+
+def test_rig_order_fixture_matches_the_dbc(db: cantools.database.can.Database) -> None:
+    ids = [db.get_message_by_name(n).frame_id for n in RIG_ORDER]
+    assert ids == sorted(ids)
+
+
+def test_value_tables_match_the_dbc(db: cantools.database.can.Database) -> None:
+    est = db.get_message_by_name("TCU_EstimateA")
+    for sig, enum_type in (("Source", Source), ("Status", Status)):
+        choices = {int(k): str(v) for k, v in est.get_signal_by_name(sig).choices.items()}
+        assert choices == {int(e): e.name.lower() for e in enum_type}
+    state = db.get_message_by_name("TCU_GatewayStatus").get_signal_by_name("State").choices
+    assert {int(k): str(v) for k, v in state.items()} == {int(e): e.name.lower() for e in GatewayState}

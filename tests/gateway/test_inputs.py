@@ -1,0 +1,162 @@
+"""Input validity like a TCU: E2E gates every update, leaky counter score, timeouts, SI units."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import cantools
+import numpy as np
+import pytest
+
+from gateway.estimators.base import InputState
+from gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor
+
+from .conftest import RigFrames, corrupted
+
+
+def _monitor(db: cantools.database.can.Database, timeout_periods: int = 5, max_bad: int = 5) -> InputMonitor:
+    return InputMonitor(db, timeout_periods=timeout_periods, max_bad_counters=max_bad)
+
+
+def test_decoder_matches_cantools_on_every_rig_message(db: cantools.database.can.Database) -> None:
+    rng = np.random.default_rng(7)
+    mon = _monitor(db)
+    for name, factors in RIG_INPUTS.items():
+        msg = db.get_message_by_name(name)
+        st = mon.messages[name]
+        for _ in range(200):
+            payload = rng.integers(0, 256, size=8, dtype=np.uint8).tobytes()
+            ref = msg.decode(payload, decode_choices=False)
+            got = st.unpacker.unpack(payload)
+            want = [ref[s] * factors[s] for s in st.unpacker.names]
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+
+
+def test_values_are_held_in_si_units(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    mon = _monitor(db)
+    for msg in rig.tick(0, 1.0):
+        assert mon.on_frame(msg, msg.timestamp) is FrameKind.ACCEPTED
+    ins = mon.clutch_inputs("A", 1.0005)
+    assert ins.ps4.value == pytest.approx(0.8e6, abs=1.0)
+    assert ins.current.value == pytest.approx(0.5, abs=1e-4)
+    assert ins.turbine_speed.value == pytest.approx(1000.0 * 2 * math.pi / 60)
+    assert ins.ps4.age == pytest.approx(1.0005 - rig.tick(0, 1.0)[1].timestamp)
+    assert mon.measurement("RIG_PressuresA", "PS3", 1.0005).value == pytest.approx(0.7e6, abs=1.0)
+    assert not hasattr(ins, "ps3")
+
+
+def test_a_rejected_frame_never_changes_an_input(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    # The shape of opendbc's test_parser_no_partial_update: only a frame with good CRC
+    # and counter updates the values.
+    mon = _monitor(db)
+    good = rig.frame("RIG_PressuresA", 1.000, {"PS4": 0.5})
+    assert mon.on_frame(good, 1.000) is FrameKind.ACCEPTED
+    before = mon.clutch_inputs("A", 1.0005).ps4
+    bad_crc = corrupted(rig.frame("RIG_PressuresA", 1.001, {"PS4": 1.5}), byte=7)
+    assert mon.on_frame(bad_crc, 1.001) is FrameKind.REJECTED
+    repeated = rig.frame("RIG_PressuresA", 1.002, {"PS4": 1.5}, counter=0)
+    assert mon.on_frame(repeated, 1.002) is FrameKind.REJECTED
+    after = mon.measurement("RIG_PressuresA", "PS4", 1.0005)
+    assert after.value == before.value == pytest.approx(0.5e6, abs=1.0)
+    assert after.age == before.age
+    counts = mon.counts()
+    assert (counts.crc_errors, counts.counter_errors) == (1, 1)
+    assert (
+        mon.on_frame(rig.frame("RIG_PressuresA", 1.003, {"PS4": 1.5}, counter=1), 1.003) is FrameKind.ACCEPTED
+    )
+    assert mon.measurement("RIG_PressuresA", "PS4", 1.003).value == pytest.approx(1.5e6, abs=1.0)
+
+
+@pytest.mark.parametrize("periods", [1, 5, 10])
+def test_timeout_exactly_at_n_periods(
+    db: cantools.database.can.Database, rig: RigFrames, periods: int
+) -> None:
+    mon = _monitor(db, timeout_periods=periods)
+    t_last = 2.000123
+    mon.on_frame(rig.frame("RIG_Speeds", t_last), t_last)
+    for n in range(0, 3 * periods + 2):
+        now = t_last + n * 0.010
+        mon.poll(now)
+        state = mon.measurement("RIG_Speeds", "EngineSpeed", now).state
+        assert (state is not InputState.OK) == (n >= periods), n
+        assert (state is InputState.INVALID) == (n >= 2 * periods), n
+    assert mon.counts().timeouts == 1
+    back = t_last + 4 * periods * 0.010
+    mon.on_frame(rig.frame("RIG_Speeds", back), back)
+    assert mon.measurement("RIG_Speeds", "EngineSpeed", back).state is InputState.OK
+    mon.poll(back + periods * 0.010)
+    assert mon.counts().timeouts == 2
+
+
+def test_a_silence_between_polls_still_counts_one_timeout(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    mon = _monitor(db)
+    mon.on_frame(rig.frame("RIG_Solenoid", 1.0), 1.0)
+    mon.on_frame(rig.frame("RIG_Solenoid", 1.0), 1.006)
+    assert mon.counts().timeouts == 1
+
+
+def test_invalid_until_first_seen(db: cantools.database.can.Database) -> None:
+    m = _monitor(db).measurement("RIG_Solenoid", "CurrentB", 5.0)
+    assert m.state is InputState.INVALID
+    assert math.isnan(m.value) and math.isinf(m.age)
+
+
+def test_leaky_counter_threshold_exactly(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    max_bad = 5
+    mon = _monitor(db, max_bad=max_bad)
+    t = 1.0
+    mon.on_frame(rig.frame("RIG_Solenoid", t, counter=3), t)
+    for n in range(1, max_bad + 1):
+        t += 1e-4
+        assert mon.on_frame(rig.frame("RIG_Solenoid", t, counter=3), t) is FrameKind.REJECTED
+        state = mon.measurement("RIG_Solenoid", "CurrentA", t).state
+        assert (state is InputState.OK) == (n < max_bad), n
+    t += 1e-4
+    mon.on_frame(rig.frame("RIG_Solenoid", t, counter=3), t)
+    assert mon.messages["RIG_Solenoid"].counter_score == max_bad
+    t += 1e-4
+    assert mon.on_frame(rig.frame("RIG_Solenoid", t, counter=4), t) is FrameKind.ACCEPTED
+    assert mon.measurement("RIG_Solenoid", "CurrentA", t).state is InputState.OK
+
+
+def test_alternating_faults_leak_away(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    mon = _monitor(db, max_bad=2)
+    t = 1.0
+    counter = 0
+    for _ in range(20):
+        mon.on_frame(rig.frame("RIG_Solenoid", t, counter=counter), t)
+        mon.on_frame(rig.frame("RIG_Solenoid", t, counter=counter), t)
+        counter = (counter + 1) % 16
+        assert mon.measurement("RIG_Solenoid", "CurrentA", t).state is InputState.OK
+        t += 1e-3
+    assert mon.counts().counter_errors == 20
+
+
+def test_frames_that_are_not_rig_inputs_are_counted(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    mon = _monitor(db)
+    tcu = db.get_message_by_name("TCU_EstimateA").frame_id
+    frames = [
+        (can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)), FrameKind.UNKNOWN),
+        (can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(8)), FrameKind.UNKNOWN),
+        (can.Message(is_error_frame=True), FrameKind.ERROR),
+        (can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True), FrameKind.REMOTE),
+        (can.Message(arbitration_id=0x100, is_extended_id=False, is_fd=True, data=bytes(12)), FrameKind.FD),
+        (can.Message(arbitration_id=tcu, is_extended_id=False, data=bytes(8)), FrameKind.IGNORED),
+        (can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(3)), FrameKind.REJECTED),
+    ]
+    assert [mon.on_frame(m, 1.0) for m, _ in frames] == [k for _, k in frames]
+    c = mon.counts()
+    assert (c.unknown, c.error_frames, c.remote_frames, c.fd_frames, c.ignored, c.malformed) == (
+        2,
+        1,
+        1,
+        1,
+        1,
+        1,
+    )
+    assert mon.messages["RIG_Solenoid"].last_accepted is None

@@ -1,0 +1,206 @@
+"""The live loop: absolute deadlines, overruns skipped, send errors survived, clean stop, no leaks."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import uuid
+from typing import Any, cast
+
+import can
+import cantools
+import pytest
+
+from gateway.cli import main
+from gateway.config import GatewayConfig
+from gateway.core import GatewayCore, GatewayState
+from gateway.estimators.base import Status
+from gateway.live import open_bus, run_live
+
+from .conftest import EchoPS4, RigFrames
+
+RATE = 1000.0
+PERIOD = 1.0 / RATE
+
+
+class FakeClock:
+    """A monotonic clock that only moves when slept on, or a nanosecond per reading."""
+
+    def __init__(self) -> None:
+        self.t = 50.0
+
+    def __call__(self) -> float:
+        self.t += 1e-9
+        return self.t
+
+    def sleep(self, d: float) -> None:
+        self.t += d
+
+
+class FakeBus:
+    """Records the drain times and sent frames; one drain takes ``stall`` s; stops after ``ticks`` drains."""
+
+    def __init__(
+        self,
+        clock: FakeClock,
+        stop: threading.Event,
+        ticks: int,
+        stall_at: int = -1,
+        stall: float = 0.0,
+        fail_sends: bool = False,
+    ) -> None:
+        self.clock, self.stop, self.ticks = clock, stop, ticks
+        self.stall_at, self.stall, self.fail_sends = stall_at, stall, fail_sends
+        self.drains: list[float] = []
+        self.sent: list[can.Message] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.drains.append(self.clock.t)
+        if len(self.drains) == self.stall_at:
+            self.clock.t += self.stall
+        if len(self.drains) == self.ticks:
+            self.stop.set()
+        return None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail_sends:
+            raise can.CanOperationError("Failed to transmit: No buffer space available", 105)
+        self.sent.append(msg)
+
+
+def _core(db: cantools.database.can.Database, **kw: Any) -> GatewayCore:
+    cfg = GatewayConfig(rate_hz=RATE, **kw)
+    return GatewayCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
+
+
+def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> None:
+    clock, stop = FakeClock(), threading.Event()
+    bus = FakeBus(clock, stop, ticks=8, stall_at=4, stall=3.5 * PERIOD)
+    core = _core(db)
+    summary = run_live(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    # Tick 3 ends 3.5 periods late: tick 6 is the newest due, so it runs at once and
+    # ticks 4 and 5 are skipped.
+    t0 = bus.sent[0].timestamp
+    est_a = db.get_message_by_name("TCU_EstimateA").frame_id
+    ran = [round((m.timestamp - t0) / PERIOD) for m in bus.sent if m.arbitration_id == est_a]
+    assert ran == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert summary.overruns == core.counts().overruns == 2
+    assert summary.ticks == 8
+    p50, _, worst = summary.percentiles()
+    assert worst == pytest.approx(0.5 * PERIOD, abs=1e-6)
+    assert p50 < 1e-6
+    final = db.get_message_by_name("TCU_GatewayStatus").decode(bus.sent[-1].data)
+    assert final["State"] == "stopping" and final["Overruns"] == 2
+
+
+def test_send_errors_are_counted_and_reported_once_per_second(db: cantools.database.can.Database) -> None:
+    clock, stop = FakeClock(), threading.Event()
+    bus = FakeBus(clock, stop, ticks=2500, fail_sends=True)
+    reports: list[str] = []
+    summary = run_live(
+        _core(db),
+        cast(can.BusABC, bus),
+        stop=stop,
+        clock=clock,
+        sleep=clock.sleep,
+        spin=0.0,
+        report=reports.append,
+    )
+    assert summary.ticks == 2500
+    assert summary.send_errors == 2 * 2500 + 25 + 1  # estimates, status every 0.1 s, the final status
+    assert len(reports) == 3
+    assert reports[0].startswith("send failed (1 so far): Failed to transmit")
+
+
+def _pump_until(
+    rig_bus: can.BusABC, rig: RigFrames, db: cantools.database.can.Database, wanted: Status
+) -> dict[str, Any]:
+    est_a = db.get_message_by_name("TCU_EstimateA")
+    for k in range(2000):
+        for msg in rig.tick(k, 0.0):
+            rig_bus.send(msg)
+        rig_bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8)))
+        got = rig_bus.recv(timeout=0.005)
+        while got is not None:
+            if got.arbitration_id == est_a.frame_id:
+                decoded = est_a.decode(got.data, decode_choices=False)
+                if decoded["Status"] == int(wanted):
+                    return decoded
+            got = rig_bus.recv(timeout=0)
+    raise AssertionError(f"no estimate with status {wanted.name} in 2000 rig ticks")
+
+
+def test_live_on_two_virtual_buses_stops_cleanly(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    channel = f"gw-live-{uuid.uuid4().hex}"
+    # A generous timeout: this test is about the plumbing, not about the host's scheduling.
+    cfg = GatewayConfig(interface="virtual", channel=channel, rate_hz=RATE, timeout_periods=500)
+    core = GatewayCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
+    gw_bus = open_bus(cfg, db)
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    stop = threading.Event()
+    result: dict[str, Any] = {}
+    thread = threading.Thread(target=lambda: result.update(summary=run_live(core, gw_bus, stop=stop)))
+    try:
+        thread.start()
+        decoded = _pump_until(rig_bus, rig, db, Status.OK)
+        assert decoded["ClutchPressure"] == pytest.approx(0.8, abs=1e-4)
+    finally:
+        stop.set()
+        thread.join(timeout=10)
+        gw_bus.shutdown()
+    try:
+        assert not thread.is_alive()
+        summary = result["summary"]
+        assert summary.frames_sent > 0 and summary.send_errors == 0
+        assert summary.counts.inputs.unknown == 0  # 0x7FF is not let through by the receive filters
+        status_id = db.get_message_by_name("TCU_GatewayStatus").frame_id
+        last_status = None
+        got = rig_bus.recv(timeout=0)
+        while got is not None:
+            if got.arbitration_id == status_id:
+                last_status = got
+            got = rig_bus.recv(timeout=0)
+        assert last_status is not None
+        state = db.get_message_by_name("TCU_GatewayStatus").decode(last_status.data, decode_choices=False)[
+            "State"
+        ]
+        assert state == int(GatewayState.STOPPING)
+    finally:
+        rig_bus.shutdown()
+
+
+def test_cli_run_stops_on_sigterm_and_prints_a_summary(
+    db: cantools.database.can.Database, rig: RigFrames, echo: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    channel = f"gw-cli-{uuid.uuid4().hex}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    seen = threading.Event()
+
+    def watch() -> None:
+        # The handlers are installed before the loop sends its first frame, so a frame
+        # seen means SIGTERM will reach the handler, not the default action.
+        for _ in range(1000):
+            if rig_bus.recv(timeout=0.01) is not None:
+                seen.set()
+                os.kill(os.getpid(), signal.SIGTERM)
+                return
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        code = main(["run", "--interface", "virtual", "--channel", channel, "--estimator", "echo"])
+    finally:
+        watcher.join(timeout=20)
+        rig_bus.shutdown()
+    assert seen.is_set() and not watcher.is_alive()
+    assert code == 0
+    out = capsys.readouterr().out
+    assert f"gateway on virtual:{channel} at 1000 Hz (A=echo, B=echo)" in out
+    assert "ran " in out and "lateness p50" in out
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
+
+
+def test_run_without_a_bus_is_one_error_line(echo: str, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--estimator", "echo"]) == 1
+    assert capsys.readouterr().err.startswith("error: interface: not set")
