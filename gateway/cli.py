@@ -10,19 +10,24 @@ summary. Errors a user can cause end with one ``error: ...`` line and exit statu
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import signal
 import sys
 import threading
 from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
+from types import FrameType, MappingProxyType
+from typing import TYPE_CHECKING
 
 from dbc import load_database
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import GatewayError
 from gateway.logcheck import check_log
+
+if TYPE_CHECKING:
+    from gateway.replay import ReplayResult
 
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
 
@@ -60,6 +65,27 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         default=None,
         help="skip and count unreadable log records instead of stopping",
+    )
+    p.add_argument(
+        "--report",
+        type=Path,
+        default=None,
+        metavar="R.json",
+        help="write RMS and maximum error against PS3 per clutch (JSON)",
+    )
+    p.add_argument("--plot", type=Path, default=None, metavar="P.png", help="plot PS3, PS4 and the estimates")
+    p.add_argument(
+        "--phases",
+        type=Path,
+        default=None,
+        metavar="SCENARIO.toml",
+        help="break the report down by the [phases] table of this file (log time)",
+    )
+    p.add_argument(
+        "--compare",
+        default=None,
+        metavar="E1,E2",
+        help="also replay with these estimators (on every clutch each can serve) for the report",
     )
     _add_config_arguments(p)
 
@@ -175,7 +201,53 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             + f"; out of order {result.reordered}"
         )
     print(_counts_line(result.counts))
+    if args.report or args.compare:
+        _report(args, config, result)
+    if args.plot:
+        from gateway.report import plot_replay
+
+        plot_replay(args.plot, result)
+        print(f"plot -> {args.plot}")
     return 0
+
+
+def _compare_configs(config: GatewayConfig, names: str) -> dict[str, GatewayConfig]:
+    from gateway import estimators
+
+    out = {}
+    for name in filter(None, (n.strip() for n in names.split(","))):
+        spec = estimators.lookup(name)
+        if spec is None:
+            raise GatewayError(f"--compare: unknown estimator {name!r}")
+        chosen = {c: (name if c in spec.clutches else e) for c, e in config.estimators.items()}
+        out[name] = dataclasses.replace(config, estimators=MappingProxyType(chosen))
+    return out
+
+
+def _report(args: argparse.Namespace, config: GatewayConfig, result: ReplayResult) -> None:
+    from gateway.replay import replay
+    from gateway.report import read_phases, report_document, write_report
+
+    phases = read_phases(args.phases) if args.phases else None
+    label = ",".join(f"{c}={e}" for c, e in config.estimators.items())
+    results = {label: result}
+    for name, cfg in _compare_configs(config, args.compare or "").items():
+        results[name] = replay(args.log, None, cfg)
+    doc = report_document(results, phases)
+    print(
+        f"{'run':18s} {'clutch':6s} {'estimator':9s} {'RMS MPa':>8s} {'max MPa':>8s} "
+        f"{'PS4 RMS':>8s} {'PS4 max':>8s}"
+    )
+    for run, body in doc["runs"].items():
+        for clutch, rep in body["clutches"].items():
+            e, n = rep["estimate"], rep["naive_ps4"]
+            print(
+                f"{run:18s} {clutch:6s} {rep['estimator']:9s} {e['rms']:8.4f} {e['max']:8.4f} "
+                f"{n['rms']:8.4f} {n['max']:8.4f}"
+            )
+    if args.report:
+        write_report(args.report, doc)
+        print(f"report -> {args.report}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

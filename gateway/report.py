@@ -1,0 +1,242 @@
+"""Accuracy report of a replay: each clutch's estimate against the rig's PS3.
+
+PS3 (the clutch-chamber transducer) is rig instrumentation that a production TCU does not
+have; the replay decodes it from the log only to judge the estimate, never to feed it.
+The error is ``estimate - PS3`` at the gateway's ticks where both exist. Ticks within
+the settling window after the start of the log are left out: every estimator starts
+from an unknown state, and the figure of merit is how it tracks, not how it starts
+(the default window, 0.2 s, is the issue's "after 0.2 s").
+
+For context the report also gives the naive guess "clutch pressure = PS4" on the same
+ticks, and, when phases are given (the ``[phases]`` table of a scenario file, in log
+time), the same figures per phase.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.errors import GatewayError
+from gateway.replay import ClutchSeries, ReplayResult
+
+MPA = 1.0e6
+
+
+@dataclass(frozen=True)
+class ErrorStats:
+    """Error of a pressure series against PS3, in MPa."""
+
+    samples: int
+    rms: float
+    max: float
+    mean_abs: float
+
+    @classmethod
+    def of(cls, error: NDArray[np.float64]) -> ErrorStats:
+        """Statistics of ``error`` (Pa, NaN where there is no pair)."""
+        e = error[np.isfinite(error)] / MPA
+        if e.size == 0:
+            return cls(0, math.nan, math.nan, math.nan)
+        return cls(
+            int(e.size), float(np.sqrt(np.mean(e**2))), float(np.max(np.abs(e))), float(np.mean(np.abs(e)))
+        )
+
+
+@dataclass(frozen=True)
+class ClutchReport:
+    """Accuracy of one clutch's estimate, overall and per phase."""
+
+    clutch: str
+    estimator: str
+    coverage: float
+    estimate: ErrorStats
+    naive_ps4: ErrorStats
+    phases: Mapping[str, tuple[ErrorStats, ErrorStats]]
+
+
+def read_phases(path: Path) -> dict[str, tuple[float, float]]:
+    """The ``[phases]`` table of a TOML file (a scenario file), name -> (t0, t1) in s.
+
+    Raises
+    ------
+    GatewayError
+        If the file cannot be read or has no well-formed ``[phases]`` table.
+    """
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
+        raise GatewayError(f"cannot read phases from {path}: {err}") from err
+    table = doc.get("phases")
+    if not isinstance(table, dict) or not table:
+        raise GatewayError(f"{path}: no [phases] table")
+    out: dict[str, tuple[float, float]] = {}
+    for name, window in table.items():
+        if (
+            not isinstance(window, list)
+            or len(window) != 2
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in window)
+            or not window[0] < window[1]
+        ):
+            raise GatewayError(f"{path}: [phases] {name} must be [t0, t1] with t0 < t1")
+        out[name] = (float(window[0]), float(window[1]))
+    return out
+
+
+def clutch_report(
+    series: ClutchSeries,
+    clutch: str,
+    estimator: str,
+    *,
+    start: float,
+    settle: float,
+    phases: Mapping[str, tuple[float, float]] | None = None,
+) -> ClutchReport:
+    """Accuracy of one clutch's series after ``start + settle`` (log time, s)."""
+    after = series.time >= start + settle
+    error = np.where(after, series.pressure - series.ps3, np.nan)
+    naive = np.where(after, series.ps4 - series.ps3, np.nan)
+    coverage = float(np.mean(np.isfinite(series.pressure[after]))) if np.any(after) else 0.0
+    per_phase = {}
+    for name, (t0, t1) in (phases or {}).items():
+        inside = (series.time >= t0) & (series.time < t1)
+        per_phase[name] = (
+            ErrorStats.of(np.where(inside, error, np.nan)),
+            ErrorStats.of(np.where(inside, naive, np.nan)),
+        )
+    return ClutchReport(clutch, estimator, coverage, ErrorStats.of(error), ErrorStats.of(naive), per_phase)
+
+
+def replay_report(
+    result: ReplayResult, phases: Mapping[str, tuple[float, float]] | None = None
+) -> list[ClutchReport]:
+    """One :class:`ClutchReport` per clutch of a replay, with its configured settling window."""
+    return [
+        clutch_report(
+            series,
+            clutch,
+            result.config.estimators[clutch],
+            start=result.start,
+            settle=result.config.settle,
+            phases=phases,
+        )
+        for clutch, series in result.series.items()
+    ]
+
+
+def report_document(
+    results: Mapping[str, ReplayResult], phases: Mapping[str, tuple[float, float]] | None = None
+) -> dict[str, Any]:
+    """The JSON document of ``clutch-gateway replay --report``.
+
+    ``results`` maps a label (the estimator choice of each replay pass) to its result;
+    the first is the replay whose frames were written.
+    """
+    first = next(iter(results.values()))
+    doc: dict[str, Any] = {
+        "log": str(first.path),
+        "settle_s": first.config.settle,
+        "units": "MPa",
+        "error": "estimate - PS3 at the gateway's ticks",
+        "phases": {k: list(v) for k, v in (phases or {}).items()},
+        "runs": {},
+    }
+    for label, result in results.items():
+        clutches = {}
+        for rep in replay_report(result, phases):
+            clutches[rep.clutch] = {
+                "estimator": rep.estimator,
+                "coverage": rep.coverage,
+                "estimate": asdict(rep.estimate),
+                "naive_ps4": asdict(rep.naive_ps4),
+                "phases": {
+                    k: {"estimate": asdict(e), "naive_ps4": asdict(n)} for k, (e, n) in rep.phases.items()
+                },
+            }
+        doc["runs"][label] = {
+            "speed_factor": result.speed_factor,
+            "counts": asdict(result.counts),
+            "clutches": clutches,
+        }
+    return doc
+
+
+def write_report(path: Path, doc: Mapping[str, Any]) -> None:
+    """Write ``doc`` as JSON (NaN written as null)."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        return v
+
+    try:
+        path.write_text(json.dumps(clean(doc), indent=2) + "\n", encoding="utf-8")
+    except OSError as err:
+        raise GatewayError(f"cannot write report {path}: {err}") from err
+
+
+def plot_replay(path: Path, result: ReplayResult) -> None:
+    """PNG of PS3 (truth), PS4 and the estimate with its ±2 std band, per clutch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    clutches = list(result.series)
+    fig, axes = plt.subplots(
+        2,
+        len(clutches),
+        figsize=(7 * len(clutches), 7),
+        sharex=True,
+        squeeze=False,
+        gridspec_kw={"height_ratios": [3, 1]},
+    )
+    for col, clutch in enumerate(clutches):
+        s = result.series[clutch]
+        top, bottom = axes[0][col], axes[1][col]
+        top.plot(s.time, s.ps3 / MPA, color="k", lw=1.6, label="PS3 clutch (rig truth)")
+        top.plot(s.time, s.ps4 / MPA, color="tab:red", lw=0.8, alpha=0.8, label="PS4 valve output")
+        top.plot(
+            s.time,
+            s.pressure / MPA,
+            color="tab:blue",
+            lw=1.0,
+            label=f"estimate ({result.config.estimators[clutch]})",
+        )
+        top.fill_between(
+            s.time,
+            (s.pressure - 2 * s.std) / MPA,
+            (s.pressure + 2 * s.std) / MPA,
+            color="tab:blue",
+            alpha=0.2,
+            lw=0,
+            label="±2 std",
+        )
+        top.set_title(f"clutch {clutch}")
+        top.set_ylabel("pressure [MPa]")
+        top.grid(alpha=0.3)
+        top.legend(loc="upper right", fontsize=8)
+        bottom.plot(s.time, (s.pressure - s.ps3) / MPA, color="tab:blue", lw=0.8)
+        bottom.axvspan(result.start, result.start + result.config.settle, color="0.85")
+        bottom.set_ylabel("estimate - PS3 [MPa]")
+        bottom.set_xlabel("log time [s]")
+        bottom.grid(alpha=0.3)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        raise GatewayError(f"cannot write plot {path}: {err}") from err
+    finally:
+        plt.close(fig)
