@@ -114,6 +114,8 @@ class GatewayCore:
             estimator_instances = {c: _build(c, name, config) for c, name in config.estimators.items()}
         self.estimators: Mapping[str, Estimator] = dict(estimator_instances)
         self._packers = {c: _Packer(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators}
+        self._every = {c: max(1, round(config.rate_hz / e.rate_hz)) for c, e in self.estimators.items()}
+        self._ticks = 0
         self._status = _Packer(db.get_message_by_name(STATUS_MESSAGE))
         status_msg = db.get_message_by_name(STATUS_MESSAGE)
         if config.status_period is not None:
@@ -144,13 +146,20 @@ class GatewayCore:
         self.overruns += n
 
     def tick(self, now: float) -> list[can.Message]:
-        """Step every estimator at ``now`` and return the frames to send, in ID order."""
+        """Step the estimators due at ``now`` and return the frames to send, in ID order.
+
+        An estimator slower than the loop is stepped, and its frame sent, on every n-th
+        tick (n = loop rate / estimator rate); :attr:`last_estimates` holds its latest.
+        """
         self.inputs.poll(now)
         out = []
         for clutch, est in self.estimators.items():
+            if self._ticks % self._every[clutch]:
+                continue
             estimate = self._estimate(clutch, est, now)
             self.last_estimates[clutch] = estimate
             out.append(self._estimate_frame(clutch, estimate, now))
+        self._ticks += 1
         self.state = self._judge()
         if self._status_due(now):
             out.append(self._status_frame(self.state, now))
@@ -265,4 +274,8 @@ def _build(clutch: str, name: str, config: GatewayConfig) -> Estimator:
     if spec is None or clutch not in spec.clutches:
         # load_config has checked this; a config built by hand may not have been.
         raise ConfigError(f"estimator.{clutch}: {name!r} is not a registered estimator for clutch {clutch}")
-    return spec.factory(clutch, config.rate_hz, config)
+    # Each estimator runs at its own rate (the ISS observer at the paper's 100 Hz), on
+    # every n-th tick of the loop, never faster than the loop.
+    own = float(getattr(spec.factory, "default_rate_hz", config.rate_hz))
+    every = max(1, round(config.rate_hz / min(own, config.rate_hz)))
+    return spec.factory(clutch, config.rate_hz / every, config)

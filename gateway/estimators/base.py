@@ -192,6 +192,9 @@ class Estimator(ABC):
 
     #: The DBC ``Source`` value this estimator's frames carry.
     source: ClassVar[Source]
+    #: Rate the estimator is designed for, Hz; the gateway steps it at this rate, or at
+    #: its loop rate if that is lower.
+    default_rate_hz: ClassVar[float] = 1000.0
     #: Inputs without which the estimator cannot coast: if one of them is INVALID the
     #: hook is not called. Inputs left out may be INVALID (NaN) when the hook runs.
     requires: ClassVar[frozenset[str]] = frozenset(INPUT_NAMES)

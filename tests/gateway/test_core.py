@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from dbc.codec import MessageCodec
+from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore, GatewayState, _Packer
 from gateway.e2e import E2EReceiver, E2EStatus
@@ -196,3 +197,26 @@ def test_value_tables_match_the_dbc(db: cantools.database.can.Database) -> None:
         assert choices == {int(e): e.name.lower() for e in enum_type}
     state = db.get_message_by_name("TCU_GatewayStatus").get_signal_by_name("State").choices
     assert {int(k): str(v) for k, v in state.items()} == {int(e): e.name.lower() for e in GatewayState}
+
+
+class _SlowEcho(EchoPS4):
+    default_rate_hz = 100.0
+
+
+def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
+    db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    estimators.register("slow_echo", _SlowEcho, clutches=("B",))
+    try:
+        core = GatewayCore(db, GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0))
+    finally:
+        estimators.unregister("slow_echo")
+    assert core.estimators["B"].rate_hz == 100.0
+    sent: dict[int, int] = {}
+    for k in range(50):
+        for msg in rig.tick(k, k / 1000):
+            core.on_frame(msg, msg.timestamp)
+        for msg in core.tick(k / 1000 + 0.0005):
+            sent[msg.arbitration_id] = sent.get(msg.arbitration_id, 0) + 1
+    assert sent[db.get_message_by_name("TCU_EstimateA").frame_id] == 50
+    assert sent[db.get_message_by_name("TCU_EstimateB").frame_id] == 5
