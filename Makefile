@@ -7,7 +7,7 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO   ?= demo-out
-SOURCES := pyproject.toml $(shell find calib dbc plant gateway -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
+SOURCES := pyproject.toml $(shell find calib dbc plant gateway hil -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
 
 .PHONY: demo test lint bench plot-step clean venv
 
@@ -25,22 +25,20 @@ $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 
 venv: $(VENV)/.installed
 
-# The main job on the embedded default (no CAN hardware, no vcan): record the seed's
-# step and the 1-2 upshift, check every frame of the logs against the DBC, plot the step.
+# The main job on the embedded default (no CAN hardware, no vcan): the rig emulator and
+# the gateway together in one process on python-can's virtual bus for the 10 s 1-2
+# upshift, a live table of true and estimated clutch pressures, then a candump capture,
+# its E2E check, the accuracy report and the plot in $(DEMO)/.
 demo: $(VENV)/.installed
-	mkdir -p $(DEMO)
-	$(BIN)/clutch-plant scenarios
-	$(BIN)/clutch-plant record --scenario step --out $(DEMO)/step.log --mismatch 0.05 --seed 1
-	$(BIN)/clutch-plant record --scenario shift-1-2 --out $(DEMO)/shift-1-2.log --mismatch 0.05 --seed 1
-	$(BIN)/clutch-gateway check $(DEMO)/shift-1-2.log
+	$(BIN)/clutch-gateway demo --duration 10 --out $(DEMO)
+	$(BIN)/clutch-gateway check $(DEMO)/demo.log
 	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
-	@echo "demo output in $(DEMO)/"
 
 test: $(VENV)/.installed
 	CLUTCH_TEST_INSTALLED=1 $(BIN)/pytest
 
 lint: $(VENV)/.installed
-	$(BIN)/ruff check calib dbc plant gateway tests benchmarks
+	$(BIN)/ruff check calib dbc plant gateway hil tests benchmarks
 	$(BIN)/mypy
 
 bench: $(VENV)/.installed

@@ -30,6 +30,8 @@ if TYPE_CHECKING:
     from gateway.replay import ReplayResult
 
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
+#: Entry point group through which a rig emulator offers ``clutch-gateway demo``.
+DEMO_ENTRY_POINTS = "clutch_gateway.demo"
 
 
 def _add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -109,6 +111,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     p_replay = sub.add_parser("replay", help="run the gateway over a CAN log on log time, as fast as it goes")
     _add_replay_arguments(p_replay)
+
+    p_demo = sub.add_parser(
+        "demo", help="the embedded default: rig emulator and gateway in one process on a virtual bus"
+    )
+    p_demo.add_argument(
+        "--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)"
+    )
+    p_demo.add_argument(
+        "--out",
+        type=Path,
+        default=Path("demo-out"),
+        metavar="DIR",
+        help="where the capture, report and plot go (default ./demo-out)",
+    )
+    p_demo.add_argument("--scenario", default="shift-1-2", help="rig scenario (default shift-1-2)")
+    p_demo.add_argument("--estimator", default=None, metavar="E", help="as for run: ukf, or A=ukf,B=iss")
+    p_demo.add_argument("--seed", type=int, default=1, help="rig seed (default 1)")
+    p_demo.add_argument(
+        "--mismatch",
+        type=float,
+        default=0.05,
+        metavar="F",
+        help="rig model error against the gateway's nominal model (default 0.05)",
+    )
     return parser
 
 
@@ -211,6 +237,28 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from importlib.metadata import entry_points
+
+    # The demo needs a rig, and the gateway must not import one: the rig emulator's
+    # distribution plugs its harness in through this entry point.
+    found = entry_points(group=DEMO_ENTRY_POINTS)
+    if not found:
+        raise GatewayError(
+            f"no rig emulator is installed for the demo (entry point group {DEMO_ENTRY_POINTS})"
+        )
+    demo = next(iter(found)).load()
+    status: int = demo(
+        duration=args.duration,
+        out_dir=args.out,
+        scenario=args.scenario,
+        estimator=args.estimator,
+        seed=args.seed,
+        mismatch=args.mismatch,
+    )
+    return status
+
+
 def _compare_configs(config: GatewayConfig, names: str) -> dict[str, GatewayConfig]:
     from gateway import estimators
 
@@ -258,6 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_check(args.log)
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "demo":
+            return _cmd_demo(args)
         return _cmd_replay(args)
     except GatewayError as err:
         if args.debug:

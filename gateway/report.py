@@ -224,6 +224,8 @@ def plot_replay(path: Path, result: ReplayResult) -> None:
             lw=0,
             label="±2 std",
         )
+        peak = np.nanmax(np.concatenate([s.ps3, s.ps4, [0.0]])) / MPA
+        top.set_ylim(-0.1, 1.1 * peak + 0.05)
         top.set_title(f"clutch {clutch}")
         top.set_ylabel("pressure [MPa]")
         top.grid(alpha=0.3)

@@ -107,6 +107,10 @@ class RigFramer:
         :attr:`clamped`: a transducer reports its full scale, it does not wrap.
         """
         ticks = np.asarray(ticks)
+        if len(ticks) == 1:
+            # The live loop's case: numpy's per-call overhead (tens of µs per message) would
+            # cost a third of the 1 ms tick, one integer per frame costs a few µs.
+            return self._frames_of_tick(int(ticks[0]), measured[0], float(times[0]))
         due_before = np.zeros(len(ticks), dtype=np.int64)
         parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, int]] = []
         for item in self._out:
@@ -142,3 +146,29 @@ class RigFramer:
             )
             for r, p, payload, fid in order_keys
         ]
+
+    def _frames_of_tick(self, tick: int, row: np.ndarray, time: float) -> list[can.Message]:
+        out = []
+        for item in self._out:
+            if tick % item.period_ticks:
+                continue
+            values = {}
+            for sig, col, factor, lo, hi in item.signals:
+                v = float(row[col]) * factor
+                if not lo <= v <= hi:
+                    self.clamped += 1
+                    v = min(max(v, lo), hi)
+                values[sig] = v
+            payload = item.codec.encode_one(values, item.counter)
+            item.counter = (item.counter + 1) % COUNTER_MODULO
+            out.append(
+                can.Message(
+                    timestamp=time + (len(out) + 1) * self._slot,
+                    arbitration_id=item.codec.frame_id,
+                    is_extended_id=False,
+                    dlc=8,
+                    data=payload,
+                    channel=self.channel,
+                )
+            )
+        return out

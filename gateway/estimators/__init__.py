@@ -127,3 +127,8 @@ def lookup(name: str) -> EstimatorSpec | None:
 def registered() -> Mapping[str, EstimatorSpec]:
     """A read-only view of the registry, name -> spec."""
     return MappingProxyType(_REGISTRY)
+
+
+# The built-in estimators register themselves on import; imported last, once the
+# registry above exists, so that their modules can import it.
+from gateway.estimators import iss, model, smo, ukf, valve  # noqa: E402, F401

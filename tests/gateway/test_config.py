@@ -73,15 +73,20 @@ def test_boolean_from_the_environment(echo: str) -> None:
         ({}, {}, 'rate_hz = "fast"\n', "rate_hz: expected a float, got 'fast' (from file"),
         ({}, {}, "skip_bad = 1\n", "skip_bad: expected a bool, got 1 (from file"),
         (
-            {"estimator": "A=iss"},
+            {"estimator": "A=kalman9"},
             {},
             None,
-            "estimator.A: unknown estimator 'iss' (registered: echo, echo_b) (from option --estimator)",
+            "estimator.A: unknown estimator 'kalman9' (registered: ",
         ),
         ({"estimator": "A=echo_b"}, {}, None, "estimator.A: 'echo_b' cannot serve clutch A (it serves B)"),
         ({"estimator": "C=echo"}, {}, None, "estimator: unknown clutch 'C'"),
         ({"estimator": "echo,B=echo"}, {}, None, "estimator: 'echo' is not CLUTCH=NAME"),
-        ({"estimator": "echo"}, {}, "[options.ukf]\nq = 1.0\n", "options.ukf: unknown estimator 'ukf'"),
+        (
+            {"estimator": "echo"},
+            {},
+            "[options.kalman9]\nq = 1.0\n",
+            "options.kalman9: unknown estimator 'kalman9'",
+        ),
     ],
 )
 def test_bad_values_name_key_and_origin(
@@ -99,13 +104,17 @@ def test_bad_values_name_key_and_origin(
 
 
 def test_the_default_estimator_must_be_registered() -> None:
-    assert "ukf" not in estimators.registered()
-    with pytest.raises(
-        ConfigError,
-        match=r"estimator.A: unknown estimator 'ukf' \(registered: none\) "
-        r"\(from default\)",
-    ):
-        load_config()
+    spec = estimators.lookup("ukf")
+    assert spec is not None, "the default estimator ships with the gateway"
+    assert load_config().estimators == {"A": "ukf", "B": "ukf"}
+    estimators.unregister("ukf")
+    try:
+        with pytest.raises(
+            ConfigError, match=r"estimator.A: unknown estimator 'ukf' \(registered: .*\(from default\)"
+        ):
+            load_config()
+    finally:
+        estimators.register("ukf", spec.factory, clutches=spec.clutches, description=spec.description)
 
 
 def test_unreadable_and_malformed_files(tmp_path: Path, echo: str) -> None:

@@ -103,3 +103,18 @@ def test_out_of_range_values_are_clamped_and_counted(db: cantools.database.can.D
     assert pressures["PS3"] == pytest.approx(3.9955)
     assert solenoid["CurrentB"] == 0.0
     assert framer.clamped == 2
+
+
+def test_one_tick_at_a_time_gives_the_frames_of_a_block(db: cantools.database.can.Database) -> None:
+    rng = np.random.default_rng(5)
+    measured = rng.uniform(0, 1.0e6, (25, len(CHANNELS)))
+    ticks = np.arange(25)
+    times = ticks * 1e-3
+    block = RigFramer(db).frames(ticks, measured, times)
+    framer = RigFramer(db)
+    single = [
+        m for k in range(25) for m in framer.frames(ticks[k : k + 1], measured[k : k + 1], times[k : k + 1])
+    ]
+    assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in single] == [
+        (m.arbitration_id, bytes(m.data), m.timestamp) for m in block
+    ]

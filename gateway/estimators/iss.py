@@ -1,0 +1,285 @@
+"""Reduced-order ISS clutch-pressure observer of clutch B (source ``ISS``).
+
+Gao, Chen, Zhao and Sanada, "A Reduced-Order Nonlinear Clutch Pressure Observer for
+Automatic Transmission", IEEE TCST 18(2) 2010, (16)-(17): with the auxiliary state z,
+
+    P_hat = z + l y,
+    dz/dt = (-P_hat + K_v f(u)) / tau_v - l (phi(y, w_e) + g(y) P_hat),
+
+so no measured speed is differentiated and the lookup tables in phi appear in their
+original form (:mod:`gateway.estimators.driveline_model`). y is the phase's combination
+of the measured turbine and output speeds (equivalently the paper's turbine speed and
+clutch-B slip, y = [w_t, w_s]); the gain l is designed offline per phase
+(:mod:`gateway.estimators.iss_design`) for the torque and inertia phases, and before the
+shift and after lock-up l = 0, i.e. the pressure comes from the valve model (1c) alone,
+as in the paper. The phase is detected from B's current and the speeds
+(:mod:`gateway.estimators.shift_phase`).
+
+Discretisation: forward Euler at the observer's rate (the paper's 100 Hz by default),
+``z_{k+1} = z_k + T_s dz/dt``. At construction the guard ``|1 - T_s (1/tau_v + l g)| < 1``
+is checked for each phase's gain over the design polytope at ``T_s = 1 / rate_hz``; a tick
+longer than T_s (inputs unusable for a while) is integrated in sub-steps no longer than
+T_s, so the guard holds for every step taken. When the phase, and with it l and y,
+changes, z is re-initialised so that P_hat is continuous. Run it at the speed frames'
+period (10 ms): faster, z integrates the predicted speed change between two samples while
+l y holds still, and the estimate saw-tooths by l dy (up to 0.05 MPa at 1 kHz).
+
+After lock-up the paper computes the pressure from (1c) alone; here (1c) keeps the
+valve model's steady-state error learned while the speeds carried the pressure
+(:meth:`SpeedObserver.valve_rate`), because under model mismatch the inertia phase ends
+before the window the pressure is judged on, and without it the estimate falls back to the
+map's error within tau_v of lock-up. ``carry_offset = false`` gives the paper's behaviour.
+
+Options (``[options.iss]`` of the gateway configuration): ``torque_gain``,
+``inertia_gain`` (Pa per rad/s of y) replace the shipped gains; a gain that fails the
+guard at the configured rate is a :class:`~gateway.errors.ConfigError`;
+``carry_offset`` (default true) as above.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import abstractmethod
+from collections.abc import Mapping
+from typing import TYPE_CHECKING, ClassVar
+
+from calib.parameters import ParameterSet
+from gateway.errors import ConfigError
+from gateway.estimators import register
+from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from gateway.estimators.driveline_model import (
+    SPEED_PHASES,
+    DrivelineModel,
+    Phase,
+    SpeedModel,
+    load_parameters,
+)
+from gateway.estimators.iss_design import PHASE_KEYS, check_stability, vertices
+from gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
+
+if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+
+#: Largest speed magnitude taken from the bus, rad/s: the DBC's 16383.75 rpm. Finite but
+#: absurd readings are clipped to it so that phi (quadratic in w_e) stays finite.
+SPEED_LIMIT = 1716.0
+#: Largest current taken from the bus, A (the DBC's range of CurrentA/B).
+CURRENT_LIMIT = 6.5535
+#: Room below 0 and above the gateway's physical pressure range that the observer state
+#: may use, Pa: an estimate cannot leave the physical range by more, so the state is held
+#: there instead of winding up on inputs the model cannot explain.
+STATE_ROOM = 0.5e6
+
+
+def _std_by_phase(settings: ParameterSet) -> dict[Phase, float]:
+    valve = settings.scalar("std_valve_model")
+    return {
+        Phase.BEFORE: valve,
+        Phase.FILL: settings.scalar("std_fill"),
+        Phase.TORQUE: settings.scalar("std_torque_phase"),
+        Phase.INERTIA: settings.scalar("std_inertia_phase"),
+        Phase.LOCKED: valve,
+    }
+
+
+#: Option key -> the type its value must have.
+OptionTypes = Mapping[str, type[float] | type[str] | type[bool]]
+
+
+def parse_options(name: str, options: Mapping[str, object],
+                  allowed: OptionTypes) -> dict[str, float | str | bool]:
+    """Check an estimator's option table against ``allowed`` (key -> type).
+
+    Raises
+    ------
+    ConfigError
+        If a key is unknown or its value is of the wrong type.
+    """
+    out: dict[str, float | str | bool] = {}
+    for key, value in options.items():
+        kind = allowed.get(key)
+        if kind is None:
+            known = ", ".join(sorted(allowed)) or "none"
+            raise ConfigError(f"options.{name}: unknown key {key!r} (known: {known})")
+        if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
+            out[key] = float(value)
+        elif (kind is str and isinstance(value, str)) or (kind is bool and isinstance(value, bool)):
+            out[key] = value
+        else:
+            raise ConfigError(f"options.{name}.{key}: expected a {kind.__name__}, got {value!r}")
+    return out
+
+
+class SpeedObserver(Estimator):
+    """What the speed-based observers of clutch B share: inputs, phases, sub-steps, bounds.
+
+    Subclasses implement :meth:`_advance` (one integration step of at most ``1/rate_hz``)
+    and :meth:`_enter` (re-initialise on a phase change). Each tick integrates the time
+    since the previous one with this tick's inputs held, then reports the estimate.
+
+    Parameters
+    ----------
+    clutch : str
+        ``"B"``: the speed models describe the on-coming clutch of the 1-2 upshift.
+    rate_hz : float
+        Observer rate; its inverse is the longest integration step.
+    config : GatewayConfig
+        Gateway configuration (pressure range, ``options``).
+    model : DrivelineModel, optional
+        Nominal driveline; the shipped ``driveline.toml`` by default.
+    settings : ParameterSet, optional
+        Observer settings; the shipped ``observers.toml`` by default.
+    """
+
+    requires: ClassVar[frozenset[str]] = frozenset(
+        {"current", "engine_speed", "turbine_speed", "output_speed"})
+    #: Rate the paper discretises at, Hz.
+    default_rate_hz: ClassVar[float] = 100.0
+    #: Configuration name of the estimator, for its ``[options.<name>]`` table.
+    option_name: ClassVar[str]
+    #: Options of the subclass beyond ``carry_offset``: key -> type.
+    extra_options: ClassVar[OptionTypes] = {}
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+                 model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
+        if clutch != "B":
+            raise ConfigError(f"{type(self).__name__} estimates clutch B (the on-coming clutch), "
+                              f"not {clutch!r}")
+        super().__init__(clutch, rate_hz, config)
+        self.model = DrivelineModel.from_parameters() if model is None else model
+        self.settings = load_parameters("observers") if settings is None else settings
+        self.step_size = 1.0 / rate_hz
+        self.detector = ShiftPhaseDetector(PhaseThresholds.from_parameters(self.settings), self.model.i_1)
+        self.speed_models: dict[Phase, SpeedModel] = {p: self.model.speed_model(p) for p in SPEED_PHASES}
+        self.vertices = {p: vertices(self.model, p, self.settings) for p in SPEED_PHASES}
+        self._std = _std_by_phase(self.settings)
+        self._low = -STATE_ROOM
+        self._high = self.pressure_max + STATE_ROOM
+        self.options = parse_options(self.option_name, config.options.get(self.option_name, {}),
+                                     {"carry_offset": bool, **self.extra_options})
+        self.carry_offset = bool(self.options.get("carry_offset", True))
+        self.offset_time_constant = self.settings.scalar("offset_filter_time_constant")
+        self.phase = Phase.BEFORE
+        self.pressure = math.nan
+        self.open_loop = math.nan
+        self.offset = 0.0
+        self._previous = (math.nan, math.nan)
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        u = min(max(inputs.current.value, 0.0), CURRENT_LIMIT)
+        w_e, w_t, w_c = (min(max(m.value, -SPEED_LIMIT), SPEED_LIMIT)
+                         for m in (inputs.engine_speed, inputs.turbine_speed, inputs.output_speed))
+        status = Status.OK
+        if not math.isfinite(self.pressure):
+            self.pressure = self.open_loop = self.model.valve_target(u)
+            self._previous = (w_t, w_c)
+            self._enter(Phase.BEFORE, w_t, w_c)
+        phase = self.detector.update(u, w_t, w_c, dt)
+        if phase is not self.phase:
+            # Re-initialised on the previous tick's speeds, so that this tick's step still
+            # takes in the speed change since then.
+            self._enter(phase, *self._previous)
+            self.phase = phase
+        if phase in (Phase.BEFORE, Phase.FILL):
+            self.offset = 0.0
+        n = max(1, math.ceil(dt / self.step_size - 1e-9))
+        h = dt / n
+        for _ in range(n):
+            self.open_loop += h * self.model.valve_rate(self.open_loop, u)
+            self.pressure = self._advance(u, w_e, w_t, w_c, h)
+            if phase in SPEED_PHASES:
+                weight = min(h / self.offset_time_constant, 1.0)
+                self.offset += weight * (self.pressure - self.open_loop - self.offset)
+        self._previous = (w_t, w_c)
+        if not math.isfinite(self.pressure):
+            # Only reachable through a model the inputs drove out of its range: restart
+            # from the valve model rather than send nothing.
+            self.pressure = self.open_loop = self.model.valve_target(u)
+            self.offset = 0.0
+            self._enter(self.phase, w_t, w_c)
+            status = Status.DEGRADED
+        return StepOutput(self.pressure, self._std[self.phase], status)
+
+    def _clip(self, pressure: float) -> float:
+        return min(max(pressure, self._low), self._high)
+
+    def valve_rate(self, pressure: float, u: float) -> float:
+        """dP/dt of the valve model (1c), after lock-up with the offset learned in the speed phases.
+
+        ``offset`` follows P_hat - P_valve (the estimate minus the open-loop valve model
+        from the same current) through a low-pass while the speeds carry the pressure; it is
+        the valve model's steady-state error at the shift's operating point (the paper's d_P).
+        After lock-up the speeds say nothing more, and (1c) runs with K_v f(u) + offset, so
+        the correction is kept instead of decaying back to the map within tau_v.
+        """
+        shift = self.offset if self.carry_offset and self.phase is Phase.LOCKED else 0.0
+        return self.model.valve_rate(pressure - shift, u)
+
+    @abstractmethod
+    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
+        """Re-initialise the state for ``phase`` at the speeds of the last step, keeping ``self.pressure``."""
+
+    @abstractmethod
+    def _advance(self, u: float, w_e: float, w_t: float, w_c: float, h: float) -> float:
+        """One integration step of ``h`` s; returns the pressure estimate after it, Pa."""
+
+
+class IssEstimator(SpeedObserver):
+    """The reduced-order ISS observer of Gao et al. (2010), z-form, clutch B only.
+
+    See the module docstring for the equations, options and the stability guard.
+
+    Raises
+    ------
+    ConfigError
+        If a gain fails ``|1 - T_s (1/tau_v + l g)| < 1`` at ``T_s = 1/rate_hz`` on the
+        design polytope, or an option is unknown or mistyped.
+    """
+
+    source = Source.ISS
+    option_name = "iss"
+    extra_options: ClassVar[OptionTypes] = {
+        f"{key}_gain": float for key in PHASE_KEYS.values()}
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+                 model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
+        super().__init__(clutch, rate_hz, config, model=model, settings=settings)
+        self.gains: dict[Phase, float] = {p: 0.0 for p in Phase}
+        for phase, key in PHASE_KEYS.items():
+            gain = float(self.options.get(f"{key}_gain", self.settings.scalar(f"{key}_gain")))
+            try:
+                check_stability(gain, self.vertices[phase], self.model.valve_time_constant, self.step_size)
+            except ValueError as err:
+                raise ConfigError(f"iss: {key}-phase gain at {rate_hz:g} Hz: {err}") from err
+            self.gains[phase] = gain
+        self._z = math.nan
+        self._gain = 0.0
+        self._ly = 0.0
+        self._y: SpeedModel | None = None
+
+    def _output(self, w_t: float, w_c: float) -> float:
+        return 0.0 if self._y is None else self._gain * self._y.output(w_t, w_c)
+
+    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
+        self._y = self.speed_models.get(phase)
+        self._gain = self.gains[phase]
+        self._ly = self._output(w_t, w_c)
+        self._z = self.pressure - self._ly
+
+    def _advance(self, u: float, w_e: float, w_t: float, w_c: float, h: float) -> float:
+        # Forward Euler of (17): the right-hand side at P_hat_k = z_k + l y_k, the estimate
+        # before this step's speeds; they enter through l y_{k+1} below. Evaluating it at
+        # z_k + l y_{k+1} instead would bias P_hat by l h g (dy/dt) h l.
+        p_hat = self._z + self._ly
+        dz = self.valve_rate(p_hat, u)
+        if self._y is not None:
+            phi, g = self.model.phi_g(self._y, w_e, w_t, w_c)
+            dz -= self._gain * (phi + g * p_hat)
+        self._ly = self._output(w_t, w_c)
+        p_hat = self._clip(self._z + h * dz + self._ly)
+        self._z = p_hat - self._ly
+        return p_hat
+
+
+register("iss", IssEstimator, clutches=("B",),
+         description="reduced-order ISS observer of clutch B from turbine and slip speed (Gao et al. 2010)")

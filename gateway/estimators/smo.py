@@ -1,0 +1,107 @@
+"""Sliding-mode clutch-pressure observer of clutch B (source ``SMO``), the paper's baseline.
+
+Gao, Chen, Zhao and Sanada (IEEE TCST 18(2) 2010, (26)-(27)) compare their ISS observer
+with a full-order sliding-mode observer after Watechagit and Srinivasan, discretised at
+100 Hz with two gain sets (Table III): large gains that track with chatter ("sliding 1")
+and small gains with little chatter and large errors ("sliding 2"). The exact equations
+were not recovered; this is the standard boundary-layer form with filtered equivalent
+injection (``../shared/reference/science.md`` §3), on the same phase models as the ISS
+observer (:mod:`gateway.estimators.driveline_model`):
+
+    dy_hat/dt = phi(y, w_e) + g(y) P_hat + k_1 sat((y - y_hat) / Phi),
+    dP_hat/dt = (-P_hat + K_v f(u)) / tau_v + sgn(g) k_2 sat((y - y_hat) / Phi),
+    P_est     = P_hat + LPF{ k_1 sat((y - y_hat) / Phi) } / g,
+
+with k_2 = omega_P^2 Phi / |g_nom| (|g_nom| the median of the design polytope's
+vertices), so that inside the boundary layer the error loop has the natural frequency
+omega_P. On the sliding surface the injection equals g (P_B - P_hat) plus the model
+error, hence the read-out through a first-order low-pass (time constant
+``smo_filter_time_constant``). Outside the torque and inertia phases the observer runs the
+valve model (1c) alone, as the ISS observer does; on a phase change y_hat is reset to y
+and P_hat to the current estimate.
+
+The forward-Euler step is the same as the ISS observer's (sub-steps no longer than
+1/rate_hz). With the large set T_s k_1 / Phi = 3 at 100 Hz: inside the layer the
+discrete loop overshoots, the injection limit-cycles between the saturation bounds and
+the estimate chatters, which is the behaviour the paper reports and the reason it lowered
+its discrete gains. The small set has T_s k_1 / Phi = 0.3.
+
+Options (``[options.smo]``): ``gains = "large"`` (default) or ``"small"``; ``carry_offset``
+as for the ISS observer.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+from typing import TYPE_CHECKING, ClassVar
+
+from calib.parameters import ParameterSet
+from gateway.errors import ConfigError
+from gateway.estimators import register
+from gateway.estimators.base import Source
+from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, SpeedModel
+from gateway.estimators.iss import OptionTypes, SpeedObserver
+
+if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+
+#: The gain sets of ``observers.toml`` (the paper's two discrete sliding-mode observers).
+GAIN_SETS: tuple[str, ...] = ("large", "small")
+
+
+class SmoEstimator(SpeedObserver):
+    """Boundary-layer sliding-mode observer with filtered equivalent injection (module docstring).
+
+    Raises
+    ------
+    ConfigError
+        If ``gains`` is not a known set, or another option is given.
+    """
+
+    source = Source.SMO
+    option_name = "smo"
+    extra_options: ClassVar[OptionTypes] = {"gains": str}
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+                 model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
+        super().__init__(clutch, rate_hz, config, model=model, settings=settings)
+        name = str(self.options.get("gains", "large"))
+        if name not in GAIN_SETS:
+            raise ConfigError(f"options.smo.gains: {name!r} is not one of {', '.join(GAIN_SETS)}")
+        s = self.settings
+        self.gain_set = name
+        self.layer = s.scalar(f"smo_{name}_boundary_layer")
+        self.speed_gain = s.scalar(f"smo_{name}_speed_gain")
+        omega = s.scalar(f"smo_{name}_pressure_bandwidth")
+        self.pressure_gains = {p: omega**2 * self.layer / statistics.median(abs(g) for g in self.vertices[p])
+                               for p in SPEED_PHASES}
+        self.filter_time_constant = s.scalar("smo_filter_time_constant")
+        self._y: SpeedModel | None = None
+        self._y_hat = 0.0
+        self._p_hat = math.nan
+        self._injection = 0.0
+
+    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
+        self._y = self.speed_models.get(phase)
+        self._p_hat = self.pressure
+        self._injection = 0.0
+        if self._y is not None:
+            self._y_hat = self._y.output(w_t, w_c)
+
+    def _advance(self, u: float, w_e: float, w_t: float, w_c: float, h: float) -> float:
+        valve = self.valve_rate(self._p_hat, u)
+        if self._y is None:
+            self._p_hat = self._clip(self._p_hat + h * valve)
+            return self._p_hat
+        phi, g = self.model.phi_g(self._y, w_e, w_t, w_c)
+        sat = min(max((self._y.output(w_t, w_c) - self._y_hat) / self.layer, -1.0), 1.0)
+        k2 = self.pressure_gains[self._y.phase]
+        self._y_hat += h * (phi + g * self._p_hat + self.speed_gain * sat)
+        self._p_hat = self._clip(self._p_hat + h * (valve + math.copysign(k2, g) * sat))
+        self._injection += h / max(self.filter_time_constant, h) * (self.speed_gain * sat - self._injection)
+        return self._clip(self._p_hat + self._injection / g) if g != 0.0 else self._p_hat
+
+
+register("smo", SmoEstimator, clutches=("B",),
+         description="boundary-layer sliding-mode observer of clutch B with filtered equivalent injection")

@@ -1,0 +1,352 @@
+"""Unscented Kalman Filter clutch-pressure estimator (source ``UKF``).
+
+The observer of the seed paper, "clutch pressure observer based on a reduced order model
+of the hydraulic clutch actuator and the UKF" (SAGE *Advances in Mechanical Engineering*,
+2024, DOI 10.1177/16878132241278409), section "State observer design": a UKF on the
+reduced 4-state actuator model of :mod:`gateway.estimators.actuator_model`, driven by the
+measured solenoid current i and corrected by the measured PCV output pressure PS4 = p_o.
+
+Beyond the seed, the state is augmented with theta, a slowly varying factor on the
+orifice-2 conductance (the clutch feed). A plant whose feed, valve or piston differ from
+the nominal calibration fills faster or slower than the model; the fill is where a
+clutch-pressure estimate goes wrong (science.md §8), and theta lets the filter learn the
+fill rate from PS4 instead of carrying a fixed error into every engagement. The line
+pressure p_s is augmented too: at full current the valve output is p_s, and a plant whose
+supply sits 5 % above the nominal 1.2 MPa shows PS4 above anything the nominal model can
+reach, which the filter would otherwise explain with a wrong clutch pressure.
+
+Filter state, in filter units (MPa, mm: science.md §6.4, so that P is well conditioned)::
+
+    z = [p_p, p_o, x_c, p_c, theta, p_s],    y = p_o + v,   v ~ N(0, R)
+
+The filter object is filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` with
+:class:`~filterpy.kalman.MerweScaledSigmaPoints` (alpha = 1, beta = 2, kappa = 0:
+science.md §6.3). :class:`VectorisedUKF` overrides only ``compute_process_sigmas``, so
+that all 2n + 1 sigma points go through the compiled model in one call instead of one
+Python call each; the numbers are those of filterpy's own loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+from filterpy.kalman import (  # type: ignore[import-untyped, unused-ignore]
+    MerweScaledSigmaPoints,
+    UnscentedKalmanFilter,
+)
+from numba import njit
+from numpy.typing import NDArray
+
+from calib.parameters import ParameterError, ParameterSet
+from gateway.errors import ConfigError
+from gateway.estimators import register
+from gateway.estimators.actuator_model import (
+    CLUTCH,
+    OUTPUT,
+    STATE_SCALE,
+    ActuatorModel,
+    default_parameters,
+    propagate,
+)
+from gateway.estimators.base import CLUTCHES, ClutchInputs, Estimator, InputState, Source, Status, StepOutput
+
+if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+
+#: Names of the filter states, in order; the first four are the model's.
+FILTER_STATE_NAMES: tuple[str, ...] = (
+    "pilot_pressure",
+    "output_pressure",
+    "piston_position",
+    "clutch_pressure",
+    "fill_gain",
+    "line_pressure",
+)
+#: SI value of one filter unit of each model state (MPa, MPa, mm, MPa).
+FILTER_SCALE: NDArray[np.float64] = STATE_SCALE
+_DIM_X = len(FILTER_STATE_NAMES)
+_PA_PER_MPA = 1.0e6
+#: Relative asymmetry the base's covariance repair lets pass (gateway.estimators.base).
+_ASYMMETRY_TOLERANCE = 1e-9
+
+_NOISES = ("pilot", "output", "piston", "clutch", "fill", "line")
+
+FxBatch = Callable[..., NDArray[np.float64]]
+
+
+def measure(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Measurement function h: the output pressure p_o (MPa) of one filter state."""
+    return z[OUTPUT : OUTPUT + 1]
+
+
+@njit(cache=True)
+def _merwe_sigmas(x: NDArray[np.float64], P: NDArray[np.float64], c: float,
+                  out: NDArray[np.float64]) -> bool:
+    """Fill ``out`` with ``x``, ``x + U_k``, ``x - U_k`` for ``U^T U = c P``; False if ``c P`` is not PD.
+
+    The Cholesky factorisation is the textbook row-oriented one (Golub & Van Loan,
+    Algorithm 4.2.1), written out because LAPACK's call overhead is most of the cost at n = 6.
+    """
+    n = x.shape[0]
+    U = np.zeros((n, n))
+    for j in range(n):
+        d = c * P[j, j]
+        for k in range(j):
+            d -= U[k, j] * U[k, j]
+        if not d > 0.0:
+            return False
+        U[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            e = c * P[j, i]
+            for k in range(j):
+                e -= U[k, j] * U[k, i]
+            U[j, i] = e / U[j, j]
+    for i in range(n):
+        out[0, i] = x[i]
+    for k in range(n):
+        for i in range(n):
+            out[k + 1, i] = x[i] + U[k, i]
+            out[n + k + 1, i] = x[i] - U[k, i]
+    return True
+
+
+class CholeskySigmaPoints(MerweScaledSigmaPoints):  # type: ignore[misc]
+    """Van der Merwe's scaled sigma points, built in one compiled call.
+
+    The points and weights are those of filterpy's
+    :class:`~filterpy.kalman.MerweScaledSigmaPoints` with its default upper Cholesky
+    square root and ``subtract``: ``x``, ``x + U_k``, ``x - U_k`` for the rows ``U_k``
+    of ``U^T U = (n + lambda) P``. filterpy fills them column by column in Python.
+    """
+
+    def sigma_points(self, x: NDArray[np.float64], P: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The 2n + 1 sigma points of ``(x, P)``, shape (2n + 1, n).
+
+        Raises
+        ------
+        numpy.linalg.LinAlgError
+            If ``P`` is not positive definite, as filterpy's Cholesky would.
+        """
+        n = self.n
+        lambda_ = self.alpha**2 * (n + self.kappa) - n
+        sigmas = np.empty((2 * n + 1, n))
+        if not _merwe_sigmas(np.ascontiguousarray(x, dtype=np.float64),
+                             np.ascontiguousarray(P, dtype=np.float64), lambda_ + n, sigmas):
+            raise np.linalg.LinAlgError("sigma points: covariance is not positive definite")
+        return sigmas
+
+
+class VectorisedUKF(UnscentedKalmanFilter):  # type: ignore[misc]
+    """filterpy's UKF with every sigma point propagated in one vectorised call.
+
+    ``predict`` and ``update`` are filterpy's; the hooks they call are replaced by array
+    versions with the same numbers: ``compute_process_sigmas`` (one call of the
+    compiled model for all sigma points instead of one Python call each) and
+    ``cross_variance`` (one product instead of a loop over the points). The inverse of
+    the 1 x 1 innovation covariance is a division.
+
+    Parameters
+    ----------
+    dim_x, dim_z, dt, hx, fx, points
+        As :class:`filterpy.kalman.UnscentedKalmanFilter`; ``fx`` (one sigma point per
+        call) is kept for callers that pass their own.
+    fx_batch : callable
+        ``fx_batch(sigmas, dt, **fx_args) -> sigmas_f`` on arrays of shape (2n + 1, n).
+    """
+
+    def __init__(self, dim_x: int, dim_z: int, dt: float, hx: Callable[..., NDArray[np.float64]],
+                 fx: Callable[..., NDArray[np.float64]], points: MerweScaledSigmaPoints,
+                 fx_batch: FxBatch) -> None:
+        super().__init__(dim_x=dim_x, dim_z=dim_z, dt=dt, hx=hx, fx=fx, points=points)
+        self._fx_batch = fx_batch
+        if dim_z == 1:
+            self.inv = np.reciprocal
+
+    def compute_process_sigmas(self, dt: float, fx: Callable[..., NDArray[np.float64]] | None = None,
+                               **fx_args: Any) -> None:
+        """Propagate the sigma points of ``(x, P)`` through the model in one call into ``sigmas_f``."""
+        if fx is not None:
+            super().compute_process_sigmas(dt, fx, **fx_args)
+            return
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self._fx_batch(sigmas, dt, **fx_args)
+
+    def cross_variance(self, x: NDArray[np.float64], z: NDArray[np.float64], sigmas_f: NDArray[np.float64],
+                       sigmas_h: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Cross covariance of state and measurement, ``sum_i Wc_i (X_i - x)(Z_i - z)^T``."""
+        pxz: NDArray[np.float64] = (self.Wc[:, np.newaxis] * (sigmas_f - x)).T @ (sigmas_h - z)
+        return pxz
+
+
+def load_tuning(options: Mapping[str, object]) -> ParameterSet:
+    """The shipped ``ukf`` tuning with the scalar values of ``options`` replacing its own.
+
+    Parameters
+    ----------
+    options : mapping
+        The gateway's ``[options.ukf]`` table: parameter name -> number.
+
+    Raises
+    ------
+    ConfigError
+        If an option is not a parameter of ``gateway/params/ukf.toml``, not a number, or
+        outside the parameter's range.
+    """
+    tuning = default_parameters("ukf")
+    values: dict[str, float] = {}
+    for key, raw in options.items():
+        if key not in tuning:
+            raise ConfigError(f"options.ukf: unknown option {key!r} (known: {', '.join(tuning.parameters)})")
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise ConfigError(f"options.ukf.{key}: expected a number, got {raw!r}")
+        values[key] = float(raw)
+    try:
+        return tuning.with_values(**values)
+    except ParameterError as err:
+        raise ConfigError(f"options.ukf: {err}") from err
+
+
+class UkfEstimator(Estimator):
+    """UKF clutch-pressure estimator of one clutch (seed paper's observer, augmented with theta).
+
+    Each tick predicts over ``dt`` with the previous tick's current (the rig applies a
+    command over the millisecond after it reports it) and updates with this tick's PS4.
+    The estimate is p_c with std sqrt(P_cc), both in Pa.
+
+    Parameters
+    ----------
+    clutch, rate_hz, config
+        As :class:`~gateway.estimators.base.Estimator`; ``config.options["ukf"]``
+        overrides values of ``gateway/params/ukf.toml``.
+    actuator : ParameterSet, optional
+        The actuator calibration; ``gateway/params/actuator.toml`` when omitted.
+
+    Attributes
+    ----------
+    filter : VectorisedUKF
+        The filterpy filter (state ``x``, covariance ``P`` in filter units).
+    innovation : float
+        Last innovation y = PS4 - p_o prior, MPa (NaN before the first update).
+    innovation_variance : float
+        Its predicted variance S, MPa^2: ``innovation**2 / innovation_variance`` is the
+        normalised innovation squared a chi-square monitor windows over.
+    gated : bool
+        True when the last update was skipped by the innovation gate.
+    """
+
+    source: ClassVar[Source] = Source.UKF
+    requires: ClassVar[frozenset[str]] = frozenset({"current", "ps4"})
+    #: Rate the gateway steps this estimator at unless configured otherwise, Hz.
+    default_rate_hz: ClassVar[float] = 1000.0
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+                 actuator: ParameterSet | None = None) -> None:
+        super().__init__(clutch, rate_hz, config)
+        t = load_tuning(config.options.get("ukf", {}))
+        self.tuning = t
+        if t.scalar("fill_gain_min") > t.scalar("initial_fill_gain") or \
+                t.scalar("initial_fill_gain") > t.scalar("fill_gain_max"):
+            raise ConfigError("options.ukf: initial_fill_gain must lie in [fill_gain_min, fill_gain_max]")
+        nominal = actuator or default_parameters("actuator")
+        params = nominal.with_values(max_sub_step=t.scalar("max_sub_step"))
+        self.model = ActuatorModel(params, self.pressure_max)
+        self._fill_bounds = (t.scalar("fill_gain_min"), t.scalar("fill_gain_max"))
+        points = CholeskySigmaPoints(_DIM_X, alpha=t.scalar("alpha"), beta=t.scalar("beta"),
+                                     kappa=t.scalar("kappa"))
+        self.filter = VectorisedUKF(_DIM_X, 1, 1.0 / rate_hz, measure, self.propagate_point, points,
+                                    self.propagate_sigmas)
+        self.filter.x = np.array([t.scalar(f"initial_{n}") for n in (
+            "pilot_pressure", "output_pressure", "piston_position", "clutch_pressure", "fill_gain",
+            "line_pressure")])
+        self.filter.P = np.diag(np.array([t.scalar(f"initial_std_{n}") for n in _NOISES]) ** 2)
+        self.filter.R = np.array([[t.scalar("measurement_noise") ** 2]])
+        self._q_density = np.array([t.scalar(f"process_noise_{n}") for n in _NOISES]) ** 2
+        limit = self.pressure_max / _PA_PER_MPA
+        self._lower = np.array([0.0, 0.0, 0.0, 0.0, self._fill_bounds[0],
+                                0.5 * params.scalar("line_pressure") / _PA_PER_MPA])
+        self._upper = np.array([limit, limit, params.scalar("piston_stroke") * 1.0e3, limit,
+                                self._fill_bounds[1], limit])
+        self._floor = t.scalar("covariance_floor")
+        self._eye = np.eye(_DIM_X)
+        self._gate = t.scalar("gate_nis")
+        self._max_skips = int(t.scalar("gate_max_skips"))
+        self._converged_std = t.scalar("converged_std")
+        self._skips = 0
+        self._converged = False
+        self._previous_current: float | None = None
+        self.innovation = math.nan
+        self.innovation_variance = math.nan
+        self.gated = False
+
+    def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
+        """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""
+        return propagate(sigmas, current, dt, self.model.packed, scale=FILTER_SCALE,
+                         fill_bounds=self._fill_bounds)
+
+    def propagate_point(self, sigma: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
+        """Process model fx on one sigma point (shape (n,)): filterpy's per-point interface."""
+        point: NDArray[np.float64] = self.propagate_sigmas(sigma[np.newaxis, :], dt, current)[0]
+        return point
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        f = self.filter
+        current = inputs.current.value
+        held = current if self._previous_current is None else self._previous_current
+        self._previous_current = current
+        f.Q = np.diag(self._q_density * dt)
+        f.predict(dt=dt, current=held)
+        repairs = self.stats.covariance_repairs
+        # A stale PS4 is the last accepted value again, not a new measurement: coast.
+        if inputs.ps4.state is InputState.OK:
+            self._update(inputs.ps4.value / _PA_PER_MPA)
+        else:
+            f.update(None)
+        f.x = np.clip(f.x, self._lower, self._upper)
+        f.P = self._healthy_or_repaired(f.P)
+        std = math.sqrt(f.P[CLUTCH, CLUTCH])
+        self._converged = self._converged or std < self._converged_std
+        if not self._converged:
+            status = Status.INIT
+        elif self.stats.covariance_repairs > repairs:
+            status = Status.DEGRADED
+        else:
+            status = Status.OK
+        return StepOutput(f.x[CLUTCH] * _PA_PER_MPA, std * _PA_PER_MPA, status)
+
+    def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``P`` itself when the base's repair would leave it unchanged, else the repaired ``P``.
+
+        The base decides by an eigen-decomposition (20 us); a symmetric ``P`` whose
+        ``P - floor I`` has a Cholesky factor passes the same test for a fifth of that.
+        """
+        scale = float(np.max(np.abs(P))) or 1.0
+        if float(np.max(np.abs(P - P.T))) <= _ASYMMETRY_TOLERANCE * scale:
+            try:
+                np.linalg.cholesky(P - self._floor * self._eye)
+            except np.linalg.LinAlgError:
+                pass
+            else:
+                return P
+        return self._repair_covariance(P, floor=self._floor)
+
+    def _update(self, z: float) -> None:
+        f = self.filter
+        # h is linear (p_o is a state), so the innovation and its variance are exact
+        # before the update: gate on them without running it.
+        self.innovation = z - f.x[OUTPUT]
+        self.innovation_variance = f.P[OUTPUT, OUTPUT] + f.R[0, 0]
+        nis = self.innovation**2 / self.innovation_variance
+        self.gated = nis > self._gate and self._skips < self._max_skips
+        if self.gated:
+            self._skips += 1
+            f.update(None)
+            return
+        self._skips = 0
+        f.update(np.array([z]))
+
+
+register("ukf", UkfEstimator, clutches=CLUTCHES,
+         description="UKF on the reduced actuator model, learning fill and line pressure (seed AIME 2024)")

@@ -1,0 +1,88 @@
+"""The valve-model clutch-pressure estimator (source ``VALVE``): the ISS observer with l = 0.
+
+Gao, Chen, Zhao and Sanada, "A Reduced-Order Nonlinear Clutch Pressure Observer for
+Automatic Transmission", IEEE TCST 18(2) 2010, compare their observer with its gain set to
+zero, which leaves the "simplified control valve dynamics" (1c)
+
+    dP_B/dt = (-P_B + K_v f(u)) / tau_v
+
+driven by the measured valve current u alone: the open-loop model a TCU has without speed
+feedback (the paper reports 35 % lower peak and 31 % lower mean error with the gain). With
+l = 0 the z-form of :class:`~gateway.estimators.iss.IssEstimator` is exactly this, so the
+estimator shares its valve model (:meth:`DrivelineModel.valve_rate`) and discretisation
+(forward Euler, sub-steps no longer than ``1/rate_hz``; stable while T_s < 2 tau_v).
+
+It needs only the current, so it serves both clutches: the static map and tau_v of
+``gateway/params/driveline.toml`` were identified on the rig's nominal actuator, and
+clutches A and B share that actuator design.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, ClassVar
+
+from calib.parameters import ParameterSet
+from gateway.errors import ConfigError
+from gateway.estimators import register
+from gateway.estimators.base import ClutchInputs, Estimator, Source, StepOutput
+from gateway.estimators.driveline_model import DrivelineModel, load_parameters
+from gateway.estimators.iss import CURRENT_LIMIT, parse_options
+
+if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+
+
+class ValveEstimator(Estimator):
+    """Open-loop first-order valve model (1c) of Gao et al. (2010), the paper's l = 0 baseline.
+
+    Parameters
+    ----------
+    clutch : str
+        ``"A"`` or ``"B"``.
+    rate_hz : float
+        Estimator rate; its inverse is the longest Euler step.
+    config : GatewayConfig
+        Gateway configuration (``[options.valve]`` takes no keys).
+    model : DrivelineModel, optional
+        Nominal model with the valve map; the shipped one by default.
+    settings : ParameterSet, optional
+        Observer settings (the reported std); the shipped ``observers.toml`` by default.
+
+    Raises
+    ------
+    ConfigError
+        If ``T_s = 1/rate_hz`` is not below ``2 tau_v`` (Euler would be unstable), or an
+        option is given.
+    """
+
+    source = Source.VALVE
+    requires: ClassVar[frozenset[str]] = frozenset({"current"})
+    #: Rate the paper discretises at, Hz.
+    default_rate_hz: ClassVar[float] = 100.0
+
+    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+                 model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
+        super().__init__(clutch, rate_hz, config)
+        parse_options("valve", config.options.get("valve", {}), {})
+        self.model = DrivelineModel.from_parameters() if model is None else model
+        settings = load_parameters("observers") if settings is None else settings
+        self.step_size = 1.0 / rate_hz
+        if not abs(1.0 - self.step_size / self.model.valve_time_constant) < 1.0:
+            raise ConfigError(f"valve: {rate_hz:g} Hz is too slow for tau_v = "
+                              f"{self.model.valve_time_constant:g} s (forward Euler needs T_s < 2 tau_v)")
+        self.std = settings.scalar("std_valve_model")
+        self.pressure = math.nan
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        u = min(max(inputs.current.value, 0.0), CURRENT_LIMIT)
+        if not math.isfinite(self.pressure):
+            self.pressure = self.model.valve_target(u)
+        n = max(1, math.ceil(dt / self.step_size - 1e-9))
+        for _ in range(n):
+            self.pressure += dt / n * self.model.valve_rate(self.pressure, u)
+        return StepOutput(self.pressure, self.std)
+
+
+register("valve", ValveEstimator,
+         description="open-loop first-order valve model from the current (the ISS observer with L = 0)")

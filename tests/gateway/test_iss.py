@@ -1,0 +1,207 @@
+"""Tests of the speed-based clutch-B observers: ISS (Gao et al., IEEE TCST 2010), valve, SMO.
+
+The shift log is recorded once per module from the rig (``shift-1-2``, default sensor
+noise, ``--mismatch 0.05``, seed 0: the issue's acceptance log) and replayed through
+``benchmarks/bench_observers.py``'s loop, which decodes it with the DBC as the gateway does.
+
+The estimator modules register themselves on import; they are imported by the fixture
+``obs``, not at collection, so that test modules collected before this one see the
+registry without them.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+from types import ModuleType, SimpleNamespace
+
+import numpy as np
+import pytest
+
+from gateway import estimators
+from gateway.config import GatewayConfig
+from gateway.errors import ConfigError
+from gateway.estimators.base import ClutchInputs, InputState, Measurement, Status
+from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, load_parameters
+from gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _bench() -> ModuleType:
+    path = ROOT / "benchmarks" / "bench_observers.py"
+    spec = importlib.util.spec_from_file_location("bench_observers", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture(scope="module")
+def obs() -> SimpleNamespace:
+    """The observer classes (importing them registers ``iss``, ``valve`` and ``smo``)."""
+    from gateway.estimators.iss import IssEstimator
+    from gateway.estimators.smo import SmoEstimator
+    from gateway.estimators.valve import ValveEstimator
+    return SimpleNamespace(Iss=IssEstimator, Smo=SmoEstimator, Valve=ValveEstimator)
+
+
+@pytest.fixture(scope="module")
+def bench(obs: SimpleNamespace) -> ModuleType:
+    return _bench()
+
+
+@pytest.fixture(scope="module")
+def shift_traces(bench: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    log = bench.record_log(tmp_path_factory.mktemp("iss") / "shift.log", 0.05, 0)
+    runs = {k: bench.RUNS[k] for k in ("iss", "iss_paper", "valve", "smo", "smo_small")}
+    traces: dict[str, object] = bench.replay_log(log, runs)
+    return traces
+
+
+def _inputs(current: float, w_e: float, w_t: float, w_c: float) -> ClutchInputs:
+    def m(v: float) -> Measurement:
+        return Measurement(v, InputState.OK, 0.0)
+    return ClutchInputs("B", m(current), m(0.0), m(w_e), m(w_t), m(w_c))
+
+
+# --- design and stability guard -------------------------------------------------------------
+
+def test_shipped_gains_are_the_design() -> None:
+    settings = load_parameters("observers")
+    for phase, d in design(settings=settings).items():
+        shipped = settings.scalar(f"{PHASE_KEYS[phase]}_gain")
+        assert shipped == pytest.approx(d.gain, rel=1e-4, abs=1e-6)
+        assert d.margin > 0.0
+        assert min(d.poles) >= settings.scalar("discrete_pole_min") - 1e-9
+        # (11) at every vertex: 1/tau + l g_j >= alpha + gamma/2.
+        tau = DrivelineModel.from_parameters().valve_time_constant
+        for g in d.vertices:
+            assert 1.0 / tau + shipped * g >= settings.scalar("decay_rate") + d.gamma / 2.0 - 1e-6
+
+
+def test_inertia_gain_is_negative_and_torque_gain_zero() -> None:
+    d = design()
+    # g < 0 (B's torque decelerates the turbine), so l < 0, like the book's -5.02e4.
+    assert d[Phase.INERTIA].gain < 0.0
+    # The torque-phase speed model (rigid shaft) is worse than the valve model: (15) is
+    # smallest without the correction.
+    assert d[Phase.TORQUE].gain == 0.0
+
+
+def test_guard_rejects_an_unstable_gain(obs: SimpleNamespace) -> None:
+    est = obs.Iss("B", 100.0, GatewayConfig())
+    vertices = est.vertices[Phase.INERTIA]
+    tau = est.model.valve_time_constant
+    assert check_stability(est.gains[Phase.INERTIA], vertices, tau, 0.01) > 0.3
+    with pytest.raises(ValueError, match="unstable"):
+        check_stability(-5.0e4, vertices, tau, 0.01)
+    config = GatewayConfig(options={"iss": {"inertia_gain": -5.0e4}})
+    with pytest.raises(ConfigError, match="inertia-phase gain at 100 Hz"):
+        obs.Iss("B", 100.0, config)
+    # The same gain passes the guard at 1 kHz, where T_s (1/tau + l g) is ten times smaller.
+    assert obs.Iss("B", 1000.0, config).gains[Phase.INERTIA] == -5.0e4
+
+
+def test_options_and_clutches_are_checked(obs: SimpleNamespace) -> None:
+    with pytest.raises(ConfigError, match="unknown key"):
+        obs.Iss("B", 100.0, GatewayConfig(options={"iss": {"gain": 1.0}}))
+    with pytest.raises(ConfigError, match="expected a float"):
+        obs.Iss("B", 100.0, GatewayConfig(options={"iss": {"torque_gain": "high"}}))
+    with pytest.raises(ConfigError, match="not one of"):
+        obs.Smo("B", 100.0, GatewayConfig(options={"smo": {"gains": "medium"}}))
+    with pytest.raises(ConfigError, match="clutch B"):
+        obs.Iss("A", 100.0, GatewayConfig())
+    with pytest.raises(ConfigError, match="too slow"):
+        obs.Valve("A", 20.0, GatewayConfig())
+    assert estimators.lookup("iss") is not None and estimators.lookup("iss").clutches == {"B"}
+    assert estimators.lookup("smo") is not None and estimators.lookup("smo").clutches == {"B"}
+    assert estimators.lookup("valve") is not None and estimators.lookup("valve").clutches == {"A", "B"}
+    assert obs.Iss.default_rate_hz == 100.0
+
+
+# --- behaviour ------------------------------------------------------------------------------
+
+def test_zero_gain_iss_is_the_valve_model(obs: SimpleNamespace) -> None:
+    config = GatewayConfig(options={"iss": {"inertia_gain": 0.0, "torque_gain": 0.0}})
+    iss, valve = obs.Iss("B", 100.0, config), obs.Valve("B", 100.0, config)
+    rng = np.random.default_rng(3)
+    w_c = 100.0
+    for k in range(300):
+        current = 0.3 if 50 <= k < 54 else (0.12 if k >= 54 else 0.0)
+        w_t = w_c * (1.55 if k < 150 else max(1.0, 1.55 - 0.005 * (k - 150)))
+        inputs = _inputs(current + rng.normal(0, 1e-3), 250.0, w_t, w_c)
+        a, b = iss.step(inputs, k * 0.01), valve.step(inputs, k * 0.01)
+        assert a.pressure == pytest.approx(b.pressure, abs=1e-6)
+
+
+def test_outputs_stay_finite_on_adversarial_inputs(obs: SimpleNamespace) -> None:
+    rng = np.random.default_rng(7)
+    extremes = (0.0, -1.0, 1e-300, 1e300, -1e300, 6.5535, 16383.75 * math.pi / 30)
+    for cls in (obs.Iss, obs.Smo, obs.Valve):
+        est = cls("B", 100.0, GatewayConfig())
+        t = 0.0
+        for _ in range(400):
+            values = [float(rng.choice(extremes)) if rng.random() < 0.5 else float(rng.uniform(-2e3, 2e3))
+                      for _ in range(4)]
+            t += float(rng.choice((0.01, 0.01, 0.3)))
+            out = est.step(_inputs(*values), t)
+            assert out.status in (Status.OK, Status.DEGRADED)
+            assert math.isfinite(out.pressure) and math.isfinite(out.std)
+            assert 0.0 <= out.pressure <= est.pressure_max
+
+
+def test_long_gap_is_sub_stepped(obs: SimpleNamespace) -> None:
+    # A 5 s gap at 100 Hz (T_s h/tau_v = 294 in one Euler step) is taken in 500 steps:
+    # the estimate settles on the valve map instead of diverging. The speeds are those of
+    # 1st gear, the torque phase, whose gain is 0.
+    est = obs.Iss("B", 100.0, GatewayConfig())
+    w_t = 120.0 * est.model.i_1
+    est.step(_inputs(0.12, 250.0, w_t, 120.0), 0.0)
+    out = est.step(_inputs(0.12, 250.0, w_t, 120.0), 5.0)
+    assert est.phase is Phase.TORQUE
+    assert out.pressure == pytest.approx(est.model.valve_target(0.12), rel=1e-6)
+
+
+# --- on the recorded shift log --------------------------------------------------------------
+
+def _first(trace: object, phase: Phase) -> float:
+    t, ph = np.asarray(trace.time), np.asarray(trace.phase)  # type: ignore[attr-defined]
+    return float(t[np.argmax(ph == int(phase))])
+
+
+def test_phase_detection_on_shift_log(shift_traces: dict[str, object], bench: ModuleType) -> None:
+    windows = bench.phase_windows()
+    iss = shift_traces["iss"]
+    phases = np.asarray(iss.phase)  # type: ignore[attr-defined]
+    assert set(np.unique(phases)) == {int(p) for p in Phase}
+    # In order, each once: BEFORE, FILL, TORQUE, INERTIA, LOCKED.
+    changes = phases[np.r_[True, np.diff(phases) != 0]]
+    assert list(changes) == [int(p) for p in Phase]
+    assert _first(iss, Phase.FILL) == pytest.approx(windows["fill"][0], abs=0.011)
+    assert _first(iss, Phase.TORQUE) == pytest.approx(windows["fill"][0] + 0.1, abs=0.011)
+    assert _first(iss, Phase.INERTIA) == pytest.approx(windows["inertia"][0], abs=0.04)
+    # Mismatch shortens this draw's inertia phase; lock-up lies inside the scenario's window.
+    assert windows["inertia"][0] + 0.1 < _first(iss, Phase.LOCKED) < windows["inertia"][1] + 0.04
+
+
+def test_iss_accuracy_in_the_inertia_phase(shift_traces: dict[str, object], bench: ModuleType) -> None:
+    window = bench.phase_windows()["inertia"]
+    iss = bench.window_errors(shift_traces["iss"], window)
+    valve = bench.window_errors(shift_traces["valve"], window)
+    assert iss.rms <= 0.05
+    assert iss.peak <= 0.7 * valve.peak
+    assert iss.mean_abs <= 0.7 * valve.mean_abs
+    for label in ("iss_paper", "smo", "smo_small"):
+        e = bench.window_errors(shift_traces[label], window)
+        assert math.isfinite(e.rms)
+
+
+def test_speed_models_share_one_model_module(obs: SimpleNamespace) -> None:
+    iss, smo = obs.Iss("B", 100.0, GatewayConfig()), obs.Smo("B", 100.0, GatewayConfig())
+    for phase in SPEED_PHASES:
+        assert iss.speed_models[phase] == smo.speed_models[phase]
+        assert iss.vertices[phase] == smo.vertices[phase]
