@@ -148,7 +148,7 @@ class RigFramer:
         ]
 
     def _frames_of_tick(self, tick: int, row: np.ndarray, time: float) -> list[can.Message]:
-        out = []
+        out: list[can.Message] = []
         for item in self._out:
             if tick % item.period_ticks:
                 continue
