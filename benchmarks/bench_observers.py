@@ -72,8 +72,12 @@ def record_log(path: Path, mismatch: float, seed: int, duration: float | None = 
     """Record ``shift-1-2`` to ``path`` as ``clutch-plant record`` does (default noise)."""
     scenario = load_scenario(SCENARIO)
     rig = Rig(scenario, load_parameters(), seed=seed, mismatch=mismatch)
-    record(rig, RigFramer(load_database(), channel="vcan0"), path,
-           scenario.duration if duration is None else duration)
+    record(
+        rig,
+        RigFramer(load_database(), channel="vcan0"),
+        path,
+        scenario.duration if duration is None else duration,
+    )
     return path
 
 
@@ -98,8 +102,9 @@ def _build(name: str, options: Mapping[str, Mapping[str, str | float | bool]]) -
     return spec.factory("B", rate, GatewayConfig(options=options))
 
 
-def replay_log(path: Path, runs: Mapping[str, tuple[str, Mapping[str, Mapping[str, str | float | bool]]]]
-               ) -> dict[str, Trace]:
+def replay_log(
+    path: Path, runs: Mapping[str, tuple[str, Mapping[str, Mapping[str, str | float | bool]]]]
+) -> dict[str, Trace]:
     """Step each estimator of ``runs`` on the decoded log at its own rate; return its trace."""
     db = load_database()
     by_id = {m.frame_id: m for m in db.messages if m.name.startswith("RIG_")}
@@ -137,8 +142,13 @@ def replay_log(path: Path, runs: Mapping[str, tuple[str, Mapping[str, Mapping[st
                 continue
             now = next_tick[label]
             next_tick[label] += periods[label]
-            inputs = ClutchInputs("B", *(measure(k, now) for k in
-                                         ("current", "ps4", "engine_speed", "turbine_speed", "output_speed")))
+            inputs = ClutchInputs(
+                "B",
+                *(
+                    measure(k, now)
+                    for k in ("current", "ps4", "engine_speed", "turbine_speed", "output_speed")
+                ),
+            )
             out = est.step(inputs, now)
             tr = traces[label]
             tr.time.append(now)
@@ -172,8 +182,9 @@ def phase_windows() -> dict[str, tuple[float, float]]:
     return {("fill" if k == "fill_b" else k): v for k, v in load_scenario(SCENARIO).phases.items()}
 
 
-def evaluate(mismatches: Iterable[float], seeds: Sequence[int], work: Path
-             ) -> dict[tuple[float, int], dict[str, dict[str, Errors]]]:
+def evaluate(
+    mismatches: Iterable[float], seeds: Sequence[int], work: Path
+) -> dict[tuple[float, int], dict[str, dict[str, Errors]]]:
     """Errors per (mismatch, seed) -> estimator -> phase window."""
     runs = available_runs()
     windows = phase_windows()
@@ -182,8 +193,10 @@ def evaluate(mismatches: Iterable[float], seeds: Sequence[int], work: Path
         for seed in seeds:
             log = record_log(work / f"shift_m{m:g}_s{seed}.log", m, seed)
             traces = replay_log(log, runs)
-            out[(m, seed)] = {label: {w: window_errors(tr, win) for w, win in windows.items()}
-                              for label, tr in traces.items()}
+            out[(m, seed)] = {
+                label: {w: window_errors(tr, win) for w, win in windows.items()}
+                for label, tr in traces.items()
+            }
     return out
 
 
@@ -193,11 +206,15 @@ def print_report(results: dict[tuple[float, int], dict[str, dict[str, Errors]]])
     phases = list(next(iter(next(iter(results.values())).values())))
     print("inertia phase, clutch B, MPa: RMS / peak / mean|e|  (ISS reduction vs valve: peak, mean)")
     for (m, seed), res in results.items():
-        cells = "  ".join(f"{lab} {e.rms:.4f}/{e.peak:.4f}/{e.mean_abs:.4f}"
-                          for lab, e in ((lab, res[lab]["inertia"]) for lab in labels))
+        cells = "  ".join(
+            f"{lab} {e.rms:.4f}/{e.peak:.4f}/{e.mean_abs:.4f}"
+            for lab, e in ((lab, res[lab]["inertia"]) for lab in labels)
+        )
         iss_e, val_e = res["iss"]["inertia"], res["valve"]["inertia"]
-        print(f"  m={m:<5g} seed={seed}: {cells}   reduction {1 - iss_e.peak / val_e.peak:+.0%}, "
-              f"{1 - iss_e.mean_abs / val_e.mean_abs:+.0%}")
+        print(
+            f"  m={m:<5g} seed={seed}: {cells}   reduction {1 - iss_e.peak / val_e.peak:+.0%}, "
+            f"{1 - iss_e.mean_abs / val_e.mean_abs:+.0%}"
+        )
     print("\nmean over seeds, RMS error in MPa per phase window")
     mismatches = sorted({m for m, _ in results})
     print(f"  {'mismatch':>8} {'estimator':>10} " + " ".join(f"{p:>8}" for p in phases))
@@ -225,19 +242,24 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
         rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch, noiseless=True)
         block = rig.run(round(sc.duration / 1e-3))
         t, tr = block.times, block.truth
-        w_e, w_t, w_c, p_b = (tr[:, ci[k]]
-                              for k in ("engine_speed", "turbine_speed", "output_speed", "ps3_b"))
+        w_e, w_t, w_c, p_b = (
+            tr[:, ci[k]] for k in ("engine_speed", "turbine_speed", "output_speed", "ps3_b")
+        )
         ratio = w_t / np.maximum(w_c, 1.0)
         slipping = (t >= sc.phases["torque"][0]) & (w_t - w_c > 2.0)
-        masks = {Phase.TORQUE: slipping & (ratio > dm.i_1 * 0.995) & (t < sc.phases["torque"][1]),
-                 Phase.INERTIA: slipping & (ratio < dm.i_1 * 0.99) & (t < sc.phases["locked"][1])}
+        masks = {
+            Phase.TORQUE: slipping & (ratio > dm.i_1 * 0.995) & (t < sc.phases["torque"][1]),
+            Phase.INERTIA: slipping & (ratio < dm.i_1 * 0.99) & (t < sc.phases["locked"][1]),
+        }
         for phase in SPEED_PHASES:
             m = dm.speed_model(phase)
             # 10 ms moving mean of the 1 ms central difference: the observers' sample time.
             dy = np.convolve(np.gradient(m.output(w_t, w_c), t), np.ones(10) / 10.0, mode="same")
-            res = [dy[i] - sum(x * y for x, y in zip(dm.phi_g(m, w_e[i], w_t[i], w_c[i]), (1.0, p_b[i]),
-                                                        strict=True))
-                   for i in np.flatnonzero(masks[phase])]
+            res = [
+                dy[i]
+                - sum(x * y for x, y in zip(dm.phi_g(m, w_e[i], w_t[i], w_c[i]), (1.0, p_b[i]), strict=True))
+                for i in np.flatnonzero(masks[phase])
+            ]
             speed_rms[phase].append(float(np.sqrt(np.mean(np.square(res)))))
     valve_rms = []
     for seed in seeds:
@@ -245,14 +267,18 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
         traces = replay_log(log, {"valve": RUNS["valve"]})
         valve_rms.append(window_errors(traces["valve"], sc.phases["inertia"]).rms * 1e6)
     for phase in SPEED_PHASES:
-        print(f"{phase.name.lower()}: RMS of dy/dt - phi - g P_B per seed "
-              + ", ".join(f"{v:.1f}" for v in speed_rms[phase])
-              + f" rad/s^2; over seeds {np.sqrt(np.mean(np.square(speed_rms[phase]))):.1f}")
+        print(
+            f"{phase.name.lower()}: RMS of dy/dt - phi - g P_B per seed "
+            + ", ".join(f"{v:.1f}" for v in speed_rms[phase])
+            + f" rad/s^2; over seeds {np.sqrt(np.mean(np.square(speed_rms[phase]))):.1f}"
+        )
     delta = float(np.sqrt(np.mean(np.square(valve_rms))))
-    print("valve model RMS error in the inertia window per seed "
-          + ", ".join(f"{v / 1e3:.1f}" for v in valve_rms)
-          + f" kPa; over seeds {delta / 1e3:.1f} kPa -> dbar_P = delta/tau_v = "
-          f"{delta / dm.valve_time_constant:.4g} Pa/s")
+    print(
+        "valve model RMS error in the inertia window per seed "
+        + ", ".join(f"{v / 1e3:.1f}" for v in valve_rms)
+        + f" kPa; over seeds {delta / 1e3:.1f} kPa -> dbar_P = delta/tau_v = "
+        f"{delta / dm.valve_time_constant:.4g} Pa/s"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -95,8 +95,14 @@ def read_log(path: Path, clutch: str = "A") -> ClutchLog:
 
 def inputs_at(log: ClutchLog, k: int, clutch: str = "A") -> ClutchInputs:
     """The gateway's view of tick ``k``: fresh current and PS4, no speeds."""
-    return ClutchInputs(clutch, Measurement(float(log.current[k]), InputState.OK, 0.0),
-                        Measurement(float(log.ps4[k]), InputState.OK, 0.0), _INVALID, _INVALID, _INVALID)
+    return ClutchInputs(
+        clutch,
+        Measurement(float(log.current[k]), InputState.OK, 0.0),
+        Measurement(float(log.ps4[k]), InputState.OK, 0.0),
+        _INVALID,
+        _INVALID,
+        _INVALID,
+    )
 
 
 def run_estimator(estimator: Estimator, log: ClutchLog, clutch: str = "A") -> np.ndarray:
@@ -117,10 +123,12 @@ def errors(estimate: np.ndarray, log: ClutchLog, settle: float = SETTLE) -> tupl
 def plain_filter(ukf: UkfEstimator) -> UnscentedKalmanFilter:
     """filterpy's own UKF and sigma points (per-point loops) on the same model and noises as ``ukf``."""
     f = ukf.filter
-    points = MerweScaledSigmaPoints(f._dim_x, alpha=f.points_fn.alpha, beta=f.points_fn.beta,
-                                    kappa=f.points_fn.kappa)
-    plain = UnscentedKalmanFilter(dim_x=f._dim_x, dim_z=1, dt=f._dt, hx=measure, fx=ukf.propagate_point,
-                                  points=points)
+    points = MerweScaledSigmaPoints(
+        f._dim_x, alpha=f.points_fn.alpha, beta=f.points_fn.beta, kappa=f.points_fn.kappa
+    )
+    plain = UnscentedKalmanFilter(
+        dim_x=f._dim_x, dim_z=1, dt=f._dt, hx=measure, fx=ukf.propagate_point, points=points
+    )
     plain.x, plain.P, plain.Q, plain.R = f.x.copy(), f.P.copy(), f.Q.copy(), f.R.copy()
     return plain
 
@@ -150,6 +158,7 @@ def bench_cost(repeat: int = 2000) -> None:
             f.x, f.P = x0.copy(), p0.copy()
             f.predict(dt=1e-3, current=0.2)
             f.update(z)
+
         return run
 
     t_vec = _time_per_call(step(ukf.filter), repeat)
@@ -167,27 +176,34 @@ def bench_cost(repeat: int = 2000) -> None:
     print(f"  vectorised compute_process_sigmas: {t_vec * 1e6:7.1f} us")
     print(f"  filterpy per-sigma-point loop:     {t_plain * 1e6:7.1f} us")
     print(f"  ratio vectorised / plain:          {t_vec / t_plain:7.2f}")
-    print(f"  whole UkfEstimator.step:           {t_gw * 1e6:7.1f} us"
-          f"  -> 2 clutches at 1 kHz: {1e-3 / (2 * t_gw):.1f}x real time")
+    print(
+        f"  whole UkfEstimator.step:           {t_gw * 1e6:7.1f} us"
+        f"  -> 2 clutches at 1 kHz: {1e-3 / (2 * t_gw):.1f}x real time"
+    )
 
 
 def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Path) -> None:
     """Print the accuracy table (MPa, after SETTLE) over scenarios, mismatches and seeds."""
     config = GatewayConfig()
     print(f"\nAccuracy against PS3, clutch A, after {SETTLE} s (MPa); RMS / max; ratio = RMS ukf / RMS model")
-    print(f"{'scenario':8s} {'mism':>5s} {'seed':>4s} | {'ukf rms':>8s} {'ukf max':>8s} | "
-          f"{'model rms':>9s} {'model max':>9s} | {'PS4 rms':>8s} {'PS4 max':>8s} | {'ratio':>5s}")
+    print(
+        f"{'scenario':8s} {'mism':>5s} {'seed':>4s} | {'ukf rms':>8s} {'ukf max':>8s} | "
+        f"{'model rms':>9s} {'model max':>9s} | {'PS4 rms':>8s} {'PS4 max':>8s} | {'ratio':>5s}"
+    )
     for scenario in ("step", "sine"):
         for mismatch in mismatches:
             for seed in seeds:
-                path = record_log(scenario, outdir / f"{scenario}_{mismatch:g}_{seed}.log",
-                                  mismatch=mismatch, seed=seed)
+                path = record_log(
+                    scenario, outdir / f"{scenario}_{mismatch:g}_{seed}.log", mismatch=mismatch, seed=seed
+                )
                 log = read_log(path, "A")
                 u_rms, u_max = errors(run_estimator(UkfEstimator("A", 1000.0, config), log), log)
                 m_rms, m_max = errors(run_estimator(ModelEstimator("A", 1000.0, config), log), log)
                 n_rms, n_max = errors(log.ps4, log)
-                print(f"{scenario:8s} {mismatch:5.2f} {seed:4d} | {u_rms:8.4f} {u_max:8.4f} | "
-                      f"{m_rms:9.4f} {m_max:9.4f} | {n_rms:8.4f} {n_max:8.4f} | {u_rms / m_rms:5.2f}")
+                print(
+                    f"{scenario:8s} {mismatch:5.2f} {seed:4d} | {u_rms:8.4f} {u_max:8.4f} | "
+                    f"{m_rms:9.4f} {m_max:9.4f} | {n_rms:8.4f} {n_max:8.4f} | {u_rms / m_rms:5.2f}"
+                )
 
 
 def main(argv: Sequence[str] | None = None) -> None:

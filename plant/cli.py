@@ -20,6 +20,7 @@ import can
 from calib.parameters import SOURCE_MARKS, ParameterError
 from dbc import load_database
 from plant.errors import OutputError, PlantError
+from plant.faults import FaultCount, FaultInjector, parse_faults
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.recorder import record
@@ -57,6 +58,38 @@ def _add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+FAULT_HELP = """\
+faults (--fault, repeatable; also a scenario's [[faults]] tables):
+  KIND:TARGET[=VALUE]@WHEN    WHEN = START[+DURATION | xCOUNT][,rate=P] | rate=P
+  frame faults, TARGET a message (RIG_Solenoid, RIG_PressuresA, RIG_PressuresB, RIG_Speeds):
+    drop:RIG_PressuresA@2.0+0.05        drop the frames of [2.0, 2.05) s
+    drop:RIG_PressuresA@rate=0.01       drop 1 % of the frames at random (seeded)
+    delay:RIG_Speeds=5ms@4.0+0.1        send the frames 5 ms late
+    crc:RIG_Solenoid@1.2x3              flip a payload bit of 3 frames, keep the CRC
+    dlc:RIG_Speeds=6@3.0                truncate one frame to 6 bytes
+    counter-freeze:RIG_PressuresB@2.0+0.02   counter stalls; frames re-sealed
+    counter-jump:RIG_PressuresB=+3@2.5  counter skips 3; frame re-sealed
+  sensor faults, TARGET a channel (ps4_a, current_b, engine_speed...) or MESSAGE.SIGNAL:
+    stuck:ps4_a@1.5+0.5                 hold the last value (or stuck:ps4_a=0.2MPa@...)
+    offset:ps4_a=0.05MPa@1.0            add 0.05 MPa from 1.0 s on
+    drift:ps4_b=0.1MPa/s@1.0+2.0        add 0.1 MPa per s over [1, 3) s
+    spike:ps4_a=0.3MPa@1.25             add 0.3 MPa to one sample
+  command fault:
+    dropout:current_a@1.0+0.1           the valve loses its current (physics and sensor)
+  times in s (or 150ms); @T alone: one frame, or a sensor fault to the end of the run.
+  units: MPa kPa bar Pa, A mA, rpm rad/s. Grammar in full: docs/faults.md."""
+
+
+def _add_fault_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a fault (repeatable; grammar below); random ones follow --seed",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-plant``."""
     parser = argparse.ArgumentParser(
@@ -71,7 +104,12 @@ def build_parser() -> argparse.ArgumentParser:
     p_params = sub.add_parser("params", help="list every model parameter with unit and source")
     p_params.add_argument("--params", action="append", default=[], metavar="FILE")
 
-    p_rec = sub.add_parser("record", help="write a scenario's frames to a log, as fast as possible")
+    p_rec = sub.add_parser(
+        "record",
+        help="write a scenario's frames to a log, as fast as possible",
+        epilog=FAULT_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     _add_scenario_arguments(p_rec)
     p_rec.add_argument(
         "--out",
@@ -88,13 +126,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="timestamp of scenario time 0 in the log (default 0)",
     )
     _add_model_arguments(p_rec)
+    _add_fault_arguments(p_rec)
 
-    p_run = sub.add_parser("run", help="broadcast a scenario in real time on a python-can bus")
+    p_run = sub.add_parser(
+        "run",
+        help="broadcast a scenario in real time on a python-can bus",
+        epilog=FAULT_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     _add_scenario_arguments(p_run)
     p_run.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan or virtual")
     p_run.add_argument("--channel", required=True, help="python-can channel, e.g. vcan0")
     p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
     _add_model_arguments(p_run)
+    _add_fault_arguments(p_run)
 
     p_plot = sub.add_parser("plot-step", help="plot the seed's Fig. 11 step response of one clutch (PNG)")
     p_plot.add_argument("--out", required=True, type=Path, help="PNG file")
@@ -102,14 +147,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _rig(args: argparse.Namespace) -> tuple[Rig, float]:
+def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
     scenario = load_scenario(args.scenario)
     duration = scenario.duration if args.duration is None else args.duration
     if not duration > 0:
         raise PlantError(f"--duration must be positive, got {duration!r}")
+    faults = scenario.faults + parse_faults(args.fault)
+    for f in faults:
+        if f.window.start >= duration:
+            raise PlantError(f"fault {f.text!r} starts at or after the end of the run ({duration:g} s)")
     params = load_parameters(args.params)
-    rig = Rig(scenario, params, seed=args.seed, mismatch=args.mismatch, noiseless=args.noiseless)
-    return rig, duration
+    injector = FaultInjector(faults, load_database(), seed=args.seed)
+    rig = Rig(
+        scenario, params, seed=args.seed, mismatch=args.mismatch, noiseless=args.noiseless, faults=injector
+    )
+    return rig, duration, injector
+
+
+def _print_faults(counts: tuple[FaultCount, ...]) -> None:
+    for c in counts:
+        print(f"fault {c}")
 
 
 def _cmd_scenarios() -> int:
@@ -129,23 +186,24 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    rig, duration = _rig(args)
+    rig, duration, faults = _rig(args)
     if args.out.is_dir():
         raise OutputError(f"cannot write {args.out}: it is a directory")
     framer = RigFramer(load_database(), channel=args.channel)
-    summary = record(rig, framer, args.out, duration, start_time=args.start_time)
+    summary = record(rig, framer, args.out, duration, start_time=args.start_time, faults=faults)
     print(
         f"recorded {rig.scenario.name}: {summary.duration:.3f} s, {summary.frames} frames -> {summary.path} "
         f"in {summary.wall_time:.2f} s ({summary.speed_factor:.1f}x real time)"
         + (f", {summary.clamped} values clamped to their DBC range" if summary.clamped else "")
     )
+    _print_faults(summary.faults)
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from plant.realtime import run_live
 
-    rig, duration = _rig(args)
+    rig, duration, faults = _rig(args)
     framer = RigFramer(load_database(), channel=args.channel)
     stop = threading.Event()
 
@@ -164,7 +222,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
             flush=True,
         )
-        s = run_live(rig, framer, bus, duration, stop=stop)
+        s = run_live(rig, framer, bus, duration, stop=stop, faults=faults)
     finally:
         bus.shutdown()
     p50, p99, worst = s.percentiles()
@@ -173,6 +231,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
         f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us"
     )
+    _print_faults(s.faults)
     return 0
 
 

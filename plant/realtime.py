@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from plant.faults import FaultCount, FaultInjector
 from plant.frames import RigFramer
-from plant.rig import TICK, Rig
+from plant.rig import TICK, Rig, RigBlock
 
 LOG = logging.getLogger(__name__)
 
@@ -37,7 +38,7 @@ class LiveSummary:
 
     ``ticks`` counts the ticks simulated (sent or skipped); ``lateness`` holds, per sent
     tick, send start minus deadline in s; ``drift`` is the median lateness of the last
-    second minus that of the first.
+    second minus that of the first; ``faults`` what each injected fault changed.
     """
 
     ticks: int
@@ -46,6 +47,7 @@ class LiveSummary:
     send_errors: int
     lateness: np.ndarray
     drift: float
+    faults: tuple[FaultCount, ...] = ()
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
@@ -64,6 +66,7 @@ def run_live(
     stop: threading.Event | None = None,
     spin: float = DEFAULT_SPIN,
     clock: Callable[[], float] = time.monotonic,
+    faults: FaultInjector | None = None,
 ) -> LiveSummary:
     """Send ``duration`` s of the rig's frames on ``bus`` at their DBC periods.
 
@@ -75,14 +78,23 @@ def run_live(
         Busy-wait margin before each deadline, s.
     clock : callable
         Monotonic clock in s; only this loop reads it.
+    faults : FaultInjector, optional
+        The injector the rig was built with: disturbs the sealed frames; a delayed
+        frame is held back to the first tick at or after its later time.
     """
     n_total = round(duration / TICK)
     lateness = np.empty(n_total)
     n_sent = frames_sent = skipped = send_errors = 0
     last_error_log = -np.inf
     stop = stop or threading.Event()
-    block = rig.run(1)
-    pending = framer.frames(block.ticks, block.measured, block.times)
+
+    def frames_of(block: RigBlock) -> list[can.Message]:
+        msgs = framer.frames(block.ticks, block.measured, block.times)
+        if faults is None:
+            return msgs
+        return faults.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
+
+    pending = frames_of(rig.run(1))
     t0 = clock() + 10 * TICK
     k = 0
     while k < n_total and not stop.is_set():
@@ -112,11 +124,12 @@ def run_live(
             skipped += next_k - k - 1
         k = next_k
         if k < n_total:
-            block = rig.run(1)
-            pending = framer.frames(block.ticks, block.measured, block.times)
+            pending = frames_of(rig.run(1))
     late = lateness[:n_sent]
     # With absolute deadlines the schedule itself cannot drift; what is measured is
     # whether the send instants moved against it from the first to the last second.
     window = min(n_sent, round(1.0 / TICK))
     drift = float(np.median(late[-window:]) - np.median(late[:window])) if n_sent else 0.0
-    return LiveSummary(k, frames_sent, skipped, send_errors, late, drift)
+    return LiveSummary(
+        k, frames_sent, skipped, send_errors, late, drift, faults.counts() if faults is not None else ()
+    )

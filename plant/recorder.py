@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 
 from plant.errors import OutputError
+from plant.faults import FaultCount, FaultInjector
 from plant.frames import RigFramer
 from plant.rig import TICK, Rig
 
@@ -23,13 +24,14 @@ BLOCK_TICKS = 1000
 
 @dataclass(frozen=True)
 class RecordSummary:
-    """What a recording wrote and how fast."""
+    """What a recording wrote and how fast, and what each injected fault changed."""
 
     path: Path
     frames: int
     duration: float
     wall_time: float
     clamped: int
+    faults: tuple[FaultCount, ...] = ()
 
     @property
     def speed_factor(self) -> float:
@@ -54,9 +56,19 @@ def open_log_writer(path: Path) -> can.io.generic.MessageWriter:
 
 
 def record(
-    rig: Rig, framer: RigFramer, path: Path, duration: float, *, start_time: float = 0.0
+    rig: Rig,
+    framer: RigFramer,
+    path: Path,
+    duration: float,
+    *,
+    start_time: float = 0.0,
+    faults: FaultInjector | None = None,
 ) -> RecordSummary:
-    """Simulate ``duration`` s of ``rig`` and write every frame to ``path``."""
+    """Simulate ``duration`` s of ``rig`` and write every frame to ``path``.
+
+    ``faults`` (the injector the rig was built with) disturbs the sealed frames; frames
+    it delays are written at their later timestamps, so the log stays in time order.
+    """
     n_total = round(duration / TICK)
     if n_total < 1:
         raise OutputError(f"duration {duration!r} s is shorter than one tick")
@@ -67,12 +79,26 @@ def record(
         done = 0
         while done < n_total:
             block = rig.run(min(BLOCK_TICKS, n_total - done))
-            for msg in framer.frames(block.ticks, block.measured, start_time + block.times):
+            msgs = framer.frames(block.ticks, block.measured, start_time + block.times)
+            if faults is not None:
+                horizon = start_time + float(block.times[-1]) + TICK
+                msgs = faults.on_frames(msgs, origin=start_time, horizon=horizon)
+            for msg in msgs:
                 writer.on_message_received(msg)
                 frames += 1
             done += len(block.ticks)
+        for msg in faults.flush() if faults is not None else ():
+            writer.on_message_received(msg)
+            frames += 1
     except OSError as err:
         raise OutputError(f"writing {path} failed: {err}") from err
     finally:
         writer.stop()
-    return RecordSummary(path, frames, n_total * TICK, time.perf_counter() - started, framer.clamped)
+    return RecordSummary(
+        path,
+        frames,
+        n_total * TICK,
+        time.perf_counter() - started,
+        framer.clamped,
+        faults.counts() if faults is not None else (),
+    )

@@ -20,7 +20,8 @@ from numba import njit
 
 from calib.parameters import ParameterSet, check_mismatch
 from plant import hydraulics, powertrain
-from plant.scenario import Scenario
+from plant.faults import FaultInjector
+from plant.scenario import INPUT_NAMES, Scenario
 from plant.sensors import CHANNELS, SensorModel
 
 #: The rig's tick: command and pressure-frame period, s.
@@ -92,6 +93,8 @@ class Rig:
         scaled by ``1 + U(-mismatch, mismatch)``: the rig is not the TCU's nominal model.
     noiseless : bool
         Ideal sensors (offset and quantisation kept, no noise).
+    faults : FaultInjector, optional
+        Applies its command faults before the physics and its sensor faults after it.
     """
 
     def __init__(
@@ -102,6 +105,7 @@ class Rig:
         seed: int = 0,
         mismatch: float = 0.0,
         noiseless: bool = False,
+        faults: FaultInjector | None = None,
     ) -> None:
         check_mismatch(mismatch)
         model_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
@@ -114,6 +118,7 @@ class Rig:
         self._pp = powertrain.pack(self.powertrain)
         self.sensors = SensorModel.from_parameters(params["sensors"], noiseless=noiseless)
         self._noise_rng = noise_rng
+        self.faults = faults
         first = scenario.commands(1)[0]
         n_settle = round(SETTLE_TIME / hydraulics.DEFAULT_STEP)
         self._xa = hydraulics.advance(
@@ -133,11 +138,16 @@ class Rig:
     def run(self, n_ticks: int) -> RigBlock:
         """Advance ``n_ticks`` ticks and return what they reported."""
         commands = self.scenario.commands(n_ticks, self.tick)
+        ticks = self.tick + np.arange(n_ticks)
+        times = ticks * TICK
+        if self.faults is not None:
+            self.faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
         truth = np.empty((n_ticks, _N_TRUTH))
         self._xa, self._xb, self._y = _simulate(
             self._xa, self._xb, self._y, commands, self._pa, self._pb, self._pp, truth
         )
-        ticks = self.tick + np.arange(n_ticks)
         self.tick += n_ticks
         measured = self.sensors.measure(truth, self._noise_rng)
-        return RigBlock(ticks, ticks * TICK, commands, truth, measured)
+        if self.faults is not None:
+            self.faults.on_measured(times, measured)
+        return RigBlock(ticks, times, commands, truth, measured)

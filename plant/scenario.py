@@ -29,6 +29,12 @@ to their own)::
     [phases]                       # optional named windows [t0, t1] for reports
     fill_b = [7.5, 7.7]
 
+    [[faults]]                     # optional, repeatable: see plant.faults
+    kind = "drop"
+    target = "RIG_PressuresA"
+    start = 2.0
+    duration = 0.05
+
 The inputs are sampled on the 1 kHz command grid and held over each millisecond, as a
 TCU's output stage would hold them; every input step therefore falls on a step boundary
 of the integrator (the breakpoints an adaptive solver would need).
@@ -48,6 +54,7 @@ from types import MappingProxyType
 import numpy as np
 
 from plant.errors import ScenarioError
+from plant.faults import Fault, FaultError, fault_from_table
 
 #: Command inputs of the rig, in the column order of :meth:`Scenario.commands`.
 INPUT_NAMES = ("current_a", "current_b", "throttle", "brake_torque", "grade")
@@ -95,7 +102,7 @@ class Signal:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A validated scenario: inputs over time, initial condition, named phases."""
+    """A validated scenario: inputs over time, initial condition, named phases, faults."""
 
     name: str
     description: str
@@ -105,6 +112,7 @@ class Scenario:
     inputs: Mapping[str, Signal]
     phases: Mapping[str, tuple[float, float]]
     origin: str
+    faults: tuple[Fault, ...] = ()
 
     def commands(self, n_ticks: int, start_tick: int = 0) -> np.ndarray:
         """Command samples for ticks ``start_tick .. start_tick + n_ticks - 1``.
@@ -176,7 +184,7 @@ def parse_scenario(text: str, origin: str) -> Scenario:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{origin}: not valid TOML: {err}") from err
-    unknown = doc.keys() - {"meta", "initial", "inputs", "phases"}
+    unknown = doc.keys() - {"meta", "initial", "inputs", "phases", "faults"}
     if unknown:
         raise ScenarioError(f"{origin}: unknown table(s) {', '.join(sorted(unknown))}")
     meta = doc.get("meta", {})
@@ -205,6 +213,18 @@ def parse_scenario(text: str, origin: str) -> Scenario:
         if not 0 <= t0 < t1 <= duration:
             raise ScenarioError(f"{origin}: [phases] {pname} must satisfy 0 <= t0 < t1 <= duration")
         phases[pname] = (t0, t1)
+    raw_faults = doc.get("faults", [])
+    if not isinstance(raw_faults, list):
+        raise ScenarioError(f"{origin}: faults must be an array of tables, [[faults]]")
+    faults = []
+    for i, raw in enumerate(raw_faults, start=1):
+        try:
+            fault = fault_from_table(raw)
+        except FaultError as err:
+            raise ScenarioError(f"{origin}: [[faults]] {i}: {err}") from err
+        if fault.window.start >= duration:
+            raise ScenarioError(f"{origin}: [[faults]] {i}: {fault} starts after the scenario ends")
+        faults.append(fault)
     return Scenario(
         name=meta["name"],
         description=meta["description"],
@@ -214,6 +234,7 @@ def parse_scenario(text: str, origin: str) -> Scenario:
         inputs=MappingProxyType(inputs),
         phases=MappingProxyType(phases),
         origin=origin,
+        faults=tuple(faults),
     )
 
 
