@@ -21,12 +21,14 @@ from types import FrameType, MappingProxyType
 from typing import TYPE_CHECKING
 
 from dbc import load_database
-from gateway.config import GatewayConfig, load_config
-from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import GatewayError
 from gateway.logcheck import check_log
 
+# The estimators (filterpy, scipy, matplotlib) take a second to import on a PC and far
+# longer on a small target: only the commands that run them import them.
 if TYPE_CHECKING:
+    from gateway.config import GatewayConfig
+    from gateway.core import GatewayCounts
     from gateway.replay import ReplayResult
 
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
@@ -139,6 +141,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
+    from gateway.config import load_config
+
     options = {"rate_hz": args.rate, "estimator": args.estimator}
     options.update({k: getattr(args, k) for k in keys})
     return load_config(options, os.environ, args.config)
@@ -175,6 +179,7 @@ def _counts_line(c: GatewayCounts) -> str:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from gateway.core import GatewayCore
     from gateway.live import open_bus, run_live
 
     config = _config(args, ("interface", "channel", "bitrate"))
