@@ -15,33 +15,12 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
-import numpy as np
+from deadline_baseline import describe, idle_lateness
 
 from hil.demo import SPIN, DemoSettings, run_demo
 from plant.rig import TICK
-
-
-def _idle(seconds: float) -> np.ndarray:
-    n = round(seconds / TICK)
-    late = np.empty(n)
-    t0 = time.monotonic() + 10 * TICK
-    for k in range(n):
-        deadline = t0 + k * TICK
-        remaining = deadline - time.monotonic()
-        if remaining > SPIN:
-            time.sleep(remaining - SPIN)
-        while time.monotonic() < deadline:
-            pass
-        late[k] = time.monotonic() - deadline
-    return late
-
-
-def _fmt(late: np.ndarray) -> str:
-    p50, p99 = np.percentile(late, [50, 99]) * 1e6
-    return f"p50 {p50:6.0f} us  p99 {p99:6.0f} us  max {late.max() * 1e6:8.0f} us"
 
 
 def main() -> None:
@@ -57,10 +36,11 @@ def main() -> None:
             )
         )
     print(
-        f"demo {args.seconds:g} s ({args.scenario}): {_fmt(result.lateness)}  overruns {result.overruns} "
+        f"demo {args.seconds:g} s ({args.scenario}): {describe(result.lateness)}  overruns {result.overruns} "
         f"of {result.ticks} ticks"
     )
-    print(f"baseline idle loop {args.seconds / 10:g} s:   {_fmt(_idle(args.seconds / 10))}")
+    base = idle_lateness(args.seconds / 10, TICK, SPIN)
+    print(f"baseline idle loop {args.seconds / 10:g} s:   {describe(base)}")
 
 
 if __name__ == "__main__":

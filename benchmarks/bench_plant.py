@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 import can
-import numpy as np
+from deadline_baseline import describe, idle_lateness
 
 from dbc import load_database
 from plant.frames import RigFramer
@@ -60,26 +60,6 @@ def bench_record(names: list[str], out_dir: Path) -> None:
         )
 
 
-def _idle_loop(duration: float, spin: float) -> np.ndarray:
-    n = round(duration / TICK)
-    late = np.empty(n)
-    t0 = time.monotonic() + 10 * TICK
-    for k in range(n):
-        deadline = t0 + k * TICK
-        remaining = deadline - time.monotonic()
-        if remaining > spin:
-            time.sleep(remaining - spin)
-        while time.monotonic() < deadline:
-            pass
-        late[k] = time.monotonic() - deadline
-    return late
-
-
-def _fmt(late: np.ndarray) -> str:
-    p50, p99 = np.percentile(late, [50, 99]) * 1e6
-    return f"p50 {p50:6.0f} us  p99 {p99:6.0f} us  max {late.max() * 1e6:7.0f} us"
-
-
 def bench_live(seconds: float) -> None:
     db = load_database()
     tx = can.Bus(interface="virtual", channel="bench-live")
@@ -105,11 +85,11 @@ def bench_live(seconds: float) -> None:
         tx.shutdown()
         rx.shutdown()
     print(
-        f"live {seconds:g} s on virtual bus: {_fmt(s.lateness)}  skipped ticks {s.skipped_ticks}  "
+        f"live {seconds:g} s on virtual bus: {describe(s.lateness)}  skipped ticks {s.skipped_ticks}  "
         f"drift {s.drift * 1e6:+.0f} us  frames sent {s.frames_sent} received {received}"
     )
-    base = _idle_loop(seconds / 10, DEFAULT_SPIN)
-    print(f"baseline idle deadline loop {seconds / 10:g} s:   {_fmt(base)}")
+    base = idle_lateness(seconds / 10, TICK, DEFAULT_SPIN)
+    print(f"baseline idle deadline loop {seconds / 10:g} s:   {describe(base)}")
 
 
 def main() -> None:
