@@ -131,7 +131,8 @@ def guest_run(request: pytest.FixtureRequest, tmp_path: Path) -> GuestRun:
     subprocess.run([str(Path(sys.executable).parent / "clutch-plant"), "record", "--scenario", "step",
                     "--duration", "0.01", "--out", str(tmp_path / "warm-up.log")],
                    env=env, stdin=subprocess.DEVNULL, capture_output=True, check=False)
-    command = [str(ROOT / "deploy" / "vcan-vm"), "--",
+    # A whole guest run takes 3-5 minutes here; the margin is for a loaded CI machine.
+    command = [str(ROOT / "deploy" / "vcan-vm"), "--timeout", str(GUEST_RUN_TIMEOUT - 60), "--",
                sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-rA", *nodeids]
     try:
         done = subprocess.run(command, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, capture_output=True,
