@@ -206,7 +206,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     p50, p99, worst = s.percentiles()
     print(
         f"ran {s.ticks} ticks, skipped {s.overruns} (overruns); received {s.frames_received} frames, "
-        f"sent {s.frames_sent}; send errors {s.send_errors}, receive errors {s.receive_errors}; "
+        f"sent {s.frames_sent}; send errors {s.send_errors}, receive errors {s.receive_errors}, "
+        f"kernel drops {'n/a' if s.kernel_drops is None else s.kernel_drops}; "
         f"lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
     )
     print(_counts_line(s.counts))

@@ -1,7 +1,9 @@
 """The gateway daemon's loop on a live python-can bus. The only module that reads the clock.
 
 The loop owns reception: no Notifier thread that could die silently (python-can
-#1039, #1667). Each tick it drains the receive queue without blocking, runs
+#1039, #1667). Each tick it drains the receive queue without blocking, for at most half
+a period (a flood must not stop the estimates: what is left waits for the next tick,
+and what the kernel then cannot hold it drops and counts), runs
 :meth:`~gateway.core.GatewayCore.tick` and sends the frames. Deadlines are absolute,
 ``t0 + k / rate_hz`` on the monotonic clock, so the schedule cannot drift. The loop
 sleeps until shortly before a deadline and spins the rest, because ``time.sleep``
@@ -14,7 +16,9 @@ Frames received are stamped with the deadline of the tick that drains them, the 
 time base as a replay.
 
 Send and receive errors (interface down, transmit buffer full) are counted, reported
-at most once per second, and the loop goes on: the interface may come back.
+at most once per second, and the loop goes on: the interface may come back. On
+SocketCAN the frames the kernel dropped from a full receive queue (``SO_RXQ_OVFL``, see
+:mod:`gateway.kernel_drops`) are reported the same way.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ ERROR_REPORT_INTERVAL = 1.0
 #: Lateness samples kept for the percentiles: the last ten minutes at 1 kHz. A daemon
 #: runs for days; the maximum is kept over the whole run.
 LATENESS_WINDOW = 600_000
+#: Share of a period the loop may spend receiving before it runs the tick.
+RECEIVE_BUDGET = 0.5
 #: Mask of an 11-bit identifier for the kernel's receive filters.
 STANDARD_ID_MASK = 0x7FF
 
@@ -72,6 +78,11 @@ def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
             )
     kwargs: dict[str, Any] = {} if config.bitrate is None else {"bitrate": config.bitrate}
     try:
+        if config.interface == "socketcan":
+            from gateway.kernel_drops import DropCountingSocketcanBus
+
+            bus: can.BusABC = DropCountingSocketcanBus(channel=config.channel, can_filters=rig_filters(db))
+            return bus
         return can.Bus(
             interface=config.interface, channel=config.channel, can_filters=rig_filters(db), **kwargs
         )
@@ -85,6 +96,7 @@ class LiveSummary:
 
     ``lateness`` holds the start of each run tick minus its deadline, s, for the last
     :data:`LATENESS_WINDOW` ticks; ``max_lateness`` is over the whole run.
+    ``kernel_drops`` is ``None`` on a bus that does not tell them.
     """
 
     ticks: int
@@ -93,6 +105,7 @@ class LiveSummary:
     frames_sent: int
     send_errors: int
     receive_errors: int
+    kernel_drops: int | None
     lateness: NDArray[np.float64]
     max_lateness: float
     counts: GatewayCounts
@@ -116,9 +129,15 @@ class _RateLimited:
 
     def __call__(self, err: can.CanError, now: float) -> None:
         self.count += 1
-        if now - self._last >= ERROR_REPORT_INTERVAL:
-            self.report(f"{self.what} failed ({self.count} so far): {err}")
-            self._last = now
+        self.tell(f"{self.what} failed ({self.count} so far): {err}", now)
+
+    def tell(self, line: str, now: float) -> bool:
+        """Report ``line`` unless a report went out less than an interval ago; say which."""
+        if now - self._last < ERROR_REPORT_INTERVAL:
+            return False
+        self.report(line)
+        self._last = now
+        return True
 
 
 def run_live(
@@ -155,6 +174,8 @@ def run_live(
     n_run = received = sent = 0
     send_failed = _RateLimited("send", report)
     recv_failed = _RateLimited("receive", report)
+    dropped = _RateLimited("receive", report)
+    drops_told = 0
 
     def send(msg: can.Message, now: float) -> None:
         nonlocal sent
@@ -178,6 +199,7 @@ def run_live(
         lateness[n_run % LATENESS_WINDOW] = late
         max_late = max(max_late, late)
         n_run += 1
+        receive_until = deadline + RECEIVE_BUDGET * period
         while True:
             try:
                 msg = bus.recv(timeout=0)
@@ -188,6 +210,13 @@ def run_live(
                 break
             received += 1
             core.on_frame(msg, deadline)
+            if clock() >= receive_until:
+                break
+        drops = getattr(bus, "kernel_drops", 0)
+        if drops > drops_told:
+            told = dropped.tell(f"receive queue full: the kernel dropped {drops - drops_told} frames "
+                                f"({drops} so far, SO_RXQ_OVFL)", deadline)
+            drops_told = drops if told else drops_told
         for out in core.tick(deadline):
             send(out, deadline)
         newest_due = math.floor((clock() - t0) / period)
@@ -203,6 +232,7 @@ def run_live(
         sent,
         send_failed.count,
         recv_failed.count,
+        getattr(bus, "kernel_drops", None),
         kept,
         max_late,
         core.counts(),

@@ -113,6 +113,41 @@ def test_send_errors_are_counted_and_reported_once_per_second(db: cantools.datab
     assert reports[0].startswith("send failed (1 so far): Failed to transmit")
 
 
+class FloodingBus(FakeBus):
+    """A receive queue that never empties: a frame per read, each read taking ``per_frame`` s;
+    the run stops at read number ``reads_until_stop``."""
+
+    def __init__(
+        self, clock: FakeClock, stop: threading.Event, reads_until_stop: int, per_frame: float
+    ) -> None:
+        super().__init__(clock, stop, ticks=0)
+        self.per_frame, self.reads_until_stop = per_frame, reads_until_stop
+        self.reads = 0
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        self.reads += 1
+        self.clock.t += self.per_frame
+        if self.reads == self.reads_until_stop:
+            self.stop.set()
+            return None
+        return can.Message(arbitration_id=0x7FF, is_extended_id=False, data=bytes(8))
+
+
+def test_a_flood_of_frames_cannot_stop_the_ticks(db: cantools.database.can.Database) -> None:
+    clock, stop = FakeClock(), threading.Event()
+    # 10 us per frame: a full drain of this queue would never end; the loop reads for half
+    # a period (50 frames) and runs its tick, on time.
+    bus = FloodingBus(clock, stop, reads_until_stop=20_001, per_frame=10e-6)
+    core = _core(db)
+    summary = run_live(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    assert summary.frames_received == core.counts().inputs.unknown == 20_000
+    assert summary.ticks == 20_000 // 50 + 1  # and the one whose read ended the run
+    assert summary.overruns == 0
+    est_a = db.get_message_by_name("TCU_EstimateA").frame_id
+    assert sum(1 for m in bus.sent if m.arbitration_id == est_a) == summary.ticks
+    assert summary.kernel_drops is None  # a bus that does not count them
+
+
 def _pump_until(
     rig_bus: can.BusABC, rig: RigFrames, db: cantools.database.can.Database, wanted: Status
 ) -> dict[str, Any]:

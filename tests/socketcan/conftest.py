@@ -12,7 +12,8 @@ Where they run:
 
 To add a test, put it in a ``test_*.py`` here and use the fixtures below: ``candump``
 (a capture already listening on vcan0), ``tools`` (paths of the commands) and
-``tool_env`` (the environment to run them in).
+``tool_env`` (the environment to run them in); ``start_candump`` starts captures that
+last across the tests of a module (for tests that share long-running processes).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -155,6 +156,7 @@ class Tools:
     candump: str
     cansend: str
     canplayer: str
+    cangen: str
 
 
 @pytest.fixture(scope="session")
@@ -165,7 +167,7 @@ def tools() -> Tools:
     found = {name: venv_bin / name for name in ("clutch-plant", "clutch-gateway", "cantools")}
     missing = [str(path) for path in found.values() if not path.is_file()]
     assert not missing, f"not installed in this environment: {missing}"
-    can_utils = {name: shutil.which(name) for name in ("candump", "cansend", "canplayer")}
+    can_utils = {name: shutil.which(name) for name in ("candump", "cansend", "canplayer", "cangen")}
     if not all(can_utils.values()):
         unavailable("can-utils is not installed (apt-get install can-utils)")
     return Tools(*(str(p) for p in found.values()), *(str(p) for p in can_utils.values()))
@@ -198,20 +200,24 @@ def parse_candump(lines: list[str]) -> list[Frame]:
 
 
 class Candump:
-    """``candump -L`` of vcan0 into a file, listening before the test sends anything."""
+    """``candump -L`` of vcan0 into a file, listening before the test sends anything.
+
+    ``filters`` are candump's, appended to the interface name (``",200:7E0"`` keeps only
+    0x200-0x21F): the kernel then drops every other frame before it reaches candump.
+    """
 
     #: Socket receive buffer: thousands of frames, so that a busy (emulated) machine that
     #: schedules candump late cannot make the kernel drop any (its default holds ~300).
     RCVBUF = 8 * 1024 * 1024
 
-    def __init__(self, path: Path, command: str) -> None:
+    def __init__(self, path: Path, command: str, filters: str = "") -> None:
         self.path = path
         receivers_before = self._receivers()
         self._out = path.open("w")
         # Line-buffered, so that the file shows every frame candump has read so far; -d
         # reports kernel drops as lines that parse_candump rejects.
         self._proc = subprocess.Popen(
-            ["stdbuf", "-oL", command, "-L", "-d", "-r", str(self.RCVBUF), CHANNEL],
+            ["stdbuf", "-oL", command, "-L", "-d", "-r", str(self.RCVBUF), CHANNEL + filters],
             stdout=self._out, stderr=subprocess.PIPE, text=True,
         )
         deadline = time.monotonic() + 60
@@ -222,8 +228,10 @@ class Candump:
 
     @staticmethod
     def _receivers() -> int:
-        """CAN_RAW receivers bound to vcan0, as the kernel lists them."""
-        lines = Path("/proc/net/can/rcvlist_all").read_text().splitlines()
+        """CAN_RAW receivers bound to vcan0, as the kernel lists them: an unfiltered socket
+        in ``rcvlist_all``, a filtered one in ``rcvlist_fil`` (or ``_sff``, ``_inv``...)."""
+        lines = [line for path in sorted(Path("/proc/net/can").glob("rcvlist_*"))
+                 for line in path.read_text().splitlines()]
         return sum(1 for line in lines if line.split()[:1] == [CHANNEL])
 
     def lines(self) -> list[str]:
@@ -250,3 +258,19 @@ def candump(tmp_path: Path, tools: Tools) -> Iterator[Candump]:
     dump = Candump(tmp_path / "candump.log", tools.candump)
     yield dump
     dump.stop()
+
+
+@pytest.fixture(scope="module")
+def start_candump(tmp_path_factory: pytest.TempPathFactory, tools: Tools) -> Iterator[Callable[..., Candump]]:
+    """``start(name, filters="")``: a capture that lasts until stopped or the module ends."""
+    folder = tmp_path_factory.mktemp("captures")
+    started: list[Candump] = []
+
+    def start(name: str, filters: str = "") -> Candump:
+        dump = Candump(folder / f"{name}.log", tools.candump, filters)
+        started.append(dump)
+        return dump
+
+    yield start
+    for dump in started:
+        dump.stop()
