@@ -131,6 +131,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_demo.add_argument("--estimator", default=None, metavar="E", help="as for run: ukf, or A=ukf,B=iss")
     p_demo.add_argument("--seed", type=int, default=1, help="rig seed (default 1)")
     p_demo.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="a fault for the rig to inject, as clutch-plant's --fault (repeatable; docs/faults.md)",
+    )
+    p_demo.add_argument(
         "--mismatch",
         type=float,
         default=0.05,
@@ -261,6 +268,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         estimator=args.estimator,
         seed=args.seed,
         mismatch=args.mismatch,
+        faults=tuple(args.fault),
     )
     return status
 

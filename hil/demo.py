@@ -11,13 +11,17 @@ the lateness this demo is meant to show the gateway does not have.
 All frames carry demo time (0 at the first tick), so the capture replays exactly: at the
 end the capture is replayed through the same gateway configuration to write the report
 and the plot, and the live estimates are compared with the replayed ones.
+
+Faults (``--fault``, the grammar of docs/faults.md, and the scenario's own) disturb the
+rig as in ``clutch-plant run``: a tick the loop skips is simulated but neither framed
+nor faulted, so the counts the rig reports are the faults the gateway was sent.
 """
 
 from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -29,12 +33,14 @@ from cantools.database.can import Database
 from dbc import load_database
 from dbc.codec import MessageCodec
 from gateway.config import load_config
-from gateway.core import GatewayCore
+from gateway.core import GatewayCore, GatewayCounts
+from gateway.errors import ConfigError
 from gateway.replay import ReplayResult, replay
 from gateway.report import plot_replay, report_document, write_report
+from plant.faults import FaultCount, FaultError, FaultInjector, check_within, parse_faults
 from plant.frames import PA_PER_MPA, RigFramer
 from plant.parameters import load_parameters
-from plant.rig import TICK, Rig
+from plant.rig import TICK, Rig, RigBlock
 from plant.scenario import load_scenario
 from plant.sensors import CHANNEL_INDEX
 
@@ -53,11 +59,13 @@ class DemoSettings:
     mismatch: float = 0.05
     estimator: str | None = None
     print_period: float = 0.5
+    #: Fault specifications (docs/faults.md), after the scenario's own.
+    faults: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
 class DemoResult:
-    """Timing of the gateway's ticks and where the outputs went."""
+    """Timing of the gateway's ticks, what was injected and counted, where the outputs went."""
 
     ticks: int
     overruns: int
@@ -66,6 +74,9 @@ class DemoResult:
     report: Path
     plot: Path
     live_vs_replay: Mapping[str, float]
+    faults: tuple[FaultCount, ...]
+    counts: GatewayCounts
+    replayed: ReplayResult
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -89,8 +100,16 @@ def run_demo(
     """
     db = load_database()
     scenario = load_scenario(settings.scenario)
-    rig = Rig(scenario, load_parameters(), seed=settings.seed, mismatch=settings.mismatch)
+    specs = scenario.faults + parse_faults(settings.faults)
+    check_within(specs, settings.duration)
+    faults = FaultInjector(specs, db, seed=settings.seed)
+    rig = Rig(scenario, load_parameters(), seed=settings.seed, mismatch=settings.mismatch, faults=faults)
     framer = RigFramer(db, channel="vcan0")
+
+    def frames_of(block: RigBlock) -> list[can.Message]:
+        msgs = framer.frames(block.ticks, block.measured, block.times)
+        return faults.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
+
     config = load_config({"estimator": settings.estimator, "rate_hz": 1.0 / TICK}, {}, None)
     core = GatewayCore(db, config, channel="vcan0")
     settings.out_dir.mkdir(parents=True, exist_ok=True)
@@ -114,7 +133,7 @@ def run_demo(
         )
     try:
         block = rig.run(1)
-        pending = framer.frames(block.ticks, block.measured, block.times)
+        pending = frames_of(block)
         t0 = clock() + 10 * TICK
         k = 0
         while k < n_total:
@@ -153,7 +172,7 @@ def run_demo(
             k = next_k
             if k < n_total:
                 block = rig.run(1)
-                pending = framer.frames(block.ticks, block.measured, block.times)
+                pending = frames_of(block)
         _drain(tap, writer.on_message_received)
     finally:
         writer.stop()
@@ -165,7 +184,8 @@ def run_demo(
     write_report(report, report_document({"demo": result}, scenario.phases))
     plot_replay(plot, result)
     return DemoResult(
-        n_total, overruns, lateness[:n_late], capture, report, plot, _live_vs_replay(db, capture, result)
+        n_total, overruns, lateness[:n_late], capture, report, plot, _live_vs_replay(db, capture, result),
+        faults.counts(), core.counts(), result,
     )
 
 
@@ -200,7 +220,14 @@ def _live_vs_replay(db: Database, capture: Path, result: ReplayResult) -> dict[s
 
 
 def demo_command(
-    *, duration: float, out_dir: Path, scenario: str, estimator: str | None, seed: int, mismatch: float
+    *,
+    duration: float,
+    out_dir: Path,
+    scenario: str,
+    estimator: str | None,
+    seed: int,
+    mismatch: float,
+    faults: Sequence[str] = (),
 ) -> int:
     """``clutch-gateway demo``: run, print the table and a summary; return the exit status."""
     import sys
@@ -212,8 +239,12 @@ def demo_command(
         seed=seed,
         mismatch=mismatch,
         estimator=estimator,
+        faults=tuple(faults),
     )
-    result = run_demo(settings, out=sys.stdout)
+    try:
+        result = run_demo(settings, out=sys.stdout)
+    except FaultError as err:
+        raise ConfigError(str(err)) from err
     p50, p99, worst = result.percentiles()
     print(
         f"gateway loop: {result.ticks} ticks, lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
@@ -221,5 +252,7 @@ def demo_command(
     )
     agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())
     print(f"live vs replayed estimates, largest difference (MPa): {agree}")
+    for count in result.faults:
+        print(f"fault {count}")
     print(f"capture -> {result.capture}; report -> {result.report}; plot -> {result.plot}")
     return 0

@@ -20,7 +20,7 @@ import can
 from calib.parameters import SOURCE_MARKS, ParameterError
 from dbc import load_database
 from plant.errors import OutputError, PlantError
-from plant.faults import FaultCount, FaultInjector, parse_faults
+from plant.faults import FaultCount, FaultInjector, check_within, parse_faults
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.recorder import record
@@ -153,9 +153,7 @@ def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
     if not duration > 0:
         raise PlantError(f"--duration must be positive, got {duration!r}")
     faults = scenario.faults + parse_faults(args.fault)
-    for f in faults:
-        if f.window.start >= duration:
-            raise PlantError(f"fault {f.text!r} starts at or after the end of the run ({duration:g} s)")
+    check_within(faults, duration)
     params = load_parameters(args.params)
     injector = FaultInjector(faults, load_database(), seed=args.seed)
     rig = Rig(

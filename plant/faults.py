@@ -69,6 +69,7 @@ import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
+from typing import Generic, Protocol, TypeVar
 
 import can
 import numpy as np
@@ -365,6 +366,19 @@ def parse_fault(text: str) -> Fault:
     return Fault(kind, target, window, value, text.strip())
 
 
+def check_within(faults: Iterable[Fault], duration: float) -> None:
+    """Reject a fault that starts at or after the end of a run of ``duration`` s.
+
+    Raises
+    ------
+    FaultError
+        Naming the first such fault.
+    """
+    for f in faults:
+        if f.window.start >= duration:
+            raise FaultError(f"fault {f.text!r} starts at or after the end of the run ({duration:g} s)")
+
+
 def parse_faults(texts: Iterable[str]) -> tuple[Fault, ...]:
     """Parse several specifications (the repeated ``--fault`` options)."""
     return tuple(parse_fault(t) for t in texts)
@@ -458,13 +472,53 @@ class _FrameFault:
         self.count += 1
         return True
 
+    def spent(self, t: float) -> bool:
+        """Whether no frame at or after ``t`` can be hit."""
+        return t >= self.end - TIME_TOLERANCE or self.remaining == 0
+
+
+class _Scheduled(Protocol):
+    fault: Fault
+
+    def spent(self, t: float) -> bool: ...
+
+
+_F = TypeVar("_F", bound=_Scheduled)
+
+
+class _Schedule(Generic[_F]):
+    """Faults by start time, so that a frame or block of ticks looks only at those that can
+    act on it: a long schedule (a fault every second for hours) would otherwise cost every
+    frame a look at every fault. Times asked about must not decrease."""
+
+    def __init__(self) -> None:
+        self._pending: list[tuple[float, int, _F]] = []
+        self._active: list[tuple[int, _F]] = []
+        self._order = itertools.count()
+
+    def add(self, fault: _F) -> None:
+        heapq.heappush(self._pending, (fault.fault.window.start, next(self._order), fault))
+
+    def active(self, first: float, last: float) -> list[_F]:
+        """The faults that can act in ``[first, last]``, in the order they were added."""
+        added = False
+        while self._pending and self._pending[0][0] - TIME_TOLERANCE <= last:
+            _, order, fault = heapq.heappop(self._pending)
+            self._active.append((order, fault))
+            added = True
+        if added:
+            self._active.sort(key=lambda item: item[0])
+        if any(f.spent(first) for _, f in self._active):
+            self._active = [(order, f) for order, f in self._active if not f.spent(first)]
+        return [f for _, f in self._active]
+
 
 @dataclass
 class _Sender:
     """What the frame faults need of one message, and its counter shift."""
 
     data_id: int
-    faults: list[_FrameFault]
+    faults: _Schedule[_FrameFault] = field(default_factory=_Schedule)
     counter_shift: int = 0
 
 
@@ -475,6 +529,10 @@ class _TickFault:
     end: float
     held: float | None = None
     count: int = 0
+
+    def spent(self, t: float) -> bool:
+        """Whether no tick at or after ``t`` lies in the window."""
+        return t >= self.end - TIME_TOLERANCE
 
 
 class FaultInjector:
@@ -505,8 +563,8 @@ class FaultInjector:
         streams = np.random.SeedSequence(seed).spawn(_SEED_STREAM + 1)[_SEED_STREAM].spawn(len(self.faults))
         rngs = [np.random.default_rng(s) for s in streams]
         self._senders: dict[int, _Sender] = {}
-        self._sensor: list[_TickFault] = []
-        self._command: list[_TickFault] = []
+        self._sensor: _Schedule[_TickFault] = _Schedule()
+        self._command: _Schedule[_TickFault] = _Schedule()
         self._appliers: list[_FrameFault | _TickFault] = []
         for f, rng in zip(self.faults, rngs, strict=True):
             w = f.window
@@ -517,7 +575,7 @@ class FaultInjector:
                 end = math.inf if w.duration is None else w.start + w.duration
                 ff = _FrameFault(f, rng, end, w.count, 8 * msg.length)
                 self._appliers.append(ff)
-                self._senders.setdefault(msg.frame_id, _Sender(data_id(msg), [])).faults.append(ff)
+                self._senders.setdefault(msg.frame_id, _Sender(data_id(msg))).faults.add(ff)
                 continue
             if w.duration is None:
                 message = _CHANNEL_MESSAGE[f.target]
@@ -529,9 +587,7 @@ class FaultInjector:
                 duration = w.duration
             tf = _TickFault(f, CHANNEL_INDEX[f.target], w.start + duration)
             self._appliers.append(tf)
-            (self._command if f.kind.layer is Layer.COMMAND else self._sensor).append(tf)
-        for sender in self._senders.values():
-            sender.faults.sort(key=lambda ff: _FRAME_ORDER.index(ff.fault.kind))
+            (self._command if f.kind.layer is Layer.COMMAND else self._sensor).add(tf)
         self._last_row: np.ndarray | None = None
         self._held: list[tuple[float, int, can.Message]] = []
         self._sequence = itertools.count()
@@ -552,7 +608,9 @@ class FaultInjector:
         columns : mapping
             Input name -> writable view of its column of the block's commands.
         """
-        for tf in self._command:
+        if not len(times):
+            return
+        for tf in self._command.active(float(times[0]), float(times[-1])):
             columns[tf.fault.target][self._rows(tf, times)] = 0.0
 
     def on_measured(self, times: np.ndarray, measured: np.ndarray) -> None:
@@ -565,7 +623,8 @@ class FaultInjector:
         measured : ndarray, shape (n, len(CHANNELS))
             What the transducers report.
         """
-        for tf in self._sensor:
+        active = self._sensor.active(float(times[0]), float(times[-1])) if len(times) else []
+        for tf in active:
             rows = self._rows(tf, times)
             if not rows.any():
                 continue
@@ -636,7 +695,9 @@ class FaultInjector:
         return [heapq.heappop(self._held)[2] for _ in range(len(self._held))]
 
     def _disturb(self, msg: can.Message, sender: _Sender, t: float) -> can.Message | None:
-        hits = [ff for ff in sender.faults if ff.hits(t)]
+        hits = [ff for ff in sender.faults.active(t, t) if ff.hits(t)]
+        if len(hits) > 1:
+            hits.sort(key=lambda ff: _FRAME_ORDER.index(ff.fault.kind))
         if not hits and sender.counter_shift % COUNTER_MODULO == 0:
             return msg
         data = bytearray(msg.data)

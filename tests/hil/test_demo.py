@@ -34,3 +34,28 @@ def test_clutch_gateway_demo_finds_the_rig_through_its_entry_point(tmp_path: Pat
     out = capsys.readouterr().out
     assert "gateway loop: 300 ticks" in out
     assert (tmp_path / "demo.log").is_file()
+
+
+def test_demo_faults_are_counted_live_and_in_the_replay_of_its_capture(tmp_path: Path) -> None:
+    faults = ("crc:RIG_PressuresA@0.2x2", "counter-jump:RIG_Solenoid=3@0.3", "dlc:RIG_PressuresB=6@0.4")
+    result = run_demo(DemoSettings(duration=0.6, out_dir=tmp_path, scenario="step", faults=faults))
+    injected = {c.fault.text: c.count for c in result.faults}
+    assert list(injected) == list(faults)
+    crc, jump, dlc = injected.values()
+    # A skipped tick is neither framed nor faulted: whatever was injected was sent.
+    assert 1 <= crc <= 2 and jump in (0, 1) and dlc in (0, 1)
+    for counts in (result.counts.inputs, result.replayed.counts.inputs):
+        assert counts.crc_errors == crc
+        assert counts.malformed == dlc
+        # The frame after a lost one steps its counter by 2; a jump is one bad step.
+        assert counts.counter_errors == 1 + jump + dlc
+
+
+def test_demo_rejects_a_bad_fault_with_one_error_line(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    status = main(["demo", "--duration", "0.3", "--out", str(tmp_path), "--fault", "dorp:RIG_Speeds@0.1"])
+    assert status == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: fault 'dorp:RIG_Speeds@0.1': unknown kind 'dorp'"), err
+    late = ["demo", "--duration", "0.3", "--out", str(tmp_path), "--fault", "drop:RIG_Speeds@1"]
+    assert main(late) == 1
+    assert "starts at or after the end of the run (0.3 s)" in capsys.readouterr().err
