@@ -9,7 +9,7 @@ BIN    := $(VENV)/bin
 DEMO   ?= demo-out
 SOURCES := pyproject.toml $(shell find calib dbc plant gateway hil -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
 
-.PHONY: demo test lint bench plot-step clean venv
+.PHONY: demo test lint bench fuzz plot-step clean venv
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -37,6 +37,15 @@ demo: $(VENV)/.installed
 test: $(VENV)/.installed
 	CLUTCH_TEST_INSTALLED=1 $(BIN)/pytest
 
+# A time-boxed fuzz run of the decode and log-reading paths (tests/gateway/test_fuzz_inputs.py):
+# FUZZ_SECONDS shared among the targets; FUZZ_SEED and FUZZ_TARGET replay a finding.
+FUZZ_SECONDS ?= 600
+FUZZ_SEED    ?=
+FUZZ_TARGET  ?=
+fuzz: $(VENV)/.installed
+	CLUTCH_FUZZ_SECONDS=$(FUZZ_SECONDS) CLUTCH_FUZZ_SEED=$(FUZZ_SEED) CLUTCH_FUZZ_TARGET=$(FUZZ_TARGET) \
+		$(BIN)/pytest -q -s -p no:cacheprovider tests/gateway/test_fuzz_inputs.py
+
 lint: $(VENV)/.installed
 	$(BIN)/ruff check calib dbc plant gateway hil tests benchmarks
 	$(BIN)/mypy
@@ -48,4 +57,4 @@ plot-step: $(VENV)/.installed
 	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
 
 clean:
-	rm -rf $(VENV) $(DEMO) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(DEMO) fuzz-out build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -37,7 +37,7 @@ from dbc import load_database
 from gateway.config import GatewayConfig
 from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
 from gateway.estimators.model import ModelEstimator
-from gateway.estimators.ukf import UkfEstimator, measure
+from gateway.estimators.ukf import Mode, UkfEstimator, measure
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.recorder import record
@@ -163,15 +163,27 @@ def bench_cost(repeat: int = 2000) -> None:
 
     t_vec = _time_per_call(step(ukf.filter), repeat)
     t_plain = _time_per_call(step(plain), repeat)
-    log = ClutchLog(np.arange(repeat) * 1e-3, np.full(repeat, 0.2), np.full(repeat, 0.6e6), np.zeros(repeat))
+    # PS4 with the transducer's noise: an exactly constant one is a frozen sensor, and the
+    # estimator would time its open-loop fallback instead of the filter.
+    noisy = 0.6e6 + np.random.default_rng(0).normal(0.0, 3e3, repeat)
+    log = ClutchLog(np.arange(repeat) * 1e-3, np.full(repeat, 0.2), noisy, np.zeros(repeat))
+
+    def gateway_step(est: UkfEstimator, log: ClutchLog) -> Callable[[], None]:
+        ticks = itertools.count()
+
+        def run() -> None:
+            k = next(ticks)
+            est.step(inputs_at(log, k % repeat), 1.0 + k * 1e-3)
+
+        return run
+
     est = UkfEstimator("A", 1000.0, config)
-    ticks = itertools.count()
-
-    def gateway_step() -> None:
-        k = next(ticks)
-        est.step(inputs_at(log, k % repeat), 1.0 + k * 1e-3)
-
-    t_gw = _time_per_call(gateway_step, repeat)
+    t_gw = _time_per_call(gateway_step(est, log), repeat)
+    assert est.mode is Mode.FILTER, est.mode
+    frozen = ClutchLog(log.time, log.current, np.full(repeat, 0.6e6), log.ps3)
+    fallback = UkfEstimator("A", 1000.0, config)
+    t_fallback = _time_per_call(gateway_step(fallback, frozen), repeat)
+    assert fallback.mode is Mode.FALLBACK, fallback.mode
     print("UKF step cost, one clutch (predict + update, best of 5):")
     print(f"  vectorised compute_process_sigmas: {t_vec * 1e6:7.1f} us")
     print(f"  filterpy per-sigma-point loop:     {t_plain * 1e6:7.1f} us")
@@ -180,6 +192,7 @@ def bench_cost(repeat: int = 2000) -> None:
         f"  whole UkfEstimator.step:           {t_gw * 1e6:7.1f} us"
         f"  -> 2 clutches at 1 kHz: {1e-3 / (2 * t_gw):.1f}x real time"
     )
+    print(f"  the same in its open-loop fallback: {t_fallback * 1e6:6.1f} us  (frozen PS4)")
 
 
 def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Path) -> None:

@@ -181,7 +181,9 @@ def _counts_line(c: GatewayCounts) -> str:
         f"error frames {i.error_frames}, "
         f"remote {i.remote_frames}, CAN FD {i.fd_frames}; clamped to DBC range {c.range_clamps}, "
         f"to physical range {c.physical_clamps}; estimator errors {c.estimator_errors}, "
-        f"rejected outputs {c.rejected_outputs}, covariance repairs {c.covariance_repairs}"
+        f"rejected outputs {c.rejected_outputs}, covariance repairs {c.covariance_repairs}; "
+        f"PS4 samples gated {c.nis_rejections}, NIS alarms (model fallbacks) {c.nis_alarms}, "
+        f"re-initialisations {c.reinits}"
     )
 
 

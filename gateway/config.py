@@ -61,6 +61,15 @@ DEFAULT_LINE_PRESSURE = 1.2e6
 #: Margin above line pressure still physical for a clutch pressure, Pa: pressure
 #: ripple and transducer error, not a valve output beyond its supply.
 DEFAULT_PRESSURE_MARGIN = 0.2e6
+#: Sliding window of the innovation monitor (gateway.estimators.monitor), s: 100 PS4
+#: samples at 1 kHz. The reduced actuator model's error at a fill keeps the UKF's
+#: innovations inconsistent for 10-40 ms (docs/estimators.md); the window must be long
+#: enough that such a transient cannot fill it, and a faulty sensor then needs about
+#: 10-30 ms more to raise the alarm.
+DEFAULT_NIS_WINDOW = 0.1
+#: Confidence of the monitor's chi-square bound, chi2.ppf(confidence, N): a consistent
+#: filter raises a false alarm in at most one window in 10 000.
+DEFAULT_NIS_CONFIDENCE = 0.9999
 
 #: Command-line option of each key that has one (for error messages).
 CLI_OPTIONS: Mapping[str, str] = MappingProxyType(
@@ -108,6 +117,10 @@ class GatewayConfig:
         Replay report: seconds after a transient excluded from steady-state metrics.
     line_pressure, pressure_margin : float
         Estimates are clamped to ``[0, line_pressure + pressure_margin]``, Pa.
+    nis_window : float
+        Sliding window of the innovation monitor of estimators that have one (``ukf``), s.
+    nis_confidence : float
+        Confidence of the monitor's chi-square bound, in (0, 1).
     options : mapping
         Estimator name -> its own option table (TOML ``[options.<name>]`` only).
     origins : mapping
@@ -128,6 +141,8 @@ class GatewayConfig:
     settle: float = DEFAULT_SETTLE
     line_pressure: float = DEFAULT_LINE_PRESSURE
     pressure_margin: float = DEFAULT_PRESSURE_MARGIN
+    nis_window: float = DEFAULT_NIS_WINDOW
+    nis_confidence: float = DEFAULT_NIS_CONFIDENCE
     options: Mapping[str, Mapping[str, Scalar]] = field(default_factory=lambda: MappingProxyType({}))
     origins: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}), compare=False)
 
@@ -147,6 +162,8 @@ _SCALAR_KEYS: Mapping[str, str] = MappingProxyType(
         "settle": "float",
         "line_pressure": "float",
         "pressure_margin": "float",
+        "nis_window": "float",
+        "nis_confidence": "float",
     }
 )
 
@@ -283,6 +300,8 @@ _CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = MappingProxyType(
         "settle": (lambda v: math.isfinite(v) and v >= 0, "must be a non-negative number of seconds"),
         "line_pressure": (lambda v: math.isfinite(v) and v > 0, "must be a positive pressure in Pa"),
         "pressure_margin": (lambda v: math.isfinite(v) and v >= 0, "must be a non-negative pressure in Pa"),
+        "nis_window": (lambda v: math.isfinite(v) and v > 0, "must be a positive number of seconds"),
+        "nis_confidence": (lambda v: 0 < v < 1, "must be a probability strictly between 0 and 1"),
     }
 )
 

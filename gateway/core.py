@@ -3,7 +3,9 @@
 :class:`GatewayCore` is pure logic on a time it is given: :meth:`GatewayCore.on_frame`
 feeds a received frame to the input checks, :meth:`GatewayCore.tick` steps each
 clutch's estimator on the zero-order hold of the inputs and returns the frames to send:
-``TCU_EstimateA``, ``TCU_EstimateB`` and, once per status period, ``TCU_GatewayStatus``.
+``TCU_EstimateA``, ``TCU_EstimateB`` and, once per status period, ``TCU_GatewayStatus``,
+``TCU_GatewayHealth`` and ``TCU_EstimatorHealth``, which between them carry every count
+of :class:`GatewayCounts` (saturating at the signals' 4095).
 
 What goes out is never better than what came in: an estimator returns ``ok`` only on
 inputs that passed every check (the base class in :mod:`gateway.estimators.base`
@@ -18,7 +20,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import can
 from cantools.database.can import Database, Message
@@ -28,12 +30,14 @@ from dbc.e2e import COUNTER_MODULO
 from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.errors import ConfigError
-from gateway.estimators.base import CLUTCHES, Estimate, Estimator, Status
+from gateway.estimators.base import CLUTCHES, Estimate, Estimator, EstimatorStats, Status
 from gateway.inputs import PA_PER_MPA, TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
 
 #: Name of the estimate message of each clutch.
 ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
 STATUS_MESSAGE = "TCU_GatewayStatus"
+#: The messages sent with the status, in ID order, each in the status's slot.
+HEALTH_MESSAGES: tuple[str, ...] = ("TCU_GatewayHealth", "TCU_EstimatorHealth")
 
 
 class GatewayState(enum.IntEnum):
@@ -70,7 +74,25 @@ class _Packer:
 
 @dataclass(frozen=True)
 class GatewayCounts:
-    """Everything the gateway has counted, for ``TCU_GatewayStatus`` and the summaries."""
+    """Everything the gateway has counted, for the status frames and the summaries.
+
+    The estimator counts are totals over both clutches; ``clutches`` has each one's.
+
+    Attributes
+    ----------
+    inputs : InputCounts
+        The input checks' counts (CRC, counter, timeouts, malformed, frames not inputs).
+    overruns : int
+        Loop ticks skipped because the loop was late.
+    range_clamps : int
+        Values clamped to their DBC range before encoding.
+    estimator_errors : int
+        Exceptions raised by an estimator (its clutch is out of service from then on).
+    physical_clamps, rejected_outputs, covariance_repairs, nis_rejections, nis_alarms, reinits : int
+        Totals of :class:`~gateway.estimators.base.EstimatorStats`.
+    clutches : mapping
+        Clutch -> a copy of its estimator's :class:`~gateway.estimators.base.EstimatorStats`.
+    """
 
     inputs: InputCounts
     overruns: int
@@ -79,6 +101,10 @@ class GatewayCounts:
     physical_clamps: int
     rejected_outputs: int
     covariance_repairs: int
+    nis_rejections: int = 0
+    nis_alarms: int = 0
+    reinits: int = 0
+    clutches: Mapping[str, EstimatorStats] = field(default_factory=dict)
 
 
 class GatewayCore:
@@ -117,6 +143,7 @@ class GatewayCore:
         self._every = {c: max(1, round(config.rate_hz / e.rate_hz)) for c, e in self.estimators.items()}
         self._ticks = 0
         self._status = _Packer(db.get_message_by_name(STATUS_MESSAGE))
+        self._health = {name: _Packer(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
         status_msg = db.get_message_by_name(STATUS_MESSAGE)
         if config.status_period is not None:
             self.status_period = config.status_period
@@ -163,6 +190,7 @@ class GatewayCore:
         self.state = self._judge()
         if self._status_due(now):
             out.append(self._status_frame(self.state, now))
+            out.extend(self._health_frames(now))
         return out
 
     def stop(self, now: float) -> can.Message:
@@ -181,6 +209,10 @@ class GatewayCore:
             sum(s.clamps for s in stats),
             sum(s.rejected_outputs for s in stats),
             sum(s.covariance_repairs for s in stats),
+            sum(s.nis_rejections for s in stats),
+            sum(s.nis_alarms for s in stats),
+            sum(s.reinits for s in stats),
+            {c: replace(e.stats) for c, e in self.estimators.items()},
         )
 
     def _estimate(self, clutch: str, est: Estimator, now: float) -> Estimate:
@@ -256,6 +288,29 @@ class GatewayCore:
             }
         )
         return self._message(self._status.frame_id, payload, now)
+
+    def _health_frames(self, now: float) -> list[can.Message]:
+        c = self.counts()
+        values = {
+            "TCU_GatewayHealth": {
+                "Malformed": c.inputs.malformed,
+                "RangeClamps": c.range_clamps,
+                "PhysicalClamps": c.physical_clamps,
+                # An estimator that returned garbage failed as surely as one that raised.
+                "EstimatorErrors": c.estimator_errors + c.rejected_outputs,
+            },
+            "TCU_EstimatorHealth": {
+                "CovarianceRepairs": c.covariance_repairs,
+                "NisRejections": c.nis_rejections,
+                "NisAlarms": c.nis_alarms,
+                "Reinits": c.reinits,
+            },
+        }
+        out = []
+        for name, packer in self._health.items():
+            capped = {k: min(v, int(packer.ranges[k][1])) for k, v in values[name].items()}
+            out.append(self._message(packer.frame_id, packer.pack(capped), now))
+        return out
 
     def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:
         return can.Message(

@@ -2,7 +2,8 @@
 
 What ``clutch-gateway check`` prints: per message, frames, E2E failures and the observed
 period; frames the DBC does not know, error, remote and CAN FD frames are counted, never
-fatal.
+fatal. A record that is not a frame (unreadable, cut off, a timestamp that is not a time)
+is a :class:`~gateway.errors.LogError` naming its line, as in ``replay``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from cantools.database.can import Database
 
 from dbc.e2e import data_id
 from gateway.e2e import E2EReceiver, E2EStatus
-from gateway.errors import LogError
+from gateway.logs import LogFrames
 
 
 @dataclass
@@ -82,8 +83,14 @@ def check_messages(db: Database, frames: Iterable[can.Message]) -> LogCheck:
         stats.frames += 1
         stats.first = frame.timestamp if stats.first is None else stats.first
         stats.last = frame.timestamp
+        payload = bytes(frame.data)
+        # cantools decodes a payload longer than the message from its first bytes: strict
+        # means exactly the DBC's length, as the gateway's input checks take it.
+        if len(payload) != msg.length:
+            stats.decode_errors += 1
+            continue
         try:
-            msg.decode(bytes(frame.data), decode_choices=False)
+            msg.decode(payload, decode_choices=False)
         except (cantools.database.DecodeError, ValueError):
             stats.decode_errors += 1
             continue
@@ -97,16 +104,12 @@ def check_messages(db: Database, frames: Iterable[can.Message]) -> LogCheck:
 
 
 def check_log(db: Database, path: Path) -> LogCheck:
-    """:func:`check_messages` over the log at ``path`` (any format python-can reads)."""
-    if not path.is_file():
-        raise LogError(f"cannot read {path}: no such file")
-    try:
-        reader = can.LogReader(str(path))
-    except (ValueError, OSError, ImportError) as err:
-        raise LogError(f"cannot read {path}: {err}") from err
-    try:
-        return check_messages(db, reader)
-    except (ValueError, IndexError, OSError) as err:
-        raise LogError(f"{path}: unreadable frame: {err}") from err
-    finally:
-        reader.stop()
+    """:func:`check_messages` over the log at ``path`` (any format python-can reads).
+
+    Raises
+    ------
+    LogError
+        If the log cannot be read or holds a bad record (:class:`gateway.logs.LogFrames`),
+        named by its file and line or frame.
+    """
+    return check_messages(db, LogFrames(path, skip_bad=False))

@@ -8,11 +8,13 @@ if asked for, holds the input frames and the gateway's own frames at the times i
 would have sent them, in any format python-can writes (by suffix).
 
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
-through. A record python-can cannot read, or a candump line that is malformed or cut
-off, ends the replay with a :class:`~gateway.errors.LogError` naming the file and the
-line; with ``skip_bad`` it is counted instead and, for candump ``.log`` files, the
-replay goes on with the next line. Other formats cannot be resumed inside python-can's
-readers, so there a bad record ends the input early (``ReplayResult.truncated``).
+through. A record python-can cannot read, a candump line that is malformed or cut off,
+a timestamp that is not a time or comes more than :data:`MAX_GAP` after the frames
+before it, ends the replay with a :class:`~gateway.errors.LogError` naming the file and
+the line; with ``skip_bad`` it is counted instead and, for candump ``.log`` files and
+timestamps, the replay goes on with the next record. Other formats cannot be resumed
+inside python-can's readers, so there a bad record ends the input early
+(``ReplayResult.truncated``); :mod:`gateway.logs` has the details.
 
 Per clutch, the result keeps time series of PS3 (the rig's truth, decoded from the log
 but never given to an estimator), PS4, and the estimate with its std and status.
@@ -20,14 +22,11 @@ but never given to an estimator), PS4, and the estimate with its std and status.
 
 from __future__ import annotations
 
-import gzip
-import re
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import IO, TextIO, cast
 
 import can
 import numpy as np
@@ -38,18 +37,11 @@ from dbc import load_database
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import LogError
+from gateway.logs import LogFrames
 
-#: One candump ``-L`` record, as can-utils and python-can write it:
-#: ``(timestamp) channel id#data [R|T]``, with ``id#R[dlc]`` for remote frames and
-#: ``id##<flags>data`` for CAN FD. Data must be whole bytes.
-_CANDUMP_LINE = re.compile(
-    r"\(\d+(?:\.\d*)?\)\s+\S+\s+(?:[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
-    r"(?:[Rr][0-9A-Fa-f]?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2})*|(?:[0-9A-Fa-f]{2})*)(?:\s+[RrTt])?"
-)
-
-_TEXT_READERS: Mapping[str, type[can.io.generic.TextIOMessageReader]] = MappingProxyType(
-    {".log": can.CanutilsLogReader, ".asc": can.ASCReader, ".csv": can.CSVReader, ".trc": can.TRCReader}
-)
+#: Longest silence between two frames the replay ticks through, s. Every tick of it is run
+#: and kept (60 000 a minute at 1 kHz); a frame stamped later is a bad record.
+MAX_GAP = 60.0
 
 
 @dataclass(frozen=True)
@@ -68,6 +60,8 @@ class ClutchSeries:
         The estimate and its standard deviation, NaN when its status is init or invalid.
     status : ndarray of int8
         The estimate's :class:`~gateway.estimators.base.Status`.
+    source : ndarray of int8
+        Its :class:`~gateway.estimators.base.Source` (``model`` while a UKF falls back).
     """
 
     time: NDArray[np.float64]
@@ -76,6 +70,7 @@ class ClutchSeries:
     pressure: NDArray[np.float64]
     std: NDArray[np.float64]
     status: NDArray[np.int8]
+    source: NDArray[np.int8]
 
 
 @dataclass(frozen=True)
@@ -131,127 +126,12 @@ class ReplayResult:
         return (self.end - self.start) / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-class _Lines:
-    """A text file as an iterator of lines that knows the number of the last one read.
-
-    python-can's text readers iterate over their file; handing them this object instead
-    is what lets an error name its line, and, for candump files, lets each line be
-    checked before python-can parses it (python-can reads a line cut off inside its
-    data as a shorter frame without complaint).
-    """
-
-    def __init__(
-        self, file: IO[str], path: Path, check: Callable[[str], str | None] | None, skip_bad: bool
-    ) -> None:
-        self._file = file
-        self._path = path
-        self._check = check
-        self._skip_bad = skip_bad
-        self.lineno = 0
-        self.bad = 0
-
-    def __iter__(self) -> _Lines:
-        return self
-
-    def __next__(self) -> str:
-        while True:
-            line = next(self._file)
-            self.lineno += 1
-            problem = self._check(line) if self._check is not None else None
-            if problem is None:
-                return line
-            if not self._skip_bad:
-                raise LogError(f"{self._path}, line {self.lineno}: {problem}: {line.rstrip()!r}")
-            self.bad += 1
-
-    def close(self) -> None:
-        self._file.close()
-
-
-def _check_candump(line: str) -> str | None:
-    if not line.strip():
-        return None
-    if not line.endswith("\n"):
-        # candump and python-can end every record with a newline: a last line without
-        # one was cut off mid-write, even when what is left happens to parse.
-        return "truncated record (no end of line)"
-    if _CANDUMP_LINE.fullmatch(line.strip()) is None:
-        return "not a candump -L record"
-    return None
-
-
-class _Frames:
-    """The frames of a log, with bad records handled as :func:`replay` documents."""
-
-    def __init__(self, path: Path, skip_bad: bool) -> None:
-        self.path = path
-        self.skip_bad = skip_bad
-        self.truncated = False
-        self._bad_records = 0
-        self._lines: _Lines | None = None
-        suffixes = [s.lower() for s in path.suffixes]
-        self._gzip = bool(suffixes) and suffixes[-1] == ".gz"
-        self.suffix = suffixes[-2] if self._gzip and len(suffixes) > 1 else (suffixes[-1] if suffixes else "")
-        if not path.is_file():
-            raise LogError(f"cannot read {path}: no such file")
-
-    @property
-    def bad_records(self) -> int:
-        return self._bad_records + (self._lines.bad if self._lines is not None else 0)
-
-    def _where(self, index: int) -> str:
-        if self._lines is not None:
-            return f"{self.path}, line {self._lines.lineno}"
-        return f"{self.path}, after frame {index}"
-
-    def _open(self) -> can.io.generic.MessageReader:
-        try:
-            if self.suffix in _TEXT_READERS:
-                # The reader closes the file when it stops.
-                if self._gzip:
-                    raw: IO[str] = gzip.open(self.path, "rt", encoding="utf-8")  # noqa: SIM115
-                else:
-                    raw = self.path.open(encoding="utf-8")
-                check = _check_candump if self.suffix == ".log" else None
-                self._lines = _Lines(raw, self.path, check, self.skip_bad)
-                return _TEXT_READERS[self.suffix](file=cast("TextIO", self._lines))
-            return can.LogReader(str(self.path))
-        except (ValueError, OSError, ImportError) as err:
-            raise LogError(f"cannot read {self.path}: {err}") from err
-
-    def __iter__(self) -> Iterator[can.Message]:
-        index = 0
-        reader = self._open()
-        try:
-            while True:
-                try:
-                    for msg in reader:
-                        index += 1
-                        yield msg
-                    return
-                except LogError:
-                    raise
-                except (ValueError, IndexError, KeyError, OSError, EOFError) as err:
-                    where = self._where(index)
-                    if not self.skip_bad:
-                        raise LogError(f"{where}: unreadable record: {err}") from err
-                    self._bad_records += 1
-                    if self.suffix != ".log" or self._lines is None:
-                        self.truncated = True
-                        return
-                    # The candump reader holds no state between lines: a new one on the
-                    # same line iterator resumes after the bad line.
-                    reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
-        finally:
-            reader.stop()
-
-
 class _Series:
     def __init__(self) -> None:
-        self.cols: tuple[list[float], ...] = ([], [], [], [], [], [])
+        self.cols: tuple[list[float], ...] = ([], [], [], [], [], [], [])
 
     def freeze(self) -> ClutchSeries:
-        t, ps3, ps4, p, s, st = self.cols
+        t, ps3, ps4, p, s, st, src = self.cols
         return ClutchSeries(
             np.asarray(t),
             np.asarray(ps3),
@@ -259,6 +139,7 @@ class _Series:
             np.asarray(p),
             np.asarray(s),
             np.asarray(st, dtype=np.int8),
+            np.asarray(src, dtype=np.int8),
         )
 
 
@@ -301,7 +182,7 @@ def replay(
     """
     if config is None:
         config = core.config if core is not None else load_config()
-    frames = _Frames(in_path, config.skip_bad)
+    frames = LogFrames(in_path, config.skip_bad, MAX_GAP)
     if out_path is not None and out_path.resolve() == in_path.resolve():
         raise LogError(f"cannot write {out_path}: it is the input log")
     core = core or GatewayCore(db or load_database(), config)
@@ -328,13 +209,14 @@ def replay(
                     writer.on_message_received(m)
             for clutch, s in series.items():
                 e = core.last_estimates[clutch]
-                t_, ps3, ps4, p, sd, st = s.cols
+                t_, ps3, ps4, p, sd, st, src = s.cols
                 t_.append(tick_time)
                 ps3.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS3", tick_time).value)
                 ps4.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS4", tick_time).value)
                 p.append(e.pressure)
                 sd.append(e.std)
                 st.append(int(e.status))
+                src.append(int(e.source))
             k += 1
 
     try:

@@ -10,6 +10,11 @@ from an unknown state, and the figure of merit is how it tracks, not how it star
 For context the report also gives the naive guess "clutch pressure = PS4" on the same
 ticks, and, when phases are given (the ``[phases]`` table of a scenario file, in log
 time), the same figures per phase.
+
+What the estimate claimed is reported next to how good it was: the ticks per status and
+per source (a UKF that falls back to its model sends source ``model``), the error on
+the ticks that went out ``ok`` alone, and the estimator's own counts (gated samples,
+NIS alarms, re-initialisations, clamps, covariance repairs).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway.errors import GatewayError
+from gateway.estimators.base import EstimatorStats, Source, Status
 from gateway.replay import ClutchSeries, ReplayResult
 
 MPA = 1.0e6
@@ -53,7 +59,12 @@ class ErrorStats:
 
 @dataclass(frozen=True)
 class ClutchReport:
-    """Accuracy of one clutch's estimate, overall and per phase."""
+    """Accuracy of one clutch's estimate, overall and per phase, and what it claimed.
+
+    ``ok_estimate`` is the error on the ticks after the settling window whose status was
+    ``ok``; ``statuses`` and ``sources`` count every tick by status and source name;
+    ``stats`` is the estimator's own counts (None when the replay did not keep them).
+    """
 
     clutch: str
     estimator: str
@@ -61,6 +72,10 @@ class ClutchReport:
     estimate: ErrorStats
     naive_ps4: ErrorStats
     phases: Mapping[str, tuple[ErrorStats, ErrorStats]]
+    ok_estimate: ErrorStats
+    statuses: Mapping[str, int]
+    sources: Mapping[str, int]
+    stats: EstimatorStats | None = None
 
 
 def read_phases(path: Path) -> dict[str, tuple[float, float]]:
@@ -99,6 +114,7 @@ def clutch_report(
     start: float,
     settle: float,
     phases: Mapping[str, tuple[float, float]] | None = None,
+    stats: EstimatorStats | None = None,
 ) -> ClutchReport:
     """Accuracy of one clutch's series after ``start + settle`` (log time, s)."""
     after = series.time >= start + settle
@@ -112,7 +128,21 @@ def clutch_report(
             ErrorStats.of(np.where(inside, error, np.nan)),
             ErrorStats.of(np.where(inside, naive, np.nan)),
         )
-    return ClutchReport(clutch, estimator, coverage, ErrorStats.of(error), ErrorStats.of(naive), per_phase)
+    ok = ErrorStats.of(np.where(series.status == Status.OK, error, np.nan))
+    statuses = {s.name.lower(): int(np.count_nonzero(series.status == s)) for s in Status}
+    sources = {s.name.lower(): int(np.count_nonzero(series.source == s)) for s in Source}
+    return ClutchReport(
+        clutch,
+        estimator,
+        coverage,
+        ErrorStats.of(error),
+        ErrorStats.of(naive),
+        per_phase,
+        ok,
+        statuses,
+        {k: v for k, v in sources.items() if v},
+        stats,
+    )
 
 
 def replay_report(
@@ -127,6 +157,7 @@ def replay_report(
             start=result.start,
             settle=result.config.settle,
             phases=phases,
+            stats=result.counts.clutches.get(clutch),
         )
         for clutch, series in result.series.items()
     ]
@@ -157,6 +188,10 @@ def report_document(
                 "coverage": rep.coverage,
                 "estimate": asdict(rep.estimate),
                 "naive_ps4": asdict(rep.naive_ps4),
+                "ok_estimate": asdict(rep.ok_estimate),
+                "ticks_by_status": dict(rep.statuses),
+                "ticks_by_source": dict(rep.sources),
+                "estimator_counts": asdict(rep.stats) if rep.stats is not None else None,
                 "phases": {
                     k: {"estimate": asdict(e), "naive_ps4": asdict(n)} for k, (e, n) in rep.phases.items()
                 },
@@ -232,6 +267,17 @@ def plot_replay(path: Path, result: ReplayResult) -> None:
         top.legend(loc="upper right", fontsize=8)
         bottom.plot(s.time, (s.pressure - s.ps3) / MPA, color="tab:blue", lw=0.8)
         bottom.axvspan(result.start, result.start + result.config.settle, color="0.85")
+        bottom.fill_between(
+            s.time,
+            0,
+            1,
+            where=s.status != Status.OK,
+            transform=bottom.get_xaxis_transform(),
+            color="tab:orange",
+            alpha=0.25,
+            lw=0,
+            label="status not ok",
+        )
         bottom.set_ylabel("estimate - PS3 [MPa]")
         bottom.set_xlabel("log time [s]")
         bottom.grid(alpha=0.3)

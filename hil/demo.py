@@ -84,6 +84,10 @@ class DemoResult:
         return float(p50), float(p99), float(self.lateness.max())
 
 
+def _discard(msg: can.Message) -> None:
+    """What the rig does with the gateway's frames."""
+
+
 def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> None:
     while (msg := bus.recv(timeout=0)) is not None:
         handle(msg)
@@ -153,6 +157,9 @@ def run_demo(
             for msg in core.tick(now):
                 gw_bus.send(msg)
             _drain(tap, writer.on_message_received)
+            # The rig does not read the gateway's frames, but its bus queues them: left
+            # there, they would grow its memory by 30 MB a minute.
+            _drain(rig_bus, _discard)
             if out is not None and k % every_print == 0:
                 est = core.last_estimates
                 truth = block.measured[0]

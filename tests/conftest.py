@@ -1,4 +1,4 @@
-"""Fixtures shared by every test: the contract, and a guard against leaked buses and threads."""
+"""Shared by every test: the contract, a guard against leaked buses and threads, hypothesis profiles."""
 
 from __future__ import annotations
 
@@ -8,8 +8,24 @@ from collections.abc import Iterator
 import can.interfaces.virtual as virtual
 import cantools
 import pytest
+from hypothesis import HealthCheck, settings
 
 from dbc import load_database
+
+# Property tests are deterministic so that a clean clone in CI runs exactly the examples
+# a developer ran: derandomized, no example database carried between runs, and no
+# per-example deadline (the 2-vCPU VM stalls for tens of milliseconds at random). Each
+# test sets its own max_examples; `pytest --hypothesis-profile=explore` draws fresh ones.
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    database=None,
+    deadline=None,
+    print_blob=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+settings.register_profile("explore", parent=settings.get_profile("ci"), derandomize=False)
+settings.load_profile("ci")
 
 
 @pytest.fixture(scope="session")

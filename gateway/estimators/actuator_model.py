@@ -369,7 +369,10 @@ def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: floa
             out[r, 4] = theta
         ps = p[_LINE]
         if ncol > 5:
-            ps = min(max(z[r, 5] * scale[1], 0.5 * p[_LINE]), plim)
+            # As far below the nominal line pressure as the limit is above it: the relief
+            # valve's tolerance both ways. A learnt p_s outside that band is a sensor's
+            # fault explained away, and pinning it there lets the innovations show it.
+            ps = min(max(z[r, 5] * scale[1], 2.0 * p[_LINE] - plim, 0.0), plim)
             out[r, 5] = ps / scale[1]
         g2 = p[_G2] * theta
         for _ in range(n_sub):
@@ -399,8 +402,8 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
         (SI by default); not modified. Optional parameter columns, carried unchanged (a
         random walk) after clipping: 5th, the fill parameter theta, the factor on the
         orifice-2 conductance, in ``fill_bounds`` (1 without it); 6th, the line pressure
-        p_s in the unit of ``scale[1]``, in ``[p_s / 2, pressure limit]`` (the nominal
-        p_s without it).
+        p_s in the unit of ``scale[1]``, within the pressure limit's margin of the
+        nominal p_s on either side (the nominal p_s without it).
     current : float
         Solenoid current i in A over the step (zero-order hold).
     dt : float

@@ -11,6 +11,7 @@ python-can's ``BusABC.recv`` wraps ``_recv_internal``):
 * an estimate built on stale inputs goes out ``degraded``, never ``ok``;
 * the hook's output must be finite with a non-negative standard deviation; the pressure
   is clamped to the physical range ``[0, line pressure + margin]`` and the clamps counted;
+  an output the hook itself calls ``invalid`` goes out without a value;
 * :meth:`Estimator._repair_covariance` keeps a filter's covariance symmetric positive
   semi-definite, counting repairs (filterpy's issue #62 advice, ``P = (P + P') / 2``,
   plus an eigenvalue floor).
@@ -151,15 +152,21 @@ class Estimate:
 
 
 class StepOutput(NamedTuple):
-    """What :meth:`Estimator._step` returns: pressure (Pa), its std (Pa), and a status.
+    """What :meth:`Estimator._step` returns: pressure (Pa), its std (Pa), a status, a source.
 
     The status is the estimator's own view (``init`` while converging, ``degraded``
-    after a repair it does not trust); the base makes it worse when the inputs were.
+    after a repair it does not trust or while it runs on a fallback, ``invalid`` while
+    it has no estimate, e.g. after a re-initialisation); the base makes it worse when
+    the inputs were. An ``invalid`` output carries no value: the base sends it as
+    :meth:`Estimate.empty`. ``source`` names the model that produced the value when it
+    is not the estimator's own (a UKF falling back to its open-loop model says
+    ``MODEL``); None means :attr:`Estimator.source`.
     """
 
     pressure: float
     std: float
     status: Status = Status.OK
+    source: Source | None = None
 
 
 @dataclass
@@ -171,6 +178,13 @@ class EstimatorStats:
     rejected_outputs: int = 0
     clamps: int = 0
     covariance_repairs: int = 0
+    #: Measurements an innovation gate refused, one sample each (a spike).
+    nis_rejections: int = 0
+    #: Times an innovation monitor found the measurement inconsistent and the
+    #: estimator fell back to its open-loop model.
+    nis_alarms: int = 0
+    #: Times the estimator diverged and re-initialised itself.
+    reinits: int = 0
 
 
 class Estimator(ABC):
@@ -241,14 +255,17 @@ class Estimator(ABC):
         self._last_step = now
         self.stats.steps += 1
         out = self._step(inputs, dt)
+        source = self.source if out.source is None else out.source
+        if Status(out.status) is Status.INVALID:
+            return Estimate.empty(source, Status.INVALID)
         pressure, std = float(out.pressure), float(out.std)
         if not (math.isfinite(pressure) and math.isfinite(std) and std >= 0.0):
             self.stats.rejected_outputs += 1
-            return Estimate.empty(self.source, Status.INVALID)
+            return Estimate.empty(source, Status.INVALID)
         if not 0.0 <= pressure <= self.pressure_max:
             self.stats.clamps += 1
             pressure = min(max(pressure, 0.0), self.pressure_max)
-        return Estimate(pressure, std, self.source, worst(Status(out.status), floor))
+        return Estimate(pressure, std, source, worst(Status(out.status), floor))
 
     @abstractmethod
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:

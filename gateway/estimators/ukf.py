@@ -28,6 +28,7 @@ Python call each; the numbers are those of filterpy's own loop.
 
 from __future__ import annotations
 
+import enum
 import math
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -41,7 +42,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from calib.parameters import ParameterError, ParameterSet
-from gateway.errors import ConfigError
+from gateway.errors import ConfigError, EstimatorError
 from gateway.estimators import register
 from gateway.estimators.actuator_model import (
     CLUTCH,
@@ -52,6 +53,8 @@ from gateway.estimators.actuator_model import (
     propagate,
 )
 from gateway.estimators.base import CLUTCHES, ClutchInputs, Estimator, InputState, Source, Status, StepOutput
+from gateway.estimators.model import ModelEstimator
+from gateway.estimators.monitor import NisMonitor, RepeatCounter
 
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
@@ -181,6 +184,37 @@ class VectorisedUKF(UnscentedKalmanFilter):  # type: ignore[misc]
         return pxz
 
 
+class Mode(enum.Enum):
+    """What a :class:`UkfEstimator` is doing (docs/estimators.md, "Faults").
+
+    ``STARTING``: the filter converges from its unknown initial state (status ``init``).
+    ``FILTER``: the filter runs and the innovation monitor watches PS4 (``ok``).
+    ``FALLBACK``: PS4 is inconsistent; the open-loop model runs from the filter's last
+    consistent state on the current alone (``degraded``, source ``model``).
+    ``RECOVERING``: PS4 is consistent again; the filter restarted from the model's state
+    and converges (``degraded``). ``SETTLING``: the filter diverged and was
+    re-initialised; it converges from its initial state (``invalid``).
+    """
+
+    STARTING = "starting"
+    FILTER = "filter"
+    FALLBACK = "fallback"
+    RECOVERING = "recovering"
+    SETTLING = "settling"
+
+
+#: Status of the modes in which the filter has not yet converged; they end when the
+#: clutch-pressure std falls below ``converged_std``.
+_UNSETTLED: Mapping[Mode, Status] = {
+    Mode.STARTING: Status.INIT,
+    Mode.RECOVERING: Status.DEGRADED,
+    Mode.SETTLING: Status.INVALID,
+}
+#: Modes in which the innovation monitor can raise an alarm: not while the filter
+#: converges from an initial state it does not know.
+_ARMED = frozenset({Mode.FILTER, Mode.RECOVERING})
+
+
 def load_tuning(options: Mapping[str, object]) -> ParameterSet:
     """The shipped ``ukf`` tuning with the scalar values of ``options`` replacing its own.
 
@@ -216,6 +250,17 @@ class UkfEstimator(Estimator):
     command over the millisecond after it reports it) and updates with this tick's PS4.
     The estimate is p_c with std sqrt(P_cc), both in Pa.
 
+    The filter watches its own innovations (docs/estimators.md, "Faults"): a single
+    PS4 sample far outside the prediction is gated (not used, counted in
+    ``stats.nis_rejections``, the tick ``degraded``); a window of inconsistent samples
+    (:class:`~gateway.estimators.monitor.NisMonitor`, ``config.nis_window`` and
+    ``config.nis_confidence``) or a frozen PS4 is an alarm (``stats.nis_alarms``): the
+    estimate falls back to the open-loop model from the last consistent filter state
+    until PS4 agrees with the model for a whole window, and the filter then restarts
+    from the model's state. A filter that diverges (non-finite state, a covariance
+    that cannot be factorised or whose trace exceeds ``divergence_trace``) is
+    re-initialised (``stats.reinits``) and ``invalid`` until it has converged again.
+
     Parameters
     ----------
     clutch, rate_hz, config
@@ -229,12 +274,19 @@ class UkfEstimator(Estimator):
     filter : VectorisedUKF
         The filterpy filter (state ``x``, covariance ``P`` in filter units).
     innovation : float
-        Last innovation y = PS4 - p_o prior, MPa (NaN before the first update).
+        Last innovation y = PS4 - p_o prior, MPa (NaN before the first update); during
+        the fallback, PS4 - p_o of the open-loop model.
     innovation_variance : float
-        Its predicted variance S, MPa^2: ``innovation**2 / innovation_variance`` is the
-        normalised innovation squared a chi-square monitor windows over.
+        Its predicted variance S, MPa^2 (during the fallback, that of the last
+        consistent state): ``innovation**2 / innovation_variance`` is the normalised
+        innovation squared (NIS).
     gated : bool
         True when the last update was skipped by the innovation gate.
+    monitor : NisMonitor
+        The windowed chi-square test of ``innovation**2 / (innovation_variance +
+        monitor_model_error**2)``.
+    mode : Mode
+        What the estimator is doing.
     """
 
     source: ClassVar[Source] = Source.UKF
@@ -262,11 +314,12 @@ class UkfEstimator(Estimator):
             "pilot_pressure", "output_pressure", "piston_position", "clutch_pressure", "fill_gain",
             "line_pressure")])
         self.filter.P = np.diag(np.array([t.scalar(f"initial_std_{n}") for n in _NOISES]) ** 2)
+        self._x0, self._P0 = self.filter.x.copy(), self.filter.P.copy()
         self.filter.R = np.array([[t.scalar("measurement_noise") ** 2]])
         self._q_density = np.array([t.scalar(f"process_noise_{n}") for n in _NOISES]) ** 2
         limit = self.pressure_max / _PA_PER_MPA
         self._lower = np.array([0.0, 0.0, 0.0, 0.0, self._fill_bounds[0],
-                                0.5 * params.scalar("line_pressure") / _PA_PER_MPA])
+                                max(2.0 * params.scalar("line_pressure") / _PA_PER_MPA - limit, 0.0)])
         self._upper = np.array([limit, limit, params.scalar("piston_stroke") * 1.0e3, limit,
                                 self._fill_bounds[1], limit])
         self._floor = t.scalar("covariance_floor")
@@ -274,12 +327,28 @@ class UkfEstimator(Estimator):
         self._gate = t.scalar("gate_nis")
         self._max_skips = int(t.scalar("gate_max_skips"))
         self._converged_std = t.scalar("converged_std")
+        self._max_trace = t.scalar("divergence_trace")
+        # The monitor allows the reduced model's own PS4 error on top of the filter's S,
+        # which ignores it: without it every fill of a clean log would be an alarm.
+        self._model_variance = t.scalar("monitor_model_error") ** 2
+        self.monitor = NisMonitor(max(1, round(config.nis_window * rate_hz)), config.nis_confidence)
+        self._repeats = RepeatCounter(int(t.scalar("frozen_samples")))
         self._skips = 0
-        self._converged = False
+        self.mode = Mode.STARTING
         self._previous_current: float | None = None
         self.innovation = math.nan
         self.innovation_variance = math.nan
         self.gated = False
+        # The rollback point of a fallback: the filter state before the first sample the
+        # window holds as inconsistent, with the inputs of every tick since. A fault's
+        # first samples are taken in before the window fills up; the fallback must not
+        # start from the state they have pulled away.
+        self._trusted = self.filter.x.copy()
+        self._trusted_variance = math.nan
+        self._pending: list[tuple[float, float]] = []
+        self._max_pending = 2 * self.monitor.window
+        self._model_state = self._trusted[np.newaxis, :]
+        self._fallback_variance = math.nan
 
     def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""
@@ -292,29 +361,122 @@ class UkfEstimator(Estimator):
         return point
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
-        f = self.filter
         current = inputs.current.value
         held = current if self._previous_current is None else self._previous_current
         self._previous_current = current
+        # A stale PS4 is the last accepted value again, not a new measurement: coast.
+        z = inputs.ps4.value / _PA_PER_MPA if inputs.ps4.state is InputState.OK else None
+        frozen = z is not None and self._repeats.add(z)
+        if self.mode is Mode.FALLBACK:
+            return self._fallback_step(held, dt, z, frozen)
+        try:
+            flagged = self._filter_step(held, dt, z)
+        except (np.linalg.LinAlgError, EstimatorError):
+            # A covariance that has lost positive definiteness beyond repair, or is not
+            # finite: the filter's state means nothing any more.
+            return self._reinitialise()
+        f = self.filter
+        # A NaN fails both comparisons; the repair has already refused a non-finite P.
+        if not (math.isfinite(math.fsum(f.x.tolist())) and float(f.P.trace()) <= self._max_trace):
+            return self._reinitialise()
+        std = math.sqrt(f.P[CLUTCH, CLUTCH])
+        if self.mode in _UNSETTLED and std < self._converged_std:
+            self.mode = Mode.FILTER
+        if self._watch(held, dt, z, frozen):
+            return self._enter_fallback()
+        status = _UNSETTLED.get(self.mode, Status.DEGRADED if flagged else Status.OK)
+        return StepOutput(f.x[CLUTCH] * _PA_PER_MPA, std * _PA_PER_MPA, status)
+
+    def _filter_step(self, held: float, dt: float, z: float | None) -> bool:
+        """Predict with ``held`` over ``dt``, update with ``z`` (MPa) unless None or gated.
+
+        Returns whether the tick is to be flagged: the update was gated or P repaired.
+        """
+        f = self.filter
         f.Q = np.diag(self._q_density * dt)
         f.predict(dt=dt, current=held)
         repairs = self.stats.covariance_repairs
-        # A stale PS4 is the last accepted value again, not a new measurement: coast.
-        if inputs.ps4.state is InputState.OK:
-            self._update(inputs.ps4.value / _PA_PER_MPA)
-        else:
+        if z is None:
+            self.gated = False
             f.update(None)
+        else:
+            self._update(z)
         f.x = np.clip(f.x, self._lower, self._upper)
         f.P = self._healthy_or_repaired(f.P)
-        std = math.sqrt(f.P[CLUTCH, CLUTCH])
-        self._converged = self._converged or std < self._converged_std
-        if not self._converged:
-            status = Status.INIT
-        elif self.stats.covariance_repairs > repairs:
-            status = Status.DEGRADED
+        return self.gated or self.stats.covariance_repairs > repairs
+
+    def _watch(self, held: float, dt: float, z: float | None, frozen: bool) -> bool:
+        """Feed this tick's sample to the monitor and keep the rollback point; True on an alarm."""
+        alarm = False
+        if z is not None and self.mode in _ARMED:
+            alarm = self.monitor.add(self._monitored_nis()) or frozen
+        if self.monitor.outliers == 0 or len(self._pending) >= self._max_pending:
+            # Outliers that never add up to an alarm cannot hold the rollback point back
+            # for ever: after two windows their effect is taken as the filter's own.
+            self._trusted = self.filter.x.copy()
+            self._trusted_variance = self.innovation_variance
+            self._pending.clear()
         else:
-            status = Status.OK
-        return StepOutput(f.x[CLUTCH] * _PA_PER_MPA, std * _PA_PER_MPA, status)
+            self._pending.append((held, dt))
+        return alarm
+
+    def _enter_fallback(self) -> StepOutput:
+        """Start the open-loop model at the rollback point, run it up to now, return its estimate."""
+        self.stats.nis_alarms += 1
+        m = self._trusted[np.newaxis, :]
+        for held, dt in self._pending:
+            m = self.propagate_sigmas(m, dt, held)
+        self._pending.clear()
+        self._model_state = m
+        # Before the filter's first update there is no S yet: PS4's own noise is all it has.
+        variance = self._trusted_variance
+        self._fallback_variance = variance if math.isfinite(variance) else float(self.filter.R[0, 0])
+        self.monitor.reset()
+        self.mode = Mode.FALLBACK
+        return self._model_output()
+
+    def _fallback_step(self, held: float, dt: float, z: float | None, frozen: bool) -> StepOutput:
+        """One tick of the open-loop model; restart the filter once PS4 agrees with it for a window."""
+        self._model_state = self.propagate_sigmas(self._model_state, dt, held)
+        m = self._model_state[0]
+        if z is not None:
+            self.innovation = float(z - m[OUTPUT])
+            self.innovation_variance = self._fallback_variance
+            inconsistent = self.monitor.add(self._monitored_nis())
+            if self.monitor.full and not inconsistent and not frozen:
+                self._restart(m.copy())
+        return self._model_output()
+
+    def _monitored_nis(self) -> float:
+        y = self.innovation
+        return y * y / (self.innovation_variance + self._model_variance)
+
+    def _model_output(self) -> StepOutput:
+        m = self._model_state[0]
+        return StepOutput(m[CLUTCH] * _PA_PER_MPA, ModelEstimator.model_std, Status.DEGRADED, Source.MODEL)
+
+    def _restart(self, x: NDArray[np.float64]) -> None:
+        """Resume filtering from state ``x`` with the initial covariance (mode RECOVERING)."""
+        self.filter.x = x
+        self.filter.P = self._P0.copy()
+        self._reset_watch(Mode.RECOVERING)
+
+    def _reinitialise(self) -> StepOutput:
+        """Restart the diverged filter from its initial state and covariance (mode SETTLING)."""
+        self.stats.reinits += 1
+        self.filter.x = self._x0.copy()
+        self.filter.P = self._P0.copy()
+        self._reset_watch(Mode.SETTLING)
+        self.innovation = self.innovation_variance = math.nan
+        return StepOutput(math.nan, math.nan, Status.INVALID)
+
+    def _reset_watch(self, mode: Mode) -> None:
+        self.mode = mode
+        self.monitor.reset()
+        self._trusted = self.filter.x.copy()
+        self._pending.clear()
+        self._skips = 0
+        self.gated = False
 
     def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``P`` itself when the base's repair would leave it unchanged, else the repaired ``P``.
@@ -336,12 +498,14 @@ class UkfEstimator(Estimator):
         f = self.filter
         # h is linear (p_o is a state), so the innovation and its variance are exact
         # before the update: gate on them without running it.
-        self.innovation = z - f.x[OUTPUT]
-        self.innovation_variance = f.P[OUTPUT, OUTPUT] + f.R[0, 0]
-        nis = self.innovation**2 / self.innovation_variance
+        y = self.innovation = float(z - f.x[OUTPUT])
+        self.innovation_variance = float(f.P[OUTPUT, OUTPUT] + f.R[0, 0])
+        # y * y, not y**2: a Python float's power raises OverflowError where the product is inf.
+        nis = y * y / self.innovation_variance
         self.gated = nis > self._gate and self._skips < self._max_skips
         if self.gated:
             self._skips += 1
+            self.stats.nis_rejections += 1
             f.update(None)
             return
         self._skips = 0

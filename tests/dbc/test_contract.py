@@ -21,7 +21,11 @@ EXPECTED = {
     "TCU_EstimateA": ({"ClutchPressure", "ClutchPressureStd", "Source", "Status"}, None),
     "TCU_EstimateB": ({"ClutchPressure", "ClutchPressureStd", "Source", "Status"}, None),
     "TCU_GatewayStatus": ({"CrcErrors", "CounterErrors", "Timeouts", "Overruns", "State"}, 100),
+    "TCU_GatewayHealth": ({"Malformed", "RangeClamps", "PhysicalClamps", "EstimatorErrors"}, 100),
+    "TCU_EstimatorHealth": ({"CovarianceRepairs", "NisRejections", "NisAlarms", "Reinits"}, 100),
 }
+#: The status messages: every count a 12-bit unsigned integer saturating at 4095.
+COUNT_MESSAGES = ("TCU_GatewayStatus", "TCU_GatewayHealth", "TCU_EstimatorHealth")
 UNITS = {
     "CurrentA": "A",
     "CurrentB": "A",
@@ -122,11 +126,22 @@ def test_strict_encoding_rejects_out_of_range(db: cantools.database.can.Database
         MessageCodec(msg).encode_one({"CurrentA": -0.5, "CurrentB": 0.0}, counter=0)
 
 
+def test_counts_are_12_bit_and_saturate_at_4095(db: cantools.database.can.Database) -> None:
+    for name in COUNT_MESSAGES:
+        msg = db.get_message_by_name(name)
+        for sig in msg.signals:
+            if sig.name in ("CRC", "Counter", "State"):
+                continue
+            assert (sig.length, sig.scale, sig.offset, sig.is_signed) == (12, 1, 0, False), (name, sig.name)
+            assert (sig.minimum, sig.maximum) == (0, 4095), (name, sig.name)
+        assert "saturate at 4095" in (msg.comment or ""), name
+
+
 def test_bus_load_under_70_percent_of_1_mbit(db: cantools.database.can.Database) -> None:
     load = bus_load(db)
-    # 3 x 1 kHz rig frames, 100 Hz speeds, 2 x 1 kHz estimates, 10 Hz status.
-    assert load.frames_per_second == pytest.approx(5110.0)
-    assert load.nominal == pytest.approx(5110 * frame_bits(8, worst_case_stuffing=False) / 1e6)
+    # 3 x 1 kHz rig frames, 100 Hz speeds, 2 x 1 kHz estimates, 3 x 10 Hz status and health.
+    assert load.frames_per_second == pytest.approx(5130.0)
+    assert load.nominal == pytest.approx(5130 * frame_bits(8, worst_case_stuffing=False) / 1e6)
     assert load.worst_case < 0.70
 
 

@@ -72,6 +72,13 @@ def test_boolean_from_the_environment(echo: str) -> None:
         ({}, {}, "timeout_period = 5\n", "unknown key 'timeout_period' (from file"),
         ({}, {}, 'rate_hz = "fast"\n', "rate_hz: expected a float, got 'fast' (from file"),
         ({}, {}, "skip_bad = 1\n", "skip_bad: expected a bool, got 1 (from file"),
+        ({}, {}, "nis_window = 0.0\n", "nis_window: 0.0 must be a positive number of seconds (from file"),
+        (
+            {},
+            {"CLUTCH_GATEWAY_NIS_CONFIDENCE": "1.0"},
+            None,
+            "nis_confidence: 1.0 must be a probability strictly between 0 and 1 (from environment",
+        ),
         (
             {"estimator": "A=kalman9"},
             {},
@@ -122,6 +129,21 @@ def test_unreadable_and_malformed_files(tmp_path: Path, echo: str) -> None:
         load_config({}, {}, tmp_path / "absent.toml")
     with pytest.raises(ConfigError, match=r"gateway\.toml"):
         load_config({}, {}, _toml(tmp_path, "rate_hz = \n"))
+
+
+def test_the_innovation_monitor_is_configured_by_file_and_environment(tmp_path: Path) -> None:
+    from gateway.config import DEFAULT_NIS_CONFIDENCE, DEFAULT_NIS_WINDOW
+    from gateway.estimators.ukf import UkfEstimator
+
+    defaults = load_config()
+    assert (defaults.nis_window, defaults.nis_confidence) == (DEFAULT_NIS_WINDOW, DEFAULT_NIS_CONFIDENCE)
+    path = _toml(tmp_path, "nis_window = 0.05\nnis_confidence = 0.999\n")
+    cfg = load_config({}, {"CLUTCH_GATEWAY_NIS_WINDOW": "0.2"}, path)
+    assert (cfg.nis_window, cfg.nis_confidence) == (0.2, 0.999)
+    assert cfg.origins["nis_window"] == "environment CLUTCH_GATEWAY_NIS_WINDOW"
+    monitor = UkfEstimator("A", 500.0, cfg).monitor
+    # 0.2 s at 500 Hz.
+    assert monitor.window == 100 and monitor.clip == pytest.approx(10.83, abs=0.01)
 
 
 def test_estimator_options_reach_the_config(tmp_path: Path, echo: str) -> None:

@@ -12,7 +12,7 @@ import pytest
 from dbc.codec import MessageCodec
 from gateway import estimators
 from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, GatewayState, _Packer
+from gateway.core import HEALTH_MESSAGES, GatewayCore, GatewayState, _Packer
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
 
@@ -68,7 +68,7 @@ def _by_name(
 
 def test_packer_is_byte_identical_to_the_block_codec(db: cantools.database.can.Database) -> None:
     rng = np.random.default_rng(11)
-    for name in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus"):
+    for name in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus", *HEALTH_MESSAGES):
         msg = db.get_message_by_name(name)
         codec, packer = MessageCodec(msg), _Packer(msg)
         ranges = codec.ranges()
@@ -220,3 +220,48 @@ def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
             sent[msg.arbitration_id] = sent.get(msg.arbitration_id, 0) + 1
     assert sent[db.get_message_by_name("TCU_EstimateA").frame_id] == 50
     assert sent[db.get_message_by_name("TCU_EstimateB").frame_id] == 5
+
+
+class _Counting(EchoPS4):
+    """Test estimator: every step counts something different, and one output is garbage."""
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        s = self.stats
+        s.covariance_repairs += 1
+        s.nis_rejections += 2
+        s.nis_alarms += 3
+        s.reinits += 5
+        # Below zero: the base clamps it to the physical range, once per step but the NaN one.
+        return StepOutput(float("nan") if s.steps == 10 else -1.0, 1e3)
+
+
+class _HugeThenRaising(HugeStd):
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        if self.stats.steps > 50:
+            raise ZeroDivisionError("in the observer")
+        return super()._step(inputs, dt)
+
+
+def test_the_health_frames_carry_every_count(db: cantools.database.can.Database, rig: RigFrames) -> None:
+    core = _core(db, a=_Counting, b=_HugeThenRaising)
+    for k in range(2):
+        short = rig.frame("RIG_PressuresB", 1.0 + k * 1e-4)
+        short.data, short.dlc = short.data[:6], 6
+        core.on_frame(short, short.timestamp)
+    sent = _run(core, rig, 101)
+    gw = _by_name(db, sent, "TCU_GatewayHealth")
+    est = _by_name(db, sent, "TCU_EstimatorHealth")
+    assert len(gw) == len(est) == len(_by_name(db, sent, "TCU_GatewayStatus")) == 2
+    c = core.counts()
+    assert (c.inputs.malformed, c.range_clamps, c.physical_clamps) == (2, 50, 100)
+    assert (c.estimator_errors, c.rejected_outputs) == (1, 1)
+    assert gw[-1] == {"CRC": gw[-1]["CRC"], "Counter": 1, "Malformed": 2, "RangeClamps": 50,
+                      "PhysicalClamps": 100, "EstimatorErrors": 2}
+    assert (c.covariance_repairs, c.nis_rejections, c.nis_alarms, c.reinits) == (101, 202, 303, 505)
+    assert {k: est[-1][k] for k in ("CovarianceRepairs", "NisRejections", "NisAlarms", "Reinits")} == {
+        "CovarianceRepairs": 101, "NisRejections": 202, "NisAlarms": 303, "Reinits": 505}
+    assert c.clutches["A"].reinits == 505 and c.clutches["B"].reinits == 0
+    # Counts saturate at the signals' 4095, as TCU_GatewayStatus's do.
+    core.estimators["A"].stats.reinits = 10_000
+    (last,) = _by_name(db, core.tick(1.2), "TCU_EstimatorHealth")
+    assert last["Reinits"] == 4095

@@ -108,7 +108,8 @@ def test_send_errors_are_counted_and_reported_once_per_second(db: cantools.datab
         report=reports.append,
     )
     assert summary.ticks == 2500
-    assert summary.send_errors == 2 * 2500 + 25 + 1  # estimates, status every 0.1 s, the final status
+    # Estimates, status and its two health frames every 0.1 s, the final status.
+    assert summary.send_errors == 2 * 2500 + 3 * 25 + 1
     assert len(reports) == 3
     assert reports[0].startswith("send failed (1 so far): Failed to transmit")
 

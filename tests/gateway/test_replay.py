@@ -54,19 +54,17 @@ def test_replay_interleaves_the_gateways_frames(
     written = _rig_log(rig, src)
     result = replay(src, out, _config(), db=db)
     assert result.frames_in == len(written)
-    tcu_ids = {
-        db.get_message_by_name(n).frame_id for n in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus")
-    }
+    tcu_ids = {m.frame_id for m in db.messages if m.name.startswith("TCU_")}
     got = _read(out)
     inputs = [m for m in got if m.arbitration_id not in tcu_ids]
     gateway = [m for m in got if m.arbitration_id in tcu_ids]
     assert [bytes(m.data) for m in inputs] == [bytes(m.data) for m in written]
     # Ticks from the first frame's time to the last one's, one estimate per clutch each,
-    # one status frame (0.1 s period) at the first.
+    # the status and its two health frames (0.1 s period) at the first.
     t_first = _read(src)[0].timestamp
     ticks = int((written[-1].timestamp - written[0].timestamp) * RATE) + 1
     assert result.ticks == ticks
-    assert len(gateway) == result.frames_out == 2 * ticks + 1
+    assert len(gateway) == result.frames_out == 2 * ticks + 3
     stamps = np.array([m.timestamp for m in got])
     assert np.all(np.diff(stamps) >= 0)
     est_a = [m for m in gateway if m.arbitration_id == db.get_message_by_name("TCU_EstimateA").frame_id]

@@ -22,7 +22,8 @@ def _series() -> ClutchSeries:
     ps3 = np.full_like(t, 0.5e6)
     estimate = ps3 + np.where(t < 0.2, 0.3e6, 0.01e6)
     estimate[t > 0.9] = np.nan  # no estimate (init/invalid) at the end
-    return ClutchSeries(t, ps3, ps3 + 0.1e6, estimate, np.full_like(t, 1e3), np.zeros(t.size, dtype=np.int8))
+    zeros = np.zeros(t.size, dtype=np.int8)
+    return ClutchSeries(t, ps3, ps3 + 0.1e6, estimate, np.full_like(t, 1e3), zeros, zeros)
 
 
 def test_error_stats_in_mpa() -> None:

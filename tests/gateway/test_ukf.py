@@ -7,6 +7,7 @@ from pathlib import Path
 from types import MappingProxyType
 
 import can
+import cantools
 import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
@@ -14,10 +15,13 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from dbc import load_database
 from gateway import estimators
 from gateway.config import GatewayConfig
+from gateway.core import GatewayCore
 from gateway.errors import ConfigError
 from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement, Status
 from gateway.estimators.model import ModelEstimator
-from gateway.estimators.ukf import CholeskySigmaPoints, UkfEstimator, measure
+from gateway.estimators.ukf import CholeskySigmaPoints, Mode, UkfEstimator, measure
+
+from .conftest import RigFrames
 
 SPEED = Measurement(0.0, InputState.OK, 0.0)
 
@@ -120,12 +124,17 @@ def test_finite_outputs_for_adversarial_finite_inputs() -> None:
 
 def test_innovation_is_exposed_and_a_spike_is_gated() -> None:
     est = UkfEstimator("A", 1000.0, GatewayConfig())
+    rng = np.random.default_rng(8)
+    # Transducer noise: an exactly constant PS4 would be a frozen sensor.
     for k in range(300):
-        est.step(inputs(0.0, 0.0), 1.0 + k * 1e-3)
-    est.step(inputs(0.0, 1.0e6), 1.3)
-    assert est.gated and est.innovation == pytest.approx(1.0, abs=0.01)
+        est.step(inputs(0.0, float(rng.normal(0.0, 3e3))), 1.0 + k * 1e-3)
+    out = est.step(inputs(0.0, 1.0e6), 1.3)
+    assert est.gated and est.innovation == pytest.approx(1.0, abs=0.02)
     assert est.innovation**2 / est.innovation_variance > est.tuning.scalar("gate_nis")
     assert est.filter.x[3] < 0.01
+    assert out.status is Status.DEGRADED and est.stats.nis_rejections == 1
+    # One spike is not an inconsistent window: no fallback.
+    assert est.stats.nis_alarms == 0 and est.mode is Mode.FILTER
 
 
 def test_options_override_the_tuning_and_unknown_ones_are_errors() -> None:
@@ -196,3 +205,93 @@ def test_accuracy_on_recorded_logs(rig_log: Callable[[str, float, int], Log], sc
     # The issue asks for 0.1 MPa: not reached. The fill onset, where the reduced model's
     # spool leads the full one by 9 ms, gives 0.15-0.23 MPa for a few ms (docs/estimators.md).
     assert ukf_max <= 0.25
+
+
+# --- divergence: re-initialised, invalid until settled, counted ---------------------------
+
+
+def _converged(est: UkfEstimator, rng: np.random.Generator, start: float = 1.0) -> float:
+    """Step ``est`` on a noisy vented clutch until it has converged; return the next tick time."""
+    now = start
+    for _ in range(300):
+        est.step(inputs(0.0, float(rng.normal(0.0, 3e3))), now)
+        now += 1e-3
+    assert est.mode is Mode.FILTER
+    return now
+
+
+def _keep(est: UkfEstimator) -> None:
+    pass
+
+
+def _nan_covariance(est: UkfEstimator) -> None:
+    est.filter.P = np.full_like(est.filter.P, np.nan)
+
+
+def _negative_covariance(est: UkfEstimator) -> None:
+    est.filter.P = -np.eye(est.filter.P.shape[0])
+
+
+def _nan_state(est: UkfEstimator) -> None:
+    # An infinite one is no test: the model clips every sigma point into the physical set.
+    est.filter.x = np.full_like(est.filter.x, np.nan)
+
+
+@pytest.mark.parametrize(
+    ("break_it", "gap"),
+    [
+        pytest.param(_nan_covariance, 0.0, id="non-finite covariance"),
+        pytest.param(_negative_covariance, 0.0, id="not positive definite"),
+        pytest.param(_nan_state, 0.0, id="non-finite state"),
+        # A minute without PS4 (the estimator is not stepped while it is invalid): the
+        # process noise alone takes the trace of P past divergence_trace.
+        pytest.param(_keep, 60.0, id="trace beyond the bound"),
+    ],
+)
+def test_a_diverged_filter_is_reinitialised_and_invalid_until_it_settles(
+    break_it: Callable[[UkfEstimator], None], gap: float
+) -> None:
+    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    rng = np.random.default_rng(9)
+    now = _converged(est, rng) + gap
+    break_it(est)
+    out = est.step(inputs(0.0, float(rng.normal(0.0, 3e3))), now)
+    assert est.stats.reinits == 1 and est.mode is Mode.SETTLING
+    assert out.status is Status.INVALID and np.isnan(out.pressure) and np.isnan(out.std)
+    statuses = []
+    for _ in range(300):
+        now += 1e-3
+        out = est.step(inputs(0.0, float(rng.normal(0.0, 3e3))), now)
+        statuses.append(out.status)
+    # Invalid while it converges again from the initial state, then ok; never "ok" before.
+    settled = statuses.index(Status.OK)
+    assert settled > 0 and set(statuses[:settled]) == {Status.INVALID}
+    assert set(statuses[settled:]) == {Status.OK}
+    assert out.pressure == pytest.approx(0.0, abs=0.02e6)
+    assert est.stats.reinits == 1 and est.stats.rejected_outputs == 0
+
+
+def test_divergence_reaches_the_bus_as_invalid_and_counted_never_as_an_exception(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    cfg = GatewayConfig()
+    est = UkfEstimator("A", 1000.0, cfg)
+    core = GatewayCore(db, cfg, estimator_instances={"A": est, "B": ModelEstimator("B", 1000.0, cfg)})
+    rng = np.random.default_rng(10)
+    estimate_a = db.get_message_by_name("TCU_EstimateA")
+    health = db.get_message_by_name("TCU_EstimatorHealth")
+    sent: list[can.Message] = []
+    for k in range(400):
+        t = 1.0 + k * 1e-3
+        if k == 300:
+            est.filter.P = np.full_like(est.filter.P, np.nan)
+        vented = {"RIG_Solenoid": {"CurrentA": 0.0}, "RIG_PressuresA": {"PS4": float(rng.normal(0.0, 0.003))}}
+        for msg in rig.tick(k, t - 1e-3, vented):
+            core.on_frame(msg, msg.timestamp)
+        sent.extend(core.tick(t))
+    status = [estimate_a.decode(m.data, decode_choices=False)["Status"] for m in sent
+              if m.arbitration_id == estimate_a.frame_id]
+    assert status[299] == Status.OK and status[300] == Status.INVALID and status[-1] == Status.OK
+    assert core.counts().reinits == 1 and core.counts().estimator_errors == 0 and not core.faults
+    last = [health.decode(m.data) for m in sent if m.arbitration_id == health.frame_id][-1]
+    assert last["Reinits"] == 1
