@@ -41,6 +41,12 @@ CLUTCHES: tuple[str, ...] = ("A", "B")
 #: Names of the fields of :class:`ClutchInputs` an estimator may declare it requires.
 INPUT_NAMES: tuple[str, ...] = ("current", "ps4", "engine_speed", "turbine_speed", "output_speed")
 
+#: Longest interval one step integrates, s. After an outage of its inputs an estimator
+#: would otherwise integrate the whole outage at its own rate on the tick they return
+#: (the UKF needs about 3 ms per second of it: an hour-long outage, a 12 s tick). With
+#: its inputs held, the actuator settles within a fraction of this (its slowest time
+#: constant is about 0.1 s), so integrating longer tells it nothing more.
+MAX_STEP_INTERVAL = 1.0
 #: Relative asymmetry of a covariance above which it counts as repaired, not just rounded.
 _ASYMMETRY_TOLERANCE = 1e-9
 
@@ -136,8 +142,10 @@ class ClutchInputs:
 class Estimate:
     """One clutch-pressure estimate, as ``TCU_EstimateA/B`` carries it (SI units).
 
-    ``pressure`` and ``std`` are NaN when ``status`` is ``init`` or ``invalid``: there
-    is no estimate, and nothing downstream should mistake a placeholder for one.
+    ``pressure`` and ``std`` are NaN when ``status`` is ``invalid``, and when it is
+    ``init`` before the estimator has any value: there is no estimate, and nothing
+    downstream should mistake a placeholder for one. A filter still converging sends
+    ``init`` with its value and std (the UKF does): flagged, never ``ok``.
     """
 
     pressure: float
@@ -254,7 +262,7 @@ class Estimator(ABC):
             raise ValueError(f"clutch {self.clutch}: tick at {now!r} s is not after the previous one")
         self._last_step = now
         self.stats.steps += 1
-        out = self._step(inputs, dt)
+        out = self._step(inputs, min(dt, MAX_STEP_INTERVAL))
         source = self.source if out.source is None else out.source
         if Status(out.status) is Status.INVALID:
             return Estimate.empty(source, Status.INVALID)
@@ -274,7 +282,7 @@ class Estimator(ABC):
         Called only with finite values for every input that is not INVALID, and with
         every input of :attr:`requires` usable (OK or STALE). ``dt`` is the time since
         the previous call: longer than ``1 / rate_hz`` after ticks on which the inputs
-        were unusable.
+        were unusable, but never longer than :data:`MAX_STEP_INTERVAL`.
         """
 
     def _repair_covariance(self, P: NDArray[np.float64], *, floor: float) -> NDArray[np.float64]:

@@ -10,6 +10,7 @@ import pytest
 from gateway.config import GatewayConfig
 from gateway.errors import EstimatorError
 from gateway.estimators.base import (
+    MAX_STEP_INTERVAL,
     ClutchInputs,
     Estimator,
     InputState,
@@ -117,6 +118,15 @@ def test_dt_spans_the_ticks_the_hook_missed() -> None:
     assert est.calls == [pytest.approx(1e-3), pytest.approx(2e-3)]
     with pytest.raises(ValueError, match="not after"):
         est.step(_inputs(), 1.002)
+
+
+def test_a_long_outage_is_integrated_as_the_longest_step_only() -> None:
+    est = Scripted()
+    est.step(_inputs(), 1.0)
+    est.step(_inputs(ps4=Measurement(math.nan, InputState.INVALID, 3600.0)), 1800.0)
+    est.step(_inputs(), 3601.0)
+    est.step(_inputs(), 3601.001)
+    assert est.calls == [pytest.approx(1e-3), MAX_STEP_INTERVAL, pytest.approx(1e-3)]
 
 
 def test_covariance_repair() -> None:

@@ -41,7 +41,7 @@ from tempfile import TemporaryDirectory
 
 import can
 import pytest
-from hypothesis import HealthCheck, event, given, seed, settings
+from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
 from gateway.config import GatewayConfig
@@ -161,10 +161,7 @@ def candump_grammar() -> st.SearchStrategy[bytes]:
 
 def _names_its_place(err: LogError, path: Path) -> None:
     text = str(err)
-    place = re.match(re.escape(str(path)) + _PLACE, text)
-    assert place or text.startswith(f"cannot read {path}: "), text
-    # What went wrong, without the details, for --hypothesis-show-statistics.
-    event(f"LogError: {text[place.end():] if place else 'cannot read'}".split(":")[:2][-1].strip()[:40])
+    assert re.match(re.escape(str(path)) + _PLACE, text) or text.startswith(f"cannot read {path}: "), text
 
 
 def _core() -> GatewayCore:
@@ -182,7 +179,6 @@ def log_property(path: Path) -> None:
         _names_its_place(err, path)
         strict_error = err
     else:
-        event("read to the end")
         assert strict.bad_records == 0 and not strict.truncated
         assert strict.end - strict.start <= MAX_GAP * max(strict.frames_in - 1, 0)
         assert strict.ticks <= (strict.end - strict.start) * RATE_HZ + 2

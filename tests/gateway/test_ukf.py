@@ -224,6 +224,11 @@ def _keep(est: UkfEstimator) -> None:
     pass
 
 
+#: A filter tuned so that one longest step without PS4 (MAX_STEP_INTERVAL, 1 s) takes the
+#: trace of P past divergence_trace, while 1 ms steps keep it far below.
+_LOOSE = {"divergence_trace": 2.0, "process_noise_pilot": 2.0}
+
+
 def _nan_covariance(est: UkfEstimator) -> None:
     est.filter.P = np.full_like(est.filter.P, np.nan)
 
@@ -238,20 +243,20 @@ def _nan_state(est: UkfEstimator) -> None:
 
 
 @pytest.mark.parametrize(
-    ("break_it", "gap"),
+    ("break_it", "gap", "options"),
     [
-        pytest.param(_nan_covariance, 0.0, id="non-finite covariance"),
-        pytest.param(_negative_covariance, 0.0, id="not positive definite"),
-        pytest.param(_nan_state, 0.0, id="non-finite state"),
-        # A minute without PS4 (the estimator is not stepped while it is invalid): the
-        # process noise alone takes the trace of P past divergence_trace.
-        pytest.param(_keep, 60.0, id="trace beyond the bound"),
+        pytest.param(_nan_covariance, 0.0, {}, id="non-finite covariance"),
+        pytest.param(_negative_covariance, 0.0, {}, id="not positive definite"),
+        pytest.param(_nan_state, 0.0, {}, id="non-finite state"),
+        # An hour without PS4 (the estimator is not stepped while it is invalid),
+        # integrated as one longest step: its process noise takes P past the bound.
+        pytest.param(_keep, 3600.0, _LOOSE, id="trace beyond the bound"),
     ],
 )
 def test_a_diverged_filter_is_reinitialised_and_invalid_until_it_settles(
-    break_it: Callable[[UkfEstimator], None], gap: float
+    break_it: Callable[[UkfEstimator], None], gap: float, options: dict[str, float]
 ) -> None:
-    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    est = UkfEstimator("A", 1000.0, GatewayConfig(options={"ukf": options}))
     rng = np.random.default_rng(9)
     now = _converged(est, rng) + gap
     break_it(est)
