@@ -673,12 +673,19 @@ def playback(bench: Bench, flood: Flood, start_candump, tools, tool_env  # type:
     rig = of(captured(dump), *RIG_IDS)
     last_played = rig[-1].timestamp if rig else math.inf
 
-    # The gateway's counts before the bad frames, from the second status frame after the
-    # playback: its tick found every frame of the log received and checked.
+    # The gateway's counts before the bad frames, once every frame of the log has been
+    # received and checked.
     def status_after(t: float) -> list[dict[str, Any]]:
         return [f.decode() for f in of(captured(dump), STATUS) if f.timestamp > t]
 
-    wait_for(lambda: not bench.gateway.alive() or len(status_after(last_played)) >= 2)
+    # The gateway reads at most half a tick's worth of its queue per tick, so in the guest
+    # it works through the playback for a while after the last frame: its counts are
+    # "before" once three status frames in a row agree.
+    def settled() -> bool:
+        after = status_after(last_played)
+        return len(after) >= 3 and len({(v["CrcErrors"], v["CounterErrors"]) for v in after[-3:]}) == 1
+
+    wait_for(lambda: not bench.gateway.alive() or settled())
     after = status_after(last_played)
     crc_before = after[-1]["CrcErrors"] if after else None
     counter_errors_before = after[-1]["CounterErrors"] if after else None
