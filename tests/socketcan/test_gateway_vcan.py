@@ -49,6 +49,8 @@ import pytest
 from dbc import load_database
 from dbc.e2e import COUNTER_MODULO, counter_of, crc_ok, data_id, profile2_crc
 
+from .conftest import unavailable
+
 CHANNEL = "vcan0"
 DBC = Path(__file__).resolve().parents[2] / "dbc" / "clutch_rig.dbc"
 #: See the module docstring: cheap enough for the emulated guest.
@@ -554,7 +556,7 @@ def link_outage(bench: Bench, plant_stopped: PlantStop, start_candump) -> Iterat
 
 def test_gateway_survives_the_link_going_down_and_up(link_outage: Outage, bench: Bench) -> None:
     if link_outage.skipped:
-        pytest.skip(link_outage.skipped)
+        unavailable(link_outage.skipped)  # a failure where CI requires the SocketCAN tests
     assert link_outage.alive_after, f"the gateway exited on the outage\n{bench.gateway.report()}"
     print(f"down for {link_outage.down_for:.1f} s; reported: {link_outage.reports}")
     sends = [line for line in link_outage.reports if line.startswith("send failed")]
