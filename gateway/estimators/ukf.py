@@ -76,6 +76,10 @@ _PA_PER_MPA = 1.0e6
 _ASYMMETRY_TOLERANCE = 1e-9
 
 _NOISES = ("pilot", "output", "piston", "clutch", "fill", "line")
+_PISTON = 2
+#: A posterior piston position (mm) at or below which the piston is on its retracted stop.
+#: 1e-4 mm changes the chamber volume by 3e-5 of its dead volume.
+_AT_STOP = 1.0e-4
 
 FxBatch = Callable[..., NDArray[np.float64]]
 
@@ -282,6 +286,9 @@ class UkfEstimator(Estimator):
         innovation squared (NIS).
     gated : bool
         True when the last update was skipped by the innovation gate.
+    forced : bool
+        True when the last sample failed the gate but was taken in, the gate having
+        skipped ``gate_max_skips`` in a row; that tick goes out ``degraded``.
     monitor : NisMonitor
         The windowed chi-square test of ``innovation**2 / (innovation_variance +
         monitor_model_error**2)``.
@@ -338,7 +345,7 @@ class UkfEstimator(Estimator):
         self._previous_current: float | None = None
         self.innovation = math.nan
         self.innovation_variance = math.nan
-        self.gated = False
+        self.gated = self.forced = False
         # The rollback point of a fallback: the filter state before the first sample the
         # window holds as inconsistent, with the inputs of every tick since. A fault's
         # first samples are taken in before the window fills up; the fallback must not
@@ -385,25 +392,42 @@ class UkfEstimator(Estimator):
         if self._watch(held, dt, z, frozen):
             return self._enter_fallback()
         status = _UNSETTLED.get(self.mode, Status.DEGRADED if flagged else Status.OK)
-        return StepOutput(f.x[CLUTCH] * _PA_PER_MPA, std * _PA_PER_MPA, status)
+        return StepOutput(self._clutch_pressure(f.x) * _PA_PER_MPA, std * _PA_PER_MPA, status)
+
+    @staticmethod
+    def _clutch_pressure(x: NDArray[np.float64]) -> float:
+        """The estimate of p_c (MPa): the filter's mean, projected onto the physical set.
+
+        On its retracted stop the chamber is its dead volume, whose pressure follows p_o
+        through orifice 2 within 10-60 us (V_c0 / (beta dQ_2/dp)): no state there has p_c
+        above p_o. The filter's mean can have one, the linear update mixing sigma points
+        on and off the stop: at a fill's first ms it put p_c at 0.16 MPa with PS4 at 0.
+        The estimate is that mean projected (Simon, IET Control Theory Appl. 4(8), 2010,
+        estimate projection); the filter itself goes on from the unprojected mean, so its
+        innovations, and the monitor that judges them, are those of the plain UKF.
+        """
+        if x[_PISTON] <= _AT_STOP:
+            return float(min(x[CLUTCH], x[OUTPUT]))
+        return float(x[CLUTCH])
 
     def _filter_step(self, held: float, dt: float, z: float | None) -> bool:
         """Predict with ``held`` over ``dt``, update with ``z`` (MPa) unless None or gated.
 
-        Returns whether the tick is to be flagged: the update was gated or P repaired.
+        Returns whether the tick is to be flagged: the sample failed the gate (skipped or
+        forced in) or P was repaired.
         """
         f = self.filter
         f.Q = np.diag(self._q_density * dt)
         f.predict(dt=dt, current=held)
         repairs = self.stats.covariance_repairs
         if z is None:
-            self.gated = False
+            self.gated = self.forced = False
             f.update(None)
         else:
             self._update(z)
         f.x = np.clip(f.x, self._lower, self._upper)
         f.P = self._healthy_or_repaired(f.P)
-        return self.gated or self.stats.covariance_repairs > repairs
+        return self.gated or self.forced or self.stats.covariance_repairs > repairs
 
     def _watch(self, held: float, dt: float, z: float | None, frozen: bool) -> bool:
         """Feed this tick's sample to the monitor and keep the rollback point; True on an alarm."""
@@ -476,7 +500,7 @@ class UkfEstimator(Estimator):
         self._trusted = self.filter.x.copy()
         self._pending.clear()
         self._skips = 0
-        self.gated = False
+        self.gated = self.forced = False
 
     def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``P`` itself when the base's repair would leave it unchanged, else the repaired ``P``.
@@ -502,7 +526,12 @@ class UkfEstimator(Estimator):
         self.innovation_variance = float(f.P[OUTPUT, OUTPUT] + f.R[0, 0])
         # y * y, not y**2: a Python float's power raises OverflowError where the product is inf.
         nis = y * y / self.innovation_variance
-        self.gated = nis > self._gate and self._skips < self._max_skips
+        over = nis > self._gate
+        self.gated = over and self._skips < self._max_skips
+        # Taken in only because the gate may not skip more in a row (a real transient is
+        # not a spike): the estimate it makes is not one to send as ok. A PS4 stuck at
+        # 0.6 MPa with the valve open sent such ticks ok, 0.12-0.23 MPa wrong.
+        self.forced = over and not self.gated
         if self.gated:
             self._skips += 1
             self.stats.nis_rejections += 1

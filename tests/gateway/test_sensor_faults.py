@@ -36,8 +36,8 @@ from plant.rig import Rig
 from plant.scenario import load_scenario
 
 MPA = 1.0e6
-#: The bound test_ukf.py holds the UKF to on clean logs (its largest error there, 0.17
-#: MPa, sits at the fill onset): an estimate that goes out ``ok`` must meet it.
+#: The bound test_ukf.py holds the UKF to on clean logs at 5 % mismatch (its largest error
+#: there, 0.17 MPa, sits at the kiss point): an estimate that goes out ``ok`` must meet it.
 OK_BOUND = 0.25
 #: The innovation monitor's window at 1 kHz (config.nis_window = 0.1 s): recovery takes a
 #: whole window of consistent samples after the fault.
@@ -254,6 +254,21 @@ def test_a_spiking_ps4_is_an_alarm_and_recovers(replayed: Replayer) -> None:
     assert last_spike < run.last(fallback) <= last_spike + WINDOW + 0.005
     assert np.nanmax(run.error()[run.window(1.5, 1.9)]) < 0.05
 
+
+def test_a_ps4_held_far_off_never_goes_out_ok_before_the_alarm(replayed: Replayer) -> None:
+    # Held at 0.6 MPa from 1.5 s while the valve is open (PS4 = 1.25 MPa): the gate skips
+    # three samples, must take the fourth in (a real transient is not a spike), and the
+    # alarm comes a few of those later.
+    run = replayed("stuck:ps4_a=0.6MPa@1.5+0.3", duration=2.6)
+    assert run.result.counts.clutches["A"].nis_alarms == 1
+    fallback = run.fallback()
+    detected = run.first(fallback)
+    assert 1.5 < detected <= 1.52
+    before = run.window(1.5005, detected)
+    assert np.all(run.series.status[before] == Status.DEGRADED)
+    # The samples taken in pulled the estimate 0.1-0.23 MPa off; none of that went out ok.
+    assert np.nanmax(run.error()[before]) > 0.1
+    assert np.nanmax(run.error()[run.window(detected, 1.8)]) < 0.02
 
 class _Exploding(Estimator):
     source = Source.ISS

@@ -202,9 +202,31 @@ def test_accuracy_on_recorded_logs(rig_log: Callable[[str, float, int], Log], sc
     if mismatch > 0.0:
         # At exact parameters the open-loop model is itself within 0.01 MPa RMS on the sine.
         assert ukf_rms <= 0.7 * model_rms
-    # The issue asks for 0.1 MPa: not reached. The fill onset, where the reduced model's
-    # spool leads the full one by 9 ms, gives 0.15-0.23 MPa for a few ms (docs/estimators.md).
-    assert ukf_max <= 0.25
+    if mismatch == 0.0:
+        assert ukf_max <= 0.1
+    else:
+        # The issue's 0.1 MPa is not reached under mismatch: the fill parameters are 5 %
+        # off, so the kiss point comes 5-12 ms early or late, and PS4, held by the
+        # regulating valve, shows it only once it has happened (docs/estimators.md).
+        assert ukf_max <= 0.25
+
+
+def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
+        rig_log: Callable[[str, float, int], Log]) -> None:
+    # The first ms of a fill: the reduced model's spool opens 9 ms early, PS4 stays at 0,
+    # and the update leaves a mean with p_c = 0.16 MPa on a piston still on its stop.
+    t, cur, ps4, ps3 = rig_log("step", 0.0, 0)
+    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    onset = []
+    for tk, c, z, truth in zip(t, cur, ps4, ps3, strict=True):
+        out = est.step(inputs(float(c), float(z)), 1.0 + float(tk))
+        x = est.filter.x
+        if est.mode is Mode.FILTER and x[2] <= 1e-4:
+            assert out.pressure <= x[1] * 1e6
+        if 1.0 <= tk < 1.02:
+            onset.append(abs(out.pressure - truth) / 1e6)
+    # Where the filter's own mean puts p_c above p_o there, on this log: 0.155 MPa.
+    assert max(onset) <= 0.05
 
 
 # --- divergence: re-initialised, invalid until settled, counted ---------------------------

@@ -1,0 +1,107 @@
+"""What the UKF's innovation monitor makes of each injected PS4 fault: the table of docs/faults.md.
+
+Each fault is recorded into the ``step`` scenario (mismatch 0.05, seed 0, as
+``clutch-plant record --fault`` would) and the log replayed through the gateway
+(``clutch-gateway replay``, clutch A on ``ukf``). Printed per fault: the alarms and gated
+samples, when the fallback starts, the largest error |estimate - PS3| of the estimates
+that went out ``ok`` from the fault's start to the detection, the largest error during the
+fallback, and when the estimate is ``ok`` again. ``tests/gateway/test_sensor_faults.py``
+asserts the same quantities for the first rows.
+
+Run::
+
+    PYTHONPATH=. .venv/bin/python benchmarks/ps4_fault_table.py
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from dbc import load_database
+from gateway.config import load_config
+from gateway.estimators.base import Source, Status
+from gateway.replay import replay
+from plant.faults import FaultInjector, parse_faults
+from plant.frames import RigFramer
+from plant.parameters import load_parameters
+from plant.recorder import record
+from plant.rig import Rig
+from plant.scenario import load_scenario
+
+_MPA = 1.0e6
+_SPIKES = tuple(f"spike:ps4_a=0.3MPa@{1.5 + 0.004 * k:.3f}" for k in range(15))
+#: (label, fault specs, start of the fault in s, gateway options, log duration in s).
+CASES: tuple[tuple[str, tuple[str, ...], float, str, float], ...] = (
+    ("stuck:ps4_a@1.9+0.3", ("stuck:ps4_a@1.9+0.3",), 1.9, "", 2.6),
+    ("the same, frozen_samples = 0", ("stuck:ps4_a@1.9+0.3",), 1.9,
+     "[options.ukf]\nfrozen_samples = 0\n", 2.6),
+    ("stuck:ps4_a@0.9+0.4", ("stuck:ps4_a@0.9+0.4",), 0.9, "", 2.6),
+    ("drift:ps4_a=1MPa/s@1.3+0.5", ("drift:ps4_a=1MPa/s@1.3+0.5",), 1.3, "", 2.6),
+    ("spike:ps4_a=0.3MPa@1.5", ("spike:ps4_a=0.3MPa@1.5",), 1.5, "", 1.8),
+    ("15 spikes 4 ms apart from 1.5 s", _SPIKES, 1.5, "", 1.9),
+    ("stuck:ps4_a=0.6MPa@1.5+0.3", ("stuck:ps4_a=0.6MPa@1.5+0.3",), 1.5, "", 2.6),
+    ("offset:ps4_a=0.3MPa@1.3+0.5", ("offset:ps4_a=0.3MPa@1.3+0.5",), 1.3, "", 2.6),
+    ("offset:ps4_a=0.1MPa@1.3+0.5", ("offset:ps4_a=0.1MPa@1.3+0.5",), 1.3, "", 2.6),
+    ("drift:ps4_a=-1MPa/s@1.3+0.5", ("drift:ps4_a=-1MPa/s@1.3+0.5",), 1.3, "", 2.6),
+    ("drift:ps4_a=1MPa/s@0.3+0.5", ("drift:ps4_a=1MPa/s@0.3+0.5",), 0.3, "", 2.6),
+)
+
+
+def _max(values: np.ndarray) -> float:
+    return float(np.nanmax(values)) if values.size and np.isfinite(values).any() else math.nan
+
+
+def measure(specs: Sequence[str], start: float, options: str, duration: float, work: Path,
+            *, mismatch: float = 0.05, seed: int = 0) -> dict[str, float]:
+    """Record ``specs`` into the step scenario, replay it and measure clutch A's response."""
+    db = load_database()
+    log, out = work / "rig.log", work / "out.log"
+    faults = FaultInjector(parse_faults(specs), db, seed=seed)
+    rig = Rig(load_scenario("step"), load_parameters(), seed=seed, mismatch=mismatch, faults=faults)
+    record(rig, RigFramer(db), log, duration, faults=faults)
+    config_file = work / "gateway.toml"
+    config_file.write_text(f'estimator = "A=ukf,B=model"\n{options}', encoding="utf-8")
+    result = replay(log, out, load_config({}, {}, config_file), db=db)
+    series = result.series["A"]
+    time = series.time - result.start
+    error = np.abs(series.pressure - series.ps3) / _MPA
+    ok = series.status == Status.OK
+    fallback = series.source == Source.MODEL
+    stats = result.counts.clutches["A"]
+    row = {"alarms": float(stats.nis_alarms), "gated": float(stats.nis_rejections), "detected": math.nan,
+           "before": math.nan, "during": math.nan, "ok_again": math.nan}
+    row["before"] = _max(error[ok & (time >= start)])
+    if fallback.any():
+        first = int(np.argmax(fallback))
+        last = len(fallback) - 1 - int(np.argmax(fallback[::-1]))
+        row["detected"] = float(time[first])
+        row["before"] = _max(error[ok & (time >= start) & (time < time[first])])
+        row["during"] = _max(error[first:last + 1])
+        after = np.nonzero(ok[last + 1:])[0]
+        if after.size:
+            row["ok_again"] = float(time[last + 1 + after[0]])
+    return row
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.parse_args(argv)
+    print("step, mismatch 0.05, seed 0; errors |estimate - PS3| in MPa, times in s of scenario time")
+    print(f"{'fault':34s} {'alarms':>6s} {'gated':>5s} {'detected':>8s} {'latency':>7s} "
+          f"{'ok max before':>13s} {'fallback max':>12s} {'ok again':>8s}")
+    for label, specs, start, options, duration in CASES:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = measure(specs, start, options, duration, Path(tmp))
+        latency = (r["detected"] - start) * 1e3
+        print(f"{label:34s} {r['alarms']:6.0f} {r['gated']:5.0f} {r['detected']:8.3f} {latency:5.0f}ms "
+              f"{r['before']:13.3f} {r['during']:12.3f} {r['ok_again']:8.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
