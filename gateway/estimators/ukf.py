@@ -252,7 +252,8 @@ class UkfEstimator(Estimator):
 
     Each tick predicts over ``dt`` with the previous tick's current (the rig applies a
     command over the millisecond after it reports it) and updates with this tick's PS4.
-    The estimate is p_c with std sqrt(P_cc), both in Pa.
+    The estimate is p_c (at the retracted piston stop at most p_o: :meth:`_clutch_pressure`)
+    with std sqrt(P_cc), both in Pa.
 
     The filter watches its own innovations (docs/estimators.md, "Faults"): a single
     PS4 sample far outside the prediction is gated (not used, counted in
