@@ -32,7 +32,7 @@ lands, so it is solved in closed form. The piston is quasi-static too (inertia
 neglected); its hard stops are a projection: at a stop the piston may only move away
 from it. ``theta`` scales the clutch feed (orifice 2); it is 1 for the nominal
 model and the UKF's augmented fill parameter; the UKF also augments the line pressure
-p_s (:func:`propagate`).
+p_s and ``xi``, a factor on the stroke to the kiss point x_kiss (:func:`propagate`).
 
 Discretisation. The output node (``V/(beta dQ/dp)`` about 0.01-0.04 ms), the clutch
 chamber on the moving piston (``(V_c0/beta)/(A_c^2/b_c)`` below 1 us) and the piston on
@@ -255,12 +255,13 @@ def _spool(pp: float, po: float, ps: float, p: NDArray[np.float64]) -> tuple[flo
 
 
 @njit(cache=True)
-def _piston_velocity(xc: float, pc: float, p: NDArray[np.float64]) -> tuple[float, float, float]:
-    """Quasi-static piston velocity (m/s) and its derivatives in x_c and p_c."""
+def _piston_velocity(xc: float, pc: float, xkiss: float,
+                     p: NDArray[np.float64]) -> tuple[float, float, float]:
+    """Quasi-static piston velocity (m/s) and its derivatives in x_c and p_c; kiss point at ``xkiss``."""
     force = pc * p[_AC] - (p[_FR0] + p[_KR] * xc)
     stiffness = p[_KR]
-    if xc > p[_XKISS]:
-        force -= p[_KPACK] * (xc - p[_XKISS])
+    if xc > xkiss:
+        force -= p[_KPACK] * (xc - xkiss)
         stiffness += p[_KPACK]
     if (xc <= 0.0 and force < 0.0) or (xc >= p[_XCMAX] and force > 0.0):
         return 0.0, 0.0, 0.0
@@ -320,7 +321,7 @@ def _solve_output(pp: float, po: float, pc: float, g2: float, ps: float, h: floa
 
 
 @njit(cache=True)
-def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, h: float,
+def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, xkiss: float, h: float,
               p: NDArray[np.float64]) -> tuple[float, float, float]:
     """One sub-step: the output node by backward Euler, then (x_c, p_c) by Rosenbrock-Euler.
 
@@ -332,7 +333,7 @@ def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, 
     q_c, dq_c = _orifice(po - pc, p[_DPTR2])
     q2 = g2 * q_c
     dq2 = g2 * dq_c
-    v, dv_dx, dv_dp = _piston_velocity(xc, pc, p)
+    v, dv_dx, dv_dp = _piston_velocity(xc, pc, xkiss, p)
     vol = p[_VC0] + p[_AC] * xc
     kc = beta / vol
     net_c = q2 - p[_AC] * v
@@ -348,7 +349,8 @@ def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, 
 
 @njit(cache=True)
 def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: float, dt: float,
-               p: NDArray[np.float64], fill_min: float, fill_max: float, out: NDArray[np.float64]) -> None:
+               p: NDArray[np.float64], fill_min: float, fill_max: float, kiss_min: float, kiss_max: float,
+               out: NDArray[np.float64]) -> None:
     """Advance every row of ``z`` by ``dt`` into ``out`` (see :func:`propagate`)."""
     n_sub = max(1, math.ceil(dt / p[_HMAX] - 1e-9))
     h = dt / n_sub
@@ -374,10 +376,15 @@ def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: floa
             # fault explained away, and pinning it there lets the innovations show it.
             ps = min(max(z[r, 5] * scale[1], 2.0 * p[_LINE] - plim, 0.0), plim)
             out[r, 5] = ps / scale[1]
+        xkiss = p[_XKISS]
+        if ncol > 6:
+            xi = min(max(z[r, 6], kiss_min), kiss_max)
+            out[r, 6] = xi
+            xkiss *= xi
         g2 = p[_G2] * theta
         for _ in range(n_sub):
             pp = target + (pp - target) * decay
-            po, xc, pc = _sub_step(pp, po, xc, pc, g2, ps, h, p)
+            po, xc, pc = _sub_step(pp, po, xc, pc, g2, ps, xkiss, h, p)
             po = min(max(po, 0.0), plim)
             pc = min(max(pc, 0.0), plim)
             xc = min(max(xc, 0.0), xmax)
@@ -392,18 +399,20 @@ _UNIT_SCALE = np.ones(len(STATE_NAMES))
 
 def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.float64], *,
               scale: NDArray[np.float64] = _UNIT_SCALE,
-              fill_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
+              fill_bounds: tuple[float, float] = (1.0, 1.0),
+              kiss_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
     """Advance all rows (sigma points) of ``z`` by ``dt`` with the current held, in one call.
 
     Parameters
     ----------
-    z : ndarray, shape (m, 4), (m, 5) or (m, 6)
+    z : ndarray, shape (m, 4), (m, 5), (m, 6) or (m, 7)
         One state per row, in the order of :data:`STATE_NAMES` and in units of ``scale``
         (SI by default); not modified. Optional parameter columns, carried unchanged (a
         random walk) after clipping: 5th, the fill parameter theta, the factor on the
         orifice-2 conductance, in ``fill_bounds`` (1 without it); 6th, the line pressure
         p_s in the unit of ``scale[1]``, within the pressure limit's margin of the
-        nominal p_s on either side (the nominal p_s without it).
+        nominal p_s on either side (the nominal p_s without it); 7th, the kiss factor
+        xi on the stroke to the kiss point, in ``kiss_bounds`` (1 without it).
     current : float
         Solenoid current i in A over the step (zero-order hold).
     dt : float
@@ -414,17 +423,20 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
         Unit of each state in SI, e.g. :data:`STATE_SCALE` for MPa, MPa, mm, MPa.
     fill_bounds : (float, float)
         Smallest and largest theta.
+    kiss_bounds : (float, float)
+        Smallest and largest xi.
 
     Returns
     -------
     ndarray, same shape as ``z``
         States after ``dt``, every row inside the physical set.
     """
-    if z.ndim != 2 or z.shape[1] not in (4, 5, 6):
-        raise ValueError(f"expected states of shape (m, 4), (m, 5) or (m, 6), got {z.shape}")
+    if z.ndim != 2 or z.shape[1] not in (4, 5, 6, 7):
+        raise ValueError(f"expected states of shape (m, 4) to (m, 7), got {z.shape}")
     out = np.empty(z.shape)
     _propagate(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
-               float(fill_bounds[0]), float(fill_bounds[1]), out)
+               float(fill_bounds[0]), float(fill_bounds[1]), float(kiss_bounds[0]), float(kiss_bounds[1]),
+               out)
     return out
 
 
@@ -451,6 +463,17 @@ class ActuatorModel:
 
     def propagate(self, z: NDArray[np.float64], current: float, dt: float, *,
                   scale: NDArray[np.float64] = _UNIT_SCALE,
-                  fill_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
+                  fill_bounds: tuple[float, float] = (1.0, 1.0),
+                  kiss_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
         """:func:`propagate` with this model's parameters."""
-        return propagate(z, current, dt, self.packed, scale=scale, fill_bounds=fill_bounds)
+        return propagate(z, current, dt, self.packed, scale=scale, fill_bounds=fill_bounds,
+                         kiss_bounds=kiss_bounds)
+
+    def inlet_wide_open(self, pilot: float, output: float, line: float) -> bool:
+        """Whether the quasi-static spool at these pressures (Pa) is on its stop, the inlet wide open.
+
+        The valve then no longer regulates: PS4 is the line pressure less the drop that the
+        fill flow makes across the open edge.
+        """
+        xv, _ = _spool(pilot, output, line, self.packed)
+        return bool(xv >= self.packed[_XVMAX])

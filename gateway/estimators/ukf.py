@@ -13,11 +13,15 @@ clutch-pressure estimate goes wrong (science.md §8), and theta lets the filter 
 fill rate from PS4 instead of carrying a fixed error into every engagement. The line
 pressure p_s is augmented too: at full current the valve output is p_s, and a plant whose
 supply sits 5 % above the nominal 1.2 MPa shows PS4 above anything the nominal model can
-reach, which the filter would otherwise explain with a wrong clutch pressure.
+reach, which the filter would otherwise explain with a wrong clutch pressure. So is xi,
+a constant factor on the stroke to the kiss point (the fill volume, the fill adaptation
+of a TCU): learnt from fills with the inlet wide open, where PS4 shows the fill flow and
+the kiss, and held as a consider parameter while the valve regulates
+(:meth:`UkfEstimator._hold_kiss_factor`; docs/estimators.md, "Fill adaptation").
 
 Filter state, in filter units (MPa, mm: science.md §6.4, so that P is well conditioned)::
 
-    z = [p_p, p_o, x_c, p_c, theta, p_s],    y = p_o + v,   v ~ N(0, R)
+    z = [p_p, p_o, x_c, p_c, theta, p_s, xi],    y = p_o + v,   v ~ N(0, R)
 
 The filter object is filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` with
 :class:`~filterpy.kalman.MerweScaledSigmaPoints` (alpha = 1, beta = 2, kappa = 0:
@@ -67,6 +71,7 @@ FILTER_STATE_NAMES: tuple[str, ...] = (
     "clutch_pressure",
     "fill_gain",
     "line_pressure",
+    "kiss_gain",
 )
 #: SI value of one filter unit of each model state (MPa, MPa, mm, MPa).
 FILTER_SCALE: NDArray[np.float64] = STATE_SCALE
@@ -75,8 +80,8 @@ _PA_PER_MPA = 1.0e6
 #: Relative asymmetry the base's covariance repair lets pass (gateway.estimators.base).
 _ASYMMETRY_TOLERANCE = 1e-9
 
-_NOISES = ("pilot", "output", "piston", "clutch", "fill", "line")
-_PISTON = 2
+_NOISES = ("pilot", "output", "piston", "clutch", "fill", "line", "kiss")
+_PISTON, _LINE, _KISS = 2, 5, 6
 #: A posterior piston position (mm) at or below which the piston is on its retracted stop.
 #: 1e-4 mm changes the chamber volume by 3e-5 of its dead volume.
 _AT_STOP = 1.0e-4
@@ -248,7 +253,7 @@ def load_tuning(options: Mapping[str, object]) -> ParameterSet:
 
 
 class UkfEstimator(Estimator):
-    """UKF clutch-pressure estimator of one clutch (seed paper's observer, augmented with theta).
+    """UKF clutch-pressure estimator of one clutch (seed paper's observer, augmented with theta, p_s, xi).
 
     Each tick predicts over ``dt`` with the previous tick's current (the rig applies a
     command over the millisecond after it reports it) and updates with this tick's PS4.
@@ -307,29 +312,31 @@ class UkfEstimator(Estimator):
         super().__init__(clutch, rate_hz, config)
         t = load_tuning(config.options.get("ukf", {}))
         self.tuning = t
-        if t.scalar("fill_gain_min") > t.scalar("initial_fill_gain") or \
-                t.scalar("initial_fill_gain") > t.scalar("fill_gain_max"):
-            raise ConfigError("options.ukf: initial_fill_gain must lie in [fill_gain_min, fill_gain_max]")
+        for gain in ("fill_gain", "kiss_gain"):
+            if not t.scalar(f"{gain}_min") <= t.scalar(f"initial_{gain}") <= t.scalar(f"{gain}_max"):
+                raise ConfigError(f"options.ukf: initial_{gain} must lie in [{gain}_min, {gain}_max]")
         nominal = actuator or default_parameters("actuator")
         params = nominal.with_values(max_sub_step=t.scalar("max_sub_step"))
         self.model = ActuatorModel(params, self.pressure_max)
         self._fill_bounds = (t.scalar("fill_gain_min"), t.scalar("fill_gain_max"))
+        self._kiss_bounds = (t.scalar("kiss_gain_min"), t.scalar("kiss_gain_max"))
         points = CholeskySigmaPoints(_DIM_X, alpha=t.scalar("alpha"), beta=t.scalar("beta"),
                                      kappa=t.scalar("kappa"))
         self.filter = VectorisedUKF(_DIM_X, 1, 1.0 / rate_hz, measure, self.propagate_point, points,
                                     self.propagate_sigmas)
         self.filter.x = np.array([t.scalar(f"initial_{n}") for n in (
             "pilot_pressure", "output_pressure", "piston_position", "clutch_pressure", "fill_gain",
-            "line_pressure")])
+            "line_pressure", "kiss_gain")])
         self.filter.P = np.diag(np.array([t.scalar(f"initial_std_{n}") for n in _NOISES]) ** 2)
         self._x0, self._P0 = self.filter.x.copy(), self.filter.P.copy()
         self.filter.R = np.array([[t.scalar("measurement_noise") ** 2]])
         self._q_density = np.array([t.scalar(f"process_noise_{n}") for n in _NOISES]) ** 2
         limit = self.pressure_max / _PA_PER_MPA
         self._lower = np.array([0.0, 0.0, 0.0, 0.0, self._fill_bounds[0],
-                                max(2.0 * params.scalar("line_pressure") / _PA_PER_MPA - limit, 0.0)])
+                                max(2.0 * params.scalar("line_pressure") / _PA_PER_MPA - limit, 0.0),
+                                self._kiss_bounds[0]])
         self._upper = np.array([limit, limit, params.scalar("piston_stroke") * 1.0e3, limit,
-                                self._fill_bounds[1], limit])
+                                self._fill_bounds[1], limit, self._kiss_bounds[1]])
         self._floor = t.scalar("covariance_floor")
         self._eye = np.eye(_DIM_X)
         self._gate = t.scalar("gate_nis")
@@ -361,7 +368,7 @@ class UkfEstimator(Estimator):
     def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""
         return propagate(sigmas, current, dt, self.model.packed, scale=FILTER_SCALE,
-                         fill_bounds=self._fill_bounds)
+                         fill_bounds=self._fill_bounds, kiss_bounds=self._kiss_bounds)
 
     def propagate_point(self, sigma: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on one sigma point (shape (n,)): filterpy's per-point interface."""
@@ -540,7 +547,29 @@ class UkfEstimator(Estimator):
             return
         self._skips = 0
         f.update(np.array([z]))
+        prior = f.x_prior
+        if not self.model.inlet_wide_open(prior[0] * _PA_PER_MPA, prior[OUTPUT] * _PA_PER_MPA,
+                                          prior[_LINE] * _PA_PER_MPA):
+            self._hold_kiss_factor()
+
+    def _hold_kiss_factor(self) -> None:
+        """Redo the update with xi as a consider parameter: its mean and variance held.
+
+        While the valve regulates, PS4 is set by the spool's force balance, and the
+        pilot map's error moves it as much as the fill does; taken in, it put xi on the
+        wrong side on the sine (docs/estimators.md, "Fill adaptation"). The gain's xi
+        row is zeroed and the covariance follows from the general update for any gain,
+        P = P- - K Pxz' - Pxz K' + K S K', with filterpy's own Pxz = K S, so the other
+        states are updated as filterpy does (Schmidt-Kalman filter; Simon 2006,
+        *Optimal State Estimation*, section 7.5).
+        """
+        f = self.filter
+        pxz = f.K @ f.S
+        gain = f.K.copy()
+        gain[_KISS, :] = 0.0
+        f.x = f.x_prior + gain @ f.y
+        f.P = f.P_prior - gain @ pxz.T - pxz @ gain.T + gain @ f.S @ gain.T
 
 
 register("ukf", UkfEstimator, clutches=CLUTCHES,
-         description="UKF on the reduced actuator model, learning fill and line pressure (seed AIME 2024)")
+         description="UKF on the seed's reduced actuator model, learning fill, kiss point, line pressure")

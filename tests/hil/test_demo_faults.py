@@ -10,7 +10,10 @@ are, so every flag it carries comes from the inputs.
 The loop runs on a shared machine: a tick it is late for is simulated but neither sent
 nor faulted, and a long stall is a gap in the frames that times inputs out. Counts of
 timeouts are therefore bounded from below only, and a flag is looked for in the
-fault's window, not at a given tick.
+fault's window, not at a given tick, and the recovery in the last estimates sent, not
+in the last 0.1 s of the clock. A run in which the machine stalled the loop for longer
+than :data:`STALL` is run again, up to :data:`RUNS` times: a stall of a few ms times
+inputs out (after 5 periods of the 1 ms messages) and says nothing about the gateway.
 """
 
 from __future__ import annotations
@@ -27,6 +30,11 @@ from hil.demo import DemoResult, DemoSettings, run_demo
 DURATION = 0.9
 #: Every fault starts here: the gateway has seen every message for 0.4 s.
 T = 0.4
+#: Longest lateness of a tick that leaves a run worth judging, s.
+STALL = 0.02
+RUNS = 3
+#: Estimates judged for the recovery: the last 0.1 s of those sent.
+LAST = 100
 OK, DEGRADED, INVALID = 1, 2, 3
 
 _DB = load_database()
@@ -75,7 +83,11 @@ def faulted(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
     out = tmp_path_factory.mktemp("demo")
     settings = DemoSettings(duration=DURATION, out_dir=out, scenario="step", estimator="model",
                             faults=(case.spec,))
-    return case, run_demo(settings)
+    for _ in range(RUNS):
+        result = run_demo(settings)
+        if result.lateness.max() <= STALL:
+            break
+    return case, result
 
 
 def test_the_gateway_counts_what_the_rig_injected(faulted: tuple[Case, DemoResult]) -> None:
@@ -103,7 +115,7 @@ def test_estimates_are_flagged_while_their_inputs_are_bad_and_recover(
         statuses = _statuses(result.capture, clutch)
         before = [s for t, s in statuses if 0.2 <= t < T]
         window = [s for t, s in statuses if T <= t < T + 0.1]
-        end = [s for t, s in statuses if t >= DURATION - 0.1]
+        end = [s for _, s in statuses[-LAST:]]
         assert before and OK in before, (clutch, before)
         if clutch in case.flagged:
             assert {DEGRADED, INVALID} & set(window), (clutch, case.spec, window)
