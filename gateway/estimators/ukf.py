@@ -560,8 +560,7 @@ class UkfEstimator(Estimator):
         wrong side on the sine (docs/estimators.md, "Fill adaptation"). The gain's xi
         row is zeroed and the covariance follows from the general update for any gain,
         P = P- - K Pxz' - Pxz K' + K S K', with filterpy's own Pxz = K S, so the other
-        states are updated as filterpy does (Schmidt-Kalman filter; Simon 2006,
-        *Optimal State Estimation*, section 7.5).
+        states are updated as filterpy does (the Schmidt-Kalman, or consider, filter).
         """
         f = self.filter
         pxz = f.K @ f.S
