@@ -75,17 +75,19 @@ def measure(specs: Sequence[str], start: float, options: str, duration: float, w
     fallback = series.source == Source.MODEL
     stats = result.counts.clutches["A"]
     row = {"alarms": float(stats.nis_alarms), "gated": float(stats.nis_rejections), "detected": math.nan,
-           "before": math.nan, "during": math.nan, "ok_again": math.nan}
-    row["before"] = _max(error[ok & (time >= start)])
+           "during": math.nan, "ok_again": math.nan}
+    # Without a fallback, "before detection" runs to the end of the log.
+    before = ok & (time >= start)
     if fallback.any():
         first = int(np.argmax(fallback))
         last = len(fallback) - 1 - int(np.argmax(fallback[::-1]))
         row["detected"] = float(time[first])
-        row["before"] = _max(error[ok & (time >= start) & (time < time[first])])
+        before &= time < time[first]
         row["during"] = _max(error[first:last + 1])
         after = np.nonzero(ok[last + 1:])[0]
         if after.size:
             row["ok_again"] = float(time[last + 1 + after[0]])
+    row["before"] = _max(error[before])
     return row
 
 

@@ -81,7 +81,8 @@ _PA_PER_MPA = 1.0e6
 _ASYMMETRY_TOLERANCE = 1e-9
 
 _NOISES = ("pilot", "output", "piston", "clutch", "fill", "line", "kiss")
-_PISTON, _LINE, _KISS = 2, 5, 6
+_PISTON, _LINE, _KISS = (FILTER_STATE_NAMES.index(n) for n in ("piston_position", "line_pressure",
+                                                                  "kiss_gain"))
 #: A posterior piston position (mm) at or below which the piston is on its retracted stop.
 #: 1e-4 mm changes the chamber volume by 3e-5 of its dead volume.
 _AT_STOP = 1.0e-4
@@ -324,9 +325,7 @@ class UkfEstimator(Estimator):
                                      kappa=t.scalar("kappa"))
         self.filter = VectorisedUKF(_DIM_X, 1, 1.0 / rate_hz, measure, self.propagate_point, points,
                                     self.propagate_sigmas)
-        self.filter.x = np.array([t.scalar(f"initial_{n}") for n in (
-            "pilot_pressure", "output_pressure", "piston_position", "clutch_pressure", "fill_gain",
-            "line_pressure", "kiss_gain")])
+        self.filter.x = np.array([t.scalar(f"initial_{n}") for n in FILTER_STATE_NAMES])
         self.filter.P = np.diag(np.array([t.scalar(f"initial_std_{n}") for n in _NOISES]) ** 2)
         self._x0, self._P0 = self.filter.x.copy(), self.filter.P.copy()
         self.filter.R = np.array([[t.scalar("measurement_noise") ** 2]])
