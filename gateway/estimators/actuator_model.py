@@ -350,7 +350,7 @@ def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, 
 @njit(cache=True)
 def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: float, dt: float,
                p: NDArray[np.float64], fill_min: float, fill_max: float, kiss_min: float, kiss_max: float,
-               out: NDArray[np.float64]) -> None:
+               kiss_hold: float, out: NDArray[np.float64]) -> None:
     """Advance every row of ``z`` by ``dt`` into ``out`` (see :func:`propagate`)."""
     n_sub = max(1, math.ceil(dt / p[_HMAX] - 1e-9))
     h = dt / n_sub
@@ -380,7 +380,7 @@ def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: floa
         if ncol > 6:
             xi = min(max(z[r, 6], kiss_min), kiss_max)
             out[r, 6] = xi
-            xkiss *= xi
+            xkiss *= max(xi, kiss_hold)
         g2 = p[_G2] * theta
         for _ in range(n_sub):
             pp = target + (pp - target) * decay
@@ -400,7 +400,8 @@ _UNIT_SCALE = np.ones(len(STATE_NAMES))
 def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.float64], *,
               scale: NDArray[np.float64] = _UNIT_SCALE,
               fill_bounds: tuple[float, float] = (1.0, 1.0),
-              kiss_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
+              kiss_bounds: tuple[float, float] = (1.0, 1.0),
+              kiss_hold: float = 0.0) -> NDArray[np.float64]:
     """Advance all rows (sigma points) of ``z`` by ``dt`` with the current held, in one call.
 
     Parameters
@@ -425,6 +426,10 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
         Smallest and largest theta.
     kiss_bounds : (float, float)
         Smallest and largest xi.
+    kiss_hold : float
+        Smallest factor on the kiss stroke over this step, whatever a row's xi: the stroke
+        a filter holds open until it has seen the kiss (``UkfEstimator``). xi itself is
+        carried as it is; 0 holds nothing.
 
     Returns
     -------
@@ -436,7 +441,7 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
     out = np.empty(z.shape)
     _propagate(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
                float(fill_bounds[0]), float(fill_bounds[1]), float(kiss_bounds[0]), float(kiss_bounds[1]),
-               out)
+               float(kiss_hold), out)
     return out
 
 

@@ -193,6 +193,8 @@ class EstimatorStats:
     nis_alarms: int = 0
     #: Times the estimator diverged and re-initialised itself.
     reinits: int = 0
+    #: Kiss points the estimator saw in its measurement and took in (the UKF's regulated fills).
+    kiss_points: int = 0
 
 
 class Estimator(ABC):

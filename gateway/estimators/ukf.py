@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -57,6 +58,7 @@ from gateway.estimators.actuator_model import (
     propagate,
 )
 from gateway.estimators.base import CLUTCHES, ClutchInputs, Estimator, InputState, Source, Status, StepOutput
+from gateway.estimators.kiss_detector import KissStepDetector
 from gateway.estimators.model import ModelEstimator
 from gateway.estimators.monitor import NisMonitor, RepeatCounter
 
@@ -86,6 +88,9 @@ _PISTON, _LINE, _KISS = (FILTER_STATE_NAMES.index(n) for n in ("piston_position"
 #: A posterior piston position (mm) at or below which the piston is on its retracted stop.
 #: 1e-4 mm changes the chamber volume by 3e-5 of its dead volume.
 _AT_STOP = 1.0e-4
+#: Fraction of ``kiss_watch_from`` below which a piston is back from its fill: the next
+#: fill's kiss is watched for again (hysteresis, so that a stroke does not re-arm).
+_REARM_FRACTION = 0.5
 
 FxBatch = Callable[..., NDArray[np.float64]]
 
@@ -296,6 +301,9 @@ class UkfEstimator(Estimator):
     forced : bool
         True when the last sample failed the gate but was taken in, the gate having
         skipped ``gate_max_skips`` in a row; that tick goes out ``degraded``.
+    kiss_detector : KissStepDetector
+        The step test on PS4 that sees the kiss in a regulated fill (each kiss taken in
+        counts in ``stats.kiss_points``: :meth:`_place_kiss`).
     monitor : NisMonitor
         The windowed chi-square test of ``innovation**2 / (innovation_variance +
         monitor_model_error**2)``.
@@ -346,6 +354,20 @@ class UkfEstimator(Estimator):
         # which ignores it: without it every fill of a clean log would be an alarm.
         self._model_variance = t.scalar("monitor_model_error") ** 2
         self.monitor = NisMonitor(max(1, round(config.nis_window * rate_hz)), config.nis_confidence)
+        self._kiss_stroke = params.scalar("kiss_stroke") / FILTER_SCALE[_PISTON]
+        self._kiss_watch_from = t.scalar("kiss_watch_from") * self._kiss_stroke
+        self._kiss_rearm_below = _REARM_FRACTION * self._kiss_watch_from
+        self._kiss_lead = t.scalar("kiss_hold_lead")
+        self._kiss_variance = t.scalar("kiss_detection_std") ** 2
+        self.kiss_detector = KissStepDetector(max(3, round(t.scalar("kiss_fit_window") * rate_hz)),
+                                              max(1, round(t.scalar("kiss_step_window") * rate_hz)),
+                                              t.scalar("kiss_step_threshold"))
+        # The filter before each of the detector's step samples, with that tick's inputs:
+        # where a kiss seen now began.
+        self._recent: deque[tuple[NDArray[np.float64], NDArray[np.float64], float, float, float]] = (
+            deque(maxlen=self.kiss_detector.step_samples))
+        self._kiss_seen = False
+        self._kiss_hold = 0.0
         self._repeats = RepeatCounter(int(t.scalar("frozen_samples")))
         self._skips = 0
         self.mode = Mode.STARTING
@@ -367,7 +389,8 @@ class UkfEstimator(Estimator):
     def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""
         return propagate(sigmas, current, dt, self.model.packed, scale=FILTER_SCALE,
-                         fill_bounds=self._fill_bounds, kiss_bounds=self._kiss_bounds)
+                         fill_bounds=self._fill_bounds, kiss_bounds=self._kiss_bounds,
+                         kiss_hold=self._kiss_hold)
 
     def propagate_point(self, sigma: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on one sigma point (shape (n,)): filterpy's per-point interface."""
@@ -424,17 +447,107 @@ class UkfEstimator(Estimator):
         forced in) or P was repaired.
         """
         f = self.filter
-        f.Q = np.diag(self._q_density * dt)
-        f.predict(dt=dt, current=held)
+        if f.x[_PISTON] < self._kiss_rearm_below:
+            self._kiss_seen = False
+        watching = self._watching_for_kiss()
+        hold = self._held_kiss_factor() if watching else 0.0
+        if z is not None:
+            self._recent.append((f.x.copy(), f.P.copy(), held, dt, z))
         repairs = self.stats.covariance_repairs
+        self._predict(held, dt, hold)
         if z is None:
             self.gated = self.forced = False
             f.update(None)
         else:
             self._update(z)
+        self._constrain()
+        self._look_for_kiss(z, watching, hold)
+        return self.gated or self.forced or self.stats.covariance_repairs > repairs
+
+    def _predict(self, held: float, dt: float, kiss_hold: float = 0.0) -> None:
+        f = self.filter
+        f.Q = np.diag(self._q_density * dt)
+        self._kiss_hold = kiss_hold
+        try:
+            f.predict(dt=dt, current=held)
+        finally:
+            self._kiss_hold = 0.0
+
+    def _constrain(self) -> None:
+        f = self.filter
         f.x = np.clip(f.x, self._lower, self._upper)
         f.P = self._healthy_or_repaired(f.P)
-        return self.gated or self.forced or self.stats.covariance_repairs > repairs
+
+    def _watching_for_kiss(self) -> bool:
+        """Whether this tick's fill is one whose kiss the filter must see rather than predict.
+
+        It is while the valve regulates, the piston is past ``kiss_watch_from`` of its kiss
+        stroke and no kiss has been seen since it was last back near its stop. With the
+        inlet wide open PS4 shows the fill flow itself, and xi is learnt from it.
+        """
+        x = self.filter.x
+        return (not self._kiss_seen and x[_PISTON] > self._kiss_watch_from
+                and not self.model.inlet_wide_open(x[0] * _PA_PER_MPA, x[OUTPUT] * _PA_PER_MPA,
+                                                   x[_LINE] * _PA_PER_MPA))
+
+    def _held_kiss_factor(self) -> float:
+        """The factor on the kiss stroke below which no sigma point may kiss over this tick.
+
+        While PS4 has not shown the kiss, the piston has not reached it: the kiss point is
+        held ``kiss_hold_lead`` plus 3 std ahead of the piston, up to ``kiss_gain_max``,
+        where a kiss the detector missed comes after all. Held to xi plus 3 std instead, a
+        false kiss that had put xi low would have ended the watch early in every later fill.
+        """
+        f = self.filter
+        ahead = (f.x[_PISTON] + 3.0 * math.sqrt(f.P[_PISTON, _PISTON]) + self._kiss_lead) / self._kiss_stroke
+        return min(float(ahead), self._kiss_bounds[1])
+
+    def _look_for_kiss(self, z: float | None, watching: bool, hold: float) -> None:
+        """Feed the detector this tick's sample if the filter took it in; take in a kiss it sees."""
+        f = self.filter
+        if z is None or self.gated or self.forced:
+            # A sample the filter refused or doubted is no evidence of a kiss, and the
+            # window would hold a step that is the sensor's.
+            self.kiss_detector.clear()
+            self._recent.clear()
+        elif self.kiss_detector.add(z) and watching:
+            self._place_kiss()
+        if not self._kiss_seen and f.x[_PISTON] >= max(f.x[_KISS], hold) * self._kiss_stroke:
+            # The model has kissed on its own: a wide-open fill, or a hold at its limit.
+            self._kiss_seen = True
+
+    def _place_kiss(self) -> None:
+        """Take in the kiss PS4 has shown: at the step's onset, x_c = xi x_kiss.
+
+        The filter goes back to the tick before the detector's first step sample, takes in
+        the kiss there as a linear measurement xi - x_c / x_kiss = 0 with std
+        ``kiss_detection_std`` (a Kalman update, Joseph form), and runs the step samples'
+        ticks again from it (docs/estimators.md, "Kiss-point detection"). xi's variance is
+        first set back to its prior, its correlations to 0: each fill's kiss is measured
+        afresh. Otherwise a false kiss (a PS4 offset that steps in a fill) would leave xi
+        sure of a wrong value, and the next fill's true kiss would move the piston instead.
+        """
+        f = self.filter
+        ticks = list(self._recent)
+        x, P = ticks[0][0].copy(), ticks[0][1].copy()
+        P[_KISS, :] = P[:, _KISS] = 0.0
+        P[_KISS, _KISS] = self._P0[_KISS, _KISS]
+        h = np.zeros(_DIM_X)
+        h[_KISS], h[_PISTON] = 1.0, -1.0 / self._kiss_stroke
+        ph = P @ h
+        gain = ph / (float(h @ ph) + self._kiss_variance)
+        keep = self._eye - np.outer(gain, h)
+        f.x = x - gain * float(h @ x)
+        f.P = keep @ P @ keep.T + self._kiss_variance * np.outer(gain, gain)
+        self._constrain()
+        for _, _, held, dt, z in ticks:
+            self._predict(held, dt)
+            self._innovate(z)
+            self._correct(z)
+            self._constrain()
+        self._recent.clear()
+        self._kiss_seen = True
+        self.stats.kiss_points += 1
 
     def _watch(self, held: float, dt: float, z: float | None, frozen: bool) -> bool:
         """Feed this tick's sample to the monitor and keep the rollback point; True on an alarm."""
@@ -508,6 +621,9 @@ class UkfEstimator(Estimator):
         self._pending.clear()
         self._skips = 0
         self.gated = self.forced = False
+        self.kiss_detector.clear()
+        self._recent.clear()
+        self._kiss_seen = False
 
     def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``P`` itself when the base's repair would leave it unchanged, else the repaired ``P``.
@@ -525,15 +641,19 @@ class UkfEstimator(Estimator):
                 return P
         return self._repair_covariance(P, floor=self._floor)
 
-    def _update(self, z: float) -> None:
+    def _innovate(self, z: float) -> float:
+        """Set the innovation of ``z`` and its variance from the prior; return its NIS."""
         f = self.filter
         # h is linear (p_o is a state), so the innovation and its variance are exact
         # before the update: gate on them without running it.
         y = self.innovation = float(z - f.x[OUTPUT])
         self.innovation_variance = float(f.P[OUTPUT, OUTPUT] + f.R[0, 0])
         # y * y, not y**2: a Python float's power raises OverflowError where the product is inf.
-        nis = y * y / self.innovation_variance
-        over = nis > self._gate
+        return y * y / self.innovation_variance
+
+    def _update(self, z: float) -> None:
+        f = self.filter
+        over = self._innovate(z) > self._gate
         self.gated = over and self._skips < self._max_skips
         # Taken in only because the gate may not skip more in a row (a real transient is
         # not a spike): the estimate it makes is not one to send as ok. A PS4 stuck at
@@ -545,6 +665,11 @@ class UkfEstimator(Estimator):
             f.update(None)
             return
         self._skips = 0
+        self._correct(z)
+
+    def _correct(self, z: float) -> None:
+        """filterpy's update with ``z``, xi held as a consider parameter while the valve regulates."""
+        f = self.filter
         f.update(np.array([z]))
         prior = f.x_prior
         if not self.model.inlet_wide_open(prior[0] * _PA_PER_MPA, prior[OUTPUT] * _PA_PER_MPA,

@@ -36,8 +36,9 @@ from plant.rig import Rig
 from plant.scenario import load_scenario
 
 MPA = 1.0e6
-#: The bound test_ukf.py holds the UKF to on clean logs at 5 % mismatch (its largest error
-#: there, 0.17 MPa, sits at the kiss point): an estimate that goes out ``ok`` must meet it.
+#: What an estimate that goes out ``ok`` while a fault is on must meet: 2.5 times the bound
+#: test_ukf.py holds the UKF to on clean logs, for the fault's first samples, taken in
+#: before the gate or the monitor can tell them from the clutch.
 OK_BOUND = 0.25
 #: The innovation monitor's window at 1 kHz (config.nis_window = 0.1 s): recovery takes a
 #: whole window of consistent samples after the fault.
@@ -333,3 +334,25 @@ def test_live_on_the_virtual_bus_a_stuck_ps4_falls_back(
     assert max(t for t, v in live if v["Source"] == Source.UKF and v["Status"] == Status.OK) > 1.45
     counts = [health.decode(m.data)["NisAlarms"] for m in frames if m.arbitration_id == health.frame_id]
     assert counts[-1] == result.counts.nis_alarms
+
+
+def test_a_ps4_spike_in_a_regulated_fill_is_not_taken_for_the_kiss(replayed: Replayer) -> None:
+    # 60 kPa at 0.72 s, 30 ms before the kiss: under the gate (10 sigma of a fill's
+    # prediction, 0.1 MPa), and as high as a kiss's step in the detector's fitted height.
+    clean = replayed(duration=2.0, scenario="sine")
+    run = replayed("spike:ps4_a=0.06MPa@0.72", duration=2.0, scenario="sine")
+    assert run.result.counts.clutches["A"].kiss_points == clean.result.counts.clutches["A"].kiss_points == 2
+    after = run.time >= 0.2
+    assert np.nanmax(run.error()[after]) <= 0.1
+
+
+def test_a_ps4_offset_in_a_regulated_fill_costs_that_fill_only(replayed: Replayer) -> None:
+    # 30 kPa from 0.72 s to 1.22 s: in PS4 alone a step like the kiss's, seen as the kiss
+    # 30 ms early. The next fill's kiss is seen again, not predicted from that one.
+    run = replayed("offset:ps4_a=0.03MPa@0.72+0.5", duration=2.0, scenario="sine")
+    assert run.result.counts.clutches["A"].kiss_points == 2
+    first, second = run.window(0.7, 0.8), run.window(1.6, 1.9)
+    # 0.44 MPa at the false kiss (0.26 with the kiss predicted); 0.05 in the next fill
+    # (0.14 when the false kiss's xi was kept as known, and the next kiss moved the piston).
+    assert np.nanmax(run.error()[first]) > 0.3
+    assert np.nanmax(run.error()[second]) <= 0.1

@@ -202,13 +202,9 @@ def test_accuracy_on_recorded_logs(rig_log: Callable[[str, float, int], Log], sc
     if mismatch > 0.0:
         # At exact parameters the open-loop model is itself within 0.01 MPa RMS on the sine.
         assert ukf_rms <= 0.7 * model_rms
-    if mismatch == 0.0 or scenario == "step":
-        assert ukf_max <= 0.1
-    else:
-        # Not the 0.1 MPa on the sine under mismatch: its fill volume is 5 % off,
-        # the kiss point comes 5-12 ms early or late, and its fills, with the valve
-        # regulating, teach the kiss factor nothing (docs/estimators.md, "Fill adaptation").
-        assert ukf_max <= 0.25
+    # On the sine under mismatch only with the kiss seen in PS4: predicted, it came 5-12 ms
+    # early or late and the error reached 0.22 MPa (docs/estimators.md, "Kiss-point detection").
+    assert ukf_max <= 0.1
 
 
 def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
@@ -247,24 +243,29 @@ def _fill_time_ratio(seed: int) -> float:
 
 
 @pytest.mark.parametrize("seed", [0, 1])
-def test_the_kiss_factor_learns_the_fill_from_wide_open_fills_and_holds_while_regulating(
+def test_the_kiss_factor_learns_from_wide_open_fills_and_from_kisses_seen_in_regulated_ones(
         rig_log: Callable[[str, float, int], Log], seed: int) -> None:
-    def learnt(scenario: str) -> tuple[float, float]:
+    def learnt(scenario: str) -> tuple[float, float, int]:
         t, cur, ps4, _ = rig_log(scenario, 0.05, seed)
         est = UkfEstimator("A", 1000.0, GatewayConfig())
         for tk, c, z in zip(t, cur, ps4, strict=True):
             est.step(inputs(float(c), float(z)), 1.0 + float(tk))
-        return float(est.filter.x[6]), float(np.sqrt(est.filter.P[6, 6]))
+        return float(est.filter.x[6]), float(np.sqrt(est.filter.P[6, 6])), est.stats.kiss_points
 
     # The step's fill runs with the inlet wide open: xi takes the rig's longer (seed 0,
-    # 1.12) or shorter (seed 1, 0.90) fill, the part theta and p_s leave it.
+    # 1.12) or shorter (seed 1, 0.90) fill, the part theta and p_s leave it, from PS4
+    # through the filter; no kiss is left to be seen.
     truth = _fill_time_ratio(seed)
-    xi, std = learnt("step")
+    xi, std, seen = learnt("step")
     assert (xi - 1.0) * (truth - 1.0) > 0.0 and abs(xi - 1.0) >= 0.5 * abs(truth - 1.0)
     assert std < 0.5 * 0.07
-    # The sine fills with the valve regulating: xi stays at its prior, mean and variance
-    # (within 2e-4: at the sine's peaks the inlet opens wide for a few ms, the clutch full).
-    assert learnt("sine") == pytest.approx((1.0, 0.07), abs=2e-4)
+    assert seen == 0
+    # The sine's four fills run with the valve regulating, where the filter holds xi:
+    # each kiss is seen in PS4 instead, and xi is taken from where the piston was then.
+    xi, std, seen = learnt("sine")
+    assert seen == 4
+    assert (xi - 1.0) * (truth - 1.0) > 0.0
+    assert std < 0.5 * 0.07
 
 
 # --- divergence: re-initialised, invalid until settled, counted ---------------------------
