@@ -65,9 +65,10 @@ class KissStepDetector:
         self.threshold = threshold
         #: Height of the last full window (NaN until the window is full).
         self.height = math.nan
-        #: Smallest rise of a step sample above the extrapolated ramp, same window.
+        #: Smallest rise of a step sample above the extrapolated ramp, same window (NaN
+        #: when the height is under the threshold).
         self.rise = math.nan
-        #: Largest distance of a sample from the fitted ramp and step, same window.
+        #: Largest distance of a sample from the fitted ramp and step, same window (ditto).
         self.misfit = math.nan
 
     def clear(self) -> None:
@@ -82,8 +83,12 @@ class KissStepDetector:
             return False
         window = np.fromiter(self._samples, np.float64, len(self._samples))
         self.height = float(self._height_row @ window)
+        t = self.threshold
+        if self.height <= t:
+            # The checks against a spike only matter for a step: most ticks skip them.
+            self.rise = self.misfit = math.nan
+            return False
         fit, step = window[:self._fit_samples], window[self._fit_samples:]
         self.rise = float(np.min(step - self._extrapolate @ fit))
         self.misfit = float(np.max(np.abs(self._residual @ window)))
-        t = self.threshold
-        return self.height > t and self.rise > 0.5 * t and self.misfit < 1.5 * t
+        return self.rise > 0.5 * t and self.misfit < 1.5 * t
