@@ -1,4 +1,4 @@
-"""What the UKF's innovation monitor makes of each injected PS4 fault: the table of docs/faults.md.
+"""What the UKF's innovation monitor makes of each injected PS4 fault: the tables of docs/faults.md.
 
 Each fault is recorded into the ``step`` scenario (mismatch 0.05, seed 0, as
 ``clutch-plant record --fault`` would) and the log replayed through the gateway
@@ -7,6 +7,10 @@ samples, when the fallback starts, the largest error |estimate - PS3| of the est
 that went out ``ok`` from the fault's start to the detection, the largest error during the
 fallback, and when the estimate is ``ok`` again. ``tests/gateway/test_sensor_faults.py``
 asserts the same quantities for the first rows.
+
+A second table puts faults into the ``sine``'s first fill (0.72 s, 30 ms before its kiss),
+where the valve regulates and the UKF watches PS4 for the kiss: the kisses it saw in the
+first two fills and the largest error in each of them.
 
 Run::
 
@@ -26,7 +30,7 @@ import numpy as np
 from dbc import load_database
 from gateway.config import load_config
 from gateway.estimators.base import Source, Status
-from gateway.replay import replay
+from gateway.replay import ReplayResult, replay
 from plant.faults import FaultInjector, parse_faults
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
@@ -57,17 +61,33 @@ def _max(values: np.ndarray) -> float:
     return float(np.nanmax(values)) if values.size and np.isfinite(values).any() else math.nan
 
 
-def measure(specs: Sequence[str], start: float, options: str, duration: float, work: Path,
-            *, mismatch: float = 0.05, seed: int = 0) -> dict[str, float]:
-    """Record ``specs`` into the step scenario, replay it and measure clutch A's response."""
+#: Faults in the sine's first fill: (label, fault specs); the logs run 2 s, two fills.
+FILL_CASES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("no fault", ()),
+    ("spike:ps4_a=0.06MPa@0.72", ("spike:ps4_a=0.06MPa@0.72",)),
+    ("offset:ps4_a=0.03MPa@0.72+0.5", ("offset:ps4_a=0.03MPa@0.72+0.5",)),
+)
+#: The sine's first two fills and their kisses (at 0.75 and 1.75 s), s of scenario time.
+FILLS = ((0.7, 0.8), (1.6, 1.9))
+
+
+def _replayed(specs: Sequence[str], scenario: str, options: str, duration: float, work: Path,
+              mismatch: float, seed: int) -> ReplayResult:
+    """Record ``specs`` into ``scenario`` and replay the log, clutch A on ``ukf``."""
     db = load_database()
     log, out = work / "rig.log", work / "out.log"
     faults = FaultInjector(parse_faults(specs), db, seed=seed)
-    rig = Rig(load_scenario("step"), load_parameters(), seed=seed, mismatch=mismatch, faults=faults)
+    rig = Rig(load_scenario(scenario), load_parameters(), seed=seed, mismatch=mismatch, faults=faults)
     record(rig, RigFramer(db), log, duration, faults=faults)
     config_file = work / "gateway.toml"
     config_file.write_text(f'estimator = "A=ukf,B=model"\n{options}', encoding="utf-8")
-    result = replay(log, out, load_config({}, {}, config_file), db=db)
+    return replay(log, out, load_config({}, {}, config_file), db=db)
+
+
+def measure(specs: Sequence[str], start: float, options: str, duration: float, work: Path,
+            *, mismatch: float = 0.05, seed: int = 0) -> dict[str, float]:
+    """Record ``specs`` into the step scenario, replay it and measure clutch A's response."""
+    result = _replayed(specs, "step", options, duration, work, mismatch, seed)
     series = result.series["A"]
     time = series.time - result.start
     error = np.abs(series.pressure - series.ps3) / _MPA
@@ -91,6 +111,16 @@ def measure(specs: Sequence[str], start: float, options: str, duration: float, w
     return row
 
 
+def measure_fill(specs: Sequence[str], work: Path, *, mismatch: float = 0.05,
+                 seed: int = 0) -> tuple[int, list[float]]:
+    """Record ``specs`` into the sine; the kisses seen and the largest error in each of :data:`FILLS`."""
+    result = _replayed(specs, "sine", "", 2.0, work, mismatch, seed)
+    series = result.series["A"]
+    time = series.time - result.start
+    error = np.abs(series.pressure - series.ps3) / _MPA
+    return result.counts.clutches["A"].kiss_points, [_max(error[(time >= a) & (time < b)]) for a, b in FILLS]
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.parse_args(argv)
@@ -103,6 +133,12 @@ def main(argv: Sequence[str] | None = None) -> None:
         latency = (r["detected"] - start) * 1e3
         print(f"{label:34s} {r['alarms']:6.0f} {r['gated']:5.0f} {r['detected']:8.3f} {latency:5.0f}ms "
               f"{r['before']:13.3f} {r['during']:12.3f} {r['ok_again']:8.3f}", flush=True)
+    print("\nsine, mismatch 0.05, seed 0, 2 s: faults in the first fill, where the UKF watches for the kiss")
+    print(f"{'fault':34s} {'kisses':>6s} {'max fill 1':>10s} {'max fill 2':>10s}")
+    for label, specs in FILL_CASES:
+        with tempfile.TemporaryDirectory() as tmp:
+            kisses, fills = measure_fill(specs, Path(tmp))
+        print(f"{label:34s} {kisses:6d} {fills[0]:10.3f} {fills[1]:10.3f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -367,6 +367,8 @@ class UkfEstimator(Estimator):
         self._recent: deque[tuple[NDArray[np.float64], NDArray[np.float64], float, float, float]] = (
             deque(maxlen=self.kiss_detector.step_samples))
         self._kiss_seen = False
+        # The factor on the kiss stroke below which no sigma point kisses: raised while the
+        # filter watches a fill, in force until the kiss is seen or the piston is back.
         self._kiss_hold = 0.0
         self._repeats = RepeatCounter(int(t.scalar("frozen_samples")))
         self._skips = 0
@@ -449,29 +451,29 @@ class UkfEstimator(Estimator):
         f = self.filter
         if f.x[_PISTON] < self._kiss_rearm_below:
             self._kiss_seen = False
+            self._kiss_hold = 0.0
         watching = self._watching_for_kiss()
-        hold = self._held_kiss_factor() if watching else 0.0
+        if watching:
+            # Never lowered within a fill: a kiss point that fell back behind the piston
+            # (the watch ending, the inlet opening wide) would compress the pack at once.
+            self._kiss_hold = max(self._kiss_hold, self._kiss_point_ahead())
         if z is not None:
             self._recent.append((f.x.copy(), f.P.copy(), held, dt, z))
         repairs = self.stats.covariance_repairs
-        self._predict(held, dt, hold)
+        self._predict(held, dt)
         if z is None:
             self.gated = self.forced = False
             f.update(None)
         else:
             self._update(z)
         self._constrain()
-        self._look_for_kiss(z, watching, hold)
+        self._look_for_kiss(z, watching)
         return self.gated or self.forced or self.stats.covariance_repairs > repairs
 
-    def _predict(self, held: float, dt: float, kiss_hold: float = 0.0) -> None:
+    def _predict(self, held: float, dt: float) -> None:
         f = self.filter
         f.Q = np.diag(self._q_density * dt)
-        self._kiss_hold = kiss_hold
-        try:
-            f.predict(dt=dt, current=held)
-        finally:
-            self._kiss_hold = 0.0
+        f.predict(dt=dt, current=held)
 
     def _constrain(self) -> None:
         f = self.filter
@@ -490,8 +492,8 @@ class UkfEstimator(Estimator):
                 and not self.model.inlet_wide_open(x[0] * _PA_PER_MPA, x[OUTPUT] * _PA_PER_MPA,
                                                    x[_LINE] * _PA_PER_MPA))
 
-    def _held_kiss_factor(self) -> float:
-        """The factor on the kiss stroke below which no sigma point may kiss over this tick.
+    def _kiss_point_ahead(self) -> float:
+        """The factor on the kiss stroke that keeps every sigma point's kiss ahead of its piston.
 
         While PS4 has not shown the kiss, the piston has not reached it: the kiss point is
         held ``kiss_hold_lead`` plus 3 std ahead of the piston, up to ``kiss_gain_max``,
@@ -502,7 +504,7 @@ class UkfEstimator(Estimator):
         ahead = (f.x[_PISTON] + 3.0 * math.sqrt(f.P[_PISTON, _PISTON]) + self._kiss_lead) / self._kiss_stroke
         return min(float(ahead), self._kiss_bounds[1])
 
-    def _look_for_kiss(self, z: float | None, watching: bool, hold: float) -> None:
+    def _look_for_kiss(self, z: float | None, watching: bool) -> None:
         """Feed the detector this tick's sample if the filter took it in; take in a kiss it sees."""
         f = self.filter
         if z is None or self.gated or self.forced:
@@ -512,7 +514,7 @@ class UkfEstimator(Estimator):
             self._recent.clear()
         elif self.kiss_detector.add(z) and watching:
             self._place_kiss()
-        if not self._kiss_seen and f.x[_PISTON] >= max(f.x[_KISS], hold) * self._kiss_stroke:
+        if not self._kiss_seen and f.x[_PISTON] >= max(f.x[_KISS], self._kiss_hold) * self._kiss_stroke:
             # The model has kissed on its own: a wide-open fill, or a hold at its limit.
             self._kiss_seen = True
 
@@ -529,6 +531,7 @@ class UkfEstimator(Estimator):
         """
         f = self.filter
         ticks = list(self._recent)
+        self._kiss_hold = 0.0
         x, P = ticks[0][0].copy(), ticks[0][1].copy()
         P[_KISS, :] = P[:, _KISS] = 0.0
         P[_KISS, _KISS] = self._P0[_KISS, _KISS]
@@ -623,6 +626,7 @@ class UkfEstimator(Estimator):
         self.gated = self.forced = False
         self.kiss_detector.clear()
         self._recent.clear()
+        # The kiss hold stays: the state the filter restarts from was propagated with it.
         self._kiss_seen = False
 
     def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:

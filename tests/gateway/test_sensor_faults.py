@@ -356,3 +356,15 @@ def test_a_ps4_offset_in_a_regulated_fill_costs_that_fill_only(replayed: Replaye
     # (0.14 when the false kiss's xi was kept as known, and the next kiss moved the piston).
     assert np.nanmax(run.error()[first]) > 0.3
     assert np.nanmax(run.error()[second]) <= 0.1
+
+
+def test_a_fill_that_never_kisses_keeps_its_kiss_point_ahead_of_the_piston(replayed: Replayer) -> None:
+    # PS4 drifting up at zero current (1 MPa/s from 0.3 s) looks like a regulated fill
+    # whose kiss never comes: the model's piston strokes on to the held kiss point, up to
+    # kiss_gain_max. Had the hold fallen back to xi there, the pack would have been
+    # compressed at once: an estimate of 0.80 MPa with PS4 at 0.33.
+    run = replayed("drift:ps4_a=1MPa/s@0.3+0.5", duration=1.0)
+    filtering = run.window(0.3, 0.8) & (run.series.source == Source.UKF)
+    assert filtering.any()
+    excess = (run.series.pressure - run.series.ps4)[filtering] / MPA
+    assert np.nanmax(excess) <= 0.05
