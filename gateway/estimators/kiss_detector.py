@@ -11,7 +11,7 @@ detection").
 :class:`KissStepDetector` fits, by least squares, a line plus a step at a fixed place to
 the last ``fit_samples + step_samples`` accepted PS4 samples, and reports the step's
 height: a generalised-likelihood-ratio test for a step of unknown height on a ramp of
-unknown slope (Basseville and Nikiforov, *Detection of Abrupt Changes*, 1993, section 2.4).
+unknown slope (Basseville and Nikiforov, *Detection of Abrupt Changes*, 1993).
 A single sample far off (a spike the innovation gate let through) moves that height as
 much as a step does. So a step is also required to be in every step sample (each stands
 above the ramp the fit samples extrapolate by half the threshold) and to explain the

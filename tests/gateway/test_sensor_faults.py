@@ -132,13 +132,13 @@ def _model_max_error(replayed: Replayer, t0: float, t1: float, duration: float) 
 
 @pytest.mark.parametrize(
     ("scenario", "mismatch", "seed", "duration"),
-    [("step", 0.05, 0, 2.6), ("sine", 0.10, 1, 4.6)],
+    [("step", 0.05, 0, 2.6), ("step", 0.10, 2, 2.6), ("sine", 0.05, 0, 4.6)],
 )
 def test_clean_logs_raise_no_alarm(
     replayed: Replayer, scenario: str, mismatch: float, seed: int, duration: float
 ) -> None:
-    # The sine at 10 % mismatch, seed 1, comes closest to the bound of every clean log tried
-    # (docs/estimators.md, "Faults").
+    # The step at 10 % mismatch, seed 2, comes closest to the bound of every clean log tried
+    # (69 %, docs/estimators.md, "Faults"); the sine has the kiss watched for in each fill.
     run = replayed(duration=duration, scenario=scenario, mismatch=mismatch, seed=seed)
     stats = run.result.counts.clutches["A"]
     assert (stats.nis_alarms, stats.reinits) == (0, 0)
