@@ -17,7 +17,10 @@ reach, which the filter would otherwise explain with a wrong clutch pressure. So
 a constant factor on the stroke to the kiss point (the fill volume, the fill adaptation
 of a TCU): learnt from fills with the inlet wide open, where PS4 shows the fill flow and
 the kiss, and held as a consider parameter while the valve regulates
-(:meth:`UkfEstimator._hold_kiss_factor`; docs/estimators.md, "Fill adaptation").
+(:meth:`UkfEstimator._hold_kiss_factor`; docs/estimators.md, "Fill adaptation"). There
+PS4 cannot tell the kiss before it comes, so the filter holds it open until
+:mod:`~gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
+(:meth:`UkfEstimator._place_kiss`; docs/estimators.md, "Kiss-point detection").
 
 Filter state, in filter units (MPa, mm: science.md §6.4, so that P is well conditioned)::
 
