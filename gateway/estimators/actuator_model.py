@@ -469,10 +469,11 @@ class ActuatorModel:
     def propagate(self, z: NDArray[np.float64], current: float, dt: float, *,
                   scale: NDArray[np.float64] = _UNIT_SCALE,
                   fill_bounds: tuple[float, float] = (1.0, 1.0),
-                  kiss_bounds: tuple[float, float] = (1.0, 1.0)) -> NDArray[np.float64]:
+                  kiss_bounds: tuple[float, float] = (1.0, 1.0),
+                  kiss_hold: float = 0.0) -> NDArray[np.float64]:
         """:func:`propagate` with this model's parameters."""
         return propagate(z, current, dt, self.packed, scale=scale, fill_bounds=fill_bounds,
-                         kiss_bounds=kiss_bounds)
+                         kiss_bounds=kiss_bounds, kiss_hold=kiss_hold)
 
     def inlet_wide_open(self, pilot: float, output: float, line: float) -> bool:
         """Whether the quasi-static spool at these pressures (Pa) is on its stop, the inlet wide open.

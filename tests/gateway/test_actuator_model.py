@@ -60,6 +60,24 @@ def test_vectorised_propagation_equals_a_loop_over_rows(model: ActuatorModel, co
         np.testing.assert_array_equal(together, one_by_one)
 
 
+def test_a_held_kiss_point_lets_the_piston_stroke_on_past_xi(model: ActuatorModel) -> None:
+    # Filter units (MPa, mm): a regulated fill, the piston 10 % past xi's kiss point.
+    kiss = default_parameters("actuator").scalar("kiss_stroke") * 1e3
+    z = np.array([[0.35, 0.55, 1.1 * kiss, 0.11, 1.0, 1.2, 1.0]])
+
+    def ahead(hold: float) -> np.ndarray:
+        return model.propagate(z, 0.17, 1e-3, scale=STATE_SCALE, fill_bounds=(0.7, 1.3),
+                               kiss_bounds=(0.7, 1.4), kiss_hold=hold)[0]
+
+    on_the_pack, held = ahead(0.0), ahead(1.3)
+    # Without the hold the pack brakes the piston and the chamber pressure jumps (0.33
+    # MPa); held at 1.3 the piston strokes on against the return spring alone (0.11).
+    assert on_the_pack[CLUTCH] > held[CLUTCH] + 0.1
+    assert held[2] > on_the_pack[2]
+    # xi itself is carried, not raised to the hold.
+    assert held[6] == on_the_pack[6] == 1.0
+
+
 def test_every_row_stays_physical(model: ActuatorModel) -> None:
     rng = np.random.default_rng(2)
     z = rng.normal(0.0, 1e7, (200, 6)) * np.array([1, 1, 1e-9, 1, 1e-7, 1])
