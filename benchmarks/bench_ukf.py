@@ -38,11 +38,7 @@ from gateway.config import GatewayConfig
 from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
 from gateway.estimators.model import ModelEstimator
 from gateway.estimators.ukf import Mode, UkfEstimator, measure
-from plant.frames import RigFramer
-from plant.parameters import load_parameters
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from plant.recorder import record_scenario
 
 #: Settling window left out of the metrics, s (the issue's "after 0.2 s").
 SETTLE = 0.2
@@ -62,9 +58,7 @@ class ClutchLog:
 
 def record_log(scenario: str, path: Path, *, mismatch: float, seed: int) -> Path:
     """Record ``scenario`` to ``path`` as ``clutch-plant record --mismatch M --seed S`` does."""
-    sc = load_scenario(scenario)
-    rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch)
-    record(rig, RigFramer(load_database()), path, sc.duration)
+    record_scenario(scenario, path, seed=seed, mismatch=mismatch)
     return path
 
 

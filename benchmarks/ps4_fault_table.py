@@ -31,12 +31,7 @@ from dbc import load_database
 from gateway.config import load_config
 from gateway.estimators.base import Source, Status
 from gateway.replay import ReplayResult, replay
-from plant.faults import FaultInjector, parse_faults
-from plant.frames import RigFramer
-from plant.parameters import load_parameters
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from plant.recorder import record_scenario
 
 _MPA = 1.0e6
 _SPIKES = tuple(f"spike:ps4_a=0.3MPa@{1.5 + 0.004 * k:.3f}" for k in range(15))
@@ -76,9 +71,7 @@ def _replayed(specs: Sequence[str], scenario: str, options: str, duration: float
     """Record ``specs`` into ``scenario`` and replay the log, clutch A on ``ukf``."""
     db = load_database()
     log, out = work / "rig.log", work / "out.log"
-    faults = FaultInjector(parse_faults(specs), db, seed=seed)
-    rig = Rig(load_scenario(scenario), load_parameters(), seed=seed, mismatch=mismatch, faults=faults)
-    record(rig, RigFramer(db), log, duration, faults=faults)
+    record_scenario(scenario, log, duration=duration, seed=seed, mismatch=mismatch, faults=specs)
     config_file = work / "gateway.toml"
     config_file.write_text(f'estimator = "A=ukf,B=model"\n{options}', encoding="utf-8")
     return replay(log, out, load_config({}, {}, config_file), db=db)

@@ -8,15 +8,19 @@ replay driven by log time sees exactly what a live run would have produced.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import can
 
+from dbc import load_database
 from plant.errors import OutputError
-from plant.faults import FaultCount, FaultInjector
+from plant.faults import FaultCount, FaultInjector, parse_faults
 from plant.frames import RigFramer
+from plant.parameters import load_parameters
 from plant.rig import TICK, Rig
+from plant.scenario import load_scenario
 
 #: Ticks simulated per compiled call: large enough to hide Python's overhead.
 BLOCK_TICKS = 1000
@@ -102,3 +106,25 @@ def record(
         framer.clamped,
         faults.counts() if faults is not None else (),
     )
+
+
+def record_scenario(
+    scenario: str,
+    path: Path,
+    *,
+    duration: float | None = None,
+    seed: int = 0,
+    mismatch: float = 0.0,
+    faults: Sequence[str] = (),
+) -> RecordSummary:
+    """Record a shipped scenario to ``path`` as ``clutch-plant record`` does with these options.
+
+    ``clutch-plant record --scenario S --duration D --seed N --mismatch M --fault F ...``
+    with the shipped parameters: the rig's model error, sensor noise and the random faults
+    all follow ``seed``; ``duration`` is the scenario's own when omitted.
+    """
+    sc = load_scenario(scenario)
+    db = load_database()
+    injector = FaultInjector(parse_faults(faults), db, seed=seed)
+    rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch, faults=injector)
+    return record(rig, RigFramer(db), path, sc.duration if duration is None else duration, faults=injector)

@@ -28,10 +28,9 @@ from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, Ste
 from gateway.estimators.ukf import UkfEstimator
 from gateway.replay import ClutchSeries, ReplayResult, replay
 from hil.demo import DemoSettings, run_demo
-from plant.faults import FaultInjector, parse_faults
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
-from plant.recorder import record
+from plant.recorder import record, record_scenario
 from plant.rig import Rig
 from plant.scenario import load_scenario
 
@@ -109,9 +108,7 @@ def replayed(tmp_path_factory: pytest.TempPathFactory) -> Replayer:
         if key not in cache:
             work = tmp_path_factory.mktemp("ps4")
             log, out = work / "rig.log", work / "out.log"
-            faults = FaultInjector(parse_faults(specs), db, seed=seed)
-            rig = Rig(load_scenario(scenario), load_parameters(), seed=seed, mismatch=mismatch, faults=faults)
-            record(rig, RigFramer(db), log, duration, faults=faults)
+            record_scenario(scenario, log, duration=duration, seed=seed, mismatch=mismatch, faults=specs)
             config_file = work / "gateway.toml"
             config_file.write_text(f'estimator = "{estimator}"\n{options}', encoding="utf-8")
             result = replay(log, out, load_config({}, {}, config_file), db=db)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from pathlib import Path
 from types import MappingProxyType
 
 import can
@@ -153,20 +152,14 @@ Log = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 @pytest.fixture(scope="module")
 def rig_log(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, float, int], Log]:
     """Record a scenario as ``clutch-plant record`` does, decode clutch A: (t, current, PS4, PS3)."""
-    from plant.frames import RigFramer
-    from plant.parameters import load_parameters
-    from plant.recorder import record
-    from plant.rig import Rig
-    from plant.scenario import load_scenario
+    from plant.recorder import record_scenario
 
     db = load_database()
     sol, prs = db.get_message_by_name("RIG_Solenoid"), db.get_message_by_name("RIG_PressuresA")
 
     def _log(scenario: str, mismatch: float, seed: int) -> Log:
-        sc = load_scenario(scenario)
         path = tmp_path_factory.mktemp("logs") / f"{scenario}.log"
-        rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch)
-        record(rig, RigFramer(db), Path(path), sc.duration)
+        record_scenario(scenario, path, seed=seed, mismatch=mismatch)
         t, cur, ps4, ps3 = [], [], [], []
         for msg in can.LogReader(str(path)):
             if msg.arbitration_id == sol.frame_id:

@@ -7,12 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from dbc import load_database
-from plant.frames import RigFramer
-from plant.parameters import load_parameters
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from plant.recorder import record_scenario
 
 Recorder = Callable[..., Path]
 
@@ -32,10 +27,8 @@ def record_log(tmp_path_factory: pytest.TempPathFactory) -> Recorder:
     ) -> Path:
         key = (scenario, suffix, duration, seed, mismatch)
         if key not in cache:
-            sc = load_scenario(scenario)
-            rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch)
             path = tmp_path_factory.mktemp("logs") / f"{scenario}{suffix}"
-            record(rig, RigFramer(load_database()), path, duration or sc.duration)
+            record_scenario(scenario, path, duration=duration, seed=seed, mismatch=mismatch)
             cache[key] = path
         return cache[key]
 

@@ -35,7 +35,7 @@ from plant.faults import (
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.realtime import run_live
-from plant.recorder import RecordSummary, record
+from plant.recorder import RecordSummary, record_scenario
 from plant.rig import TICK, Rig
 from plant.scenario import load_scenario, parse_scenario
 
@@ -50,10 +50,7 @@ Recording = tuple[Path, RecordSummary]
 
 
 def _record(path: Path, specs: Sequence[str], *, seed: int = 0, duration: float = DURATION) -> RecordSummary:
-    db = load_database()
-    faults = FaultInjector(parse_faults(specs), db, seed=seed)
-    rig = Rig(load_scenario("step"), load_parameters(), seed=seed, faults=faults)
-    return record(rig, RigFramer(db), path, duration, faults=faults)
+    return record_scenario("step", path, duration=duration, seed=seed, faults=specs)
 
 
 def _read(path: Path) -> list[can.Message]:
