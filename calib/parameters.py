@@ -42,7 +42,7 @@ class ParameterError(ValueError):
     """
 
 
-#: Confidence marks, as in ``../shared/reference/science.md`` plus ``C`` for this project.
+#: Confidence marks of every parameter value, defined in ``docs/models.md`` §1.3.
 SOURCE_MARKS: Mapping[str, str] = MappingProxyType(
     {
         "P": "found in the seed paper itself",

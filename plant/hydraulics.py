@@ -1,12 +1,11 @@
 """Full-order (8-state) model of one electro-hydraulic clutch actuator.
 
-The actuator is the chain of the seed paper, "clutch pressure observer based on a reduced
-order model of the hydraulic clutch actuator and the UKF" (SAGE *Advances in Mechanical
-Engineering*, 2024, DOI 10.1177/16878132241278409): a proportional solenoid valve sets a
-pilot pressure, a pilot-operated pressure control valve (PCV) meters line pressure to its
-output, and the output feeds the clutch piston through a passage (orifice 2). The paper's
-equations were not recovered; the structure below is the reconstruction of
-``../shared/reference/science.md`` §1.3, with the orifice regularisation of §6.2.
+The actuator is the chain of the seed's UKF paper (SAGE *Advances in Mechanical
+Engineering*, 2024, DOI 10.1177/16878132241278409; ``docs/models.md`` §1.1): a proportional
+solenoid valve sets a pilot pressure, a pilot-operated pressure control valve (PCV) meters
+line pressure to its output, and the output feeds the clutch piston through a passage
+(orifice 2). The paper's equations were not recovered; the structure below is this
+project's reconstruction, ``docs/models.md`` §2, with the orifice regularisation of §2.3.
 
 States, in order (SI units throughout):
 
@@ -244,7 +243,7 @@ def pack(params: ParameterSet) -> np.ndarray:
 
 @njit(cache=True)
 def _orifice(g: float, dp: float, dp_tr2: float) -> float:
-    """Regularised orifice flow in m^3/s for conductance ``g = C_d A sqrt(2/rho)`` (§6.2)."""
+    """Regularised orifice flow in m^3/s for conductance ``g = C_d A sqrt(2/rho)`` (docs/models.md §2.3)."""
     return g * dp / math.sqrt(math.sqrt(dp * dp + dp_tr2))
 
 

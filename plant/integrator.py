@@ -4,7 +4,7 @@ The hydraulic nodes of the clutch actuator have time constants of 10-300 µs whi
 frames go out every 1 ms, and the clutch friction torque is regularised steeply around
 zero slip. Explicit methods would need steps far below 10 µs; an adaptive implicit
 solver driven from Python (scipy's LSODA) reaches only 1.6-4.5x real time for one
-clutch (``../shared/reference/science.md`` §8). We therefore use the two-stage
+clutch (``docs/models.md`` §8). We therefore use the two-stage
 Rosenbrock-W method ROS2 of Verwer, Spee, Blom and Hundsdorfer (SIAM J. Sci. Comput.
 20(4), 1999), compiled with numba:
 

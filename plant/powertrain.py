@@ -5,8 +5,8 @@ Reduced-Order Nonlinear Clutch Pressure Observer for Automatic Transmission", IE
 18(2), 2010 (Fig. 1 and §IV-A of the seed): engine map, torque converter, one simple
 planetary set with clutches A and B, final drive, compliant drive shafts, tire slip and
 road loads, for a mid-size front-wheel-drive car. The paper's AMESim equations were not
-recovered; the structure below follows ``../shared/reference/science.md`` §2.2 with the
-topology fixed for this project:
+recovered; the structure below is this project's reconstruction (``docs/models.md`` §5) with
+the topology fixed for this project:
 
 * the turbine drives the ring gear r; the carrier c is the output;
 * clutch A brakes the sun gear s to the housing: 1st gear, w_r = (1 + rho) w_c;

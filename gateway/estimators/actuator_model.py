@@ -1,11 +1,10 @@
 """Reduced 4-state model of one electro-hydraulic clutch actuator, as the TCU knows it.
 
-This is the reduced-order model of the seed paper, "clutch pressure observer based on a
-reduced order model of the hydraulic clutch actuator and the UKF" (SAGE *Advances in
-Mechanical Engineering*, 2024, DOI 10.1177/16878132241278409), section "Model reduction
-of the hydraulic system": the activity index drops the inertia of the valve spool and of
-the clutch piston, orifice 1 and the feedback chamber. What is left (reconstruction of
-``../shared/reference/science.md`` §1.4):
+This is the reduced-order model of the seed's UKF paper (SAGE *Advances in Mechanical
+Engineering*, 2024, DOI 10.1177/16878132241278409; ``docs/models.md`` §1.1), section "Model
+reduction of the hydraulic system": the activity index drops the inertia of the valve spool
+and of the clutch piston, orifice 1 and the feedback chamber. What is left (this project's
+reconstruction, ``docs/models.md`` §3):
 
 =====  =====================  ======  ==============================================
 index  name                   unit    meaning
@@ -26,7 +25,7 @@ Equations (tank pressure 0, gauge pressures)::
 
 with ``a_in = max(x_v - x_ol, 0)``, ``a_ex = max(-x_v - x_ol, 0)``, the flow-force gain
 ``K_j = 2 C_d C_v w cos(theta_jet)``, conductances ``g = C_d A sqrt(2/rho)`` and the
-regularised orifice law ``Q(g, dp) = g dp / (dp^2 + dp_tr^2)^(1/4)`` (science.md §6.2).
+regularised orifice law ``Q(g, dp) = g dp / (dp^2 + dp_tr^2)^(1/4)`` (docs/models.md §2.3).
 The quasi-static spool (inertia neglected) is linear in ``x_v`` on each of its three
 lands, so it is solved in closed form. The piston is quasi-static too (inertia
 neglected); its hard stops are a projection: at a stop the piston may only move away

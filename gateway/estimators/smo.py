@@ -5,7 +5,7 @@ with a full-order sliding-mode observer after Watechagit and Srinivasan, discret
 100 Hz with two gain sets (Table III): large gains that track with chatter ("sliding 1")
 and small gains with little chatter and large errors ("sliding 2"). The exact equations
 were not recovered; this is the standard boundary-layer form with filtered equivalent
-injection (``../shared/reference/science.md`` §3), on the same phase models as the ISS
+injection (``docs/models.md`` §6.7), on the same phase models as the ISS
 observer (:mod:`gateway.estimators.driveline_model`):
 
     dy_hat/dt = phi(y, w_e) + g(y) P_hat + k_1 sat((y - y_hat) / Phi),

@@ -1,15 +1,15 @@
 """Unscented Kalman Filter clutch-pressure estimator (source ``UKF``).
 
-The observer of the seed paper, "clutch pressure observer based on a reduced order model
-of the hydraulic clutch actuator and the UKF" (SAGE *Advances in Mechanical Engineering*,
-2024, DOI 10.1177/16878132241278409), section "State observer design": a UKF on the
-reduced 4-state actuator model of :mod:`gateway.estimators.actuator_model`, driven by the
-measured solenoid current i and corrected by the measured PCV output pressure PS4 = p_o.
+The observer of the seed's UKF paper (SAGE *Advances in Mechanical Engineering*, 2024,
+DOI 10.1177/16878132241278409; ``docs/models.md`` §1.1, §4), section "State observer
+design": a UKF on the reduced 4-state actuator model of
+:mod:`gateway.estimators.actuator_model`, driven by the measured solenoid current i and
+corrected by the measured PCV output pressure PS4 = p_o.
 
 Beyond the seed, the state is augmented with theta, a slowly varying factor on the
 orifice-2 conductance (the clutch feed). A plant whose feed, valve or piston differ from
 the nominal calibration fills faster or slower than the model; the fill is where a
-clutch-pressure estimate goes wrong (science.md §8), and theta lets the filter learn the
+clutch-pressure estimate goes wrong (docs/models.md §4.2), and theta lets the filter learn the
 fill rate from PS4 instead of carrying a fixed error into every engagement. The line
 pressure p_s is augmented too: at full current the valve output is p_s, and a plant whose
 supply sits 5 % above the nominal 1.2 MPa shows PS4 above anything the nominal model can
@@ -22,13 +22,13 @@ PS4 cannot tell the kiss before it comes, so the filter holds it open until
 :mod:`~gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
 (:meth:`UkfEstimator._place_kiss`; docs/estimators.md, "Kiss-point detection").
 
-Filter state, in filter units (MPa, mm: science.md §6.4, so that P is well conditioned)::
+Filter state, in filter units (MPa, mm: docs/models.md §9.4, so that P is well conditioned)::
 
     z = [p_p, p_o, x_c, p_c, theta, p_s, xi],    y = p_o + v,   v ~ N(0, R)
 
 The filter object is filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` with
 :class:`~filterpy.kalman.MerweScaledSigmaPoints` (alpha = 1, beta = 2, kappa = 0:
-science.md §6.3). :class:`VectorisedUKF` overrides only ``compute_process_sigmas``, so
+docs/models.md §4.1, §9.3). :class:`VectorisedUKF` overrides only ``compute_process_sigmas``, so
 that all 2n + 1 sigma points go through the compiled model in one call instead of one
 Python call each; the numbers are those of filterpy's own loop.
 """
