@@ -22,18 +22,19 @@ but never given to an estimator), PS4, and the estimate with its std and status.
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-import can
 import numpy as np
 from cantools.database.can import Database
 from numpy.typing import NDArray
 
 from dbc import load_database
+from dbc.logwriter import LogWriter
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import LogError
@@ -42,6 +43,9 @@ from gateway.logs import LogFrames
 #: Longest silence between two frames the replay ticks through, s. Every tick of it is run
 #: and kept (60 000 a minute at 1 kHz); a frame stamped later is a bad record.
 MAX_GAP = 60.0
+
+#: Input frames between two calls of ``replay``'s progress callback (about 0.2 s of rig log).
+PROGRESS_FRAMES = 1024
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,8 @@ class ReplayResult:
         The gateway's counts at the end.
     series : mapping
         Clutch -> :class:`ClutchSeries`.
+    interrupted : bool
+        The replay was stopped before the end of the input (``end`` is the time reached).
     """
 
     path: Path
@@ -119,6 +125,7 @@ class ReplayResult:
     reordered: int
     counts: GatewayCounts
     series: Mapping[str, ClutchSeries] = field(repr=False)
+    interrupted: bool = False
 
     @property
     def speed_factor(self) -> float:
@@ -143,11 +150,10 @@ class _Series:
         )
 
 
-def _open_writer(path: Path) -> can.io.generic.MessageWriter:
-    try:
-        return can.Logger(str(path))
-    except (ValueError, OSError, ImportError) as err:
-        raise LogError(f"cannot write {path}: {err}") from err
+def _open_writer(path: Path) -> LogWriter:
+    # dbc.logwriter, not can.Logger: python-can's SQLite writer drops what it still has
+    # queued when stopped, and the writer's stop() checks the file holds every frame.
+    return LogWriter(path, error=LogError)
 
 
 def replay(
@@ -157,6 +163,8 @@ def replay(
     *,
     db: Database | None = None,
     core: GatewayCore | None = None,
+    stop: threading.Event | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> ReplayResult:
     """Run the gateway over the log at ``in_path`` on log time.
 
@@ -173,6 +181,12 @@ def replay(
     core : GatewayCore, optional
         A core built by the caller (for estimators not in the registry); by default one
         is built from ``config``.
+    stop : threading.Event, optional
+        When set, the replay ends before the next input frame: the output log holds
+        what was read and sent until then, and the result says ``interrupted``.
+    progress : callable, optional
+        Called every :data:`PROGRESS_FRAMES` input frames with the log time replayed, s
+        (since the first frame).
 
     Raises
     ------
@@ -219,9 +233,15 @@ def replay(
                 src.append(int(e.source))
             k += 1
 
+    interrupted = False
     try:
         for msg in frames:
+            if stop is not None and stop.is_set():
+                interrupted = True
+                break
             frames_in += 1
+            if progress is not None and frames_in % PROGRESS_FRAMES == 0:
+                progress(now - start)
             if t0 is None:
                 t0 = start = now = msg.timestamp
             if msg.timestamp < now:
@@ -234,7 +254,8 @@ def replay(
                 writer.on_message_received(msg)
         if t0 is not None:
             end = now
-            run_ticks_until(end, inclusive=True)
+            if not interrupted:
+                run_ticks_until(end, inclusive=True)
     finally:
         if writer is not None:
             writer.stop()
@@ -253,4 +274,5 @@ def replay(
         reordered=reordered,
         counts=core.counts(),
         series=MappingProxyType({c: s.freeze() for c, s in series.items()}),
+        interrupted=interrupted,
     )

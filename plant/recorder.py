@@ -7,14 +7,14 @@ replay driven by log time sees exactly what a live run would have produced.
 
 from __future__ import annotations
 
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import can
-
 from dbc import load_database
+from dbc.logwriter import LogWriter
 from plant.errors import OutputError
 from plant.faults import FaultCount, FaultInjector, parse_faults
 from plant.frames import RigFramer
@@ -36,6 +36,8 @@ class RecordSummary:
     wall_time: float
     clamped: int
     faults: tuple[FaultCount, ...] = ()
+    #: Stopped before ``duration`` (``duration`` is then the scenario time reached).
+    interrupted: bool = False
 
     @property
     def speed_factor(self) -> float:
@@ -43,20 +45,18 @@ class RecordSummary:
         return self.duration / self.wall_time if self.wall_time > 0 else float("inf")
 
 
-def open_log_writer(path: Path) -> can.io.generic.MessageWriter:
-    """Open a python-can writer chosen by the suffix of ``path``.
+def open_log_writer(path: Path) -> LogWriter:
+    """Open a log writer chosen by the suffix of ``path`` (:class:`dbc.logwriter.LogWriter`).
+
+    Its ``stop()`` closes the file and checks that it holds every frame written.
 
     Raises
     ------
     OutputError
-        If python-can writes no such format or the file cannot be created.
+        If no writer takes the format, its optional dependency is missing, or the file
+        cannot be created; from ``stop()``, if the file does not hold what was written.
     """
-    try:
-        return can.Logger(str(path))
-    except ValueError as err:
-        raise OutputError(f"cannot write {path}: {err}") from err
-    except (OSError, ImportError) as err:
-        raise OutputError(f"cannot write {path}: {err}") from err
+    return LogWriter(path, error=OutputError)
 
 
 def record(
@@ -67,21 +67,32 @@ def record(
     *,
     start_time: float = 0.0,
     faults: FaultInjector | None = None,
+    stop: threading.Event | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> RecordSummary:
     """Simulate ``duration`` s of ``rig`` and write every frame to ``path``.
 
     ``faults`` (the injector the rig was built with) disturbs the sealed frames; frames
     it delays are written at their later timestamps, so the log stays in time order.
+
+    ``stop``, when set, ends the recording at the next block of :data:`BLOCK_TICKS`
+    ticks: what was simulated so far (and the frames the injector still delays) is
+    written, the file closed and verified, and the summary says ``interrupted``.
+    ``progress`` is called after each block with the scenario time reached, s.
+
+    Raises
+    ------
+    OutputError
+        If the log cannot be written, or does not hold every frame written to it.
     """
     n_total = round(duration / TICK)
     if n_total < 1:
         raise OutputError(f"duration {duration!r} s is shorter than one tick")
     writer = open_log_writer(path)
-    frames = 0
     started = time.perf_counter()
+    done = 0
     try:
-        done = 0
-        while done < n_total:
+        while done < n_total and not (stop is not None and stop.is_set()):
             block = rig.run(min(BLOCK_TICKS, n_total - done))
             msgs = framer.frames(block.ticks, block.measured, start_time + block.times)
             if faults is not None:
@@ -89,22 +100,21 @@ def record(
                 msgs = faults.on_frames(msgs, origin=start_time, horizon=horizon)
             for msg in msgs:
                 writer.on_message_received(msg)
-                frames += 1
             done += len(block.ticks)
+            if progress is not None:
+                progress(done * TICK)
         for msg in faults.flush() if faults is not None else ():
             writer.on_message_received(msg)
-            frames += 1
-    except OSError as err:
-        raise OutputError(f"writing {path} failed: {err}") from err
     finally:
         writer.stop()
     return RecordSummary(
         path,
-        frames,
-        n_total * TICK,
+        writer.frames,
+        done * TICK,
         time.perf_counter() - started,
         framer.clamped,
         faults.counts() if faults is not None else (),
+        interrupted=done < n_total,
     )
 
 
