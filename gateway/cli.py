@@ -5,20 +5,33 @@ Thin: each command merges its options into the configuration
 ``--config`` file > defaults), calls a pure function of the package and prints its
 summary. Errors a user can cause end with one ``error: ...`` line and exit status 1
 (2 for malformed arguments, as argparse does); ``--debug`` shows the traceback.
+
+Results (tables, counts, the files written) go to stdout; diagnostics go through
+:mod:`logging` to stderr, one ``level: message`` line each (notes bare), with the time
+and logger at ``--log-level DEBUG``. Under systemd (``JOURNAL_STREAM`` set) lines carry
+journald's ``<N>`` priority prefix and no time, which journald adds itself. ``record``
+and ``replay`` show a progress bar on stderr when it is a terminal (not with ``--quiet``).
+Ctrl-C in ``replay`` stops at the next frame with the output log closed and complete, one
+line saying where, and exit status 130. When stdout is closed early (``| head``), the
+files asked for are already written (results are printed last) and the command ends
+quietly with status 141, as a tool killed by SIGPIPE would.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import FrameType, MappingProxyType
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from dbc import load_database
 from gateway.errors import GatewayError
@@ -34,6 +47,162 @@ if TYPE_CHECKING:
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
 #: Entry point group through which a rig emulator offers ``clutch-gateway demo``.
 DEMO_ENTRY_POINTS = "clutch_gateway.demo"
+#: Exit status of a command stopped by SIGINT, and of one whose stdout was closed (128 + SIGPIPE).
+EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+log = logging.getLogger(__name__)
+
+
+class _LineFormatter(logging.Formatter):
+    """One line per record: ``level: message``, notes (INFO) bare, as command-line tools print.
+
+    Under systemd the line starts with journald's ``<N>`` priority instead of a time
+    (sd-daemon(3)); elsewhere the time and logger are added at ``--log-level DEBUG``.
+    """
+
+    def __init__(self, *, journald: bool, stamped: bool) -> None:
+        super().__init__()
+        self._journald = journald
+        self._stamped = stamped
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = record.getMessage()
+        if record.levelno != logging.INFO:
+            text = f"{record.levelname.lower()}: {text}"
+        if self._journald:
+            levels = (logging.INFO, logging.WARNING, logging.ERROR, logging.CRITICAL)
+            return f"<{(7, 6, 4, 3, 2)[sum(record.levelno >= lv for lv in levels)]}>{text}"
+        return f"{self.formatTime(record)} {record.name} {text}" if self._stamped else text
+
+
+def _setup_logging(level_name: str, quiet: bool) -> None:
+    level = logging.getLevelNamesMapping()[level_name]
+    if quiet:
+        level = max(level, logging.WARNING)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(
+        _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
+    )
+    handler.setLevel(level)
+    root = logging.getLogger()
+    for old in [h for h in root.handlers if isinstance(h.formatter, _LineFormatter)]:
+        root.removeHandler(old)
+    root.addHandler(handler)
+    # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
+    root.setLevel(min(level, logging.WARNING))
+    for ours in ("gateway", "hil"):
+        logging.getLogger(ours).setLevel(level)
+
+
+def _version() -> str:
+    try:
+        return version("clutch-gateway")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Examples in the epilog kept as written; ``--estimator`` and ``--compare`` list the registry.
+
+    The registry is read only when help is shown: importing the estimators (filterpy,
+    scipy) costs about a second, which a command that does not run them should not pay.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = super()._get_help_string(action)
+        if text is not None and action.dest in ("estimator", "compare"):
+            from gateway import estimators
+
+            listing = "; ".join(
+                f"{s.name} (clutch {'/'.join(sorted(s.clutches))}): {s.description}"
+                for s in estimators.registered().values()
+            )
+            text = f"{text}. Registered: {listing}".replace("%", "%%")
+        return text
+
+
+def _add_global_arguments(p: argparse.ArgumentParser, *, suppress: bool) -> None:
+    """The options every command takes, before or after its name.
+
+    After it they come from the subcommand's parser, whose defaults must not overwrite a
+    value given before the name: there they default to ``argparse.SUPPRESS``.
+    """
+
+    def default(value: object) -> Any:
+        return argparse.SUPPRESS if suppress else value
+
+    p.add_argument("--debug", action="store_true", default=default(False), help="show tracebacks")
+    p.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=default(False),
+        help="no progress bar and no notes: only results, warnings and errors",
+    )
+    p.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default=default("INFO"),
+        help="least severe diagnostics shown on stderr (default INFO)",
+    )
+
+
+def _command(
+    sub: Any, name: str, summary: str, example: str, common: argparse.ArgumentParser
+) -> argparse.ArgumentParser:
+    """A subcommand with its one-line description and an example in its help."""
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=summary,
+        description=summary[0].upper() + summary[1:] + ".",
+        epilog="example:\n  " + example,
+        formatter_class=_HelpFormatter,
+        parents=[common],
+    )
+    return parser
+
+
+@contextmanager
+def _interruptible() -> Iterator[threading.Event]:
+    """SIGINT sets the event instead of raising KeyboardInterrupt wherever the work is."""
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, _stop)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def _progress(args: argparse.Namespace, desc: str) -> Iterator[Callable[[float], None] | None]:
+    """A progress bar of log seconds on stderr when it is a terminal; None otherwise or with --quiet."""
+    if args.quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    fmt = "{desc}: {n:.1f} s of log [{elapsed}, {rate_fmt}]"
+    with tqdm(desc=desc, unit="s", file=sys.stderr, leave=False, bar_format=fmt) as bar:
+
+        def update(t: float) -> None:
+            bar.update(t - bar.n)
+
+        yield update
+
+
+def _check_output(option: str, path: Path) -> None:
+    """Refuse an output file that could not be written, before the work that produces it."""
+    if path.is_dir():
+        raise GatewayError(f"{option} {path}: is a directory")
+    if not path.parent.is_dir():
+        raise GatewayError(f"{option} {path}: no such directory {path.parent}")
 
 
 def _add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,25 +266,48 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-gateway``."""
     parser = argparse.ArgumentParser(prog="clutch-gateway", description="Clutch-pressure gateway (TCU role).")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    _add_global_arguments(parser, suppress=False)
+    common = argparse.ArgumentParser(add_help=False)
+    _add_global_arguments(common, suppress=True)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p_check = sub.add_parser(
-        "check", help="decode a CAN log with the DBC, verify every frame's CRC and counter"
+    p_check = _command(
+        sub,
+        "check",
+        "decode a CAN log with the DBC, verify every frame's CRC and counter",
+        "clutch-gateway check capture.log",
+        common,
     )
     p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
 
-    p_run = sub.add_parser("run", help="run the gateway on a live python-can bus until SIGINT/SIGTERM")
+    p_run = _command(
+        sub,
+        "run",
+        "run the gateway on a live python-can bus until SIGINT/SIGTERM",
+        "clutch-gateway run --interface socketcan --channel vcan0 --estimator A=ukf,B=iss",
+        common,
+    )
     p_run.add_argument("--interface", default=None, help="python-can interface, e.g. socketcan or virtual")
     p_run.add_argument("--channel", default=None, help="python-can channel, e.g. vcan0")
     p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
     _add_config_arguments(p_run)
 
-    p_replay = sub.add_parser("replay", help="run the gateway over a CAN log on log time, as fast as it goes")
+    p_replay = _command(
+        sub,
+        "replay",
+        "run the gateway over a CAN log on log time, as fast as it goes",
+        "clutch-gateway replay shift.log --estimator B=iss --report report.json --compare valve,smo",
+        common,
+    )
     _add_replay_arguments(p_replay)
 
-    p_demo = sub.add_parser(
-        "demo", help="the embedded default: rig emulator and gateway in one process on a virtual bus"
+    p_demo = _command(
+        sub,
+        "demo",
+        "the embedded default: rig emulator and gateway in one process on a virtual bus",
+        "clutch-gateway demo --duration 10 --out demo-out",
+        common,
     )
     p_demo.add_argument(
         "--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)"
@@ -221,7 +413,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     )
     print(_counts_line(s.counts))
     for clutch, fault in core.faults.items():
-        print(f"clutch {clutch}: estimator out of service after {fault}")
+        log.warning("clutch %s: estimator out of service after %s", clutch, fault)
     return 0
 
 
@@ -229,7 +421,32 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from gateway.replay import replay
 
     config = _config(args, ("skip_bad",))
-    result = replay(args.log, args.out, config)
+    phases = _check_replay_outputs(args, config)
+    with _interruptible() as stop:
+        with _progress(args, f"replay {args.log.name}") as progress:
+            result = replay(args.log, args.out, config, stop=stop, progress=progress)
+        if result.interrupted:
+            kept = f"partial output kept in {args.out} ({result.frames_in + result.frames_out} frames)"
+            log.warning(
+                "interrupted at log time %.6f s (%.3f s into %s); %s; no report or plot written",
+                result.end,
+                result.end - result.start,
+                args.log,
+                kept if args.out else "no output file was asked for",
+            )
+            return EXIT_INTERRUPTED
+        doc = _report(args, config, result, phases, stop) if args.report or args.compare else None
+        if doc is None and (args.report or args.compare):
+            return EXIT_INTERRUPTED
+    # Files first: a reader that closes stdout early (| head) must not cost them.
+    if args.report and doc is not None:
+        from gateway.report import write_report
+
+        write_report(args.report, doc)
+    if args.plot:
+        from gateway.report import plot_replay
+
+        plot_replay(args.plot, result)
     print(
         f"replayed {result.path}: {result.end - result.start:.3f} s of log, {result.frames_in} frames, "
         f"{result.ticks} ticks, {result.frames_out} gateway frames in {result.wall_time:.2f} s "
@@ -242,14 +459,42 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             + f"; out of order {result.reordered}"
         )
     print(_counts_line(result.counts))
-    if args.report or args.compare:
-        _report(args, config, result)
+    if doc is not None:
+        _print_report(doc)
+    if args.report:
+        print(f"report -> {args.report}")
     if args.plot:
-        from gateway.report import plot_replay
-
-        plot_replay(args.plot, result)
         print(f"plot -> {args.plot}")
     return 0
+
+
+def _check_replay_outputs(
+    args: argparse.Namespace, config: GatewayConfig
+) -> dict[str, tuple[float, float]] | None:
+    """Refuse, before the replay runs, every option that would only fail after it; the phases."""
+    for option, path in (("--report", args.report), ("--plot", args.plot)):
+        if path is not None:
+            _check_output(option, path)
+    if args.plot is not None and args.plot.suffix:
+        from matplotlib.backend_bases import FigureCanvasBase
+
+        formats = FigureCanvasBase.get_supported_filetypes()
+        if args.plot.suffix[1:].lower() not in formats:
+            raise GatewayError(
+                f"--plot {args.plot}: matplotlib writes no {args.plot.suffix!r} images "
+                f"(formats: {' '.join(sorted(formats))})"
+            )
+    _compare_configs(config, args.compare or "")
+    if args.phases is None:
+        return None
+    from gateway.report import read_phases
+
+    phases = read_phases(args.phases)
+    if not args.report:
+        raise GatewayError(
+            f"--phases {args.phases}: the phase breakdown goes into the report; add --report FILE"
+        )
+    return phases
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
@@ -288,16 +533,36 @@ def _compare_configs(config: GatewayConfig, names: str) -> dict[str, GatewayConf
     return out
 
 
-def _report(args: argparse.Namespace, config: GatewayConfig, result: ReplayResult) -> None:
+def _report(
+    args: argparse.Namespace,
+    config: GatewayConfig,
+    result: ReplayResult,
+    phases: dict[str, tuple[float, float]] | None,
+    stop: threading.Event,
+) -> dict[str, Any] | None:
+    """The report document of ``result`` and the ``--compare`` replays; None if one was interrupted."""
     from gateway.replay import replay
-    from gateway.report import read_phases, report_document, write_report
+    from gateway.report import report_document
 
-    phases = read_phases(args.phases) if args.phases else None
     label = ",".join(f"{c}={e}" for c, e in config.estimators.items())
     results = {label: result}
     for name, cfg in _compare_configs(config, args.compare or "").items():
-        results[name] = replay(args.log, None, cfg)
-    doc = report_document(results, phases)
+        log.info("replaying %s with %s for --compare", args.log, name)
+        with _progress(args, f"compare {name}") as progress:
+            results[name] = replay(args.log, None, cfg, stop=stop, progress=progress)
+        if results[name].interrupted:
+            log.warning(
+                "interrupted in the --compare replay with %s at log time %.6f s; %sno report or plot written",
+                name,
+                results[name].end,
+                f"{args.out} is complete; " if args.out else "",
+            )
+            return None
+    doc: dict[str, Any] = report_document(results, phases)
+    return doc
+
+
+def _print_report(doc: dict[str, Any]) -> None:
     print(
         f"{'run':18s} {'clutch':6s} {'estimator':9s} {'RMS MPa':>8s} {'max MPa':>8s} "
         f"{'PS4 RMS':>8s} {'PS4 max':>8s}"
@@ -309,14 +574,26 @@ def _report(args: argparse.Namespace, config: GatewayConfig, result: ReplayResul
                 f"{run:18s} {clutch:6s} {rep['estimator']:9s} {e['rms']:8.4f} {e['max']:8.4f} "
                 f"{n['rms']:8.4f} {n['max']:8.4f}"
             )
-    if args.report:
-        write_report(args.report, doc)
-        print(f"report -> {args.report}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-gateway``; returns the exit status."""
+    try:
+        status = _main(argv)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # The reader closed stdout (| head): the files are written, the rest of the output
+        # has nowhere to go. Python's documented handling (signal module, "Note on
+        # SIGPIPE"): point stdout at devnull so the flush at exit cannot fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    return status
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    _setup_logging(args.log_level, args.quiet)
     try:
         if args.command == "check":
             return _cmd_check(args.log)
@@ -328,5 +605,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except GatewayError as err:
         if args.debug:
             raise
-        print(f"error: {err}", file=sys.stderr)
+        log.error("%s", err)
         return 1
+    except KeyboardInterrupt:
+        # Commands that write files catch SIGINT themselves and say what they kept.
+        if args.debug:
+            raise
+        log.warning("interrupted")
+        return EXIT_INTERRUPTED

@@ -3,17 +3,31 @@
 Thin: every command parses its arguments, calls a pure function of the package and
 prints its summary. Errors a user can cause end with one ``error: ...`` line and exit
 status 1 (2 for malformed arguments, as argparse does); ``--debug`` shows the traceback.
+
+Results go to stdout, diagnostics through :mod:`logging` to stderr, one ``level: message``
+line each (notes bare; time and logger at ``--log-level DEBUG``; journald's ``<N>``
+priority prefix and no time under systemd, ``JOURNAL_STREAM`` set). ``record`` shows a
+progress bar on stderr when it is a terminal (not with ``--quiet``); Ctrl-C stops it at
+the next block of ticks with the log closed and complete, one line saying where, and exit
+status 130. When stdout is closed early (``| head``) the files are already written and the
+command ends quietly with status 141, as a tool killed by SIGPIPE would. The logging set-up
+is a copy of ``clutch-gateway``'s few lines: the two tools must not import each other.
 """
 
 from __future__ import annotations
 
 import argparse
+import logging
+import os
 import signal
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import FrameType
+from typing import Any
 
 import can
 
@@ -26,6 +40,134 @@ from plant.parameters import load_parameters
 from plant.recorder import record
 from plant.rig import Rig
 from plant.scenario import list_scenarios, load_scenario
+
+#: Exit status of a command stopped by SIGINT, and of one whose stdout was closed (128 + SIGPIPE).
+EXIT_INTERRUPTED = 130
+EXIT_BROKEN_PIPE = 141
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
+log = logging.getLogger(__name__)
+
+
+class _LineFormatter(logging.Formatter):
+    """One line per record: ``level: message``, notes (INFO) bare, as command-line tools print.
+
+    Under systemd the line starts with journald's ``<N>`` priority instead of a time
+    (sd-daemon(3)); elsewhere the time and logger are added at ``--log-level DEBUG``.
+    """
+
+    def __init__(self, *, journald: bool, stamped: bool) -> None:
+        super().__init__()
+        self._journald = journald
+        self._stamped = stamped
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = record.getMessage()
+        if record.levelno != logging.INFO:
+            text = f"{record.levelname.lower()}: {text}"
+        if self._journald:
+            levels = (logging.INFO, logging.WARNING, logging.ERROR, logging.CRITICAL)
+            return f"<{(7, 6, 4, 3, 2)[sum(record.levelno >= lv for lv in levels)]}>{text}"
+        return f"{self.formatTime(record)} {record.name} {text}" if self._stamped else text
+
+
+def _setup_logging(level_name: str, quiet: bool) -> None:
+    level = logging.getLevelNamesMapping()[level_name]
+    if quiet:
+        level = max(level, logging.WARNING)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(
+        _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
+    )
+    handler.setLevel(level)
+    root = logging.getLogger()
+    for old in [h for h in root.handlers if isinstance(h.formatter, _LineFormatter)]:
+        root.removeHandler(old)
+    root.addHandler(handler)
+    # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
+    root.setLevel(min(level, logging.WARNING))
+    logging.getLogger("plant").setLevel(level)
+
+
+def _version() -> str:
+    try:
+        return version("clutch-gateway")
+    except PackageNotFoundError:
+        return "(not installed)"
+
+
+def _add_global_arguments(p: argparse.ArgumentParser, *, suppress: bool) -> None:
+    """The options every command takes, before or after its name.
+
+    After it they come from the subcommand's parser, whose defaults must not overwrite a
+    value given before the name: there they default to ``argparse.SUPPRESS``.
+    """
+
+    def default(value: object) -> Any:
+        return argparse.SUPPRESS if suppress else value
+
+    p.add_argument("--debug", action="store_true", default=default(False), help="show tracebacks")
+    p.add_argument(
+        "-q",
+        "--quiet",
+        action="store_true",
+        default=default(False),
+        help="no progress bar and no notes: only results, warnings and errors",
+    )
+    p.add_argument(
+        "--log-level",
+        type=str.upper,
+        choices=LOG_LEVELS,
+        default=default("INFO"),
+        help="least severe diagnostics shown on stderr (default INFO)",
+    )
+
+
+def _command(
+    sub: Any, name: str, summary: str, example: str, common: argparse.ArgumentParser, more: str = ""
+) -> argparse.ArgumentParser:
+    """A subcommand with its one-line description and an example (then ``more``) in its help."""
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=summary,
+        description=summary[0].upper() + summary[1:] + ".",
+        epilog="example:\n  " + example + ("\n\n" + more if more else ""),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        parents=[common],
+    )
+    return parser
+
+
+@contextmanager
+def _interruptible() -> Iterator[threading.Event]:
+    """SIGINT sets the event instead of raising KeyboardInterrupt inside a compiled block."""
+    stop = threading.Event()
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = signal.signal(signal.SIGINT, _stop)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
+def _progress(args: argparse.Namespace, desc: str, total: float) -> Iterator[Callable[[float], None] | None]:
+    """A progress bar of scenario seconds on stderr when it is a terminal; None otherwise or with --quiet."""
+    if args.quiet or not sys.stderr.isatty():
+        yield None
+        return
+    from tqdm import tqdm
+
+    fmt = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
+    with tqdm(total=total, desc=desc, unit="s", file=sys.stderr, leave=False, bar_format=fmt) as bar:
+
+        def update(t: float) -> None:
+            bar.update(t - bar.n)
+
+        yield update
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -96,19 +238,30 @@ def build_parser() -> argparse.ArgumentParser:
         prog="clutch-plant",
         description="Emulated electro-hydraulic clutch rig (two clutches, 2-speed AT powertrain) on CAN.",
     )
-    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    _add_global_arguments(parser, suppress=False)
+    common = argparse.ArgumentParser(add_help=False)
+    _add_global_arguments(common, suppress=True)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    sub.add_parser("scenarios", help="list the shipped scenarios")
+    _command(sub, "scenarios", "list the shipped scenarios", "clutch-plant scenarios", common)
 
-    p_params = sub.add_parser("params", help="list every model parameter with unit and source")
+    p_params = _command(
+        sub,
+        "params",
+        "list every model parameter with unit and source",
+        "clutch-plant params --params my-hydraulics.toml",
+        common,
+    )
     p_params.add_argument("--params", action="append", default=[], metavar="FILE")
 
-    p_rec = sub.add_parser(
+    p_rec = _command(
+        sub,
         "record",
-        help="write a scenario's frames to a log, as fast as possible",
-        epilog=FAULT_HELP,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "write a scenario's frames to a log, as fast as possible",
+        "clutch-plant record --scenario shift-1-2 --duration 10 --out shift.blf --seed 1 --mismatch 0.05",
+        common,
+        FAULT_HELP,
     )
     _add_scenario_arguments(p_rec)
     p_rec.add_argument(
@@ -128,11 +281,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_arguments(p_rec)
     _add_fault_arguments(p_rec)
 
-    p_run = sub.add_parser(
+    p_run = _command(
+        sub,
         "run",
-        help="broadcast a scenario in real time on a python-can bus",
-        epilog=FAULT_HELP,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        "broadcast a scenario in real time on a python-can bus",
+        "clutch-plant run --interface socketcan --channel vcan0 --scenario sine --duration 60",
+        common,
+        FAULT_HELP,
     )
     _add_scenario_arguments(p_run)
     p_run.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan or virtual")
@@ -141,8 +296,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_arguments(p_run)
     _add_fault_arguments(p_run)
 
-    p_plot = sub.add_parser("plot-step", help="plot the seed's Fig. 11 step response of one clutch (PNG)")
-    p_plot.add_argument("--out", required=True, type=Path, help="PNG file")
+    p_plot = _command(
+        sub,
+        "plot-step",
+        "plot the seed's Fig. 11 step response of one clutch",
+        "clutch-plant plot-step --out step.png",
+        common,
+    )
+    p_plot.add_argument(
+        "--out", required=True, type=Path, help="image file; format by suffix (.png, .pdf, .svg...)"
+    )
     p_plot.add_argument("--params", action="append", default=[], metavar="FILE")
     return parser
 
@@ -184,18 +347,38 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    rig, duration, faults = _rig(args)
-    if args.out.is_dir():
-        raise OutputError(f"cannot write {args.out}: it is a directory")
-    framer = RigFramer(load_database(), channel=args.channel)
-    summary = record(rig, framer, args.out, duration, start_time=args.start_time, faults=faults)
+    with _interruptible() as stop:
+        rig, duration, faults = _rig(args)
+        if args.out.is_dir():
+            raise OutputError(f"cannot write {args.out}: it is a directory")
+        framer = RigFramer(load_database(), channel=args.channel)
+        with _progress(args, f"record {rig.scenario.name}", duration) as progress:
+            summary = record(
+                rig,
+                framer,
+                args.out,
+                duration,
+                start_time=args.start_time,
+                faults=faults,
+                stop=stop,
+                progress=progress,
+            )
+    if summary.interrupted:
+        log.warning(
+            "interrupted at scenario time %.3f s (log time %.6f s): partial output kept in %s "
+            "(%d frames, closed and complete)",
+            summary.duration,
+            args.start_time + summary.duration,
+            summary.path,
+            summary.frames,
+        )
     print(
         f"recorded {rig.scenario.name}: {summary.duration:.3f} s, {summary.frames} frames -> {summary.path} "
         f"in {summary.wall_time:.2f} s ({summary.speed_factor:.1f}x real time)"
         + (f", {summary.clamped} values clamped to their DBC range" if summary.clamped else "")
     )
     _print_faults(summary.faults)
-    return 0
+    return EXIT_INTERRUPTED if summary.interrupted else 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -234,8 +417,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_plot_step(args: argparse.Namespace) -> int:
+    from matplotlib.backend_bases import FigureCanvasBase
+
     from plant.step_response import plot_step
 
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if args.out.suffix and args.out.suffix[1:].lower() not in formats:
+        raise OutputError(
+            f"cannot write {args.out}: matplotlib writes no {args.out.suffix!r} images "
+            f"(formats: {' '.join(sorted(formats))})"
+        )
+    if args.out.is_dir() or not args.out.parent.is_dir():
+        raise OutputError(
+            f"cannot write {args.out}: "
+            + ("it is a directory" if args.out.is_dir() else f"no such directory {args.out.parent}")
+        )
     params = load_parameters(args.params)
     plot_step(args.out, params["hydraulics"])
     print(f"wrote {args.out}")
@@ -244,7 +440,22 @@ def _cmd_plot_step(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-plant``; returns the exit status."""
+    try:
+        status = _main(argv)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # The reader closed stdout (| head): the files are written, the rest of the output
+        # has nowhere to go. Python's documented handling (signal module, "Note on
+        # SIGPIPE"): point stdout at devnull so the flush at exit cannot fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    return status
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    _setup_logging(args.log_level, args.quiet)
     try:
         if args.command == "scenarios":
             return _cmd_scenarios()
@@ -258,5 +469,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (PlantError, ParameterError) as err:
         if args.debug:
             raise
-        print(f"error: {err}", file=sys.stderr)
+        log.error("%s", err)
         return 1
+    except KeyboardInterrupt:
+        # record catches SIGINT itself and says what it kept; elsewhere nothing is half-written.
+        if args.debug:
+            raise
+        log.warning("interrupted")
+        return EXIT_INTERRUPTED
