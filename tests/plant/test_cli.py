@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import fcntl
+import importlib.util
+import os
+import pty
 import re
+import signal
+import struct
 import subprocess
 import sys
+import termios
+import time
+from importlib.metadata import version
 from pathlib import Path
+from typing import Any
 
 import can
 import pytest
@@ -120,3 +130,153 @@ def test_run_on_a_virtual_bus_exits_cleanly() -> None:
     sent, ticks, skipped, errors = map(int, m.groups())
     assert ticks == 200 and errors == 0
     assert 3 * (ticks - skipped) <= sent <= 3 * ticks + ticks // 10
+
+
+def _plant(*args: str, **kwargs: Any) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "plant", *args], text=True, **kwargs)
+
+
+def _wait_for_data(path: Path, size: int, proc: subprocess.Popen[str]) -> None:
+    """Wait (polling, with a generous guard) until ``path`` holds more than ``size`` bytes."""
+    for _ in range(6000):
+        if path.is_file() and path.stat().st_size > size:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f"{path} never grew past {size} bytes")
+
+
+def test_ctrl_c_in_record_keeps_a_readable_log_and_says_where_it_stopped(tmp_path: Path) -> None:
+    out = tmp_path / "long.blf"
+    proc = _plant(
+        "record", "--scenario", "step", "--duration", "600", "--out", str(out),
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    _wait_for_data(out, 144, proc)  # the BLF header, then the first container of frames
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 130, stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1, stderr
+    m = re.fullmatch(
+        r"warning: interrupted at scenario time ([\d.]+) s \(log time [\d.]+ s\): partial output kept in "
+        r"(\S+) \((\d+) frames, closed and complete\)",
+        lines[0],
+    )
+    assert m, lines[0]
+    assert m.group(2) == str(out)
+    reached, frames = float(m.group(1)), int(m.group(3))
+    assert 0 < reached < 600
+    with can.LogReader(str(out)) as reader:
+        assert sum(1 for _ in reader) == frames
+    assert f"{frames} frames -> {out}" in stdout
+
+
+def test_a_closed_stdout_ends_quietly_after_the_log_is_written(tmp_path: Path) -> None:
+    out = tmp_path / "x.log"
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader is gone before anything is printed (| head -0)
+    proc = _plant(
+        "record", "--scenario", "step", "--duration", "0.1", "--out", str(out),
+        stdout=write_end, stderr=subprocess.PIPE,
+    )  # fmt: skip
+    os.close(write_end)
+    _, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 141, stderr
+    assert stderr == ""
+    with can.LogReader(str(out)) as reader:
+        assert sum(1 for _ in reader) == 3 * 100 + 10
+
+
+def _on_a_terminal(*args: str) -> str:
+    """What ``clutch-plant ARGS`` writes to stderr when stderr is a terminal (stdout discarded)."""
+    master, slave = pty.openpty()
+    # 24 x 80, as a terminal window has; a new pty is 0 x 0, and tqdm fits its bar into 0 columns.
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    proc = _plant(*args, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the terminal's other end is closed
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(master)
+    assert proc.wait(timeout=300) == 0
+    return b"".join(chunks).decode(errors="replace")
+
+
+def test_record_shows_progress_on_a_terminal_only_and_not_with_quiet(tmp_path: Path) -> None:
+    args = ("record", "--scenario", "step", "--duration", "2", "--out", str(tmp_path / "x.log"))
+    shown = _on_a_terminal(*args)
+    assert "record step:" in shown and "%|" in shown
+    assert "record step" not in _on_a_terminal(*args, "--quiet")
+    piped = subprocess.run(
+        [sys.executable, "-m", "plant", *args], capture_output=True, text=True, check=False, timeout=300
+    )
+    assert piped.returncode == 0 and piped.stderr == ""
+
+
+def test_version(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as done:
+        main(["--version"])
+    assert done.value.code == 0
+    assert capsys.readouterr().out.strip() == f"clutch-plant {version('clutch-gateway')}"
+
+
+@pytest.mark.parametrize("option", [["--debug"], ["--quiet"], ["--log-level", "warning"]])
+def test_global_options_after_the_subcommand(capsys: pytest.CaptureFixture[str], option: list[str]) -> None:
+    assert main(["scenarios", *option]) == 0
+    assert "shift-1-2" in capsys.readouterr().out
+
+
+def test_a_global_option_before_the_subcommand_is_not_reset_by_it(tmp_path: Path) -> None:
+    from plant.errors import ScenarioError
+
+    with pytest.raises(ScenarioError):  # --debug: the traceback, not the one-line error
+        main(["--debug", "record", "--scenario", "nope", "--out", str(tmp_path / "x.log")])
+
+
+def test_errors_under_systemd_carry_journald_priority_and_no_time(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    args = ["record", "--scenario", "nope", "--out", str(tmp_path / "x.log"), "--log-level", "DEBUG"]
+    monkeypatch.setenv("JOURNAL_STREAM", "8:12345")
+    assert main(args) == 1
+    assert capsys.readouterr().err.startswith("<3>error: unknown scenario 'nope'")
+    monkeypatch.delenv("JOURNAL_STREAM")
+    assert main(args) == 1
+    stamped = r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} plant\.cli error: unknown scenario 'nope'"
+    assert re.match(stamped, capsys.readouterr().err)
+
+
+def test_every_subcommand_help_has_a_description_and_an_example(capsys: pytest.CaptureFixture[str]) -> None:
+    for command in ("scenarios", "params", "record", "run", "plot-step"):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = capsys.readouterr().out
+        assert f"\nexample:\n  clutch-plant {command}" in text, command
+        description = text.split("\n\n")[1]
+        assert len(description.splitlines()) == 1 and description.endswith("."), description
+
+
+def test_plot_step_refuses_an_image_format_matplotlib_does_not_write(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["plot-step", "--out", str(tmp_path / "s.xyz")]) == 1
+    line = _error_line(capsys)
+    assert "'.xyz'" in line and "png" in line
+    assert not (tmp_path / "s.xyz").exists()
+
+
+def test_an_mf4_log_without_asammdf_names_the_extra(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if importlib.util.find_spec("asammdf") is not None:
+        pytest.skip("asammdf is installed: MF4 can be written")
+    assert main(["record", "--scenario", "step", "--duration", "0.01", "--out", str(tmp_path / "t.mf4")]) == 1
+    assert "[mf4]" in _error_line(capsys)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections import defaultdict
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from cantools.autosar.end_to_end import check_profile2_crc
 from dbc.e2e import counter_of, data_id
 from plant.errors import OutputError
 from plant.frames import RigFramer
-from plant.recorder import open_log_writer
+from plant.recorder import open_log_writer, record_scenario
 from plant.sensors import CHANNELS
 
 DURATION = 0.2  # s: 200 ticks, 3 frames per tick plus a speeds frame every 10
@@ -118,3 +119,37 @@ def test_one_tick_at_a_time_gives_the_frames_of_a_block(db: cantools.database.ca
     assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in single] == [
         (m.arbitration_id, bytes(m.data), m.timestamp) for m in block
     ]
+
+
+def test_a_sqlite_recording_holds_every_frame_it_reports(tmp_path: Path) -> None:
+    # python-can's SqliteWriter dropped what it still had queued when stopped.
+    path = tmp_path / "x.db"
+    summary = record_scenario("step", path, duration=1.0)
+    assert summary.frames == 3 * 1000 + 100
+    with can.SqliteReader(str(path)) as reader:
+        assert len(reader) == summary.frames
+        assert sum(1 for _ in reader) == summary.frames
+
+
+def test_a_stop_flag_ends_the_recording_at_a_block_with_the_log_complete(tmp_path: Path) -> None:
+    from dbc import load_database
+    from plant.parameters import load_parameters
+    from plant.recorder import BLOCK_TICKS, record
+    from plant.rig import TICK, Rig
+    from plant.scenario import load_scenario
+
+    stop = threading.Event()
+    reached: list[float] = []
+
+    def progress(t: float) -> None:
+        reached.append(t)
+        if len(reached) == 2:
+            stop.set()
+
+    path = tmp_path / "x.blf"
+    rig = Rig(load_scenario("step"), load_parameters())
+    summary = record(rig, RigFramer(load_database()), path, 3.0, stop=stop, progress=progress)
+    assert summary.interrupted
+    assert reached == [BLOCK_TICKS * TICK, 2 * BLOCK_TICKS * TICK]
+    assert summary.duration == pytest.approx(2 * BLOCK_TICKS * TICK)
+    assert len(_read(path)) == summary.frames == 2 * (3 * BLOCK_TICKS + BLOCK_TICKS // 10)
