@@ -9,8 +9,9 @@ summary. Errors a user can cause end with one ``error: ...`` line and exit statu
 Results (tables, counts, the files written) go to stdout; diagnostics go through
 :mod:`logging` to stderr, one ``level: message`` line each (notes bare), with the time
 and logger at ``--log-level DEBUG``. Under systemd (``JOURNAL_STREAM`` set) lines carry
-journald's ``<N>`` priority prefix and no time, which journald adds itself. ``record``
-and ``replay`` show a progress bar on stderr when it is a terminal (not with ``--quiet``).
+journald's ``<N>`` priority prefix and no time, which journald adds itself. ``replay``
+and each ``--compare`` run show a progress bar on stderr when it is a terminal (not with
+``--quiet``).
 Ctrl-C in ``replay`` stops at the next frame with the output log closed and complete, one
 line saying where, and exit status 130. When stdout is closed early (``| head``), the
 files asked for are already written (results are printed last) and the command ends
@@ -51,6 +52,7 @@ DEMO_ENTRY_POINTS = "clutch_gateway.demo"
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+_LOG_HANDLER = "clutch-cli"
 
 log = logging.getLogger(__name__)
 
@@ -86,8 +88,11 @@ def _setup_logging(level_name: str, quiet: bool) -> None:
         _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
     )
     handler.setLevel(level)
+    # Named alike by both tools (one process may run both, as the tests do): a second
+    # set-up replaces the first one's handler, whose stream may be gone.
+    handler.set_name(_LOG_HANDLER)
     root = logging.getLogger()
-    for old in [h for h in root.handlers if isinstance(h.formatter, _LineFormatter)]:
+    for old in [h for h in root.handlers if h.get_name() == _LOG_HANDLER]:
         root.removeHandler(old)
     root.addHandler(handler)
     # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
@@ -252,7 +257,7 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="SCENARIO.toml",
-        help="break the report down by the [phases] table of this file (log time)",
+        help="break the report down by the [phases] table of this file (log time); needs --report",
     )
     p.add_argument(
         "--compare",

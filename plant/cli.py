@@ -45,6 +45,7 @@ from plant.scenario import list_scenarios, load_scenario
 EXIT_INTERRUPTED = 130
 EXIT_BROKEN_PIPE = 141
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+_LOG_HANDLER = "clutch-cli"
 
 log = logging.getLogger(__name__)
 
@@ -80,8 +81,11 @@ def _setup_logging(level_name: str, quiet: bool) -> None:
         _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
     )
     handler.setLevel(level)
+    # Named alike by both tools (one process may run both, as the tests do): a second
+    # set-up replaces the first one's handler, whose stream may be gone.
+    handler.set_name(_LOG_HANDLER)
     root = logging.getLogger()
-    for old in [h for h in root.handlers if isinstance(h.formatter, _LineFormatter)]:
+    for old in [h for h in root.handlers if h.get_name() == _LOG_HANDLER]:
         root.removeHandler(old)
     root.addHandler(handler)
     # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
