@@ -29,6 +29,7 @@ from gateway.logcheck import check_log
 if TYPE_CHECKING:
     from gateway.config import GatewayConfig
     from gateway.core import GatewayCounts
+    from gateway.live import LoopObserver
     from gateway.replay import ReplayResult
 
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
@@ -109,6 +110,14 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.add_argument("--interface", default=None, help="python-can interface, e.g. socketcan or virtual")
     p_run.add_argument("--channel", default=None, help="python-can channel, e.g. vcan0")
     p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
+    p_run.add_argument(
+        "--metrics",
+        type=_metrics_address,
+        default=None,
+        metavar="HOST:PORT",
+        help="serve Prometheus metrics on http://HOST:PORT/metrics, e.g. 127.0.0.1:9108 "
+        "(needs the [metrics] extra)",
+    )
     _add_config_arguments(p_run)
 
     p_replay = sub.add_parser("replay", help="run the gateway over a CAN log on log time, as fast as it goes")
@@ -145,6 +154,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="rig model error against the gateway's nominal model (default 0.05)",
     )
     return parser
+
+
+def _metrics_address(text: str) -> tuple[str, int]:
+    # Parsed without importing the optional client: a malformed address is argparse's
+    # error (exit 2), a missing client the command's.
+    host, sep, port = text.rpartition(":")
+    host = host.removeprefix("[").removesuffix("]")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT (e.g. 127.0.0.1:9108), got {text!r}")
+    return host, int(port)
 
 
 def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
@@ -187,31 +206,72 @@ def _counts_line(c: GatewayCounts) -> str:
     )
 
 
+def _observers(args: argparse.Namespace, bus_args: dict[str, object], estimators: str) -> list[LoopObserver]:
+    """systemd's notifications when run by it, the metrics server when asked for."""
+    from gateway.sdnotify import ServiceNotifier
+
+    observers: list[LoopObserver] = []
+    notifier = ServiceNotifier.from_environ(os.environ, os.getpid())
+    if notifier is not None:
+        observers.append(notifier)
+    if args.metrics is not None:
+        try:
+            from gateway.metrics import MetricsExporter
+        except ModuleNotFoundError as err:
+            if err.name != "prometheus_client":
+                raise
+            raise GatewayError(
+                "--metrics needs prometheus-client: pip install 'clutch-gateway[metrics]'"
+            ) from err
+        info = {"interface": str(bus_args["interface"]), "channel": str(bus_args["channel"]),
+                "estimators": estimators}
+        exporter = MetricsExporter(info)
+        observers.append(exporter)
+        try:
+            exporter.serve(*args.metrics)
+        except GatewayError:
+            _close(observers)
+            raise
+    return observers
+
+
+def _close(observers: Sequence[LoopObserver]) -> None:
+    for observer in observers:
+        close = getattr(observer, "close", None)
+        if close is not None:
+            close()
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from gateway.core import GatewayCore
-    from gateway.live import open_bus, run_live
+    from gateway.live import bus_config, open_bus, run_live
 
     config = _config(args, ("interface", "channel", "bitrate"))
+    bus_args = bus_config(config)
     db = load_database()
-    core = GatewayCore(db, config, channel=config.channel)
+    core = GatewayCore(db, config, channel=str(bus_args["channel"]))
     stop = threading.Event()
 
     def _stop(signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
-    bus = open_bus(config, db)
+    estimators = ", ".join(f"{c}={n}" for c, n in config.estimators.items())
+    observers = _observers(args, bus_args, estimators.replace(" ", ""))
+    try:
+        bus = open_bus(config, db)
+    except GatewayError:
+        _close(observers)
+        raise
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        estimators = ", ".join(f"{c}={n}" for c, n in config.estimators.items())
-        print(
-            f"gateway on {config.interface}:{config.channel} at {config.rate_hz:g} Hz ({estimators})",
-            flush=True,
-        )
-        s = run_live(core, bus, stop=stop, report=lambda line: print(line, flush=True))
+        where = f"{bus_args['interface']}:{bus_args['channel']}"
+        print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators})", flush=True)
+        s = run_live(core, bus, stop=stop, report=lambda line: print(line, flush=True), observers=observers)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
         bus.shutdown()
+        _close(observers)
     p50, p99, worst = s.percentiles()
     print(
         f"ran {s.ticks} ticks, skipped {s.overruns} (overruns); received {s.frames_received} frames, "
@@ -220,6 +280,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
     )
     print(_counts_line(s.counts))
+    b = s.bus_errors
+    if b.frames:
+        classes = ", ".join(f"{name} {n}" for name, n in b.classes.items() if n)
+        print(
+            f"CAN error frames {b.frames} ({classes}); bus-off {b.bus_off}, "
+            f"error-passive {b.error_passive}, error-warning {b.error_warning}; controller {b.state.value}"
+        )
     for clutch, fault in core.faults.items():
         print(f"clutch {clutch}: estimator out of service after {fault}")
     return 0

@@ -18,7 +18,14 @@ time base as a replay.
 Send and receive errors (interface down, transmit buffer full) are counted, reported
 at most once per second, and the loop goes on: the interface may come back. On
 SocketCAN the frames the kernel dropped from a full receive queue (``SO_RXQ_OVFL``, see
-:mod:`gateway.kernel_drops`) are reported the same way.
+:mod:`gateway.kernel_drops`) are reported the same way. Error frames, which the input
+checks count, are also decoded here by class and controller state (bus-off,
+error-passive, restarted: :mod:`gateway.bus_errors`).
+
+Observers (:class:`LoopObserver`: systemd's notifications, the Prometheus exporter) see
+the loop's :class:`LoopProgress` after every tick and once when it stops, on the loop's
+own thread and time: whatever they do counts against the tick, so they publish at their
+own slower rates.
 """
 
 from __future__ import annotations
@@ -26,15 +33,16 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import can
 import numpy as np
 from cantools.database.can import Database
 from numpy.typing import NDArray
 
+from gateway.bus_errors import BusErrorCounts, BusErrorTracker
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import BusError, ConfigError
@@ -61,8 +69,50 @@ def rig_filters(db: Database) -> list[can.typechecking.CanFilter]:
     ]
 
 
+def bus_config(config: GatewayConfig) -> dict[str, Any]:
+    """The python-can bus arguments (``interface``, ``channel``, ...) of ``config``.
+
+    When the gateway's configuration names no interface, python-can's own configuration
+    discovery supplies it (:func:`can.util.load_config`: ``$CAN_INTERFACE``,
+    ``$CAN_CHANNEL``, ``$CAN_BITRATE``, ``$CAN_CONFIG``, then the ``[default]`` section of
+    ``~/can.conf``, ``/etc/can.conf``, ``~/.can`` or ``~/.canrc``), with every other key
+    of it (a PCAN ``fd`` flag, a Vector ``app_name``, an slcan ``ttyBaudrate``); the
+    gateway's own channel and bitrate, where set, win over python-can's.
+
+    Raises
+    ------
+    ConfigError
+        If no interface or no channel is configured anywhere, or python-can's
+        configuration names an unknown interface.
+    """
+    given = {k: getattr(config, k) for k in ("interface", "channel", "bitrate")}
+    ours = {k: v for k, v in given.items() if v is not None}
+    if config.interface is not None:
+        found = dict(ours)
+    else:
+        try:
+            found = dict(can.util.load_config(config=ours))
+        except (can.CanInterfaceNotImplementedError, ValueError, TypeError) as err:
+            # python-can refuses a missing interface as an unknown one, "None".
+            if _python_can_names_an_interface():
+                raise ConfigError(f"interface: python-can's configuration: {err}") from err
+            found = dict(ours)
+    for key in ("interface", "channel"):
+        if found.get(key) is None:
+            raise ConfigError(
+                f"{key}: not set (give --{key}, CLUTCH_GATEWAY_{key.upper()} or {key} in the config file, "
+                f"or python-can's CAN_{key.upper()} or {key} in its ~/.canrc or /etc/can.conf)"
+            )
+    return found
+
+
+def _python_can_names_an_interface() -> bool:
+    sources = (can.rc, can.util.load_environment_config(), can.util.load_file_config())
+    return any(src.get("interface") or src.get("bustype") for src in sources)
+
+
 def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
-    """Open the configured bus with the rig's receive filters.
+    """Open the configured bus (:func:`bus_config`) with the rig's receive filters.
 
     Raises
     ------
@@ -71,23 +121,66 @@ def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
     BusError
         If python-can cannot open it.
     """
-    for key in ("interface", "channel"):
-        if getattr(config, key) is None:
-            raise ConfigError(
-                f"{key}: not set (give --{key}, CLUTCH_GATEWAY_{key.upper()} or {key} in the config file)"
-            )
-    kwargs: dict[str, Any] = {} if config.bitrate is None else {"bitrate": config.bitrate}
+    kwargs = bus_config(config)
+    interface, channel = kwargs.pop("interface"), kwargs.pop("channel")
     try:
-        if config.interface == "socketcan":
+        if interface == "socketcan":
             from gateway.kernel_drops import DropCountingSocketcanBus
 
-            bus: can.BusABC = DropCountingSocketcanBus(channel=config.channel, can_filters=rig_filters(db))
+            # The kernel sets a SocketCAN interface's bit rates (ip link), not the socket.
+            kwargs.pop("bitrate", None)
+            bus: can.BusABC = DropCountingSocketcanBus(channel=channel, can_filters=rig_filters(db), **kwargs)
             return bus
-        return can.Bus(
-            interface=config.interface, channel=config.channel, can_filters=rig_filters(db), **kwargs
-        )
+        return can.Bus(interface=interface, channel=channel, can_filters=rig_filters(db), **kwargs)
     except (can.CanError, ValueError, OSError, ImportError) as err:
-        raise BusError(f"cannot open bus {config.interface}:{config.channel}: {err}") from err
+        raise BusError(f"cannot open bus {interface}:{channel}: {err}") from err
+
+
+@dataclass
+class LoopProgress:
+    """The live loop's running counts, updated in place after every tick.
+
+    Attributes
+    ----------
+    core : GatewayCore
+        The gateway's logic (its counts, state and last estimates).
+    scheduled : int
+        Deadlines reached so far, run or skipped.
+    ticks : int
+        Ticks run.
+    frames_received, frames_sent, send_errors, receive_errors : int
+        As in :class:`LiveSummary`.
+    kernel_drops : int or None
+        Frames the kernel dropped (SocketCAN), None on a bus that does not tell.
+    lateness : float
+        Start of the last tick minus its deadline, s.
+    max_lateness : float
+        The largest lateness so far, s.
+    bus_errors : BusErrorTracker
+        The error frames decoded.
+    """
+
+    core: GatewayCore
+    scheduled: int = 0
+    ticks: int = 0
+    frames_received: int = 0
+    frames_sent: int = 0
+    send_errors: int = 0
+    receive_errors: int = 0
+    kernel_drops: int | None = None
+    lateness: float = 0.0
+    max_lateness: float = 0.0
+    bus_errors: BusErrorTracker = field(default_factory=BusErrorTracker)
+
+
+class LoopObserver(Protocol):
+    """Something that watches the loop: called on its thread, with its deadline as ``now``."""
+
+    def on_tick(self, progress: LoopProgress, now: float) -> None:
+        """After each tick has run and its frames were sent."""
+
+    def on_stop(self, progress: LoopProgress, now: float) -> None:
+        """Once, when the loop has ended (after the last status frame)."""
 
 
 @dataclass(frozen=True)
@@ -96,7 +189,8 @@ class LiveSummary:
 
     ``lateness`` holds the start of each run tick minus its deadline, s, for the last
     :data:`LATENESS_WINDOW` ticks; ``max_lateness`` is over the whole run.
-    ``kernel_drops`` is ``None`` on a bus that does not tell them.
+    ``kernel_drops`` is ``None`` on a bus that does not tell them. ``bus_errors`` are
+    the error frames decoded by class (:mod:`gateway.bus_errors`).
     """
 
     ticks: int
@@ -109,6 +203,7 @@ class LiveSummary:
     lateness: NDArray[np.float64]
     max_lateness: float
     counts: GatewayCounts
+    bus_errors: BusErrorCounts = field(default_factory=BusErrorCounts)
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
@@ -149,6 +244,7 @@ def run_live(
     spin: float = DEFAULT_SPIN,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
+    observers: Sequence[LoopObserver] = (),
 ) -> LiveSummary:
     """Run the gateway on ``bus`` at ``core.config.rate_hz`` until ``stop`` is set.
 
@@ -167,6 +263,8 @@ def run_live(
         Busy-wait margin before each deadline, s.
     clock, sleep : callable
         Monotonic clock and sleep, s; replaced by fakes in tests.
+    observers : sequence of LoopObserver
+        Told of the loop's progress after every tick and when it stops.
     """
     period = 1.0 / core.config.rate_hz
     lateness = np.empty(LATENESS_WINDOW)
@@ -176,6 +274,7 @@ def run_live(
     recv_failed = _RateLimited("receive", report)
     dropped = _RateLimited("receive", report)
     drops_told = 0
+    progress = LoopProgress(core, bus_errors=BusErrorTracker(core.channel))
 
     def send(msg: can.Message, now: float) -> None:
         nonlocal sent
@@ -209,6 +308,8 @@ def run_live(
             if msg is None:
                 break
             received += 1
+            if msg.is_error_frame:
+                progress.bus_errors.on_error_frame(msg, deadline)
             core.on_frame(msg, deadline)
             if clock() >= receive_until:
                 break
@@ -219,11 +320,22 @@ def run_live(
             drops_told = drops if told else drops_told
         for out in core.tick(deadline):
             send(out, deadline)
+        if observers:
+            progress.scheduled, progress.ticks = k + 1, n_run
+            progress.frames_received, progress.frames_sent = received, sent
+            progress.send_errors, progress.receive_errors = send_failed.count, recv_failed.count
+            progress.kernel_drops = getattr(bus, "kernel_drops", None)
+            progress.lateness, progress.max_lateness = late, max_late
+            for observer in observers:
+                observer.on_tick(progress, deadline)
         newest_due = math.floor((clock() - t0) / period)
         next_k = max(k + 1, newest_due)
         core.count_overruns(next_k - k - 1)
         k = next_k
     send(core.stop(deadline), deadline)
+    progress.frames_sent, progress.send_errors = sent, send_failed.count
+    for observer in observers:
+        observer.on_stop(progress, deadline)
     kept = lateness[: min(n_run, LATENESS_WINDOW)].copy()
     return LiveSummary(
         n_run,
@@ -236,4 +348,5 @@ def run_live(
         kept,
         max_late,
         core.counts(),
+        progress.bus_errors.counts(),
     )
