@@ -171,9 +171,9 @@ def status_line(progress: LoopProgress) -> str:
     core = progress.core
     c = core.inputs.counts()
     clutches = ", ".join(
-        f"{clutch}={est.source.name.lower()} {core.last_estimates[clutch].status.name.lower()}"
+        f"{clutch}={e.source.name.lower()} {e.status.name.lower()}"
         + (" (out of service)" if clutch in core.faults else "")
-        for clutch, est in core.estimators.items()
+        for clutch, e in core.last_estimates.items()
     )
     bus = progress.bus_errors
     return (
