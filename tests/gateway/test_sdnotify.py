@@ -3,6 +3,7 @@ rule (a stalled or late loop stops pinging), STOPPING, and the real daemon under
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -174,7 +175,9 @@ def test_ready_status_pings_and_stopping_on_schedule(
     assert len(statuses) == 2 + 1  # once a second (at 1 and 2 s), and the last one with STOPPING
 
 
-def test_a_stalled_loop_stops_pinging(db: cantools.database.can.Database, notify_socket: NotifySocket) -> None:
+def test_a_stalled_loop_stops_pinging(
+    db: cantools.database.can.Database, notify_socket: NotifySocket
+) -> None:
     bus = _run(db, notify_socket, ticks=4000, stall_at=2000, stall=3.0)
     pings = notify_socket.times("WATCHDOG")
     before = [t for t in pings if t < bus.stall_end]
@@ -185,7 +188,7 @@ def test_a_stalled_loop_stops_pinging(db: cantools.database.can.Database, notify
     assert after[0] - before[-1] > WATCHDOG_USEC * 1e-6
     assert after[0] - bus.stall_end >= 0.5
     # On schedule again, it pings again every half interval.
-    assert all(0.5 <= b - a <= 0.5 + 2 * PERIOD for a, b in zip(after, after[1:], strict=False))
+    assert all(0.5 <= b - a <= 0.5 + 2 * PERIOD for a, b in itertools.pairwise(after))
 
 
 def test_a_loop_that_keeps_under_half_its_ticks_never_pings(

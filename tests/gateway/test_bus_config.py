@@ -1,0 +1,99 @@
+"""Which bus `run` opens: the gateway's own configuration, else python-can's discovery
+(CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE / CAN_CONFIG, ~/.canrc), never a mix of the two."""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+
+from gateway.cli import main
+from gateway.config import GatewayConfig
+from gateway.errors import ConfigError
+from gateway.live import bus_config, open_bus
+
+CAN_VARIABLES = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
+
+
+@pytest.fixture
+def python_can_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """A home without python-can files and an environment without its variables."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in CAN_VARIABLES:
+        monkeypatch.delenv(var, raising=False)
+    if Path("/etc/can.conf").exists():
+        pytest.skip("/etc/can.conf on this machine configures python-can for every test")
+    yield tmp_path
+
+
+def test_python_can_environment_supplies_interface_and_channel(
+    python_can_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    monkeypatch.setenv("CAN_BITRATE", "500000")
+    assert bus_config(GatewayConfig()) == {"interface": "virtual", "channel": "from-env", "bitrate": 500000}
+    # The gateway's own channel (the unit's instance) wins over python-can's.
+    assert bus_config(GatewayConfig(channel="can1"))["channel"] == "can1"
+
+
+def test_canrc_supplies_the_interface_and_its_own_options(python_can_home: Path) -> None:
+    (python_can_home / ".canrc").write_text(
+        "[default]\ninterface = virtual\nchannel = from-canrc\nreceive_own_messages = True\n"
+    )
+    assert bus_config(GatewayConfig()) == {
+        "interface": "virtual", "channel": "from-canrc", "receive_own_messages": True,
+    }
+
+
+def test_an_interface_of_the_gateway_ignores_python_cans_configuration(
+    python_can_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "pcan")
+    monkeypatch.setenv("CAN_BITRATE", "500000")
+    explicit = GatewayConfig(interface="virtual", channel="x")
+    assert bus_config(explicit) == {"interface": "virtual", "channel": "x"}
+
+
+def test_an_unknown_python_can_interface_is_a_config_error(
+    python_can_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "nonesuch")
+    with pytest.raises(ConfigError, match=r"interface: python-can's configuration: Unknown interface type"):
+        bus_config(GatewayConfig(channel="x"))
+
+
+def test_nothing_anywhere_names_every_place_to_set_it(python_can_home: Path) -> None:
+    with pytest.raises(ConfigError, match=r"^interface: not set \(give --interface, .* CAN_INTERFACE"):
+        bus_config(GatewayConfig(channel="x"))
+    (python_can_home / ".canrc").write_text("[default]\ninterface = virtual\n")
+    with pytest.raises(ConfigError, match=r"^channel: not set"):
+        bus_config(GatewayConfig())
+
+
+def test_open_bus_opens_what_python_can_discovered(
+    python_can_home: Path, monkeypatch: pytest.MonkeyPatch, db: cantools.database.can.Database
+) -> None:
+    channel = f"discovered-{uuid.uuid4().hex}"
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", channel)
+    bus = open_bus(GatewayConfig(), db)
+    peer = can.Bus(interface="virtual", channel=channel)
+    try:
+        peer.send(can.Message(arbitration_id=0x100, is_extended_id=False, data=bytes(8)))
+        got = bus.recv(timeout=10)
+        assert got is not None and got.arbitration_id == 0x100
+    finally:
+        peer.shutdown()
+        bus.shutdown()
+
+
+def test_cli_run_without_interface_error_line(python_can_home: Path, echo: str,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["run", "--channel", "can0", "--estimator", "echo"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("error: interface: not set") and err.count("\n") == 1
