@@ -211,9 +211,6 @@ def _observers(args: argparse.Namespace, bus_args: dict[str, object], estimators
     from gateway.sdnotify import ServiceNotifier
 
     observers: list[LoopObserver] = []
-    notifier = ServiceNotifier.from_environ(os.environ, os.getpid())
-    if notifier is not None:
-        observers.append(notifier)
     if args.metrics is not None:
         try:
             from gateway.metrics import MetricsExporter
@@ -226,12 +223,15 @@ def _observers(args: argparse.Namespace, bus_args: dict[str, object], estimators
         info = {"interface": str(bus_args["interface"]), "channel": str(bus_args["channel"]),
                 "estimators": estimators}
         exporter = MetricsExporter(info)
+        exporter.serve(*args.metrics)
         observers.append(exporter)
-        try:
-            exporter.serve(*args.metrics)
-        except GatewayError:
-            _close(observers)
-            raise
+    try:
+        notifier = ServiceNotifier.from_environ(os.environ, os.getpid())
+    except GatewayError:
+        _close(observers)
+        raise
+    if notifier is not None:
+        observers.append(notifier)
     return observers
 
 

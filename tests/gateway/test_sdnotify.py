@@ -20,6 +20,7 @@ import can
 import cantools
 import pytest
 
+from gateway.cli import main
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
 from gateway.live import run_live
@@ -281,7 +282,7 @@ def test_the_daemon_notifies_ready_and_stopping_on_sigterm(
     env = {**os.environ, "NOTIFY_SOCKET": str(notify_socket.path)}
     proc = subprocess.Popen(
         [str(gateway), "run", "--interface", "virtual", "--channel", f"notify-{uuid.uuid4().hex}",
-         "--estimator", "B=valve,A=model", "--rate", "100"],
+         "--estimator", "valve", "--rate", "100"],
         env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
@@ -297,3 +298,14 @@ def test_the_daemon_notifies_ready_and_stopping_on_sigterm(
     assert stopping["STOPPING"] == "1"
     assert proc.returncode == 0, err
     assert "ran " in out
+
+
+def test_a_malformed_notify_socket_is_one_error_line(
+    echo: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("NOTIFY_SOCKET", "relative/notify")
+    channel = f"gw-{uuid.uuid4().hex}"
+    assert main(["run", "--interface", "virtual", "--channel", channel, "--estimator", "echo"]) == 1
+    assert capsys.readouterr().err == (
+        "error: NOTIFY_SOCKET='relative/notify': expected an absolute path or @name\n"
+    )
