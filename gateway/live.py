@@ -276,6 +276,13 @@ def run_live(
     drops_told = 0
     progress = LoopProgress(core, bus_errors=BusErrorTracker(core.channel))
 
+    def update(scheduled: int, late: float) -> None:
+        progress.scheduled, progress.ticks = scheduled, n_run
+        progress.frames_received, progress.frames_sent = received, sent
+        progress.send_errors, progress.receive_errors = send_failed.count, recv_failed.count
+        progress.kernel_drops = getattr(bus, "kernel_drops", None)
+        progress.lateness, progress.max_lateness = late, max_late
+
     def send(msg: can.Message, now: float) -> None:
         nonlocal sent
         try:
@@ -321,11 +328,7 @@ def run_live(
         for out in core.tick(deadline):
             send(out, deadline)
         if observers:
-            progress.scheduled, progress.ticks = k + 1, n_run
-            progress.frames_received, progress.frames_sent = received, sent
-            progress.send_errors, progress.receive_errors = send_failed.count, recv_failed.count
-            progress.kernel_drops = getattr(bus, "kernel_drops", None)
-            progress.lateness, progress.max_lateness = late, max_late
+            update(k + 1, late)
             for observer in observers:
                 observer.on_tick(progress, deadline)
         newest_due = math.floor((clock() - t0) / period)
@@ -333,7 +336,7 @@ def run_live(
         core.count_overruns(next_k - k - 1)
         k = next_k
     send(core.stop(deadline), deadline)
-    progress.frames_sent, progress.send_errors = sent, send_failed.count
+    update(k, progress.lateness)
     for observer in observers:
         observer.on_stop(progress, deadline)
     kept = lateness[: min(n_run, LATENESS_WINDOW)].copy()
