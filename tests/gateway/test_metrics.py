@@ -59,6 +59,7 @@ class RigBus:
         self.clock, self.stop, self.rig, self.ticks = clock, stop, rig, ticks
         self.n = 0
         self.queue: list[can.Message] = []
+        self._drained = False
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if not self.queue:
@@ -82,8 +83,6 @@ class RigBus:
         msg = self.queue.pop(0)
         self._drained = not self.queue
         return msg
-
-    _drained = False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         pass

@@ -33,7 +33,7 @@ from gateway.sdnotify import (
     watchdog_interval,
 )
 
-from .conftest import EchoPS4, RigFrames
+from .conftest import EchoPS4
 
 RATE = 1000.0
 PERIOD = 1.0 / RATE
@@ -140,14 +140,14 @@ def _core(db: cantools.database.can.Database) -> GatewayCore:
     return GatewayCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
 
 
-def _run(db: cantools.database.can.Database, sock: NotifySocket, **bus_kw: float) -> TickingBus:
+def _run(db: cantools.database.can.Database, sock: NotifySocket, ticks: int, stall_at: int = -1,
+         stall: float = 0.0, per_tick: float = 0.0) -> TickingBus:
     environ = {"NOTIFY_SOCKET": str(sock.path), "WATCHDOG_USEC": str(WATCHDOG_USEC),
                "WATCHDOG_PID": str(os.getpid())}
     notifier = ServiceNotifier.from_environ(environ, os.getpid())
     assert notifier is not None and notifier.watchdog_interval == pytest.approx(1.0)
     clock, stop = FakeClock(), threading.Event()
-    ticks = int(bus_kw.pop("ticks"))
-    bus = TickingBus(clock, stop, sock, ticks, **bus_kw)  # type: ignore[arg-type]
+    bus = TickingBus(clock, stop, sock, ticks, stall_at, stall, per_tick)
     try:
         run_live(_core(db), cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0,
                  observers=[notifier])
@@ -273,9 +273,7 @@ def test_a_missing_socket_is_logged_once_and_the_loop_goes_on(
     assert len(warnings) == 1 and "cannot notify systemd" in warnings[0].getMessage()
 
 
-def test_the_daemon_notifies_ready_and_stopping_on_sigterm(
-    notify_socket: NotifySocket, rig: RigFrames
-) -> None:
+def test_the_daemon_notifies_ready_and_stopping_on_sigterm(notify_socket: NotifySocket) -> None:
     # The real command on python-can's virtual bus: it sees no rig (that bus spans the
     # threads of one process), which is all READY and STOPPING need.
     gateway = Path(sys.executable).parent / "clutch-gateway"
