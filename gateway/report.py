@@ -222,25 +222,54 @@ def write_report(path: Path, doc: Mapping[str, Any]) -> None:
         raise GatewayError(f"cannot write report {path}: {err}") from err
 
 
-def plot_replay(path: Path, result: ReplayResult) -> None:
-    """PNG of PS3 (truth), PS4 and the estimate with its ±2 std band, per clutch."""
+def plot_replay(
+    path: Path,
+    result: ReplayResult,
+    *,
+    title: str | None = None,
+    phases: Mapping[str, tuple[float, float]] | None = None,
+) -> None:
+    """PNG of PS3 (truth), PS4 and the estimate with its ±2 std band, per clutch.
+
+    Under each clutch's pressures, its error (estimate - PS3, MPa) on an axis scaled to
+    the ticks after the settling window, the ticks judged by the report: the start-up
+    transient, shaded grey, runs off it. Shaded orange: the ticks whose estimate went out
+    with a status other than ``ok``. ``phases`` (log time, s), the ``[phases]`` table of
+    a scenario, are shaded and named in both panels. The title is ``title`` (default: the
+    log and the estimators); each column's legend sits under its panels.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
 
     clutches = list(result.series)
+    chosen = ", ".join(f"{c}={e}" for c, e in result.config.estimators.items())
+    # Phase colours clear of the orange (status) and grey (settling) shading.
+    phase_colors = ("tab:green", "tab:blue", "tab:purple", "tab:cyan", "tab:olive")
     fig, axes = plt.subplots(
         2,
         len(clutches),
-        figsize=(7 * len(clutches), 7),
+        figsize=(7 * len(clutches), 8),
         sharex=True,
         squeeze=False,
-        gridspec_kw={"height_ratios": [3, 1]},
+        gridspec_kw={"height_ratios": [3, 1.3]},
     )
     for col, clutch in enumerate(clutches):
         s = result.series[clutch]
         top, bottom = axes[0][col], axes[1][col]
+        phase_handles = []
+        for i, (name, (t0, t1)) in enumerate((phases or {}).items()):
+            color = phase_colors[i % len(phase_colors)]
+            for ax in (top, bottom):
+                ax.axvspan(t0, t1, color=color, alpha=0.12, lw=0, zorder=0)
+                ax.axvline(t0, color="0.5", lw=0.6, ls=":", zorder=0)
+            top.text(
+                (t0 + t1) / 2, 0.99, name, transform=top.get_xaxis_transform(), rotation=90,
+                ha="center", va="top", fontsize=7, color="0.3",
+            )
+            phase_handles.append(Patch(color=color, alpha=0.12, label=f"phase {name} {t0:g}-{t1:g} s"))
         top.plot(s.time, s.ps3 / MPA, color="k", lw=1.6, label="PS3 clutch (rig truth)")
         top.plot(s.time, s.ps4 / MPA, color="tab:red", lw=0.8, alpha=0.8, label="PS4 valve output")
         top.plot(
@@ -257,16 +286,23 @@ def plot_replay(path: Path, result: ReplayResult) -> None:
             color="tab:blue",
             alpha=0.2,
             lw=0,
-            label="±2 std",
+            label="estimate ±2 std",
         )
         peak = np.nanmax(np.concatenate([s.ps3, s.ps4, [0.0]])) / MPA
         top.set_ylim(-0.1, 1.1 * peak + 0.05)
         top.set_title(f"clutch {clutch}")
         top.set_ylabel("pressure [MPa]")
         top.grid(alpha=0.3)
-        top.legend(loc="upper right", fontsize=8)
-        bottom.plot(s.time, (s.pressure - s.ps3) / MPA, color="tab:blue", lw=0.8)
-        bottom.axvspan(result.start, result.start + result.config.settle, color="0.85")
+        error = (s.pressure - s.ps3) / MPA
+        bottom.plot(s.time, error, color="tab:blue", lw=0.8, label="estimate - PS3")
+        bottom.axvspan(
+            result.start,
+            result.start + result.config.settle,
+            color="0.6",
+            alpha=0.5,
+            lw=0,
+            label=f"settling {result.config.settle:g} s, not judged",
+        )
         bottom.fill_between(
             s.time,
             0,
@@ -276,11 +312,25 @@ def plot_replay(path: Path, result: ReplayResult) -> None:
             color="tab:orange",
             alpha=0.25,
             lw=0,
-            label="status not ok",
+            label="status not ok (init, degraded, invalid)",
         )
+        judged = error[(s.time >= result.start + result.config.settle) & np.isfinite(error)]
+        if judged.size:
+            reach = max(float(np.max(np.abs(judged))), 1e-3)
+            bottom.set_ylim(-1.15 * reach, 1.15 * reach)
         bottom.set_ylabel("estimate - PS3 [MPa]")
         bottom.set_xlabel("log time [s]")
         bottom.grid(alpha=0.3)
+        handles = [*top.get_legend_handles_labels()[0], *bottom.get_legend_handles_labels()[0]]
+        bottom.legend(
+            handles=handles + phase_handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.32),
+            ncol=2,
+            fontsize=8,
+            frameon=False,
+        )
+    fig.suptitle(title if title is not None else f"replay of {result.path.name}: estimators {chosen}")
     fig.tight_layout()
     try:
         fig.savefig(path, dpi=110)

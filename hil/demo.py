@@ -15,37 +15,58 @@ and the plot, and the live estimates are compared with the replayed ones.
 Faults (``--fault``, the grammar of docs/faults.md, and the scenario's own) disturb the
 rig as in ``clutch-plant run``: a tick the loop skips is simulated but neither framed
 nor faulted, so the counts the rig reports are the faults the gateway was sent.
+
+The live table keeps its schedule whatever the loop does: one row per print period of
+demo time, for the first tick that ran in it, with the status and source that tick's
+``TCU_EstimateA/B`` carried; a row whose whole period was skipped says so. A skipped
+tick sends nothing live, while the replay of the capture ticks through the gap and finds
+the inputs timed out: ``report.json`` therefore gives both, the replay's counts per
+status (``runs``) and the estimates the live gateway sent (``live``).
 """
 
 from __future__ import annotations
 
+import math
 import os
+import signal
+import sys
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from types import FrameType
+from typing import Any, TextIO
 
 import can
 import numpy as np
 from cantools.database.can import Database
 
+from calib.parameters import ParameterError, check_mismatch
 from dbc import load_database
 from dbc.codec import MessageCodec
-from gateway.config import load_config
+from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import ConfigError
+from gateway.estimators.base import Estimate, Status
 from gateway.replay import ReplayResult, replay
 from gateway.report import plot_replay, report_document, write_report
-from plant.faults import FaultCount, FaultError, FaultInjector, check_within, parse_faults
+from plant.errors import PlantError
+from plant.faults import FaultCount, FaultInjector, check_within, parse_faults
 from plant.frames import PA_PER_MPA, RigFramer
 from plant.parameters import load_parameters
 from plant.rig import TICK, Rig, RigBlock
-from plant.scenario import load_scenario
+from plant.scenario import Scenario, load_scenario
 from plant.sensors import CHANNEL_INDEX
 
 #: Margin before a deadline below which the loop spins instead of sleeping, s.
 SPIN = 2e-4
+#: Longest run accepted, s: the lateness record is preallocated, 8 bytes a tick.
+MAX_DURATION = 86400.0
+#: Fraction of skipped ticks above which the summary warns.
+OVERRUN_WARNING = 0.01
+CAPTURE, REPORT, PLOT = "demo.log", "report.json", "plot.png"
 
 
 @dataclass(frozen=True)
@@ -63,6 +84,46 @@ class DemoSettings:
     faults: tuple[str, ...] = ()
 
 
+class DemoInterrupted(Exception):  # noqa: N818 (an interruption, not an error)
+    """The demo was stopped before its end; the outputs written so far are kept, closed.
+
+    Attributes
+    ----------
+    at : float
+        Demo time of the last tick that ran, s.
+    stage : str
+        ``"live"`` (during the loop) or ``"report"`` (writing the report and the plot).
+    kept : tuple of Path
+        The outputs that were written completely and kept.
+    """
+
+    def __init__(self, at: float, stage: str, kept: tuple[Path, ...]) -> None:
+        self.at = at
+        self.stage = stage
+        self.kept = kept
+        super().__init__(self.line())
+
+    def line(self) -> str:
+        """The one line a user sees, naming where it stopped and what was kept."""
+        where = "in the live run" if self.stage == "live" else "while writing the report and plot"
+        kept = ", ".join(str(p) for p in self.kept) or "nothing"
+        missing = "" if self.stage == "report" else f"; {REPORT} and {PLOT} not written"
+        return f"interrupted {where} at demo time {self.at:.3f} s; kept (closed, readable): {kept}{missing}"
+
+
+@dataclass(frozen=True)
+class LiveRun:
+    """What the live loop did: its ticks, its lateness, what it sent and counted."""
+
+    ticks: int
+    overruns: int
+    lateness: np.ndarray
+    capture: Path
+    frames: int
+    counts: GatewayCounts
+    faults: tuple[FaultCount, ...]
+
+
 @dataclass(frozen=True)
 class DemoResult:
     """Timing of the gateway's ticks, what was injected and counted, where the outputs went."""
@@ -77,11 +138,346 @@ class DemoResult:
     faults: tuple[FaultCount, ...]
     counts: GatewayCounts
     replayed: ReplayResult
+    #: Clutch -> status name -> estimates the live gateway sent with it.
+    live_statuses: Mapping[str, Mapping[str, int]]
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
-        p50, p99 = np.percentile(self.lateness, [50, 99])
-        return float(p50), float(p99), float(self.lateness.max())
+        return _percentiles(self.lateness)
+
+    @property
+    def overrun_fraction(self) -> float:
+        """Skipped ticks as a fraction of the ticks of the run."""
+        return self.overruns / self.ticks
+
+
+def _percentiles(lateness: np.ndarray) -> tuple[float, float, float]:
+    p50, p99 = np.percentile(lateness, [50, 99])
+    return float(p50), float(p99), float(lateness.max())
+
+
+class RowSchedule:
+    """Which rows of the live table are due when a tick runs: one per ``every`` ticks.
+
+    Row ``r`` stands for the ticks ``[r * every, (r + 1) * every)``. When tick ``k`` runs,
+    every row whose period started at or before ``k`` is due: the one whose period holds
+    ``k`` shows tick ``k`` (the first tick that ran in it), the earlier ones were skipped
+    entirely and say so. Rows thus come at their schedule, however many ticks were late.
+    """
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+        self._next = 0
+
+    def due(self, k: int) -> Iterator[tuple[int, bool]]:
+        """(first tick of the row, whether tick ``k`` is shown in it) for each row due at ``k``."""
+        while self._next <= k:
+            start = self._next
+            self._next += self.every
+            yield start, k < self._next
+
+    def remaining(self, n_ticks: int) -> Iterator[int]:
+        """First tick of each row of a run of ``n_ticks`` not yet due: none of its ticks ran."""
+        while self._next < n_ticks:
+            yield self._next
+            self._next += self.every
+
+
+def table_header(clutches: Sequence[str], estimators: Mapping[str, str]) -> str:
+    """Header of the live table (pressures in MPa)."""
+    cols = " | ".join(f"{'PS3 ' + c:>6s} {'est ' + c:>6s} {'status':8s} {'source':6s}" for c in clutches)
+    chosen = ", ".join(f"{c}={estimators[c]}" for c in clutches)
+    return f"{'t s':>7s} | {cols} | skipped   (MPa; estimators {chosen})"
+
+
+def format_row(
+    now: float, truth: Mapping[str, float], estimates: Mapping[str, Estimate], skipped: int
+) -> str:
+    """One row of the live table: a tick that ran.
+
+    Parameters
+    ----------
+    now : float
+        Demo time of the tick, s.
+    truth : mapping
+        Clutch -> PS3 (the rig's clutch pressure), Pa.
+    estimates : mapping
+        Clutch -> the estimate the gateway sent for it at this tick (its latest, for an
+        estimator slower than the loop): the status and source of ``TCU_EstimateA/B``.
+    skipped : int
+        Ticks skipped since the previous row.
+    """
+    cols = []
+    for c, est in estimates.items():
+        value = f"{est.pressure / PA_PER_MPA:6.3f}" if math.isfinite(est.pressure) else f"{'-':>6s}"
+        cols.append(
+            f"{truth[c] / PA_PER_MPA:6.3f} {value} {est.status.name.lower():8s} {est.source.name.lower():6s}"
+        )
+    return f"{now:7.3f} | {' | '.join(cols)} | {skipped:7d}"
+
+
+def format_skipped_row(start: float) -> str:
+    """The row of a print period none of whose ticks ran (demo time ``start``, s)."""
+    return f"{start:7.3f} | no tick ran in this row's period: the loop was late, nothing was sent"
+
+
+def _check_out_dir(out_dir: Path) -> None:
+    """Raise :class:`ConfigError` unless ``out_dir`` is a writable directory or can be made one."""
+    if out_dir.exists():
+        if not out_dir.is_dir():
+            raise ConfigError(f"--out {out_dir}: exists and is not a directory")
+        if not os.access(out_dir, os.W_OK | os.X_OK):
+            raise ConfigError(f"--out {out_dir}: directory is not writable")
+        for name in (CAPTURE, REPORT, PLOT):
+            if (out_dir / name).is_dir():
+                raise ConfigError(f"--out {out_dir}: {name} there is a directory")
+        return
+    parent = out_dir.absolute().parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"--out {out_dir}: cannot be created ({parent} is not a writable directory)")
+
+
+def _check_settings(s: DemoSettings) -> None:
+    if not (math.isfinite(s.duration) and TICK <= s.duration <= MAX_DURATION):
+        raise ConfigError(
+            f"--duration must be a number of seconds from {TICK:g} (one tick) to {MAX_DURATION:g}, "
+            f"got {s.duration!r}"
+        )
+    if not (math.isfinite(s.print_period) and s.print_period > 0):
+        raise ConfigError(f"print period must be a number of seconds > 0, got {s.print_period!r}")
+    if s.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {s.seed}")
+    try:
+        check_mismatch(s.mismatch)
+    except ParameterError as err:
+        raise ConfigError(f"--mismatch: {err}") from err
+    _check_out_dir(s.out_dir)
+
+
+class Demo:
+    """One demo run, validated and set up on construction; nothing is written until :meth:`run_live`.
+
+    Raises
+    ------
+    ConfigError
+        On construction, for a duration, seed, mismatch, scenario, estimator, fault or
+        output directory that cannot be used, naming it.
+    """
+
+    def __init__(self, settings: DemoSettings) -> None:
+        _check_settings(settings)
+        self.settings = settings
+        self.db = load_database()
+        self.config: GatewayConfig = load_config(
+            {"estimator": settings.estimator, "rate_hz": 1.0 / TICK}, {}, None
+        )
+        try:
+            self.scenario: Scenario = load_scenario(settings.scenario)
+            specs = self.scenario.faults + parse_faults(settings.faults)
+            check_within(specs, settings.duration)
+            self.faults = FaultInjector(specs, self.db, seed=settings.seed)
+            self.rig = Rig(
+                self.scenario,
+                load_parameters(),
+                seed=settings.seed,
+                mismatch=settings.mismatch,
+                faults=self.faults,
+            )
+        except (ParameterError, PlantError) as err:
+            raise ConfigError(str(err)) from err
+        self.capture = settings.out_dir / CAPTURE
+        self.report = settings.out_dir / REPORT
+        self.plot = settings.out_dir / PLOT
+
+    def title(self, skipped: float) -> str:
+        """The plot's title: what ran, and how much of it the loop skipped (fraction)."""
+        s = self.settings
+        chosen = ", ".join(f"{c}={e}" for c, e in self.config.estimators.items())
+        faults = f"; faults {', '.join(s.faults)}" if s.faults else ""
+        return (
+            f"demo: scenario {self.scenario.name}, seed {s.seed}, mismatch {s.mismatch:g}, "
+            f"estimators {chosen}{faults}\nlive loop skipped {100 * skipped:.1f} % of its ticks "
+            "(no frames sent then; the replay counts those inputs as timed out)"
+        )
+
+    def run_live(
+        self,
+        out: TextIO | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+        stop: threading.Event | None = None,
+    ) -> LiveRun:
+        """Run the rig and the gateway together for ``settings.duration`` s on ``clock``.
+
+        Prints the live table to ``out`` (nothing when None) and writes the capture. When
+        ``stop`` is set the loop ends after the tick it is in, closes the capture and raises
+        :class:`DemoInterrupted`. Outputs of an earlier run in the same directory are
+        removed first, so that a capture never sits next to another run's report.
+        """
+        settings, rig, faults = self.settings, self.rig, self.faults
+        framer = RigFramer(self.db, channel="vcan0")
+
+        def frames_of(block: RigBlock) -> list[can.Message]:
+            msgs = framer.frames(block.ticks, block.measured, block.times)
+            return faults.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
+
+        core = GatewayCore(self.db, self.config, channel="vcan0")
+        clutches = list(core.estimators)
+        ps3 = {c: CHANNEL_INDEX[f"ps3_{c.lower()}"] for c in clutches}
+        try:
+            settings.out_dir.mkdir(parents=True, exist_ok=True)
+            for stale in (self.report, self.plot):
+                stale.unlink(missing_ok=True)
+        except OSError as err:
+            raise ConfigError(f"--out {settings.out_dir}: {err}") from err
+        channel = f"clutch-demo-{os.getpid()}"
+        # preserve_timestamps: the frames keep demo time instead of the wall clock's.
+        rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        tap = can.Bus(interface="virtual", channel=channel)
+        writer = can.Logger(str(self.capture))
+        written = 0
+
+        def capture(msg: can.Message) -> None:
+            nonlocal written
+            writer.on_message_received(msg)
+            written += 1
+
+        n_total = round(settings.duration / TICK)
+        lateness = np.empty(n_total)
+        n_late = overruns = skipped_since_row = 0
+        rows = RowSchedule(max(1, round(settings.print_period / TICK)))
+        if out is not None:
+            print(table_header(clutches, self.config.estimators), file=out, flush=True)
+        k = 0
+        last_now = 0.0
+        interrupted = False
+        try:
+            block = rig.run(1)
+            pending = frames_of(block)
+            t0 = clock() + 10 * TICK
+            while k < n_total:
+                if stop is not None and stop.is_set():
+                    interrupted = True
+                    break
+                deadline = t0 + k * TICK
+                remaining = deadline - clock()
+                if remaining > SPIN:
+                    sleep(remaining - SPIN)
+                while clock() < deadline:
+                    pass
+                lateness[n_late] = clock() - deadline
+                n_late += 1
+                now = last_now = k * TICK
+                for msg in pending:
+                    rig_bus.send(msg)
+                while (received := gw_bus.recv(timeout=0)) is not None:
+                    core.on_frame(received, now)
+                for msg in core.tick(now):
+                    gw_bus.send(msg)
+                _drain(tap, capture)
+                # The rig does not read the gateway's frames, but its bus queues them: left
+                # there, they would grow its memory by 30 MB a minute.
+                _drain(rig_bus, _discard)
+                for start, shown in rows.due(k):
+                    if out is None:
+                        continue
+                    if shown:
+                        truth = {c: float(block.measured[0][ps3[c]]) for c in clutches}
+                        line = format_row(now, truth, core.last_estimates, skipped_since_row)
+                        skipped_since_row = 0
+                    else:
+                        line = format_skipped_row(start * TICK)
+                    print(line, file=out, flush=True)
+                # Ticks whose deadline has passed are simulated but neither sent nor estimated.
+                next_k = min(max(k + 1, int((clock() - t0) / TICK) + 1), n_total)
+                if next_k > k + 1:
+                    rig.run(next_k - k - 1)
+                    core.count_overruns(next_k - k - 1)
+                    overruns += next_k - k - 1
+                    skipped_since_row += next_k - k - 1
+                k = next_k
+                if k < n_total:
+                    block = rig.run(1)
+                    pending = frames_of(block)
+            if not interrupted and out is not None:
+                for start in rows.remaining(n_total):
+                    print(format_skipped_row(start * TICK), file=out, flush=True)
+            # The last status frame says the gateway stopped cleanly (state stopping), and
+            # where: at the last tick that ran, at the end or before an interruption.
+            gw_bus.send(core.stop(last_now))
+            _drain(tap, capture)
+        finally:
+            writer.stop()
+            for bus in (rig_bus, gw_bus, tap):
+                bus.shutdown()
+        if interrupted:
+            raise DemoInterrupted(last_now, "live", (self.capture,))
+        return LiveRun(
+            n_total, overruns, lateness[:n_late], self.capture, written, core.counts(), faults.counts()
+        )
+
+    def finish(self, live: LiveRun) -> DemoResult:
+        """Replay the capture, write the report and the plot, compare live with replayed.
+
+        An interruption (KeyboardInterrupt) while they are written leaves the complete
+        outputs and removes a half-written one, then raises :class:`DemoInterrupted`.
+        """
+        done: list[Path] = [live.capture]
+        try:
+            result = replay(live.capture, None, self.config)
+            estimates = _live_estimates(self.db, live.capture, list(result.series))
+            statuses = {
+                c: {s.name.lower(): n for s, n in sorted(Counter(st for st, _ in e.values()).items())}
+                for c, e in estimates.items()
+            }
+            doc = report_document({"demo": result}, self.scenario.phases)
+            doc["live"] = self._live_section(live, statuses)
+            write_report(self.report, doc)
+            done.append(self.report)
+            title = self.title(live.overruns / live.ticks)
+            plot_replay(self.plot, result, title=title, phases=self.scenario.phases)
+            done.append(self.plot)
+        except KeyboardInterrupt as err:
+            for path in (self.report, self.plot):
+                if path not in done:
+                    path.unlink(missing_ok=True)
+            raise DemoInterrupted((live.ticks - 1) * TICK, "report", tuple(done)) from err
+        return DemoResult(
+            live.ticks,
+            live.overruns,
+            live.lateness,
+            live.capture,
+            self.report,
+            self.plot,
+            _live_vs_replay(estimates, result),
+            live.faults,
+            live.counts,
+            result,
+            statuses,
+        )
+
+    def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
+        s = self.settings
+        p50, p99, worst = _percentiles(live.lateness)
+        return {
+            "scenario": self.scenario.name,
+            "seed": s.seed,
+            "mismatch": s.mismatch,
+            "faults": list(s.faults),
+            "ticks": live.ticks,
+            "ticks_run": live.ticks - live.overruns,
+            "ticks_skipped": live.overruns,
+            "skipped_percent": 100.0 * live.overruns / live.ticks,
+            "lateness_us": {"p50": p50 * 1e6, "p99": p99 * 1e6, "max": worst * 1e6},
+            "estimates_sent_by_status": statuses,
+            "note": (
+                "the live gateway sends nothing on a tick it skipped; the replay of the capture "
+                "(runs) ticks every period and counts the inputs of those ticks as timed out"
+            ),
+        }
 
 
 def _discard(msg: can.Message) -> None:
@@ -94,117 +490,35 @@ def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> None:
 
 
 def run_demo(
-    settings: DemoSettings, out: TextIO | None = None, clock: Callable[[], float] = time.monotonic
+    settings: DemoSettings,
+    out: TextIO | None = None,
+    clock: Callable[[], float] = time.monotonic,
+    sleep: Callable[[float], None] = time.sleep,
+    stop: threading.Event | None = None,
 ) -> DemoResult:
-    """Run the rig and the gateway together for ``settings.duration`` s of real time.
+    """Run the rig and the gateway together for ``settings.duration`` s of ``clock`` time.
 
-    Prints a table of true (PS3) and estimated clutch pressures every
-    ``settings.print_period`` s to ``out`` (nothing when None), then writes
-    ``demo.log`` (candump), ``report.json`` and ``plot.png`` into ``settings.out_dir``.
+    Prints the live table every ``settings.print_period`` s of demo time to ``out``
+    (nothing when None), then writes ``demo.log`` (candump), ``report.json`` and
+    ``plot.png`` into ``settings.out_dir``. ``clock`` and ``sleep`` are the loop's time
+    (monotonic s); ``stop``, when set, ends it early (:class:`DemoInterrupted`).
+
+    Raises
+    ------
+    ConfigError
+        Before anything is written, for settings that cannot be used.
+    DemoInterrupted
+        When ``stop`` was set, or the report was interrupted; the capture is kept, closed.
     """
-    db = load_database()
-    scenario = load_scenario(settings.scenario)
-    specs = scenario.faults + parse_faults(settings.faults)
-    check_within(specs, settings.duration)
-    faults = FaultInjector(specs, db, seed=settings.seed)
-    rig = Rig(scenario, load_parameters(), seed=settings.seed, mismatch=settings.mismatch, faults=faults)
-    framer = RigFramer(db, channel="vcan0")
-
-    def frames_of(block: RigBlock) -> list[can.Message]:
-        msgs = framer.frames(block.ticks, block.measured, block.times)
-        return faults.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
-
-    config = load_config({"estimator": settings.estimator, "rate_hz": 1.0 / TICK}, {}, None)
-    core = GatewayCore(db, config, channel="vcan0")
-    settings.out_dir.mkdir(parents=True, exist_ok=True)
-    capture = settings.out_dir / "demo.log"
-    channel = f"clutch-demo-{os.getpid()}"
-    # preserve_timestamps: the frames keep demo time instead of the wall clock's.
-    rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-    tap = can.Bus(interface="virtual", channel=channel)
-    writer = can.Logger(str(capture))
-    n_total = round(settings.duration / TICK)
-    lateness = np.empty(n_total)
-    n_late = overruns = 0
-    every_print = max(1, round(settings.print_period / TICK))
-    ps3 = (CHANNEL_INDEX["ps3_a"], CHANNEL_INDEX["ps3_b"])
-    if out is not None:
-        print(
-            f"{'t s':>6s} | {'PS3 A':>6s} {'est A':>6s} | {'PS3 B':>6s} {'est B':>6s} | MPa, "
-            f"estimators {dict(config.estimators)}",
-            file=out,
-        )
-    try:
-        block = rig.run(1)
-        pending = frames_of(block)
-        t0 = clock() + 10 * TICK
-        k = 0
-        while k < n_total:
-            deadline = t0 + k * TICK
-            remaining = deadline - clock()
-            if remaining > SPIN:
-                time.sleep(remaining - SPIN)
-            while clock() < deadline:
-                pass
-            lateness[n_late] = clock() - deadline
-            n_late += 1
-            now = k * TICK
-            for msg in pending:
-                rig_bus.send(msg)
-            while (received := gw_bus.recv(timeout=0)) is not None:
-                core.on_frame(received, now)
-            for msg in core.tick(now):
-                gw_bus.send(msg)
-            _drain(tap, writer.on_message_received)
-            # The rig does not read the gateway's frames, but its bus queues them: left
-            # there, they would grow its memory by 30 MB a minute.
-            _drain(rig_bus, _discard)
-            if out is not None and k % every_print == 0:
-                est = core.last_estimates
-                truth = block.measured[0]
-                print(
-                    f"{now:6.2f} | {truth[ps3[0]] / PA_PER_MPA:6.3f} {est['A'].pressure / PA_PER_MPA:6.3f} | "
-                    f"{truth[ps3[1]] / PA_PER_MPA:6.3f} {est['B'].pressure / PA_PER_MPA:6.3f} | "
-                    f"{est['A'].status.name.lower()}/{est['B'].status.name.lower()}",
-                    file=out,
-                    flush=True,
-                )
-            # Ticks whose deadline has passed are simulated but neither sent nor estimated.
-            next_k = min(max(k + 1, int((clock() - t0) / TICK) + 1), n_total)
-            if next_k > k + 1:
-                rig.run(next_k - k - 1)
-                core.count_overruns(next_k - k - 1)
-                overruns += next_k - k - 1
-            k = next_k
-            if k < n_total:
-                block = rig.run(1)
-                pending = frames_of(block)
-        _drain(tap, writer.on_message_received)
-    finally:
-        writer.stop()
-        for bus in (rig_bus, gw_bus, tap):
-            bus.shutdown()
-    result = replay(capture, None, config)
-    report = settings.out_dir / "report.json"
-    plot = settings.out_dir / "plot.png"
-    write_report(report, report_document({"demo": result}, scenario.phases))
-    plot_replay(plot, result)
-    return DemoResult(
-        n_total, overruns, lateness[:n_late], capture, report, plot, _live_vs_replay(db, capture, result),
-        faults.counts(), core.counts(), result,
-    )
+    demo = Demo(settings)
+    return demo.finish(demo.run_live(out, clock, sleep, stop))
 
 
-def _live_vs_replay(db: Database, capture: Path, result: ReplayResult) -> dict[str, float]:
-    """Largest |live - replayed| estimate per clutch, MPa, over the ticks both have.
-
-    Live and replayed ticks are paired by tick index: the replay's ticks run from the
-    first frame of the capture, a fraction of a tick after the live ones, so the two see
-    their inputs up to a tick apart and agree only to within what the pressure does in
-    a millisecond.
-    """
-    live: dict[str, dict[int, float]] = {c: {} for c in result.series}
+def _live_estimates(
+    db: Database, capture: Path, clutches: Sequence[str]
+) -> dict[str, dict[int, tuple[Status, float]]]:
+    """Clutch -> tick index -> (status, pressure in MPa) of each estimate in the capture."""
+    live: dict[str, dict[int, tuple[Status, float]]] = {c: {} for c in clutches}
     codecs = {c: MessageCodec(db.get_message_by_name(f"TCU_Estimate{c}")) for c in live}
     ids = {codec.frame_id: (c, codec) for c, codec in codecs.items()}
     with can.LogReader(str(capture)) as reader:
@@ -213,17 +527,62 @@ def _live_vs_replay(db: Database, capture: Path, result: ReplayResult) -> dict[s
                 continue
             clutch, codec = ids[msg.arbitration_id]
             values = dict(zip(codec.signal_names, codec.decode_one(msg.data), strict=True))
-            if values["Status"] in (1, 2):  # ok or degraded: a value
-                live[clutch][round(msg.timestamp / TICK)] = values["ClutchPressure"]
+            status = Status(int(values["Status"]))
+            live[clutch][round(msg.timestamp / TICK)] = (status, values["ClutchPressure"])
+    return live
+
+
+def _live_vs_replay(
+    live: Mapping[str, Mapping[int, tuple[Status, float]]], result: ReplayResult
+) -> dict[str, float]:
+    """Largest |live - replayed| estimate per clutch, MPa, over the ticks both have a value.
+
+    Live and replayed ticks are paired by tick index: the replay's ticks run from the
+    first frame of the capture, a fraction of a tick after the live ones, so the two see
+    their inputs up to a tick apart and agree only to within what the pressure does in
+    a millisecond.
+    """
     out = {}
+    valued = (Status.OK, Status.DEGRADED)
     for clutch, series in result.series.items():
+        sent = {k: p for k, (s, p) in live[clutch].items() if s in valued}
         diffs = [
-            abs(live[clutch][k] - p / PA_PER_MPA)
+            abs(sent[int(k)] - p / PA_PER_MPA)
             for k, p in zip(np.round(series.time / TICK).astype(int), series.pressure, strict=True)
-            if np.isfinite(p) and int(k) in live[clutch]
+            if np.isfinite(p) and int(k) in sent
         ]
         out[clutch] = max(diffs) if diffs else float("nan")
     return out
+
+
+def _summary(result: DemoResult) -> list[str]:
+    p50, p99, worst = result.percentiles()
+    lines = [
+        f"gateway loop: {result.ticks} ticks, ran {result.ticks - result.overruns}, skipped "
+        f"{result.overruns} ({100 * result.overrun_fraction:.1f} %, overruns); lateness p50 "
+        f"{p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
+    ]
+    sent = "; ".join(
+        f"{c} " + ", ".join(f"{s} {n}" for s, n in by_status.items())
+        for c, by_status in result.live_statuses.items()
+    )
+    lines.append(f"estimates sent live, by status: {sent}")
+    agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())
+    lines.append(f"live vs replayed estimates, largest difference (MPa): {agree}")
+    lines.extend(f"fault {count}" for count in result.faults)
+    lines.append(f"capture -> {result.capture}; report -> {result.report}; plot -> {result.plot}")
+    return lines
+
+
+def overrun_warning(result: DemoResult) -> str | None:
+    """The warning line when the loop skipped more than :data:`OVERRUN_WARNING` of its ticks."""
+    if result.overrun_fraction <= OVERRUN_WARNING:
+        return None
+    return (
+        f"warning: the loop skipped {100 * result.overrun_fraction:.1f} % of its {TICK * 1e3:g} ms ticks "
+        f"(above {100 * OVERRUN_WARNING:g} %): this machine did not keep the schedule; nothing was sent "
+        "on those ticks, and the replay in the report counts their inputs as timed out"
+    )
 
 
 def demo_command(
@@ -236,30 +595,47 @@ def demo_command(
     mismatch: float,
     faults: Sequence[str] = (),
 ) -> int:
-    """``clutch-gateway demo``: run, print the table and a summary; return the exit status."""
-    import sys
+    """``clutch-gateway demo``: run, print the table and a summary; return the exit status.
 
-    settings = DemoSettings(
-        duration=duration,
-        out_dir=out_dir,
-        scenario=scenario,
-        seed=seed,
-        mismatch=mismatch,
-        estimator=estimator,
-        faults=tuple(faults),
+    SIGINT or SIGTERM ends the live run after the current tick: the capture is closed and
+    kept, one line on stderr says where it stopped, and the status is 128 + the signal
+    (130 for Ctrl-C). Settings that cannot be used raise :class:`ConfigError` before
+    anything is written.
+    """
+    demo = Demo(
+        DemoSettings(
+            duration=duration,
+            out_dir=out_dir,
+            scenario=scenario,
+            seed=seed,
+            mismatch=mismatch,
+            estimator=estimator,
+            faults=tuple(faults),
+        )
     )
+    stop = threading.Event()
+    signals: list[int] = []
+
+    def _stop(signum: int, _frame: FrameType | None) -> None:
+        signals.append(signum)
+        stop.set()
+
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        result = run_demo(settings, out=sys.stdout)
-    except FaultError as err:
-        raise ConfigError(str(err)) from err
-    p50, p99, worst = result.percentiles()
-    print(
-        f"gateway loop: {result.ticks} ticks, lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
-        f"max {worst * 1e6:.0f} us; overruns {result.overruns}"
-    )
-    agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())
-    print(f"live vs replayed estimates, largest difference (MPa): {agree}")
-    for count in result.faults:
-        print(f"fault {count}")
-    print(f"capture -> {result.capture}; report -> {result.report}; plot -> {result.plot}")
+        try:
+            live = demo.run_live(out=sys.stdout, stop=stop)
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
+        # The replay and the report run with the default handlers: Ctrl-C interrupts them
+        # at once instead of after the replay.
+        result = demo.finish(live)
+    except DemoInterrupted as err:
+        print(err.line(), file=sys.stderr)
+        return 128 + (signals[0] if signals else signal.SIGINT)
+    for line in _summary(result):
+        print(line)
+    warning = overrun_warning(result)
+    if warning is not None:
+        print(warning, file=sys.stderr)
     return 0
