@@ -25,7 +25,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +33,9 @@ from numpy.typing import NDArray
 from gateway.errors import GatewayError
 from gateway.estimators.base import EstimatorStats, Source, Status
 from gateway.replay import ClutchSeries, ReplayResult
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 MPA = 1.0e6
 
@@ -229,14 +232,39 @@ def plot_replay(
     title: str | None = None,
     phases: Mapping[str, tuple[float, float]] | None = None,
 ) -> None:
-    """PNG of PS3 (truth), PS4 and the estimate with its ±2 std band, per clutch.
+    """Write :func:`replay_figure` of ``result`` as a PNG.
+
+    Raises
+    ------
+    GatewayError
+        If the file cannot be written.
+    """
+    import matplotlib.pyplot as plt
+
+    fig = replay_figure(result, title=title, phases=phases)
+    try:
+        fig.savefig(path, dpi=110)
+    except OSError as err:
+        raise GatewayError(f"cannot write plot {path}: {err}") from err
+    finally:
+        plt.close(fig)
+
+
+def replay_figure(
+    result: ReplayResult,
+    *,
+    title: str | None = None,
+    phases: Mapping[str, tuple[float, float]] | None = None,
+) -> Figure:
+    """PS3 (truth), PS4 and the estimate with its ±2 std band, per clutch (MPa on log time).
 
     Under each clutch's pressures, its error (estimate - PS3, MPa) on an axis scaled to
     the ticks after the settling window, the ticks judged by the report: the start-up
     transient, shaded grey, runs off it. Shaded orange: the ticks whose estimate went out
     with a status other than ``ok``. ``phases`` (log time, s), the ``[phases]`` table of
-    a scenario, are shaded and named in both panels. The title is ``title`` (default: the
-    log and the estimators); each column's legend sits under its panels.
+    a scenario, are shaded and named in both panels where they overlap the log. The title
+    is ``title`` (default: the log and the estimators); each column's legend sits under
+    its panels, covering no trace. The caller closes the figure (``pyplot.close``).
     """
     import matplotlib
 
@@ -260,7 +288,11 @@ def plot_replay(
         s = result.series[clutch]
         top, bottom = axes[0][col], axes[1][col]
         phase_handles = []
-        for i, (name, (t0, t1)) in enumerate((phases or {}).items()):
+        for i, (name, (start, end)) in enumerate((phases or {}).items()):
+            # A phase beyond the log would stretch the time axis over nothing.
+            t0, t1 = max(start, result.start), min(end, result.end)
+            if t0 >= t1:
+                continue
             color = phase_colors[i % len(phase_colors)]
             for ax in (top, bottom):
                 ax.axvspan(t0, t1, color=color, alpha=0.12, lw=0, zorder=0)
@@ -269,7 +301,7 @@ def plot_replay(
                 (t0 + t1) / 2, 0.99, name, transform=top.get_xaxis_transform(), rotation=90,
                 ha="center", va="top", fontsize=7, color="0.3",
             )
-            phase_handles.append(Patch(color=color, alpha=0.12, label=f"phase {name} {t0:g}-{t1:g} s"))
+            phase_handles.append(Patch(color=color, alpha=0.12, label=f"phase {name} {start:g}-{end:g} s"))
         top.plot(s.time, s.ps3 / MPA, color="k", lw=1.6, label="PS3 clutch (rig truth)")
         top.plot(s.time, s.ps4 / MPA, color="tab:red", lw=0.8, alpha=0.8, label="PS4 valve output")
         top.plot(
@@ -332,9 +364,4 @@ def plot_replay(
         )
     fig.suptitle(title if title is not None else f"replay of {result.path.name}: estimators {chosen}")
     fig.tight_layout()
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as err:
-        raise GatewayError(f"cannot write plot {path}: {err}") from err
-    finally:
-        plt.close(fig)
+    return fig

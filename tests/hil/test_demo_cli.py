@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -15,7 +14,6 @@ from dbc import load_database
 from gateway.cli import main
 
 _STATUS = load_database().get_message_by_name("TCU_GatewayStatus")
-_REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.mark.parametrize(
@@ -64,13 +62,12 @@ def test_an_out_under_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFi
 
 
 def test_ctrl_c_stops_the_demo_with_130_and_keeps_the_capture_closed(tmp_path: Path) -> None:
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(_REPO), os.environ.get("PYTHONPATH")])))
+    command = ["demo", "--duration", "600", "--scenario", "step", "--out", str(tmp_path)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gateway", "demo", "--duration", "600", "--out", str(tmp_path), "--scenario", "step"],
+        [sys.executable, "-m", "gateway", *command],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env=env,
     )
     try:
         assert proc.stdout is not None

@@ -10,7 +10,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import threading
 from collections import Counter
 from pathlib import Path
 
@@ -28,34 +27,11 @@ from hil.demo import (
     run_demo,
 )
 
+from .fake_time import FakeTime
+
 _DB = load_database()
 _ESTIMATE = {c: _DB.get_message_by_name(f"TCU_Estimate{c}") for c in "AB"}
 _STATUS = _DB.get_message_by_name("TCU_GatewayStatus")
-
-
-class FakeTime:
-    """A monotonic clock that advances 1 us per reading and by what the loop sleeps.
-
-    ``stalls`` maps the n-th call of :meth:`sleep` (from 1) to extra seconds lost in it,
-    as a machine that takes the CPU away; ``stop_at`` sets ``stop`` in that call.
-    """
-
-    def __init__(self, stalls: dict[int, float] | None = None, stop_at: int | None = None) -> None:
-        self.t = 0.0
-        self.sleeps = 0
-        self.stalls = stalls or {}
-        self.stop_at = stop_at
-        self.stop = threading.Event()
-
-    def clock(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.sleeps += 1
-        self.t += seconds + self.stalls.get(self.sleeps, 0.0)
-        if self.sleeps == self.stop_at:
-            self.stop.set()
 
 
 def _rows(table: str) -> list[list[str]]:
@@ -91,8 +67,9 @@ def test_rows_are_due_on_their_schedule_whatever_ticks_ran() -> None:
 
 def test_a_stalled_loop_still_prints_every_row_and_warns_of_its_overruns(tmp_path: Path) -> None:
     # The 151st sleep (before tick 150, which sleeps until 0.2 ms before its deadline)
-    # loses 0.25 s: tick 150 runs late and ticks 151-399 are skipped. The old table printed only the ticks at multiples of the
-    # print period that ran, and so left out rows 0.2, 0.3 and 0.4 without a word.
+    # loses 0.25 s: tick 150 runs late and ticks 151-399 are skipped. The old table
+    # printed only the ticks at multiples of the print period that ran, and so left out
+    # rows 0.2 and 0.3 and showed none of the skipped ticks.
     fake = FakeTime(stalls={151: 0.25})
     out = io.StringIO()
     result = run_demo(
