@@ -37,7 +37,7 @@ def main() -> None:
         )
     print(
         f"demo {args.seconds:g} s ({args.scenario}): {describe(result.lateness)}  overruns {result.overruns} "
-        f"of {result.ticks} ticks"
+        f"of {result.ticks} ticks ({100 * result.overrun_fraction:.1f} %)"
     )
     base = idle_lateness(args.seconds / 10, TICK, SPIN)
     print(f"baseline idle loop {args.seconds / 10:g} s:   {describe(base)}")

@@ -91,24 +91,33 @@ class DemoInterrupted(Exception):  # noqa: N818 (an interruption, not an error)
     ----------
     at : float
         Demo time of the last tick that ran, s.
+    duration : float
+        Demo time the run was to last, s.
     stage : str
         ``"live"`` (during the loop) or ``"report"`` (writing the report and the plot).
     kept : tuple of Path
         The outputs that were written completely and kept.
     """
 
-    def __init__(self, at: float, stage: str, kept: tuple[Path, ...]) -> None:
+    def __init__(self, at: float, duration: float, stage: str, kept: tuple[Path, ...]) -> None:
         self.at = at
+        self.duration = duration
         self.stage = stage
         self.kept = kept
         super().__init__(self.line())
 
     def line(self) -> str:
         """The one line a user sees, naming where it stopped and what was kept."""
-        where = "in the live run" if self.stage == "live" else "while writing the report and plot"
-        kept = ", ".join(str(p) for p in self.kept) or "nothing"
-        missing = "" if self.stage == "report" else f"; {REPORT} and {PLOT} not written"
-        return f"interrupted {where} at demo time {self.at:.3f} s; kept (closed, readable): {kept}{missing}"
+        kept = ", ".join(str(p) for p in self.kept)
+        if self.stage == "live":
+            return (
+                f"interrupted at demo time {self.at:.3f} s of {self.duration:g} s; kept (closed, readable): "
+                f"{kept}; {REPORT} and {PLOT} not written"
+            )
+        return (
+            f"interrupted while writing the report and plot, after the whole live run ({self.duration:g} s); "
+            f"kept: {kept}"
+        )
 
 
 @dataclass(frozen=True)
@@ -119,7 +128,6 @@ class LiveRun:
     overruns: int
     lateness: np.ndarray
     capture: Path
-    frames: int
     counts: GatewayCounts
     faults: tuple[FaultCount, ...]
 
@@ -338,12 +346,6 @@ class Demo:
         gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         tap = can.Bus(interface="virtual", channel=channel)
         writer = can.Logger(str(self.capture))
-        written = 0
-
-        def capture(msg: can.Message) -> None:
-            nonlocal written
-            writer.on_message_received(msg)
-            written += 1
 
         n_total = round(settings.duration / TICK)
         lateness = np.empty(n_total)
@@ -377,7 +379,7 @@ class Demo:
                     core.on_frame(received, now)
                 for msg in core.tick(now):
                     gw_bus.send(msg)
-                _drain(tap, capture)
+                _drain(tap, writer.on_message_received)
                 # The rig does not read the gateway's frames, but its bus queues them: left
                 # there, they would grow its memory by 30 MB a minute.
                 _drain(rig_bus, _discard)
@@ -408,16 +410,14 @@ class Demo:
             # The last status frame says the gateway stopped cleanly (state stopping), and
             # where: at the last tick that ran, at the end or before an interruption.
             gw_bus.send(core.stop(last_now))
-            _drain(tap, capture)
+            _drain(tap, writer.on_message_received)
         finally:
             writer.stop()
             for bus in (rig_bus, gw_bus, tap):
                 bus.shutdown()
         if interrupted:
-            raise DemoInterrupted(last_now, "live", (self.capture,))
-        return LiveRun(
-            n_total, overruns, lateness[:n_late], self.capture, written, core.counts(), faults.counts()
-        )
+            raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
+        return LiveRun(n_total, overruns, lateness[:n_late], self.capture, core.counts(), faults.counts())
 
     def finish(self, live: LiveRun) -> DemoResult:
         """Replay the capture, write the report and the plot, compare live with replayed.
@@ -444,7 +444,8 @@ class Demo:
             for path in (self.report, self.plot):
                 if path not in done:
                     path.unlink(missing_ok=True)
-            raise DemoInterrupted((live.ticks - 1) * TICK, "report", tuple(done)) from err
+            at = (live.ticks - 1) * TICK
+            raise DemoInterrupted(at, self.settings.duration, "report", tuple(done)) from err
         return DemoResult(
             live.ticks,
             live.overruns,
@@ -602,16 +603,14 @@ def demo_command(
     (130 for Ctrl-C). Settings that cannot be used raise :class:`ConfigError` before
     anything is written.
     """
-    demo = Demo(
-        DemoSettings(
-            duration=duration,
-            out_dir=out_dir,
-            scenario=scenario,
-            seed=seed,
-            mismatch=mismatch,
-            estimator=estimator,
-            faults=tuple(faults),
-        )
+    settings = DemoSettings(
+        duration=duration,
+        out_dir=out_dir,
+        scenario=scenario,
+        seed=seed,
+        mismatch=mismatch,
+        estimator=estimator,
+        faults=tuple(faults),
     )
     stop = threading.Event()
     signals: list[int] = []
@@ -620,9 +619,15 @@ def demo_command(
         signals.append(signum)
         stop.set()
 
+    # Handled from the start: building the rig loads compiled code for seconds, and a
+    # KeyboardInterrupt inside numba surfaces as a chained SystemError.
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
+            demo = Demo(settings)
+            if stop.is_set():
+                print("interrupted before the live run started; nothing written", file=sys.stderr)
+                return 128 + signals[0]
             live = demo.run_live(out=sys.stdout, stop=stop)
         finally:
             for signum, handler in previous.items():

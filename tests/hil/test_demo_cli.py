@@ -12,6 +12,8 @@ import pytest
 
 from dbc import load_database
 from gateway.cli import main
+from hil import demo as demo_module
+from plant.scenario import Scenario
 
 _STATUS = load_database().get_message_by_name("TCU_GatewayStatus")
 
@@ -86,9 +88,10 @@ def test_ctrl_c_stops_the_demo_with_130_and_keeps_the_capture_closed(tmp_path: P
     assert "Traceback" not in err
     (line,) = err.splitlines()
     capture = tmp_path / "demo.log"
-    assert line.startswith("interrupted in the live run at demo time "), line
+    assert line.startswith("interrupted at demo time "), line
+    assert " s of 600 s; " in line
     assert f"kept (closed, readable): {capture}; report.json and plot.png not written" in line
-    reached = float(line.split("demo time ")[1].split(" s;")[0])
+    reached = float(line.split("demo time ")[1].split(" s of")[0])
     with can.LogReader(str(capture)) as reader:
         frames = list(reader)
     # The capture ends with the gateway's last status frame, stopping, at the time named.
@@ -97,3 +100,21 @@ def test_ctrl_c_stops_the_demo_with_130_and_keeps_the_capture_closed(tmp_path: P
     assert frames[-1].timestamp == pytest.approx(reached, abs=1e-3)
     assert "gateway loop:" not in rest
     assert not (tmp_path / "report.json").exists()
+
+
+def test_ctrl_c_while_the_rig_is_built_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = demo_module.load_scenario
+
+    def interrupted_while_loading(name: str) -> Scenario:
+        signal.raise_signal(signal.SIGINT)
+        return real(name)
+
+    monkeypatch.setattr(demo_module, "load_scenario", interrupted_while_loading)
+    out = tmp_path / "out"
+    assert main(["demo", "--duration", "1", "--scenario", "step", "--out", str(out)]) == 130
+    assert capsys.readouterr().err == "interrupted before the live run started; nothing written\n"
+    assert not out.exists()
+    # The default handler is back: the demo's own was for the demo only.
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
