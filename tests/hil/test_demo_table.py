@@ -18,6 +18,7 @@ import pytest
 
 from dbc import load_database
 from gateway.estimators.base import Estimate, Source, Status
+from hil import demo as demo_module
 from hil.demo import (
     DemoInterrupted,
     DemoSettings,
@@ -162,3 +163,23 @@ def test_a_stop_ends_the_live_run_with_the_capture_closed(tmp_path: Path) -> Non
     assert _STATUS.decode(last.data)["State"] == "stopping"
     assert last.timestamp == pytest.approx(0.3)
     assert not (tmp_path / "report.json").exists() and not (tmp_path / "plot.png").exists()
+
+
+def test_ctrl_c_while_the_plot_is_written_keeps_the_capture_and_report_only(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def half_a_plot(path: Path, *args: object, **kwargs: object) -> None:
+        path.write_bytes(b"\x89PNG")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo_module, "plot_replay", half_a_plot)
+    fake = FakeTime()
+    with pytest.raises(DemoInterrupted) as caught:
+        run_demo(
+            DemoSettings(duration=0.3, out_dir=tmp_path, scenario="step"), clock=fake.clock, sleep=fake.sleep
+        )
+    assert caught.value.stage == "report"
+    assert caught.value.kept == (tmp_path / "demo.log", tmp_path / "report.json")
+    assert caught.value.line().startswith("interrupted while writing the report and plot, after the whole")
+    assert json.loads((tmp_path / "report.json").read_text())["live"]["ticks"] == 300
+    assert not (tmp_path / "plot.png").exists()
