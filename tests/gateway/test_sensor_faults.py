@@ -34,6 +34,8 @@ from plant.recorder import record, record_scenario
 from plant.rig import Rig
 from plant.scenario import load_scenario
 
+from ..hil.fake_time import FakeTime
+
 MPA = 1.0e6
 #: What an estimate that goes out ``ok`` while a fault is on must meet: 2.5 times the bound
 #: test_ukf.py holds the UKF to on clean logs, for the fault's first samples, taken in
@@ -304,8 +306,10 @@ def test_live_on_the_virtual_bus_a_stuck_ps4_falls_back(
     tmp_path: Path, db: cantools.database.can.Database
 ) -> None:
     # The rig and the gateway in one 1 kHz loop on python-can's virtual bus (the demo), the
-    # rig's PS4 stuck from 0.9 s through the fill. Late ticks are skipped, so the timing
-    # is looser than in a replay.
+    # rig's PS4 stuck from 0.9 s through the fill. The loop runs on an injected clock: on
+    # the wall clock a loaded machine skips whole stretches of ticks (once 1577 of 1600),
+    # and what is judged here is the fallback, not the machine's schedule.
+    fake = FakeTime()
     result = run_demo(
         DemoSettings(
             duration=1.6,
@@ -316,6 +320,8 @@ def test_live_on_the_virtual_bus_a_stuck_ps4_falls_back(
             faults=("stuck:ps4_a@0.9+0.4",),
         ),
         out=io.StringIO(),
+        clock=fake.clock,
+        sleep=fake.sleep,
     )
     assert result.counts.nis_alarms >= 1
     est = db.get_message_by_name("TCU_EstimateA")
