@@ -78,6 +78,7 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
         help="write RMS and maximum error against PS3 per clutch (JSON)",
     )
     p.add_argument("--plot", type=Path, default=None, metavar="P.png", help="plot PS3, PS4 and the estimates")
+    _add_log_channel_argument(p, "replay")
     p.add_argument(
         "--phases",
         type=Path,
@@ -94,6 +95,17 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
     _add_config_arguments(p)
 
 
+def _add_log_channel_argument(p: argparse.ArgumentParser, verb: str) -> None:
+    p.add_argument(
+        "--channel",
+        default=None,
+        metavar="CH",
+        help=f"{verb} only this channel of the log, as the log names it: the interface of a candump "
+        "log (can0), the number in an ASC, BLF or TRC (1, 2, ...); frames on others are counted "
+        "and ignored",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-gateway``."""
     parser = argparse.ArgumentParser(prog="clutch-gateway", description="Clutch-pressure gateway (TCU role).")
@@ -104,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
         "check", help="decode a CAN log with the DBC, verify every frame's CRC and counter"
     )
     p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
+    _add_log_channel_argument(p_check, "check")
+    p_check.add_argument(
+        "--no-period-check",
+        action="store_true",
+        help="show the periods without judging them against the DBC (a capture of a loop that skipped ticks)",
+    )
 
     p_run = sub.add_parser("run", help="run the gateway on a live python-can bus until SIGINT/SIGTERM")
     p_run.add_argument("--interface", default=None, help="python-can interface, e.g. socketcan or virtual")
@@ -155,8 +173,8 @@ def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
     return load_config(options, os.environ, args.config)
 
 
-def _cmd_check(log: Path) -> int:
-    result = check_log(load_database(), log)
+def _cmd_check(args: argparse.Namespace) -> int:
+    result = check_log(load_database(), args.log, channel=args.channel)
     print(
         f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}"
     )
@@ -166,11 +184,25 @@ def _cmd_check(log: Path) -> int:
             f"{st.name:20s} {st.frames:8d} {period:>10s} {st.crc_errors:8d} "
             f"{st.counter_errors:8d} {st.decode_errors:8d}"
         )
+    off = [] if args.no_period_check else result.period_failures
+    for st in result.messages.values():
+        remark = st.period_remark()
+        if remark is None or st.mean_period is None or st.cycle_time is None:
+            continue
+        if args.no_period_check and st.period_judged:
+            remark = "not judged (--no-period-check)"
+        print(f"period: {st.name} {st.mean_period * 1e3:.3f} ms, DBC {st.cycle_time * 1e3:g} ms: {remark}")
+    channels = (
+        f"; channel {result.channel}, frames on other channels {result.other_channels} (ignored)"
+        if result.channel is not None
+        else ""
+    )
     print(
         f"unknown {result.unknown}, error frames {result.error_frames}, "
-        f"remote {result.remote_frames}, CAN FD {result.fd_frames}; failures {result.failures}"
+        f"remote {result.remote_frames}, CAN FD {result.fd_frames}; out of order {result.out_of_order}"
+        f"{channels}; periods off {len(off)}; failures {result.failures + len(off)}"
     )
-    return 1 if result.failures else 0
+    return 1 if result.failures or off else 0
 
 
 def _counts_line(c: GatewayCounts) -> str:
@@ -229,7 +261,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from gateway.replay import replay
 
     config = _config(args, ("skip_bad",))
-    result = replay(args.log, args.out, config)
+    result = replay(args.log, args.out, config, channel=args.channel)
     print(
         f"replayed {result.path}: {result.end - result.start:.3f} s of log, {result.frames_in} frames, "
         f"{result.ticks} ticks, {result.frames_out} gateway frames in {result.wall_time:.2f} s "
@@ -241,7 +273,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             + ("; input ended early at one" if result.truncated else "")
             + f"; out of order {result.reordered}"
         )
+    if result.channel is not None:
+        print(f"channel {result.channel}; frames on other channels {result.other_channels} (ignored)")
     print(_counts_line(result.counts))
+    from gateway.report import replay_warnings
+
+    for warning in replay_warnings(result):
+        print(f"warning: {warning}", file=sys.stderr)
     if args.report or args.compare:
         _report(args, config, result)
     if args.plot:
@@ -296,7 +334,7 @@ def _report(args: argparse.Namespace, config: GatewayConfig, result: ReplayResul
     label = ",".join(f"{c}={e}" for c, e in config.estimators.items())
     results = {label: result}
     for name, cfg in _compare_configs(config, args.compare or "").items():
-        results[name] = replay(args.log, None, cfg)
+        results[name] = replay(args.log, None, cfg, channel=args.channel)
     doc = report_document(results, phases)
     print(
         f"{'run':18s} {'clutch':6s} {'estimator':9s} {'RMS MPa':>8s} {'max MPa':>8s} "
@@ -319,7 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "check":
-            return _cmd_check(args.log)
+            return _cmd_check(args)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "demo":

@@ -3,20 +3,44 @@
 python-can reads every format the gateway takes (candump ``-L`` ``.log``, ``.asc``,
 ``.blf``, ``.csv``, ``.trc``, ``.db``; text formats optionally ``.gz``), but on a damaged
 file its readers raise whatever their parser met (``struct.error`` and ``zlib.error``
-inside a BLF container, ``BLFParseError``, ``sqlite3.DatabaseError``), read a candump line
-cut off inside its data as a shorter frame, and drop a TRC line they cannot split with
-no more than a log message. :class:`LogFrames` makes each of these a bad record: a
-:class:`~gateway.errors.LogError` naming the file and the line (text formats) or the
-frame it follows (binary ones), or with ``skip_bad`` a count. For candump ``.log`` files
-the reading goes on with the next line; the other formats cannot be resumed inside
-python-can's readers, so there a bad record ends the input early (``truncated``).
+inside a BLF container, ``BLFParseError``, ``sqlite3.DatabaseError``), read a line cut
+off inside its data as a shorter frame, read a BLF cut off inside a container as a
+shorter log, and drop a TRC line they cannot split with no more than a log message.
+:class:`LogFrames` makes each of these a bad record: a :class:`~gateway.errors.LogError`
+naming the file and the line (text formats) or the frame it follows (binary ones), or
+with ``skip_bad`` a count. For candump ``.log`` files the reading goes on with the next
+line; the other formats cannot be resumed inside python-can's readers, so there a bad
+record ends the input early (``truncated``). A text log's last line without an end of
+line, when it is a record (a candump, ASC, CSV or TRC frame line), was cut off mid-write
+and is a bad record too. A BLF shorter than its header states, or holding fewer objects
+than it states, ended early in the same way.
 
 A frame whose timestamp is not a finite number within :data:`MAX_TIMESTAMP`, or whose
 ID or DLC is not one a CAN controller could deliver, is a bad record too (its reader
-holds no state that it spoils, so reading goes on after it in every format), and so,
-when a ``max_gap`` is given, is one stamped more than ``max_gap`` after the latest frame
-before it: replay runs every tick of a silence, and one wrong digit in a timestamp asks
-for years of them.
+holds no state that it spoils, so reading goes on after it in every format). Error
+frames are exempt from the ID and DLC rule: they are not inputs, and their ID and DLC
+fields hold whatever the logging tool put there. A file that holds no record at all (a
+text file with a log's suffix) is an error: ``FILE holds no CAN frames``.
+
+Log time (:class:`LogClock`, the one set of timestamp rules of ``replay`` and ``check``)
+is an integer number of nanoseconds since the first frame, quantised to
+:data:`TIME_RESOLUTION_NS` (1 µs, what candump, ASC, TRC and CSV carry; a BLF's
+nanoseconds are rounded to it): python-can gives float seconds, which at epoch scale
+resolve only ~0.2 µs, so the frames of one recording stamped from 0 or from 1.7e9 s
+would otherwise be different inputs. ``round((t - t0) * 1e6)`` is exact for stamps on a
+microsecond grid below 2**31 s (2038): the two floats' errors add up to at most 0.48 µs.
+A frame stamped earlier than the latest one before it is counted out of order and taken
+at the latest time; one stamped more than ``max_gap`` (:data:`MAX_GAP`) after it is a
+bad record: replay runs every tick of a silence, and one wrong digit in a timestamp
+asks for years of them.
+
+Channels, as the log names them (:func:`channel_name`): a candump log's interface name
+(``can0``), the channel number an ASC, BLF or TRC file shows (1, 2, ...; python-can
+numbers ASC and BLF channels from 0, TRC ones from 1). CSV and SQLite logs record none.
+With ``channel`` given, frames on other channels are counted (``other_channels``) and
+not read; without it, frames of one of the rig's messages on more than one channel are
+an error naming the channels, since one message's counters from two buses interleaved
+are nothing but counter errors.
 """
 
 from __future__ import annotations
@@ -27,12 +51,13 @@ import re
 import sqlite3
 import struct
 import zlib
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import IO, TextIO, cast
+from typing import IO, TextIO, TypeGuard, cast
 
 import can
+from can.io.asc import ASC_MESSAGE_REGEX
 from can.io.blf import BLFParseError
 
 from gateway.errors import LogError
@@ -54,12 +79,22 @@ READ_ERRORS: tuple[type[Exception], ...] = (
     BLFParseError,
 )
 
+#: What reading on to name the channels of a log may meet: a bad record ends the scan.
+_SCAN_ERRORS: tuple[type[Exception], ...] = (LogError, *READ_ERRORS)
+
 #: What opening a log may raise besides: a format whose optional dependency is missing.
 _OPEN_ERRORS: tuple[type[Exception], ...] = (*READ_ERRORS, ImportError)
 
 #: Largest timestamp magnitude taken, s: 2**32 s of Unix time is the year 2106, and beyond
 #: it a float no longer resolves a microsecond, nor lets a 1 kHz tick grid advance.
 MAX_TIMESTAMP = 2.0**32
+
+#: Longest silence between two frames taken, s. Replay runs and keeps every tick of it
+#: (60 000 a minute at 1 kHz); a frame stamped later is a bad record.
+MAX_GAP = 60.0
+
+#: Resolution of log time, ns: the microsecond candump, ASC, TRC and CSV logs carry.
+TIME_RESOLUTION_NS = 1_000
 
 #: One candump ``-L`` record, as can-utils and python-can write it:
 #: ``(timestamp) channel id#data [R|T]``, with ``id#R[dlc]`` for remote frames and
@@ -68,6 +103,108 @@ CANDUMP_LINE = re.compile(
     r"\(\d+(?:\.\d*)?\)\s+\S+\s+(?:[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#"
     r"(?:[Rr][0-9A-Fa-f]?|#[0-9A-Fa-f](?:[0-9A-Fa-f]{2})*|(?:[0-9A-Fa-f]{2})*)(?:\s+[RrTt])?"
 )
+
+#: Formats whose python-can reader numbers channels from 0, where the file counts from 1.
+_CHANNELS_FROM_ZERO = frozenset({".asc", ".blf"})
+#: Formats that record no channel.
+_NO_CHANNELS = frozenset({".csv", ".db"})
+
+_CUT_OFF = "truncated record (no end of line)"
+
+
+def _is_number(value: object) -> TypeGuard[float]:
+    return isinstance(value, int | float) and not isinstance(value, bool)
+
+
+def _is_int(value: object) -> TypeGuard[int]:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _hex(value: object) -> str:
+    return f"0x{value:X}" if _is_int(value) and value >= 0 else repr(value)
+
+
+def channel_name(channel: object, suffix: str) -> str | None:
+    """The channel of a frame as the log of format ``suffix`` names it (None: no channel).
+
+    python-can's ``msg.channel`` is an int for ASC, BLF and TRC (ASC and BLF from 0,
+    TRC from 1) and the interface name for candump: the name returned is what the file
+    itself shows, ``1`` for an ASC's first channel as for a TRC's, ``can0`` in a candump log.
+    """
+    if channel is None or suffix in _NO_CHANNELS:
+        return None
+    if _is_int(channel) and suffix in _CHANNELS_FROM_ZERO:
+        return str(channel + 1)
+    return str(channel)
+
+
+def timestamp_problem(t: object) -> str | None:
+    """Why ``t`` is not a frame's timestamp (finite, s, within :data:`MAX_TIMESTAMP`), or None."""
+    if not (_is_number(t) and math.isfinite(t) and abs(t) <= MAX_TIMESTAMP):
+        return f"timestamp {t!r} is not a time (finite, at most {MAX_TIMESTAMP:.0f} s)"
+    return None
+
+
+class LogClock:
+    """Log time of a sequence of frames, in integer ns since the first one.
+
+    Parameters
+    ----------
+    max_gap : float, optional
+        Longest time, s, a frame may be stamped after the latest one before it
+        (:meth:`problem`); None for no limit.
+    """
+
+    def __init__(self, max_gap: float | None = MAX_GAP) -> None:
+        self.max_gap_us = None if max_gap is None else round(max_gap * 1e6)
+        #: Timestamp of the first frame, s, as the log has it: log time 0.
+        self.origin: float | None = None
+        #: Frames stamped earlier than the latest one before them.
+        self.out_of_order = 0
+        self._latest_us = 0
+
+    @property
+    def latest_ns(self) -> int:
+        """Log time reached, ns: that of the latest frame taken."""
+        return self._latest_us * TIME_RESOLUTION_NS
+
+    def _us(self, t: float) -> int:
+        assert self.origin is not None
+        return round((t - self.origin) * 1e6)
+
+    def problem(self, t: object) -> str | None:
+        """Why a frame stamped ``t`` (s) is a bad record, or None."""
+        if (problem := timestamp_problem(t)) is not None or not _is_number(t):
+            return problem
+        if self.origin is not None and self.max_gap_us is not None:
+            gap = self._us(t) - self._latest_us
+            if gap > self.max_gap_us:
+                return (
+                    f"timestamp {t!r} is {gap * 1e-6:.6g} s after the latest frame before it "
+                    f"(more than {self.max_gap_us * 1e-6:g} s: a corrupt timestamp, or recordings to split)"
+                )
+        return None
+
+    def take(self, t: float) -> int:
+        """Log time, ns, of the next frame, stamped ``t`` (s; :meth:`problem` found none).
+
+        A frame stamped earlier than the latest one is counted out of order and taken at
+        the latest time, as a receiver sees it when it arrives.
+        """
+        if self.origin is None:
+            self.origin = t
+            return 0
+        us = self._us(t)
+        if us < self._latest_us:
+            self.out_of_order += 1
+        else:
+            self._latest_us = us
+        return self._latest_us * TIME_RESOLUTION_NS
+
+    def timed(self, frames: Iterable[can.Message]) -> Iterator[tuple[int, can.Message]]:
+        """``(log time ns, frame)`` of frames whose timestamps are known to be times."""
+        for msg in frames:
+            yield self.take(msg.timestamp), msg
 
 
 class _TRCReader(can.TRCReader):
@@ -84,8 +221,13 @@ class _BLFReader(can.BLFReader):
     python-can steps from one object of a container to the next by the object's size, so
     a size of 0 makes it read the same object for ever (yielding the same frame again and
     again, or nothing at all). Each container is walked here first as python-can walks it,
-    and read only up to such an object, which is then an error.
+    and read only up to such an object, which is then an error. The walk also counts the
+    whole objects in the containers, for :meth:`ended_early`.
     """
+
+    def __init__(self, file: Path) -> None:
+        super().__init__(file)
+        self.objects = 0
 
     def _parse_container(self, data: bytes) -> Iterator[can.Message]:
         whole = b"".join((self._tail, data))
@@ -97,8 +239,34 @@ class _BLFReader(can.BLFReader):
                 self._tail = b""
                 yield from super()._parse_container(whole[:found])
                 raise BLFParseError(f"object of {size} bytes, smaller than its header")
+            if found + size <= len(whole):
+                # An object cut by the container's end is counted with the next container.
+                self.objects += 1
             pos = found + size
         yield from super()._parse_container(data)
+
+    def short_file(self, actual: int) -> str | None:
+        """Why a file of ``actual`` bytes is shorter than its header states, or None.
+
+        python-can writes the size when it closes the file (144, the header's own, until
+        then): a smaller stated size says nothing.
+        """
+        if self.file_size > actual:
+            return f"input ended early: its header states {self.file_size} bytes, the file has {actual}"
+        return None
+
+    def ended_early(self) -> str | None:
+        """Why the objects read fall short of what the header states, or None.
+
+        The count is of the objects written into the containers (python-can's and
+        Vector's writers count no container), whatever their type.
+        """
+        if self.objects < self.object_count:
+            return (
+                f"input ended early: its header states {self.object_count} objects, "
+                f"the file holds {self.objects}"
+            )
+        return None
 
 
 _TEXT_READERS: Mapping[str, type[can.io.generic.TextIOMessageReader]] = MappingProxyType(
@@ -110,13 +278,13 @@ class _Lines:
     """A text file as an iterator of lines that knows the number of the last one read.
 
     python-can's text readers iterate over their file; handing them this object instead
-    is what lets an error name its line, and, for candump files, lets each line be
-    checked before python-can parses it (python-can reads a line cut off inside its
-    data as a shorter frame without complaint).
+    is what lets an error name its line, and lets each line be checked before python-can
+    parses it (python-can reads a line cut off inside its data as a shorter frame
+    without complaint).
     """
 
     def __init__(
-        self, file: IO[str], path: Path, check: Callable[[str], str | None] | None, skip_bad: bool
+        self, file: IO[str], path: Path, check: Callable[[str, int], str | None], skip_bad: bool
     ) -> None:
         self._file = file
         self._path = path
@@ -138,7 +306,7 @@ class _Lines:
                 self.broken = True
                 raise
             self.lineno += 1
-            problem = self._check(line) if self._check is not None else None
+            problem = self._check(line, self.lineno)
             if problem is None:
                 return line
             if not self._skip_bad:
@@ -149,28 +317,44 @@ class _Lines:
         self._file.close()
 
 
-def _check_candump(line: str) -> str | None:
+def _check_candump(line: str, lineno: int) -> str | None:
     if not line.strip():
         return None
     if not line.endswith("\n"):
         # candump and python-can end every record with a newline: a last line without
         # one was cut off mid-write, even when what is left happens to parse.
-        return "truncated record (no end of line)"
+        return _CUT_OFF
     if CANDUMP_LINE.fullmatch(line.strip()) is None:
         return "not a candump -L record"
     return None
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, int | float) and not isinstance(value, bool)
+# Only a line without an end of line can be the last one; the writers end every record
+# with one, so such a line that is a record was cut off mid-write. Other lines (an ASC's
+# "End TriggerBlock", comments) may end a file without one.
+def _check_asc(line: str, lineno: int) -> str | None:
+    return _CUT_OFF if not line.endswith("\n") and ASC_MESSAGE_REGEX.match(line.strip()) else None
 
 
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+def _check_trc(line: str, lineno: int) -> str | None:
+    record = line.strip() and not line.lstrip().startswith(";")
+    return _CUT_OFF if not line.endswith("\n") and record else None
+
+
+def _check_csv(line: str, lineno: int) -> str | None:
+    # python-can's CSV reader skips the first line, its header.
+    return _CUT_OFF if not line.endswith("\n") and line.strip() and lineno > 1 else None
+
+
+_LINE_CHECKS: Mapping[str, Callable[[str, int], str | None]] = MappingProxyType(
+    {".log": _check_candump, ".asc": _check_asc, ".csv": _check_csv, ".trc": _check_trc}
+)
 
 
 class LogFrames:
     """The frames of the log at ``path``, with bad records handled as the module describes.
+
+    Iterating gives the frames; :meth:`timed` gives each with its log time.
 
     Parameters
     ----------
@@ -182,33 +366,62 @@ class LogFrames:
     max_gap : float, optional
         Longest time, s, a frame may be stamped after the latest one before it; None
         for no limit.
+    channel : str, optional
+        Read only the frames of this channel, as :func:`channel_name` names it.
+    rig_ids : collection of int
+        Standard IDs of the rig's messages: without ``channel``, frames of one of them
+        on more than one channel are an error.
 
     Raises
     ------
     LogError
-        If ``path`` is not a file; while iterating, if it cannot be opened or (without
+        If ``path`` is not a file, or ``channel`` is given for a format without
+        channels; while iterating, if it cannot be opened, holds no record, holds no
+        frame on ``channel``, carries a rig message on several channels or (without
         ``skip_bad``) holds a bad record.
     """
 
-    def __init__(self, path: Path, skip_bad: bool, max_gap: float | None = None) -> None:
+    def __init__(
+        self,
+        path: Path,
+        skip_bad: bool,
+        max_gap: float | None = MAX_GAP,
+        *,
+        channel: str | None = None,
+        rig_ids: Collection[int] = frozenset(),
+    ) -> None:
         self.path = path
         self.skip_bad = skip_bad
-        self.max_gap = max_gap
+        self.channel = channel
+        self.clock = LogClock(max_gap)
         #: The input ended early at a bad record of a format that cannot be resumed.
         self.truncated = False
+        #: Frames on other channels than ``channel``, not read.
+        self.other_channels = 0
+        #: Standard IDs of the rig's messages, which must not come on two channels.
+        self.rig_ids = frozenset(rig_ids)
         self._bad_records = 0
         self._lines: _Lines | None = None
-        self._latest: float | None = None
+        self._names: dict[object, str | None] = {}
+        self._seen: set[str] = set()
+        self._message_channel: dict[int, str | None] = {}
         suffixes = [s.lower() for s in path.suffixes]
         self._gzip = bool(suffixes) and suffixes[-1] == ".gz"
         self.suffix = suffixes[-2] if self._gzip and len(suffixes) > 1 else (suffixes[-1] if suffixes else "")
         if not path.is_file():
             raise LogError(f"cannot read {path}: no such file")
+        if channel is not None and self.suffix in _NO_CHANNELS:
+            raise LogError(f"--channel {channel}: {path} is a {self.suffix} log, which records no channels")
 
     @property
     def bad_records(self) -> int:
         """Bad records counted so far (``skip_bad``)."""
         return self._bad_records + (self._lines.bad if self._lines is not None else 0)
+
+    @property
+    def channels(self) -> list[str]:
+        """The channels of the frames read so far, as :func:`channel_name` names them."""
+        return sorted(self._seen, key=lambda c: (len(c), c))
 
     def _where(self, index: int, *, after: bool) -> str:
         if self._lines is not None:
@@ -224,48 +437,105 @@ class LogFrames:
                     raw: IO[str] = gzip.open(self.path, "rt", encoding="utf-8", errors="replace")  # noqa: SIM115
                 else:
                     raw = self.path.open(encoding="utf-8", errors="replace")
-                check = _check_candump if self.suffix == ".log" else None
-                self._lines = _Lines(raw, self.path, check, self.skip_bad)
+                self._lines = _Lines(raw, self.path, _LINE_CHECKS[self.suffix], self.skip_bad)
                 return _TEXT_READERS[self.suffix](file=cast("TextIO", self._lines))
             if self.suffix == ".blf" and not self._gzip:
-                return _BLFReader(self.path)
-            return can.LogReader(str(self.path))
+                blf = _BLFReader(self.path)
+                size = self.path.stat().st_size
+            else:
+                return can.LogReader(str(self.path))
         except _OPEN_ERRORS as err:
             raise LogError(f"cannot read {self.path}: {err}") from err
+        short = blf.short_file(size)
+        if short is not None:
+            try:
+                self._ended_early(short)
+            except LogError:
+                blf.stop()
+                raise
+        return blf
 
-    def _problem(self, msg: can.Message) -> str | None:
-        """Why ``msg`` is not a frame the gateway can take, or None."""
-        t = msg.timestamp
-        if not (_is_number(t) and math.isfinite(t) and abs(t) <= MAX_TIMESTAMP):
-            return f"timestamp {t!r} is not a time (finite, at most {MAX_TIMESTAMP:.0f} s)"
+    def _ended_early(self, why: str) -> None:
+        if not self.skip_bad:
+            raise LogError(f"{self.path}: {why}")
+        if not self.truncated:
+            self.truncated = True
+            self._bad_records += 1
+
+    def _invalid(self, msg: can.Message) -> str | None:
+        """Why ``msg`` is not a frame at all, or None."""
+        if (problem := timestamp_problem(msg.timestamp)) is not None:
+            return problem
         ident, dlc = msg.arbitration_id, msg.dlc
-        if not (_is_int(ident) and 0 <= ident < 1 << 29 and _is_int(dlc) and 0 <= dlc <= 64):
-            return f"not a CAN frame: arbitration ID {ident!r}, DLC {dlc!r}"
-        if self.max_gap is not None and self._latest is not None and t - self._latest > self.max_gap:
-            return (
-                f"timestamp {t!r} is {t - self._latest:.6g} s after the latest frame before it "
-                f"(more than {self.max_gap:g} s: a corrupt timestamp, or recordings to split)"
-            )
+        if not msg.is_error_frame and not (
+            _is_int(ident) and 0 <= ident < 1 << 29 and _is_int(dlc) and 0 <= dlc <= 64
+        ):
+            return f"not a CAN frame: arbitration ID {_hex(ident)}, DLC {dlc!r}"
         return None
 
+    def _name(self, channel: object) -> str | None:
+        if channel not in self._names:
+            self._names[channel] = channel_name(channel, self.suffix)
+        return self._names[channel]
+
+    def _is_rig_frame(self, msg: can.Message) -> bool:
+        return (
+            not (msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id)
+            and msg.arbitration_id in self.rig_ids
+        )
+
+    def _conflict(
+        self, reader: can.io.generic.MessageReader, ident: int, first: str | None, second: str | None
+    ) -> LogError:
+        """The error of a rig message on two channels, naming every channel that carries rig frames."""
+        found = {c for c in (first, second) if c is not None}
+        try:
+            for msg in reader:
+                if self._is_rig_frame(msg) and (name := self._name(msg.channel)) is not None:
+                    found.add(name)
+        except _SCAN_ERRORS:
+            pass  # the channels found up to a bad record are still worth naming
+        listed = ", ".join(sorted(found, key=lambda c: (len(c), c)))
+        return LogError(
+            f"{self.path}: rig frames (ID {_hex(ident)} first) on {len(found)} channels: {listed}; "
+            f"choose one with --channel"
+        )
+
     def __iter__(self) -> Iterator[can.Message]:
+        for _, msg in self.timed():
+            yield msg
+
+    def timed(self) -> Iterator[tuple[int, can.Message]]:
+        """Each frame with its log time, ns since the first frame (:class:`LogClock`)."""
         index = 0
+        taken = 0
         reader = self._open()
         try:
             while True:
                 try:
                     for msg in reader:
                         index += 1
-                        problem = self._problem(msg)
+                        problem = self._invalid(msg)
+                        if problem is None:
+                            name = self._name(msg.channel)
+                            if name is not None:
+                                self._seen.add(name)
+                            if self.channel is not None and name != self.channel:
+                                self.other_channels += 1
+                                continue
+                            if self.channel is None and self._is_rig_frame(msg):
+                                first = self._message_channel.setdefault(msg.arbitration_id, name)
+                                if first != name:
+                                    raise self._conflict(reader, msg.arbitration_id, first, name)
+                            problem = self.clock.problem(msg.timestamp)
                         if problem is not None:
                             if not self.skip_bad:
                                 raise LogError(f"{self._where(index, after=False)}: {problem}")
                             self._bad_records += 1
                             continue
-                        latest = self._latest
-                        self._latest = msg.timestamp if latest is None else max(latest, msg.timestamp)
-                        yield msg
-                    return
+                        taken += 1
+                        yield self.clock.take(msg.timestamp), msg
+                    break
                 except LogError:
                     raise
                 except READ_ERRORS as err:
@@ -273,12 +543,21 @@ class LogFrames:
                     if not self.skip_bad:
                         detail = str(err) or type(err).__name__
                         raise LogError(f"{where}: unreadable record: {detail}") from err
-                    self._bad_records += 1
                     if self.suffix != ".log" or self._lines is None or self._lines.broken:
-                        self.truncated = True
-                        return
+                        self._ended_early("unreadable record")
+                        break
+                    self._bad_records += 1
                     # The candump reader holds no state between lines: a new one on the
                     # same line iterator resumes after the bad line.
                     reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
+            if isinstance(reader, _BLFReader) and (early := reader.ended_early()) is not None:
+                self._ended_early(early)
         finally:
             reader.stop()
+        if index == 0 and self.bad_records == 0:
+            raise LogError(f"{self.path} holds no CAN frames")
+        if self.channel is not None and taken == 0 and self.other_channels:
+            raise LogError(
+                f"{self.path} holds no frames on channel {self.channel} "
+                f"(its channels: {', '.join(self.channels)})"
+            )

@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 from types import MappingProxyType
 
@@ -37,11 +38,7 @@ from dbc import load_database
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import LogError
-from gateway.logs import LogFrames
-
-#: Longest silence between two frames the replay ticks through, s. Every tick of it is run
-#: and kept (60 000 a minute at 1 kHz); a frame stamped later is a bad record.
-MAX_GAP = 60.0
+from gateway.logs import MAX_GAP, LogFrames
 
 
 @dataclass(frozen=True)
@@ -103,6 +100,13 @@ class ReplayResult:
         The gateway's counts at the end.
     series : mapping
         Clutch -> :class:`ClutchSeries`.
+    rig_frames : int
+        Frames of the rig's messages among ``frames_in``, valid or not (0: nothing to
+        estimate from).
+    channel : str or None
+        The channel replayed, None for all.
+    other_channels : int
+        Frames on other channels than ``channel``, not replayed.
     """
 
     path: Path
@@ -119,6 +123,9 @@ class ReplayResult:
     reordered: int
     counts: GatewayCounts
     series: Mapping[str, ClutchSeries] = field(repr=False)
+    rig_frames: int = 0
+    channel: str | None = None
+    other_channels: int = 0
 
     @property
     def speed_factor(self) -> float:
@@ -157,6 +164,7 @@ def replay(
     *,
     db: Database | None = None,
     core: GatewayCore | None = None,
+    channel: str | None = None,
 ) -> ReplayResult:
     """Run the gateway over the log at ``in_path`` on log time.
 
@@ -173,68 +181,72 @@ def replay(
     core : GatewayCore, optional
         A core built by the caller (for estimators not in the registry); by default one
         is built from ``config``.
+    channel : str, optional
+        Replay only the frames of this channel of the log (as
+        :func:`gateway.logs.channel_name` names it); the others are counted, not written.
 
     Raises
     ------
     LogError
-        If the input cannot be read, holds a bad record (without ``skip_bad``), or the
-        output cannot be written.
+        If the input cannot be read, holds no frames, holds a bad record (without
+        ``skip_bad``), carries the rig's messages on several channels and no ``channel``
+        is chosen, or the output cannot be written.
     """
     if config is None:
         config = core.config if core is not None else load_config()
-    frames = LogFrames(in_path, config.skip_bad, MAX_GAP)
+    frames = LogFrames(in_path, config.skip_bad, MAX_GAP, channel=channel)
     if out_path is not None and out_path.resolve() == in_path.resolve():
         raise LogError(f"cannot write {out_path}: it is the input log")
     core = core or GatewayCore(db or load_database(), config)
+    frames.rig_ids = frozenset(st.frame_id for st in core.inputs.messages.values())
     writer = _open_writer(out_path) if out_path is not None else None
     series = {c: _Series() for c in core.estimators}
-    period = 1.0 / config.rate_hz
+    # Tick k is k / rate_hz after the first frame, to the ns below: integers, so that the
+    # frames a tick sees do not depend on where the log's clock started.
+    tick_num, tick_den = (Fraction(10**9) / Fraction(config.rate_hz)).as_integer_ratio()
     wall0 = time.perf_counter()
-    t0: float | None = None
-    start = end = 0.0
-    k = frames_in = frames_out = reordered = 0
-    now = -np.inf
+    origin = 0.0
+    k = frames_in = frames_out = 0
+    next_tick_ns = 0
+    latest_ns = -1
 
-    def run_ticks_until(t: float, inclusive: bool) -> None:
-        nonlocal k, frames_out
-        assert t0 is not None
-        while True:
-            tick_time = t0 + k * period
-            if tick_time > t or (tick_time == t and not inclusive):
-                return
-            sent = core.tick(tick_time)
+    def run_ticks_until(t_ns: int, inclusive: bool) -> None:
+        nonlocal k, frames_out, next_tick_ns
+        while next_tick_ns < t_ns or (inclusive and next_tick_ns == t_ns):
+            # The core sees log time, s since the first frame: small floats whose
+            # differences are exact whatever the log's epoch.
+            now = next_tick_ns * 1e-9
+            sent = core.tick(now)
             frames_out += len(sent)
             if writer is not None:
                 for m in sent:
+                    m.timestamp = origin + now
                     writer.on_message_received(m)
             for clutch, s in series.items():
                 e = core.last_estimates[clutch]
                 t_, ps3, ps4, p, sd, st, src = s.cols
-                t_.append(tick_time)
-                ps3.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS3", tick_time).value)
-                ps4.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS4", tick_time).value)
+                t_.append(origin + now)
+                ps3.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS3", now).value)
+                ps4.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS4", now).value)
                 p.append(e.pressure)
                 sd.append(e.std)
                 st.append(int(e.status))
                 src.append(int(e.source))
             k += 1
+            next_tick_ns = k * tick_num // tick_den
 
     try:
-        for msg in frames:
+        for t_ns, msg in frames.timed():
+            if frames_in == 0:
+                origin = msg.timestamp
             frames_in += 1
-            if t0 is None:
-                t0 = start = now = msg.timestamp
-            if msg.timestamp < now:
-                reordered += 1
-            else:
-                now = msg.timestamp
-            run_ticks_until(now, inclusive=False)
-            core.on_frame(msg, now)
+            latest_ns = t_ns
+            run_ticks_until(t_ns, inclusive=False)
+            core.on_frame(msg, t_ns * 1e-9)
             if writer is not None:
                 writer.on_message_received(msg)
-        if t0 is not None:
-            end = now
-            run_ticks_until(end, inclusive=True)
+        if frames_in:
+            run_ticks_until(latest_ns, inclusive=True)
     finally:
         if writer is not None:
             writer.stop()
@@ -245,12 +257,15 @@ def replay(
         frames_in=frames_in,
         frames_out=frames_out,
         ticks=k,
-        start=start,
-        end=end,
+        start=origin,
+        end=origin + max(latest_ns, 0) * 1e-9,
         wall_time=time.perf_counter() - wall0,
         bad_records=frames.bad_records,
         truncated=frames.truncated,
-        reordered=reordered,
+        reordered=frames.clock.out_of_order,
         counts=core.counts(),
         series=MappingProxyType({c: s.freeze() for c, s in series.items()}),
+        rig_frames=sum(st.frames for st in core.inputs.messages.values()),
+        channel=channel,
+        other_channels=frames.other_channels,
     )

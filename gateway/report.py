@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from gateway.errors import GatewayError
 from gateway.estimators.base import EstimatorStats, Source, Status
+from gateway.inputs import RIG_INPUTS
 from gateway.replay import ClutchSeries, ReplayResult
 
 MPA = 1.0e6
@@ -163,6 +164,21 @@ def replay_report(
     ]
 
 
+def replay_warnings(result: ReplayResult) -> list[str]:
+    """What a replay's figures cannot show: no rig frames at all, or a clutch with no error to give."""
+    if result.rig_frames == 0:
+        return [
+            f"{result.path} holds {result.frames_in} frames but none of the rig's "
+            f"({', '.join(RIG_INPUTS)}): nothing to estimate from, no PS3 to judge against"
+        ]
+    return [
+        f"clutch {rep.clutch}: no tick after the {result.config.settle:g} s settling window has both "
+        f"an estimate and PS3, so its errors are empty"
+        for rep in replay_report(result)
+        if rep.estimate.samples == 0
+    ]
+
+
 def report_document(
     results: Mapping[str, ReplayResult], phases: Mapping[str, tuple[float, float]] | None = None
 ) -> dict[str, Any]:
@@ -197,6 +213,7 @@ def report_document(
                 },
             }
         doc["runs"][label] = {
+            "warnings": replay_warnings(result),
             "speed_factor": result.speed_factor,
             "counts": asdict(result.counts),
             "clutches": clutches,

@@ -12,8 +12,9 @@ Targets (hypothesis drives all of them):
 
 Each log goes through ``replay`` (strict and ``skip_bad``) and ``check``. What may come
 out is a result, or a :class:`~gateway.errors.LogError` that names the file and its line
-or frame ("cannot read" when the file cannot be opened at all); with ``skip_bad`` only
-the latter, every other bad record counted; ``check`` fails only where the strict replay
+or frame, or says what is wrong with the whole file (it cannot be opened at all, holds no
+CAN frames, carries the rig's frames on several channels); with ``skip_bad`` only the
+latter, every other bad record counted; ``check`` fails only where the strict replay
 does. Any other exception, or a hang (one log taking more than a minute), is a finding.
 
 Under ``make test`` each target runs a fixed number of derandomized examples (about 25 s
@@ -81,8 +82,15 @@ TOKENS = (
     b"$STARTTIME=", b"$COLUMNS=", b"date ", b"base hex", b"LOGG", b"LOBJ", b"\xff\xff\xff\x7f",
 )
 
-#: What replay and check may raise: the file and a place in it, or that it cannot be opened.
-_PLACE = r"(, line \d+|, frame \d+|, after frame \d+): "
+#: What replay and check may raise: the file and a place in it, or that it ended early.
+_PLACE = r"(, line \d+|, frame \d+|, after frame \d+|: input ended early): "
+
+
+def _whole_file(err: LogError, path: Path) -> bool:
+    """Whether ``err`` is about the whole file, what ``skip_bad`` does not skip: it cannot be
+    opened, holds no record, or carries the rig's frames on several channels."""
+    text = str(err)
+    return text.startswith((f"cannot read {path}: ", f"{path} holds no CAN frames", f"{path}: rig frames "))
 
 
 def _rig_traffic() -> list[can.Message]:
@@ -161,7 +169,7 @@ def candump_grammar() -> st.SearchStrategy[bytes]:
 
 def _names_its_place(err: LogError, path: Path) -> None:
     text = str(err)
-    assert re.match(re.escape(str(path)) + _PLACE, text) or text.startswith(f"cannot read {path}: "), text
+    assert re.match(re.escape(str(path)) + _PLACE, text) or _whole_file(err, path), text
 
 
 def _core() -> GatewayCore:
@@ -186,8 +194,9 @@ def log_property(path: Path) -> None:
     try:
         lenient = replay(path, None, GatewayConfig(rate_hz=RATE_HZ, skip_bad=True), core=_core())
     except LogError as err:
-        assert str(err).startswith(f"cannot read {path}: "), str(err)
-        assert strict_error is not None and str(strict_error).startswith(f"cannot read {path}: ")
+        # The strict replay raised too: the same error, or one at a bad record before it.
+        assert _whole_file(err, path), str(err)
+        assert strict_error is not None, f"lenient replay raised {err}, the strict one did not"
     else:
         if strict_error is None:
             assert (lenient.bad_records, lenient.frames_in) == (0, strict.frames_in)

@@ -10,7 +10,9 @@ import pytest
 
 from dbc.codec import MessageCodec
 from gateway.cli import main
-from gateway.logcheck import check_messages
+from gateway.logcheck import check_log, check_messages
+
+from .conftest import RigFrames
 
 SPEEDS = {"EngineSpeed": 800.0, "TurbineSpeed": 0.0, "OutputSpeed": 0.0}
 
@@ -84,3 +86,57 @@ def test_cli_on_a_good_and_a_corrupt_log(
 def test_cli_missing_log_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["check", str(tmp_path / "absent.log")]) == 1
     assert capsys.readouterr().err.strip() == f"error: cannot read {tmp_path / 'absent.log'}: no such file"
+
+
+def _log(path: Path, frames: list[can.Message]) -> Path:
+    with can.Logger(str(path)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+    return path
+
+
+def test_a_period_off_the_dbc_cycle_is_a_failure(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A 1 ms message seen every 3.2 ms passed with "failures 0".
+    slow = _log(tmp_path / "slow.log", [rig.frame("RIG_Solenoid", 3.2e-3 * k) for k in range(20)])
+    result = check_log(db, slow)
+    solenoid = result.messages["RIG_Solenoid"]
+    assert (result.failures, [m.name for m in result.period_failures]) == (0, ["RIG_Solenoid"])
+    assert solenoid.mean_period == pytest.approx(3.2e-3)
+    assert main(["check", str(slow)]) == 1
+    out = capsys.readouterr().out
+    assert "period: RIG_Solenoid 3.200 ms, DBC 1 ms: off by more than 10%" in out
+    assert out.rstrip().endswith("periods off 1; failures 1")
+    assert main(["check", str(slow), "--no-period-check"]) == 0
+    assert "not judged (--no-period-check)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("period", "ok"), [(1.09e-3, True), (0.91e-3, True), (1.11e-3, False), (0.89e-3, False)]
+)
+def test_the_period_tolerance_is_ten_percent(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, period: float, ok: bool
+) -> None:
+    log = _log(tmp_path / "in.log", [rig.frame("RIG_PressuresA", 1.0 + period * k) for k in range(50)])
+    assert check_log(db, log).messages["RIG_PressuresA"].period_ok is ok
+
+
+def test_estimates_at_the_estimator_rate_and_short_runs_are_not_judged(
+    tmp_path: Path, db: cantools.database.can.Database, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # TCU_EstimateB of the ISS observer goes every 10 ms; the DBC gives the 1 ms default.
+    estimate = MessageCodec(db.get_message_by_name("TCU_EstimateB"))
+    values = {"ClutchPressure": 0.5, "ClutchPressureStd": 0.01, "Source": 4, "Status": 1}
+    frames = [
+        can.Message(timestamp=0.01 * k, arbitration_id=estimate.frame_id, is_extended_id=False,
+                    data=estimate.encode_one(values, k % 16))
+        for k in range(30)
+    ]
+    frames += [_speeds(db, c, 0.05 * c) for c in range(5)]  # 50 ms, but only 5 frames
+    log = _log(tmp_path / "in.log", sorted(frames, key=lambda m: m.timestamp))
+    assert check_log(db, log).period_failures == []
+    assert main(["check", str(log)]) == 0
+    out = capsys.readouterr().out
+    assert "period: TCU_EstimateB 10.000 ms, DBC 1 ms: the estimator's rate, not judged" in out
+    assert "period: RIG_Speeds 50.000 ms, DBC 10 ms: fewer than 10 frames, not judged" in out

@@ -6,7 +6,9 @@ a silent drop or a wrong line number (found by ``test_fuzz_inputs``).
 
 from __future__ import annotations
 
+import base64
 import gzip
+import re
 import sqlite3
 import struct
 import zlib
@@ -241,3 +243,131 @@ def test_check_counts_a_payload_longer_than_its_message_as_a_decode_error(
                        data=payload, dlc=length, check=False)
     stats = check_messages(db, [good, long]).messages["RIG_Speeds"]
     assert (stats.frames, stats.decode_errors, stats.crc_errors, stats.counter_errors) == (2, 1, 0, 0)
+
+
+def test_a_blf_cut_off_is_an_input_ended_early(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    # The head of a BLF was read as a shorter log: exit 0, a few hundred frames of thousands.
+    whole = tmp_path / "whole.blf"
+    _write(whole, _rig(rig, 1000))
+    src = tmp_path / "in.blf"
+    src.write_bytes(whole.read_bytes()[:3000])
+    ended = rf"in\.blf: input ended early: its header states {whole.stat().st_size} bytes, the file has 3000"
+    with pytest.raises(LogError, match=ended):
+        _replay(src, db)
+    with pytest.raises(LogError, match=ended):
+        check_log(db, src)
+    lenient = _replay(src, db, skip_bad=True)
+    assert (lenient.bad_records, lenient.truncated) == (1, True)
+    assert 0 < lenient.frames_in < _replay(whole, db).frames_in
+
+
+def test_a_blf_with_fewer_objects_than_its_header_states_ended_early(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    # A file cut and its header's size made to match: the object count still tells.
+    src = tmp_path / "in.blf"
+    _write(src, _rig(rig, 1000), max_container_size=4096)
+    data = bytearray(src.read_bytes())
+    last = data.rindex(b"LOBJ")
+    cut = data[:last]
+    header = list(can.io.blf.FILE_HEADER_STRUCT.unpack_from(cut))
+    stated = header[12]
+    header[10] = len(cut)
+    cut[: can.io.blf.FILE_HEADER_STRUCT.size] = can.io.blf.FILE_HEADER_STRUCT.pack(*header)
+    src.write_bytes(bytes(cut))
+    with pytest.raises(LogError, match=rf"in\.blf: input ended early: its header states {stated} objects"):
+        _replay(src, db)
+    assert _replay(src, db, skip_bad=True).truncated
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".log", ".blf"])
+def test_a_file_without_can_records_is_an_error(
+    tmp_path: Path, db: cantools.database.can.Database, echo: str, suffix: str
+) -> None:
+    # A README saved as x.asc replayed as "0 frames", exit 0; so did an empty log.
+    src = tmp_path / f"x{suffix}"
+    if suffix == ".asc":
+        src.write_text("# clutch-gateway\n\nA hardware-in-the-loop CAN rig.\n")
+    else:
+        _write(src, [])
+    message = rf"^{re.escape(str(src))} holds no CAN frames$"
+    with pytest.raises(LogError, match=message):
+        _replay(src, db)
+    with pytest.raises(LogError, match=message):
+        _replay(src, db, skip_bad=True)
+    with pytest.raises(LogError, match=message):
+        check_log(db, src)
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".log"])
+def test_an_error_frame_of_any_id_and_dlc_is_an_error_frame(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str, suffix: str
+) -> None:
+    # python-can read an error frame with ID 429496729 and DLC 102, and the whole file
+    # failed: "not a CAN frame: arbitration ID 429496729, DLC 102".
+    frames = _rig(rig)
+    odd = can.Message(timestamp=frames[10].timestamp, is_error_frame=True, arbitration_id=0x19999999,
+                      is_extended_id=True, dlc=102, data=bytes(8), channel="vcan0", check=False)
+    src = tmp_path / f"in{suffix}"
+    _write(src, [*frames[:11], odd, *frames[11:]])
+    with can.LogReader(str(src)) as reader:
+        read = [m for m in reader if m.is_error_frame]
+    assert len(read) == 1
+    result = _replay(src, db)
+    assert (result.counts.inputs.error_frames, result.frames_in) == (1, len(frames) + 1)
+    assert (result.counts.inputs.malformed, result.counts.inputs.counter_errors) == (0, 0)
+    checked = check_log(db, src)
+    assert (checked.error_frames, checked.failures) == (1, 0)
+
+
+def test_an_impossible_dlc_is_named_with_its_id_in_hex(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    frames = _rig(rig)
+    bad = frames[5]
+    frames[5] = can.Message(timestamp=bad.timestamp, arbitration_id=bad.arbitration_id, is_extended_id=False,
+                            dlc=102, data=bad.data, channel=bad.channel, check=False)
+    src = tmp_path / "in.blf"
+    _write(src, frames)
+    named = rf"in\.blf, frame 6: not a CAN frame: arbitration ID 0x{bad.arbitration_id:X}, DLC 102$"
+    with pytest.raises(LogError, match=named):
+        _replay(src, db)
+
+
+@pytest.mark.parametrize("suffix", [".asc", ".trc", ".csv"])
+def test_a_last_line_cut_off_is_a_truncated_record_in_every_text_format(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str, suffix: str
+) -> None:
+    # A cut ASC line was read as a shorter frame: one "malformed", exit 0.
+    src = tmp_path / f"in{suffix}"
+    frames = _rig(rig)
+    _write(src, frames)
+    lines = _lines(src)
+    last = max(i for i, line in enumerate(lines) if line.rstrip().endswith(_last_data(suffix, frames[-1])))
+    src.write_text("".join(lines[:last]) + lines[last].rstrip()[:-7])
+    with pytest.raises(LogError, match=rf"in\{suffix}, line {last + 1}: truncated record \(no end of line\)"):
+        _replay(src, db)
+    with pytest.raises(LogError, match=rf"line {last + 1}: truncated record"):
+        check_log(db, src)
+    lenient = _replay(src, db, skip_bad=True)
+    counted = (lenient.bad_records, lenient.frames_in, lenient.counts.inputs.malformed)
+    assert counted == (1, len(frames) - 1, 0)
+
+
+def _last_data(suffix: str, msg: can.Message) -> str:
+    """How the last frame's payload ends its line in a log of ``suffix``."""
+    if suffix == ".csv":
+        return base64.b64encode(bytes(msg.data)).decode()
+    return bytes(msg.data).hex(" ").upper()
+
+
+def test_a_text_log_may_end_without_a_newline_after_its_last_record(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    src = tmp_path / "in.asc"
+    frames = _rig(rig)
+    _write(src, frames)
+    src.write_text(src.read_text().rstrip("\n"))  # "End TriggerBlock" is not a record
+    assert _replay(src, db).frames_in == len(frames)

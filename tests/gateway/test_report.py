@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import can
 import numpy as np
 import pytest
 
@@ -114,3 +115,32 @@ def test_cli_compare_unknown_estimator(
     _rig_log(rig, log)
     assert main(["replay", str(log), "--estimator", "echo", "--compare", "nope"]) == 1
     assert "unknown estimator 'nope'" in capsys.readouterr().err
+
+
+def test_a_log_without_rig_frames_is_a_warning_not_bare_nans(
+    tmp_path: Path, echo: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # A log of other traffic replayed to "nan" errors with no word why.
+    log = tmp_path / "other.log"
+    with can.Logger(str(log)) as writer:
+        for k in range(300):
+            t = 1 + 1e-3 * k
+            writer.on_message_received(can.Message(timestamp=t, arbitration_id=0x7FF, data=bytes(8)))
+    report = tmp_path / "r.json"
+    assert main(["replay", str(log), "--estimator", "echo", "--report", str(report)]) == 0
+    warning = f"warning: {log} holds 300 frames but none of the rig's (RIG_Solenoid, "
+    assert warning in capsys.readouterr().err
+    runs = json.loads(report.read_text())["runs"]
+    assert runs["A=echo,B=echo"]["warnings"][0].startswith(f"{log} holds 300 frames but none of the rig's")
+
+
+def test_a_clutch_without_error_samples_is_named(
+    tmp_path: Path, rig: RigFrames, echo: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # 30 ms of rig traffic: nothing is left after the 0.2 s settling window.
+    log = tmp_path / "in.log"
+    _rig_log(rig, log)
+    assert main(["replay", str(log), "--estimator", "echo"]) == 0
+    err = capsys.readouterr().err
+    for clutch in "AB":
+        assert f"warning: clutch {clutch}: no tick after the 0.2 s settling window has both" in err
