@@ -39,6 +39,8 @@ def _two_buses(db: cantools.database.can.Database, path: Path, channels: tuple[o
 
 def _replay(path: Path, db: cantools.database.can.Database, channel: str | None = None) -> ReplayResult:
     config = GatewayConfig(estimators={"A": "echo", "B": "echo"})
+    if channel is None:
+        return replay(path, None, config, db=db)
     return replay(path, None, config, db=db, channel=channel)
 
 

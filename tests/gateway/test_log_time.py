@@ -13,6 +13,7 @@ import cantools
 import numpy as np
 import pytest
 
+from gateway.cli import main
 from gateway.config import GatewayConfig
 from gateway.errors import LogError
 from gateway.logcheck import check_log
@@ -129,11 +130,20 @@ def test_check_and_replay_refuse_the_same_jump(
 
 
 def test_check_counts_frames_out_of_order_and_never_a_negative_period(
-    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+    tmp_path: Path,
+    db: cantools.database.can.Database,
+    rig: RigFrames,
+    echo: str,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     # check printed a period of -10 ms for timestamps going backwards, and no count.
     stamps = [1.0 - 0.01 * k for k in range(12)]
     src = _speeds_log(rig, tmp_path / "in.log", stamps)
+    main(["check", str(src)])
+    out = capsys.readouterr().out
+    speeds_row = next(line for line in out.splitlines() if line.startswith("RIG_Speeds"))
+    assert speeds_row.split()[2] == "0.000"
+    assert "out of order 11" in out
     result = check_log(db, src)
     speeds = result.messages["RIG_Speeds"]
     assert result.out_of_order == 11

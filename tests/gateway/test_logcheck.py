@@ -100,14 +100,13 @@ def test_a_period_off_the_dbc_cycle_is_a_failure(
 ) -> None:
     # A 1 ms message seen every 3.2 ms passed with "failures 0".
     slow = _log(tmp_path / "slow.log", [rig.frame("RIG_Solenoid", 3.2e-3 * k) for k in range(20)])
-    result = check_log(db, slow)
-    solenoid = result.messages["RIG_Solenoid"]
-    assert (result.failures, [m.name for m in result.period_failures]) == (0, ["RIG_Solenoid"])
-    assert solenoid.mean_period == pytest.approx(3.2e-3)
     assert main(["check", str(slow)]) == 1
     out = capsys.readouterr().out
     assert "period: RIG_Solenoid 3.200 ms, DBC 1 ms: off by more than 10%" in out
     assert out.rstrip().endswith("periods off 1; failures 1")
+    result = check_log(db, slow)
+    assert (result.failures, [m.name for m in result.period_failures]) == (0, ["RIG_Solenoid"])
+    assert result.messages["RIG_Solenoid"].mean_period == pytest.approx(3.2e-3)
     assert main(["check", str(slow), "--no-period-check"]) == 0
     assert "not judged (--no-period-check)" in capsys.readouterr().out
 

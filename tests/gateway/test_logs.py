@@ -301,20 +301,24 @@ def test_a_file_without_can_records_is_an_error(
         check_log(db, src)
 
 
-@pytest.mark.parametrize("suffix", [".blf", ".log"])
 def test_an_error_frame_of_any_id_and_dlc_is_an_error_frame(
-    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str, suffix: str
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
 ) -> None:
-    # python-can read an error frame with ID 429496729 and DLC 102, and the whole file
-    # failed: "not a CAN frame: arbitration ID 429496729, DLC 102".
+    # A logger's CAN_ERROR_EXT object holds the error's own fields: python-can read one as
+    # an error frame with ID 429496729 and DLC 102, and the whole file failed ("not a CAN
+    # frame: arbitration ID 429496729, DLC 102").
     frames = _rig(rig)
-    odd = can.Message(timestamp=frames[10].timestamp, is_error_frame=True, arbitration_id=0x19999999,
-                      is_extended_id=True, dlc=102, data=bytes(8), channel="vcan0", check=False)
-    src = tmp_path / f"in{suffix}"
-    _write(src, [*frames[:11], odd, *frames[11:]])
+    error = can.Message(timestamp=frames[10].timestamp, is_error_frame=True, arbitration_id=0x19999999,
+                        is_extended_id=True, dlc=8, data=bytes(8), channel=0)
+    src = tmp_path / "in.blf"
+    _write(src, [*frames[:11], error, *frames[11:]], compression_level=0)
+    data = bytearray(src.read_bytes())
+    at = next(i for i in range(len(data)) if data[i : i + 4] == b"LOBJ" and data[i + 12] == 73)
+    data[at + 32 + 10] = 102  # the DLC byte of CAN_ERROR_EXT, past the base and v1 headers
+    src.write_bytes(bytes(data))
     with can.LogReader(str(src)) as reader:
-        read = [m for m in reader if m.is_error_frame]
-    assert len(read) == 1
+        odd = [(m.arbitration_id, m.dlc) for m in reader if m.is_error_frame]
+    assert odd == [(429496729, 102)]
     result = _replay(src, db)
     assert (result.counts.inputs.error_frames, result.frames_in) == (1, len(frames) + 1)
     assert (result.counts.inputs.malformed, result.counts.inputs.counter_errors) == (0, 0)
