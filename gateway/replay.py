@@ -1,23 +1,30 @@
 """Replay a CAN log through the gateway on log time, as fast as it runs.
 
 The same :class:`~gateway.core.GatewayCore` as the live daemon is driven by the log's
-timestamps: ticks at ``t0 + k / rate_hz`` (``t0`` the first frame's timestamp),
-interleaved with the frames, a frame stamped at or before a tick being seen by that
-tick, as the live loop drains everything received before its deadline. The output log,
-if asked for, holds the input frames and the gateway's own frames at the times it
-would have sent them, in any format python-can writes (by suffix).
+timestamps: ticks at ``k / rate_hz`` after the first frame, interleaved with the
+frames, a frame stamped at or before a tick being seen by that tick, as the live loop
+drains everything received before its deadline. Frames and ticks are placed in integer
+nanoseconds since the first frame (:class:`gateway.logs.LogClock`), and the core sees
+that time in seconds, small floats whose differences are exact: the same frames stamped
+from 0 s or from the Unix epoch give the same estimates, byte for byte. The output log,
+if asked for, holds the input frames and the gateway's own frames at the times it would
+have sent them (the first frame's timestamp plus the tick's time), in any format
+python-can writes (by suffix).
 
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
-through. A record python-can cannot read, a candump line that is malformed or cut off,
-a timestamp that is not a time or comes more than :data:`MAX_GAP` after the frames
+through. A record python-can cannot read, a line that is malformed or cut off, a
+timestamp that is not a time or comes more than :data:`MAX_GAP` after the frames
 before it, ends the replay with a :class:`~gateway.errors.LogError` naming the file and
 the line; with ``skip_bad`` it is counted instead and, for candump ``.log`` files and
 timestamps, the replay goes on with the next record. Other formats cannot be resumed
 inside python-can's readers, so there a bad record ends the input early
-(``ReplayResult.truncated``); :mod:`gateway.logs` has the details.
+(``ReplayResult.truncated``), as does a BLF shorter than its header states;
+:mod:`gateway.logs` has the details, and the rules for channels (``channel``).
 
 Per clutch, the result keeps time series of PS3 (the rig's truth, decoded from the log
-but never given to an estimator), PS4, and the estimate with its std and status.
+but never given to an estimator), PS4, and the estimate with its std and status, at the
+ticks' times in the log's own time base (the first frame's timestamp plus the tick's
+time), which the report's ``--phases`` windows and the plot use.
 """
 
 from __future__ import annotations
@@ -48,7 +55,8 @@ class ClutchSeries:
     Attributes
     ----------
     time : ndarray
-        Tick times, s (log time).
+        Tick times, s, in the log's time base (the first frame's timestamp plus the
+        tick's time since it; at epoch scale resolved to ~0.2 µs, for plots and phases).
     ps3 : ndarray
         Clutch pressure measured by the rig (the truth), NaN while its frame is invalid.
     ps4 : ndarray
