@@ -163,11 +163,6 @@ class LogClock:
         self.out_of_order = 0
         self._latest_us = 0
 
-    @property
-    def latest_ns(self) -> int:
-        """Log time reached, ns: that of the latest frame taken."""
-        return self._latest_us * TIME_RESOLUTION_NS
-
     def _us(self, t: float) -> int:
         assert self.origin is not None
         return round((t - self.origin) * 1e6)
