@@ -253,6 +253,7 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
         help="write RMS and maximum error against PS3 per clutch (JSON)",
     )
     p.add_argument("--plot", type=Path, default=None, metavar="P.png", help="plot PS3, PS4 and the estimates")
+    _add_log_channel_argument(p, "replay")
     p.add_argument(
         "--phases",
         type=Path,
@@ -267,6 +268,17 @@ def _add_replay_arguments(p: argparse.ArgumentParser) -> None:
         help="also replay with these estimators (on every clutch each can serve) for the report",
     )
     _add_config_arguments(p)
+
+
+def _add_log_channel_argument(p: argparse.ArgumentParser, verb: str) -> None:
+    p.add_argument(
+        "--channel",
+        default=None,
+        metavar="CH",
+        help=f"{verb} only this channel of the log, as the log names it: the interface of a candump "
+        "log (can0), the number in an ASC, BLF or TRC (1, 2, ...); frames on others are counted "
+        "and ignored",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -286,6 +298,12 @@ def build_parser() -> argparse.ArgumentParser:
         common,
     )
     p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
+    _add_log_channel_argument(p_check, "check")
+    p_check.add_argument(
+        "--no-period-check",
+        action="store_true",
+        help="show the periods without judging them against the DBC (a capture of a loop that skipped ticks)",
+    )
 
     p_run = _command(
         sub,
@@ -371,8 +389,8 @@ def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
     return load_config(options, os.environ, args.config)
 
 
-def _cmd_check(log: Path) -> int:
-    result = check_log(load_database(), log)
+def _cmd_check(args: argparse.Namespace) -> int:
+    result = check_log(load_database(), args.log, channel=args.channel)
     print(
         f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}"
     )
@@ -382,11 +400,25 @@ def _cmd_check(log: Path) -> int:
             f"{st.name:20s} {st.frames:8d} {period:>10s} {st.crc_errors:8d} "
             f"{st.counter_errors:8d} {st.decode_errors:8d}"
         )
+    off = [] if args.no_period_check else result.period_failures
+    for st in result.messages.values():
+        remark = st.period_remark()
+        if remark is None or st.mean_period is None or st.cycle_time is None:
+            continue
+        if args.no_period_check and st.period_judged:
+            remark = "not judged (--no-period-check)"
+        print(f"period: {st.name} {st.mean_period * 1e3:.3f} ms, DBC {st.cycle_time * 1e3:g} ms: {remark}")
+    channels = (
+        f"; channel {result.channel}, frames on other channels {result.other_channels} (ignored)"
+        if result.channel is not None
+        else ""
+    )
     print(
         f"unknown {result.unknown}, error frames {result.error_frames}, "
-        f"remote {result.remote_frames}, CAN FD {result.fd_frames}; failures {result.failures}"
+        f"remote {result.remote_frames}, CAN FD {result.fd_frames}; out of order {result.out_of_order}"
+        f"{channels}; periods off {len(off)}; failures {result.failures + len(off)}"
     )
-    return 1 if result.failures else 0
+    return 1 if result.failures or off else 0
 
 
 def _counts_line(c: GatewayCounts) -> str:
@@ -496,7 +528,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     phases = _check_replay_outputs(args, config)
     with _interruptible() as stop:
         with _progress(args, f"replay {args.log.name}") as progress:
-            result = replay(args.log, args.out, config, stop=stop, progress=progress)
+            result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=progress)
         if result.interrupted:
             kept = f"partial output kept in {args.out} ({result.frames_in + result.frames_out} frames)"
             log.warning(
@@ -507,6 +539,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 kept if args.out else "no output file was asked for",
             )
             return EXIT_INTERRUPTED
+        from gateway.report import replay_warnings
+
+        for warning in replay_warnings(result):
+            log.warning("%s", warning)
         doc = _report(args, config, result, phases, stop) if args.report or args.compare else None
         if doc is None and (args.report or args.compare):
             return EXIT_INTERRUPTED
@@ -518,7 +554,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     if args.plot:
         from gateway.report import plot_replay
 
-        plot_replay(args.plot, result)
+        plot_replay(args.plot, result, phases=phases)
     print(
         f"replayed {result.path}: {result.end - result.start:.3f} s of log, {result.frames_in} frames, "
         f"{result.ticks} ticks, {result.frames_out} gateway frames in {result.wall_time:.2f} s "
@@ -530,6 +566,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             + ("; input ended early at one" if result.truncated else "")
             + f"; out of order {result.reordered}"
         )
+    if result.channel is not None:
+        print(f"channel {result.channel}; frames on other channels {result.other_channels} (ignored)")
     print(_counts_line(result.counts))
     if doc is not None:
         _print_report(doc)
@@ -621,7 +659,7 @@ def _report(
     for name, cfg in _compare_configs(config, args.compare or "").items():
         log.info("replaying %s with %s for --compare", args.log, name)
         with _progress(args, f"compare {name}") as progress:
-            results[name] = replay(args.log, None, cfg, stop=stop, progress=progress)
+            results[name] = replay(args.log, None, cfg, channel=args.channel, stop=stop, progress=progress)
         if results[name].interrupted:
             log.warning(
                 "interrupted in the --compare replay with %s at log time %.6f s; %sno report or plot written",
@@ -668,7 +706,7 @@ def _main(argv: Sequence[str] | None) -> int:
     _setup_logging(args.log_level, args.quiet)
     try:
         if args.command == "check":
-            return _cmd_check(args.log)
+            return _cmd_check(args)
         if args.command == "run":
             return _cmd_run(args)
         if args.command == "demo":
