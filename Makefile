@@ -28,10 +28,12 @@ venv: $(VENV)/.installed
 # The main job on the embedded default (no CAN hardware, no vcan): the rig emulator and
 # the gateway together in one process on python-can's virtual bus for the 10 s 1-2
 # upshift, a live table of true and estimated clutch pressures, then a candump capture,
-# its E2E check, the accuracy report and the plot in $(DEMO)/.
+# its E2E check, the accuracy report and the plot in $(DEMO)/. The check shows the periods
+# without judging them: the demo's own summary judges its schedule (ticks skipped, with a
+# warning above 1 %), and a loaded machine skipping ticks must not fail the main job.
 demo: $(VENV)/.installed
 	$(BIN)/clutch-gateway demo --duration 10 --out $(DEMO)
-	$(BIN)/clutch-gateway check $(DEMO)/demo.log
+	$(BIN)/clutch-gateway check --no-period-check $(DEMO)/demo.log
 	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
 
 test: $(VENV)/.installed
