@@ -8,7 +8,7 @@ Recording: wall time of ``record`` per scenario (physics + framing + writing a c
 log), the real-time factor, and as a baseline in the same process the time python-can
 alone needs to write the same frames to the same format.
 
-Live: ``run_live`` on python-can's virtual bus for ``--live-seconds`` (60 s by default,
+Live: ``broadcast`` on python-can's virtual bus for ``--live-seconds`` (60 s by default,
 the acceptance window), lateness of each tick's send against its absolute deadline
 (p50/p99/max), skipped ticks and drift; as a baseline, the same deadline loop with
 nothing to do for a tenth of the time.
@@ -26,9 +26,10 @@ import can
 from deadline_baseline import describe, idle_lateness
 
 from dbc import load_database
+from dbc.ticker import DEFAULT_SPIN
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
-from plant.realtime import DEFAULT_SPIN, run_live
+from plant.realtime import broadcast
 from plant.recorder import record
 from plant.rig import TICK, Rig
 from plant.scenario import load_scenario
@@ -77,7 +78,7 @@ def bench_live(seconds: float) -> None:
     reader.start()
     try:
         rig = Rig(load_scenario("sine"), load_parameters(), seed=1)
-        s = run_live(rig, RigFramer(db), tx, seconds)
+        s = broadcast(rig, RigFramer(db), tx, seconds)
     finally:
         time.sleep(0.2)
         done.set()

@@ -8,26 +8,19 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
+from dbc.ticker import LatenessRecord, Ticker
 
 
-def idle_lateness(duration: float, tick: float, spin: float) -> np.ndarray:
-    """Lateness (s) of each tick of an idle loop on absolute deadlines ``t0 + k * tick``."""
-    n = round(duration / tick)
-    late = np.empty(n)
-    t0 = time.monotonic() + 10 * tick
-    for k in range(n):
-        deadline = t0 + k * tick
-        remaining = deadline - time.monotonic()
-        if remaining > spin:
-            time.sleep(remaining - spin)
-        while time.monotonic() < deadline:
-            pass
-        late[k] = time.monotonic() - deadline
-    return late
+def idle_lateness(duration: float, tick: float, spin: float) -> LatenessRecord:
+    """Lateness (s) of each tick of an idle loop on the loops' :class:`~dbc.ticker.Ticker`."""
+    ticker = Ticker(tick, time.monotonic, time.sleep, spin=spin, start_delay=10 * tick,
+                    ticks=round(duration / tick))
+    for _ in ticker:
+        pass
+    return ticker.lateness
 
 
-def describe(late: np.ndarray) -> str:
-    """``p50 … us  p99 … us  max … us`` of a lateness array."""
-    p50, p99 = np.percentile(late, [50, 99]) * 1e6
-    return f"p50 {p50:6.0f} us  p99 {p99:6.0f} us  max {late.max() * 1e6:8.0f} us"
+def describe(late: LatenessRecord) -> str:
+    """``p50 … us  p99 … us  max … us`` of a lateness record."""
+    p50, p99, worst = late.percentiles()
+    return f"p50 {p50 * 1e6:6.0f} us  p99 {p99 * 1e6:6.0f} us  max {worst * 1e6:8.0f} us"

@@ -441,7 +441,7 @@ def _close(observers: Sequence[LoopObserver]) -> None:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from gateway.core import GatewayCore
-    from gateway.live import bus_config, open_bus, run_live
+    from gateway.live import bus_config, open_bus, run_gateway
 
     config = _config(args, ("interface", "channel", "bitrate"))
     bus_args = bus_config(config)
@@ -463,7 +463,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         where = f"{bus_args['interface']}:{bus_args['channel']}"
         print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators})", flush=True)
-        s = run_live(core, bus, stop=stop, report=lambda line: print(line, flush=True), observers=observers)
+        s = run_gateway(
+            core, bus, stop=stop, report=lambda line: print(line, flush=True), observers=observers
+        )
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)

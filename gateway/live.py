@@ -1,13 +1,11 @@
-"""The gateway daemon's loop on a live python-can bus. The only module that reads the clock.
+"""The gateway daemon's loop on a live python-can bus.
 
 The loop owns reception: no Notifier thread that could die silently (python-can
 #1039, #1667). Each tick it drains the receive queue without blocking, for at most half
 a period (a flood must not stop the estimates: what is left waits for the next tick,
 and what the kernel then cannot hold it drops and counts), runs
-:meth:`~gateway.core.GatewayCore.tick` and sends the frames. Deadlines are absolute,
-``t0 + k / rate_hz`` on the monotonic clock, so the schedule cannot drift. The loop
-sleeps until shortly before a deadline and spins the rest, because ``time.sleep``
-overshoots by 50-100 µs on a stock kernel.
+:meth:`~gateway.core.GatewayCore.tick` and sends the frames. The deadlines are a
+:class:`dbc.ticker.Ticker`'s, absolute, ``t0 + k / rate_hz`` on the monotonic clock.
 
 When a tick ends after the next deadline has passed, the loop runs the newest tick
 that is due and skips the ones in between, counting them as overruns: estimates of
@@ -38,18 +36,15 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import can
-import numpy as np
 from cantools.database.can import Database
-from numpy.typing import NDArray
 
+from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
 from gateway.bus_errors import BusErrorCounts, BusErrorTracker
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import BusError, ConfigError
 from gateway.inputs import RIG_INPUTS
 
-#: Margin before a deadline below which the loop spins instead of sleeping, s.
-DEFAULT_SPIN = 2e-4
 #: A send or receive failure is reported at most this often, s.
 ERROR_REPORT_INTERVAL = 1.0
 #: Lateness samples kept for the percentiles: the last ten minutes at 1 kHz. A daemon
@@ -149,7 +144,7 @@ class LoopProgress:
     ticks : int
         Ticks run.
     frames_received, frames_sent, send_errors, receive_errors : int
-        As in :class:`LiveSummary`.
+        As in :class:`GatewayRunSummary`.
     kernel_drops : int or None
         Frames the kernel dropped (SocketCAN), None on a bus that does not tell.
     lateness : float
@@ -184,11 +179,11 @@ class LoopObserver(Protocol):
 
 
 @dataclass(frozen=True)
-class LiveSummary:
-    """Timing and counts of a live run.
+class GatewayRunSummary:
+    """Timing and counts of a run of the gateway on a live bus.
 
     ``lateness`` holds the start of each run tick minus its deadline, s, for the last
-    :data:`LATENESS_WINDOW` ticks; ``max_lateness`` is over the whole run.
+    :data:`LATENESS_WINDOW` ticks, and its maximum over the whole run.
     ``kernel_drops`` is ``None`` on a bus that does not tell them. ``bus_errors`` are
     the error frames decoded by class (:mod:`gateway.bus_errors`).
     """
@@ -200,17 +195,18 @@ class LiveSummary:
     send_errors: int
     receive_errors: int
     kernel_drops: int | None
-    lateness: NDArray[np.float64]
-    max_lateness: float
+    lateness: LatenessRecord
     counts: GatewayCounts
     bus_errors: BusErrorCounts = field(default_factory=BusErrorCounts)
 
+    @property
+    def max_lateness(self) -> float:
+        """The largest lateness of the run, s."""
+        return self.lateness.maximum
+
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
-        if self.lateness.size == 0:
-            return (0.0, 0.0, 0.0)
-        p50, p99 = np.percentile(self.lateness, [50, 99])
-        return float(p50), float(p99), self.max_lateness
+        return self.lateness.percentiles()
 
 
 class _RateLimited:
@@ -235,7 +231,7 @@ class _RateLimited:
         return True
 
 
-def run_live(
+def run_gateway(
     core: GatewayCore,
     bus: can.BusABC,
     *,
@@ -245,7 +241,7 @@ def run_live(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
     observers: Sequence[LoopObserver] = (),
-) -> LiveSummary:
+) -> GatewayRunSummary:
     """Run the gateway on ``bus`` at ``core.config.rate_hz`` until ``stop`` is set.
 
     Parameters
@@ -267,21 +263,22 @@ def run_live(
         Told of the loop's progress after every tick and when it stops.
     """
     period = 1.0 / core.config.rate_hz
-    lateness = np.empty(LATENESS_WINDOW)
-    max_late = 0.0
-    n_run = received = sent = 0
+    ticker = Ticker(
+        period, clock, sleep, spin=spin, stop=stop, run_late=True, lateness_capacity=LATENESS_WINDOW
+    )
+    received = sent = 0
     send_failed = _RateLimited("send", report)
     recv_failed = _RateLimited("receive", report)
     dropped = _RateLimited("receive", report)
-    drops_told = 0
+    drops_told = overruns_told = 0
     progress = LoopProgress(core, bus_errors=BusErrorTracker(core.channel))
 
-    def update(scheduled: int, late: float) -> None:
-        progress.scheduled, progress.ticks = scheduled, n_run
+    def update(scheduled: int) -> None:
+        progress.scheduled, progress.ticks = scheduled, ticker.ran
         progress.frames_received, progress.frames_sent = received, sent
         progress.send_errors, progress.receive_errors = send_failed.count, recv_failed.count
         progress.kernel_drops = getattr(bus, "kernel_drops", None)
-        progress.lateness, progress.max_lateness = late, max_late
+        progress.lateness, progress.max_lateness = ticker.lateness.last, ticker.lateness.maximum
 
     def send(msg: can.Message, now: float) -> None:
         nonlocal sent
@@ -291,20 +288,14 @@ def run_live(
         except can.CanError as err:
             send_failed(err, now)
 
-    t0 = clock() + period
-    k = 0
-    deadline = t0
-    while not stop.is_set():
-        deadline = t0 + k * period
-        remaining = deadline - clock()
-        if remaining > spin:
-            sleep(remaining - spin)
-        while clock() < deadline:
-            pass
-        late = clock() - deadline
-        lateness[n_run % LATENESS_WINDOW] = late
-        max_late = max(max_late, late)
-        n_run += 1
+    def count_overruns() -> None:
+        nonlocal overruns_told
+        core.count_overruns(ticker.skipped - overruns_told)
+        overruns_told = ticker.skipped
+
+    deadline: float | None = None
+    for k, deadline in ticker:
+        count_overruns()
         receive_until = deadline + RECEIVE_BUDGET * period
         while True:
             try:
@@ -328,28 +319,26 @@ def run_live(
         for out in core.tick(deadline):
             send(out, deadline)
         if observers:
-            update(k + 1, late)
+            update(k + 1)
             for observer in observers:
                 observer.on_tick(progress, deadline)
-        newest_due = math.floor((clock() - t0) / period)
-        next_k = max(k + 1, newest_due)
-        core.count_overruns(next_k - k - 1)
-        k = next_k
+    count_overruns()
+    if deadline is None:
+        # Stopped before the first tick: the stop frame carries the first deadline.
+        deadline = ticker.t0
     send(core.stop(deadline), deadline)
-    update(k, progress.lateness)
+    update(ticker.scheduled)
     for observer in observers:
         observer.on_stop(progress, deadline)
-    kept = lateness[: min(n_run, LATENESS_WINDOW)].copy()
-    return LiveSummary(
-        n_run,
+    return GatewayRunSummary(
+        ticker.ran,
         core.overruns,
         received,
         sent,
         send_failed.count,
         recv_failed.count,
         getattr(bus, "kernel_drops", None),
-        kept,
-        max_late,
+        ticker.lateness,
         core.counts(),
         progress.bus_errors.counts(),
     )

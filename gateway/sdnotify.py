@@ -5,7 +5,7 @@ socket named by ``$NOTIFY_SOCKET`` (a path, or ``@name`` in the abstract namespa
 about fifteen lines of Python: no library (systemd-python needs libsystemd's headers to
 build, the ``sdnotify`` package is unmaintained) earns its place for it.
 
-:class:`ServiceNotifier` watches the gateway's loop (:func:`gateway.live.run_live` calls
+:class:`ServiceNotifier` watches the gateway's loop (:func:`gateway.live.run_gateway` calls
 it after every tick) and tells systemd:
 
 * ``READY=1`` once the bus is open and the first tick has run;

@@ -46,6 +46,7 @@ from cantools.database.can import Database
 from calib.parameters import ParameterError, check_mismatch
 from dbc import load_database
 from dbc.codec import MessageCodec
+from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import ConfigError
@@ -56,12 +57,13 @@ from plant.errors import PlantError
 from plant.faults import FaultCount, FaultInjector, check_within, parse_faults
 from plant.frames import PA_PER_MPA, RigFramer
 from plant.parameters import load_parameters
-from plant.rig import TICK, Rig, RigBlock
+from plant.realtime import frames_to_send
+from plant.rig import TICK, Rig
 from plant.scenario import Scenario, load_scenario
 from plant.sensors import CHANNEL_INDEX
 
 #: Margin before a deadline below which the loop spins instead of sleeping, s.
-SPIN = 2e-4
+SPIN = DEFAULT_SPIN
 #: Longest run accepted, s: the lateness record is preallocated, 8 bytes a tick.
 MAX_DURATION = 86400.0
 #: Fraction of skipped ticks above which the summary warns.
@@ -126,7 +128,7 @@ class LiveRun:
 
     ticks: int
     overruns: int
-    lateness: np.ndarray
+    lateness: LatenessRecord
     capture: Path
     counts: GatewayCounts
     faults: tuple[FaultCount, ...]
@@ -138,7 +140,7 @@ class DemoResult:
 
     ticks: int
     overruns: int
-    lateness: np.ndarray
+    lateness: LatenessRecord
     capture: Path
     report: Path
     plot: Path
@@ -151,17 +153,12 @@ class DemoResult:
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
-        return _percentiles(self.lateness)
+        return self.lateness.percentiles()
 
     @property
     def overrun_fraction(self) -> float:
         """Skipped ticks as a fraction of the ticks of the run."""
         return self.overruns / self.ticks
-
-
-def _percentiles(lateness: np.ndarray) -> tuple[float, float, float]:
-    p50, p99 = np.percentile(lateness, [50, 99])
-    return float(p50), float(p99), float(lateness.max())
 
 
 class RowSchedule:
@@ -326,11 +323,6 @@ class Demo:
         """
         settings, rig, faults = self.settings, self.rig, self.faults
         framer = RigFramer(self.db, channel="vcan0")
-
-        def frames_of(block: RigBlock) -> list[can.Message]:
-            msgs = framer.frames(block.ticks, block.measured, block.times)
-            return faults.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
-
         core = GatewayCore(self.db, self.config, channel="vcan0")
         clutches = list(core.estimators)
         ps3 = {c: CHANNEL_INDEX[f"ps3_{c.lower()}"] for c in clutches}
@@ -348,30 +340,16 @@ class Demo:
         writer = can.Logger(str(self.capture))
 
         n_total = round(settings.duration / TICK)
-        lateness = np.empty(n_total)
-        n_late = overruns = skipped_since_row = 0
+        ticker = Ticker(TICK, clock, sleep, spin=SPIN, start_delay=10 * TICK, ticks=n_total, stop=stop)
+        skipped_since_row = 0
         rows = RowSchedule(max(1, round(settings.print_period / TICK)))
         if out is not None:
             print(table_header(clutches, self.config.estimators), file=out, flush=True)
-        k = 0
         last_now = 0.0
-        interrupted = False
         try:
             block = rig.run(1)
-            pending = frames_of(block)
-            t0 = clock() + 10 * TICK
-            while k < n_total:
-                if stop is not None and stop.is_set():
-                    interrupted = True
-                    break
-                deadline = t0 + k * TICK
-                remaining = deadline - clock()
-                if remaining > SPIN:
-                    sleep(remaining - SPIN)
-                while clock() < deadline:
-                    pass
-                lateness[n_late] = clock() - deadline
-                n_late += 1
+            pending = frames_to_send(framer, faults, block)
+            for k, _ in ticker:
                 now = last_now = k * TICK
                 for msg in pending:
                     rig_bus.send(msg)
@@ -394,16 +372,16 @@ class Demo:
                         line = format_skipped_row(start * TICK)
                     print(line, file=out, flush=True)
                 # Ticks whose deadline has passed are simulated but neither sent nor estimated.
-                next_k = min(max(k + 1, int((clock() - t0) / TICK) + 1), n_total)
-                if next_k > k + 1:
-                    rig.run(next_k - k - 1)
-                    core.count_overruns(next_k - k - 1)
-                    overruns += next_k - k - 1
-                    skipped_since_row += next_k - k - 1
-                k = next_k
-                if k < n_total:
+                skipped_before = ticker.skipped
+                next_k = ticker.plan_next()
+                if ticker.skipped > skipped_before:
+                    rig.run(ticker.skipped - skipped_before)
+                    core.count_overruns(ticker.skipped - skipped_before)
+                    skipped_since_row += ticker.skipped - skipped_before
+                if next_k < n_total:
                     block = rig.run(1)
-                    pending = frames_of(block)
+                    pending = frames_to_send(framer, faults, block)
+            interrupted = ticker.stopped
             if not interrupted and out is not None:
                 for start in rows.remaining(n_total):
                     print(format_skipped_row(start * TICK), file=out, flush=True)
@@ -417,7 +395,7 @@ class Demo:
                 bus.shutdown()
         if interrupted:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
-        return LiveRun(n_total, overruns, lateness[:n_late], self.capture, core.counts(), faults.counts())
+        return LiveRun(n_total, ticker.skipped, ticker.lateness, self.capture, core.counts(), faults.counts())
 
     def finish(self, live: LiveRun) -> DemoResult:
         """Replay the capture, write the report and the plot, compare live with replayed.
@@ -462,7 +440,7 @@ class Demo:
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
         s = self.settings
-        p50, p99, worst = _percentiles(live.lateness)
+        p50, p99, worst = live.lateness.percentiles()
         return {
             "scenario": self.scenario.name,
             "seed": s.seed,

@@ -386,7 +386,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from plant.realtime import run_live
+    from plant.realtime import broadcast
 
     rig, duration, faults = _rig(args)
     framer = RigFramer(load_database(), channel=args.channel)
@@ -407,7 +407,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
             flush=True,
         )
-        s = run_live(rig, framer, bus, duration, stop=stop, faults=faults)
+        s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
     finally:
         bus.shutdown()
     p50, p99, worst = s.percentiles()

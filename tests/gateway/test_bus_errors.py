@@ -15,7 +15,7 @@ from gateway.bus_errors import BusErrorTracker, ControllerState, decode_error_fr
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
 from gateway.estimators.base import Status
-from gateway.live import run_live
+from gateway.live import run_gateway
 
 from .conftest import EchoPS4, RigFrames
 
@@ -133,7 +133,7 @@ def test_the_loop_goes_on_through_bus_off_and_recovers(
     core = GatewayCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
     clock, stop = Clock(), threading.Event()
     bus = BusOffBus(stop, rig, ticks=200)
-    summary = run_live(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
     assert summary.ticks == 200
     assert summary.bus_errors.bus_off == 1 and summary.bus_errors.classes["restarted"] == 1
     assert summary.bus_errors.state is ControllerState.ACTIVE

@@ -16,7 +16,7 @@ from gateway.cli import main
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore, GatewayState
 from gateway.estimators.base import Status
-from gateway.live import open_bus, run_live
+from gateway.live import open_bus, run_gateway
 
 from .conftest import EchoPS4, RigFrames
 
@@ -78,7 +78,7 @@ def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> N
     clock, stop = FakeClock(), threading.Event()
     bus = FakeBus(clock, stop, ticks=8, stall_at=4, stall=3.5 * PERIOD)
     core = _core(db)
-    summary = run_live(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
     # Tick 3 ends 3.5 periods late: tick 6 is the newest due, so it runs at once and
     # ticks 4 and 5 are skipped.
     t0 = bus.sent[0].timestamp
@@ -98,7 +98,7 @@ def test_send_errors_are_counted_and_reported_once_per_second(db: cantools.datab
     clock, stop = FakeClock(), threading.Event()
     bus = FakeBus(clock, stop, ticks=2500, fail_sends=True)
     reports: list[str] = []
-    summary = run_live(
+    summary = run_gateway(
         _core(db),
         cast(can.BusABC, bus),
         stop=stop,
@@ -140,7 +140,7 @@ def test_a_flood_of_frames_cannot_stop_the_ticks(db: cantools.database.can.Datab
     # a period (50 frames) and runs its tick, on time.
     bus = FloodingBus(clock, stop, reads_until_stop=20_001, per_frame=10e-6)
     core = _core(db)
-    summary = run_live(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
     assert summary.frames_received == core.counts().inputs.unknown == 20_000
     assert summary.ticks == 20_000 // 50 + 1  # and the one whose read ended the run
     assert summary.overruns == 0
@@ -176,7 +176,7 @@ def test_live_on_two_virtual_buses_stops_cleanly(db: cantools.database.can.Datab
     rig_bus = can.Bus(interface="virtual", channel=channel)
     stop = threading.Event()
     result: dict[str, Any] = {}
-    thread = threading.Thread(target=lambda: result.update(summary=run_live(core, gw_bus, stop=stop)))
+    thread = threading.Thread(target=lambda: result.update(summary=run_gateway(core, gw_bus, stop=stop)))
     try:
         thread.start()
         decoded = _pump_until(rig_bus, rig, db, Status.OK)

@@ -19,7 +19,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from gateway.cli import main
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
-from gateway.live import run_live
+from gateway.live import run_gateway
 from gateway.metrics import MetricsError, MetricsExporter
 
 from .conftest import EchoPS4, RigFrames, corrupted
@@ -97,7 +97,7 @@ def test_every_count_is_exported_and_matches_the_summary(
     port = exporter.serve("127.0.0.1", 0)
     try:
         clock, stop = FakeClock(), threading.Event()
-        summary = run_live(core, cast(can.BusABC, RigBus(clock, stop, rig, 1000)), stop=stop, clock=clock,
+        summary = run_gateway(core, cast(can.BusABC, RigBus(clock, stop, rig, 1000)), stop=stop, clock=clock,
                            sleep=clock.sleep, spin=0.0, observers=[exporter])
         m = scrape(port)
     finally:

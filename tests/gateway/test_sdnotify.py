@@ -23,7 +23,7 @@ import pytest
 from gateway.cli import main
 from gateway.config import GatewayConfig
 from gateway.core import GatewayCore
-from gateway.live import run_live
+from gateway.live import run_gateway
 from gateway.sdnotify import (
     MIN_TICK_SHARE,
     NotifyError,
@@ -149,7 +149,7 @@ def _run(db: cantools.database.can.Database, sock: NotifySocket, ticks: int, sta
     clock, stop = FakeClock(), threading.Event()
     bus = TickingBus(clock, stop, sock, ticks, stall_at, stall, per_tick)
     try:
-        run_live(_core(db), cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0,
+        run_gateway(_core(db), cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0,
                  observers=[notifier])
     finally:
         notifier.close()
@@ -264,7 +264,7 @@ def test_a_missing_socket_is_logged_once_and_the_loop_goes_on(
             pass
 
     try:
-        summary = run_live(_core(db), cast(can.BusABC, Bus()), stop=stop, clock=clock, sleep=clock.sleep,
+        summary = run_gateway(_core(db), cast(can.BusABC, Bus()), stop=stop, clock=clock, sleep=clock.sleep,
                            spin=0.0, observers=[notifier])
     finally:
         notifier.close()

@@ -85,7 +85,7 @@ def faulted(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFac
                             faults=(case.spec,))
     for _ in range(RUNS):
         result = run_demo(settings)
-        if result.lateness.max() <= STALL:
+        if result.lateness.maximum <= STALL:
             break
     return case, result
 

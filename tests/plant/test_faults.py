@@ -34,7 +34,7 @@ from plant.faults import (
 )
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
-from plant.realtime import run_live
+from plant.realtime import broadcast
 from plant.recorder import RecordSummary, record_scenario
 from plant.rig import TICK, Rig
 from plant.scenario import load_scenario, parse_scenario
@@ -465,7 +465,7 @@ def test_sensor_faults_pass_the_gateway_checks(recorder) -> None:  # type: ignor
 
 
 def _frames_as_live(specs: Sequence[str], n_ticks: int) -> list[can.Message]:
-    """Frames of ``n_ticks`` single ticks passed through the injector as ``run_live`` does."""
+    """Frames of ``n_ticks`` single ticks passed through the injector as ``broadcast`` does."""
     db = load_database()
     faults = FaultInjector(parse_faults(specs), db, seed=7)
     rig = Rig(load_scenario("step"), load_parameters(), seed=7, faults=faults)
@@ -503,7 +503,7 @@ def test_run_live_sends_the_faulted_frames() -> None:
     try:
         faults = FaultInjector(parse_faults(["crc:RIG_Solenoid@0.05x2", "drop:RIG_Speeds@0.02"]), db)
         rig = Rig(load_scenario("step"), load_parameters(), faults=faults)
-        summary = run_live(rig, RigFramer(db), tx, 0.1, faults=faults)
+        summary = broadcast(rig, RigFramer(db), tx, 0.1, faults=faults)
         received = []
         while (msg := rx.recv(timeout=0)) is not None:
             received.append(msg)

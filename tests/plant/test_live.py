@@ -14,7 +14,7 @@ from cantools.autosar.end_to_end import check_profile2_crc
 from dbc.e2e import counter_of, data_id
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
-from plant.realtime import run_live
+from plant.realtime import broadcast
 from plant.rig import Rig
 from plant.scenario import load_scenario
 
@@ -31,7 +31,7 @@ def buses() -> tuple[can.BusABC, can.BusABC]:
 def test_live_frames_arrive_with_valid_e2e(buses, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
     tx, rx = buses
     rig = Rig(load_scenario("step"), load_parameters(), seed=2)
-    summary = run_live(rig, RigFramer(db), tx, 0.3)
+    summary = broadcast(rig, RigFramer(db), tx, 0.3)
     received = []
     while (msg := rx.recv(timeout=0)) is not None:
         received.append(msg)
@@ -47,7 +47,7 @@ def test_live_frames_arrive_with_valid_e2e(buses, db: cantools.database.can.Data
     for seq in counters.values():
         # Skipped ticks send nothing, so the counters stay continuous.
         assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(seq))
-    assert summary.lateness.size == sent_ticks
+    assert summary.lateness.count == sent_ticks
 
 
 def test_stop_event_ends_the_run_early(buses, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
@@ -57,6 +57,6 @@ def test_stop_event_ends_the_run_early(buses, db: cantools.database.can.Database
     stop = threading.Event()
     timer = threading.Timer(0.2, stop.set)
     timer.start()
-    summary = run_live(rig, RigFramer(db), tx, 30.0, stop=stop)
+    summary = broadcast(rig, RigFramer(db), tx, 30.0, stop=stop)
     timer.join()
     assert 0 < summary.ticks < 5000

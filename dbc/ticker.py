@@ -1,0 +1,188 @@
+"""The deadline scheduler of every real-time loop: the rig's broadcast, the gateway, the demo.
+
+A :class:`Ticker` keeps absolute deadlines ``t0 + k * period`` on a monotonic clock it is
+given, so its schedule cannot drift, and yields ``(k, deadline)`` once each deadline is
+reached. It sleeps until shortly before a deadline and spins the rest, because
+``time.sleep`` overshoots by 50-100 µs on a stock kernel. When a tick ends after the
+next deadline has passed, the ticks in between are skipped and counted, never run in a
+burst to catch up: samples and estimates of instants already past are worth nothing on a
+bus. Every wait is recorded in one :class:`LatenessRecord`.
+
+It lives in ``dbc`` because this is the one package both sides already import (the rig
+sends the contract's frames on its cycle times, the gateway answers on its own) and the
+two must not import each other; a package of its own would be a sixth generic top-level
+name for one module.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Iterator
+
+import numpy as np
+from numpy.typing import NDArray
+
+#: Margin before a deadline below which a loop spins instead of sleeping, s.
+DEFAULT_SPIN = 2e-4
+
+
+class LatenessRecord:
+    """Lateness of a loop's ticks (start of the tick minus its deadline, s).
+
+    Keeps the last ``capacity`` samples for the percentiles, and the largest over the
+    whole run: a daemon runs for days, a bounded run can keep all of them.
+
+    Parameters
+    ----------
+    capacity : int
+        Samples kept (8 bytes each, allocated up front), at least 1.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"a lateness record keeps at least one sample, got capacity {capacity}")
+        self._samples = np.empty(capacity)
+        #: Samples recorded so far (kept or not).
+        self.count = 0
+        #: The largest lateness so far, s (0 before any).
+        self.maximum = 0.0
+        #: The latest lateness, s (0 before any).
+        self.last = 0.0
+
+    def add(self, late: float) -> None:
+        """Record one tick's lateness, s."""
+        self._samples[self.count % self._samples.size] = late
+        self.count += 1
+        self.maximum = max(self.maximum, late)
+        self.last = late
+
+    def samples(self) -> NDArray[np.float64]:
+        """The kept samples in the order they were recorded, s (a copy)."""
+        n = self._samples.size
+        if self.count <= n:
+            return self._samples[: self.count].copy()
+        split = self.count % n
+        return np.concatenate((self._samples[split:], self._samples[:split]))
+
+    def percentiles(self) -> tuple[float, float, float]:
+        """(p50, p99) of the kept samples and the run's maximum, s; zeros before any tick."""
+        if self.count == 0:
+            return (0.0, 0.0, 0.0)
+        kept = self._samples[: min(self.count, self._samples.size)]
+        p50, p99 = np.percentile(kept, [50, 99])
+        return float(p50), float(p99), self.maximum
+
+
+class Ticker:
+    """Absolute deadlines on an injected clock, skipped ticks counted, no burst after a stall.
+
+    Iterating yields ``(k, deadline)`` when deadline ``k`` has been reached (the first
+    one ``start_delay`` s after iteration starts). After the loop's body, the next tick
+    is chosen from the clock: the next one if its deadline is still ahead, otherwise, by
+    ``run_late``, either the newest tick whose deadline has passed, run at once (the
+    gateway: an estimate a fraction of a period late still describes the present), or
+    the first tick whose deadline is ahead (the rig: a sample is sent on its time or not
+    at all). The ticks passed over are counted in :attr:`skipped`. A body that must
+    prepare the next tick before the wait (the rig frames it ahead) calls
+    :meth:`plan_next` itself.
+
+    Parameters
+    ----------
+    period : float
+        Time between deadlines, s.
+    clock : callable
+        Monotonic clock, s.
+    sleep : callable
+        Sleeps the given s.
+    spin : float
+        Busy-wait margin before each deadline, s.
+    start_delay : float
+        First deadline after the clock's reading when iteration starts, s.
+    ticks : int, optional
+        Length of the run in ticks (run or skipped); unbounded when None.
+    stop : threading.Event, optional
+        Checked before each wait: once set, iteration ends (:attr:`stopped` then says so).
+    run_late : bool
+        After a stall, run the newest tick already due (True) or wait for the first one
+        still ahead (False).
+    lateness_capacity : int, optional
+        Lateness samples kept; by default ``ticks`` (all of a bounded run).
+    """
+
+    def __init__(
+        self,
+        period: float,
+        clock: Callable[[], float],
+        sleep: Callable[[float], None],
+        *,
+        spin: float = DEFAULT_SPIN,
+        start_delay: float | None = None,
+        ticks: int | None = None,
+        stop: threading.Event | None = None,
+        run_late: bool = False,
+        lateness_capacity: int | None = None,
+    ) -> None:
+        if not (math.isfinite(period) and period > 0):
+            raise ValueError(f"a ticker's period must be a number of seconds > 0, got {period!r}")
+        capacity = ticks if lateness_capacity is None else lateness_capacity
+        if capacity is None:
+            raise ValueError("an unbounded ticker needs a lateness_capacity")
+        self.period = period
+        self.clock = clock
+        self.sleep = sleep
+        self.spin = spin
+        self.start_delay = period if start_delay is None else start_delay
+        self.ticks = ticks
+        self.stop = stop
+        self.run_late = run_late
+        self.lateness = LatenessRecord(max(1, capacity))
+        #: Ticks passed over because the loop was late.
+        self.skipped = 0
+        #: Deadlines reached so far, run or skipped (the next tick's index once planned).
+        self.scheduled = 0
+        #: Whether iteration ended because ``stop`` was set before the run's end.
+        self.stopped = False
+        #: The first deadline on the clock, s (set when iteration starts).
+        self.t0 = 0.0
+        self._k = 0
+        self._planned: int | None = None
+
+    @property
+    def ran(self) -> int:
+        """Ticks run so far."""
+        return self.lateness.count
+
+    def plan_next(self) -> int:
+        """Choose the tick after the current one from the clock, count what it skips, return it.
+
+        Called by the iteration itself when the body has not called it. Returns the
+        run's length in ticks when the run is over.
+        """
+        if self._planned is None:
+            due = math.floor((self.clock() - self.t0) / self.period)
+            k = max(self._k + 1, due if self.run_late else due + 1)
+            if self.ticks is not None:
+                k = min(k, self.ticks)
+            self.skipped += k - self._k - 1
+            self._planned = self.scheduled = k
+        return self._planned
+
+    def __iter__(self) -> Iterator[tuple[int, float]]:
+        clock = self.clock
+        self.t0 = clock() + self.start_delay
+        self._k = 0
+        while self.ticks is None or self._k < self.ticks:
+            if self.stop is not None and self.stop.is_set():
+                self.stopped = True
+                return
+            deadline = self.t0 + self._k * self.period
+            remaining = deadline - clock()
+            if remaining > self.spin:
+                self.sleep(remaining - self.spin)
+            while clock() < deadline:
+                pass
+            self.lateness.add(clock() - deadline)
+            self._planned = None
+            yield self._k, deadline
+            self._k = self.plan_next()

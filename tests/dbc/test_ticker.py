@@ -1,0 +1,154 @@
+"""The one deadline scheduler: absolute deadlines, skipped ticks counted, no burst after a stall.
+
+Every test runs on an injected clock that moves only when slept on or read, so the
+schedule is exactly the one each test gives it, on any machine.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from dbc.ticker import LatenessRecord, Ticker
+
+PERIOD = 1e-3
+
+
+class FakeClock:
+    """Monotonic time that advances ``per_read`` s a reading and by what is slept."""
+
+    def __init__(self, per_read: float = 1e-9) -> None:
+        self.t = 100.0
+        self.per_read = per_read
+        self.sleeps: list[float] = []
+
+    def __call__(self) -> float:
+        self.t += self.per_read
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps.append(seconds)
+        self.t += seconds
+
+
+def _run(ticker: Ticker, clock: FakeClock, stalls: dict[int, float]) -> list[tuple[int, float, float]]:
+    """(k, deadline, clock when the tick started) of each tick run; ``stalls`` k -> s lost in tick k."""
+    out = []
+    for k, deadline in ticker:
+        out.append((k, deadline, clock.t))
+        clock.t += stalls.get(k, 0.0)
+    return out
+
+
+def test_deadlines_are_absolute_and_do_not_drift_with_slow_ticks() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=1000)
+    # Each tick works 0.6 periods: a loop that slept a period after its work would end
+    # 600 periods late; absolute deadlines keep every one on t0 + k * period.
+    runs = [(k, d) for k, d, _ in _run(ticker, clock, {k: 0.6 * PERIOD for k in range(1000)})]
+    assert [k for k, _ in runs] == list(range(1000))
+    deadlines = np.array([d for _, d in runs])
+    np.testing.assert_allclose(deadlines - deadlines[0], np.arange(1000) * PERIOD, rtol=0, atol=1e-9)
+    assert ticker.skipped == 0 and ticker.lateness.maximum < 1e-6
+
+
+def test_a_stall_skips_the_ticks_it_covers_and_waits_for_the_next_deadline() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=20)
+    runs = _run(ticker, clock, {4: 3.5 * PERIOD})
+    ks = [k for k, _, _ in runs]
+    # Tick 4 ends half-way between deadlines 7 and 8: 5, 6 and 7 are past and skipped,
+    # 8 is waited for. No burst: no tick starts before its deadline, and none runs twice.
+    assert ks == [0, 1, 2, 3, 4, *range(8, 20)]
+    assert ticker.skipped == 3 and ticker.scheduled == 20 and ticker.ran == 17
+    assert all(started >= deadline for _, deadline, started in runs)
+    assert ticker.lateness.maximum < 1e-6
+
+
+def test_run_late_runs_the_newest_due_tick_at_once() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=20, run_late=True)
+    runs = _run(ticker, clock, {4: 3.5 * PERIOD})
+    ks = [k for k, _, _ in runs]
+    # Deadline 7 has passed half a period ago: it runs at once, 5 and 6 are skipped.
+    assert ks == [0, 1, 2, 3, 4, *range(7, 20)]
+    assert ticker.skipped == 2
+    assert ticker.lateness.maximum == pytest.approx(0.5 * PERIOD, abs=1e-6)
+
+
+def test_sleeps_until_the_spin_margin_then_spins() -> None:
+    clock = FakeClock()
+    spin = 2e-4
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=spin, start_delay=10 * PERIOD, ticks=3)
+    _run(ticker, clock, {})
+    # Each wait sleeps to ``spin`` before its deadline (never past it) and spins the rest.
+    assert len(clock.sleeps) == 3
+    assert clock.sleeps[0] == pytest.approx(10 * PERIOD - spin, abs=1e-6)
+    assert all(s == pytest.approx(PERIOD - spin, abs=1e-6) for s in clock.sleeps[1:])
+
+
+def test_the_run_ends_at_its_length_even_after_a_stall_past_it() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=10)
+    ks = [k for k, _, _ in _run(ticker, clock, {8: 50 * PERIOD})]
+    assert ks == list(range(9))
+    assert ticker.scheduled == 10 and ticker.skipped == 1 and not ticker.stopped
+
+
+def test_a_body_may_plan_the_next_tick_before_the_wait() -> None:
+    clock = FakeClock()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=10)
+    planned, ran = [], []
+    for k, _ in ticker:
+        ran.append(k)
+        if k == 2:
+            clock.t += 2.5 * PERIOD
+        planned.append(ticker.plan_next())
+        # A second call, and the iteration itself, keep the plan (and count its skips once).
+        assert ticker.plan_next() == planned[-1]
+    assert ran == [0, 1, 2, 5, 6, 7, 8, 9]
+    assert planned == [1, 2, 5, 6, 7, 8, 9, 10]
+    assert ticker.skipped == 2
+
+
+def test_stop_ends_the_iteration_before_the_next_wait() -> None:
+    clock, stop = FakeClock(), threading.Event()
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, stop=stop, lateness_capacity=8)
+    ks = []
+    for k, _ in ticker:
+        ks.append(k)
+        if k == 4:
+            stop.set()
+    assert ks == [0, 1, 2, 3, 4] and ticker.stopped
+    before = Ticker(PERIOD, clock, clock.sleep, spin=0.0, stop=stop, lateness_capacity=8)
+    assert list(before) == [] and before.stopped and before.ran == 0
+
+
+def test_an_unbounded_ticker_needs_a_lateness_capacity() -> None:
+    clock = FakeClock()
+    with pytest.raises(ValueError, match="lateness_capacity"):
+        Ticker(PERIOD, clock, clock.sleep)
+    with pytest.raises(ValueError, match="period"):
+        Ticker(0.0, clock, clock.sleep, ticks=1)
+
+
+def test_the_lateness_record_keeps_the_last_samples_and_the_whole_run_maximum() -> None:
+    record = LatenessRecord(4)
+    assert record.percentiles() == (0.0, 0.0, 0.0)
+    for late in (5.0, 1.0, 2.0, 3.0, 4.0, 6.0):
+        record.add(late * 1e-6)
+    np.testing.assert_allclose(record.samples(), np.array([2.0, 3.0, 4.0, 6.0]) * 1e-6)
+    p50, p99, worst = record.percentiles()
+    assert p50 == pytest.approx(3.5e-6)
+    assert p99 == pytest.approx(np.percentile([2.0, 3.0, 4.0, 6.0], 99) * 1e-6)
+    assert worst == 6e-6 and record.last == 6e-6 and record.count == 6
+    # The first sample, 5 us, has left the window but 6 us is the maximum either way; a
+    # record whose largest sample left the window still reports it.
+    early = LatenessRecord(2)
+    for late in (9.0, 1.0, 2.0):
+        early.add(late)
+    assert early.percentiles()[2] == 9.0
+    with pytest.raises(ValueError, match="at least one"):
+        LatenessRecord(0)
