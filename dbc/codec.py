@@ -75,7 +75,8 @@ class MessageCodec:
         self.signal_names = tuple(f.name for f in fields if f.name not in (CRC_SIGNAL, COUNTER_SIGNAL))
         self._data_fields = tuple(self._fields[n] for n in self.signal_names)
         self._data_names = frozenset(self.signal_names)
-        self._counter_start = self._fields[COUNTER_SIGNAL].start
+        #: First bit of the E2E counter in the payload (little-endian bit numbering).
+        self.counter_start: int = self._fields[COUNTER_SIGNAL].start
 
     def ranges(self) -> dict[str, tuple[float, float]]:
         """The DBC range [min, max] of each data signal (physical units)."""
@@ -135,7 +136,7 @@ class MessageCodec:
             raise ValueError(
                 f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}"
             )
-        word = (counter % COUNTER_MODULO) << self._counter_start
+        word = (counter % COUNTER_MODULO) << self.counter_start
         for f in self._data_fields:
             v = values[f.name]
             if not f.minimum <= v <= f.maximum:

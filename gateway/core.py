@@ -12,7 +12,8 @@ inputs that passed every check (the base class in :mod:`gateway.estimators.base`
 enforces it), a clutch whose estimator raised is ``invalid`` from then on while the
 other clutch keeps running, and a value outside its DBC range is clamped and counted
 before the strict encoder sees it (a transmitter reports its full scale; it does not
-wrap or refuse to send).
+wrap or refuse to send): each message's :class:`dbc.transmitter.Transmitter` does that,
+runs its E2E counter and seals it.
 """
 
 from __future__ import annotations
@@ -23,10 +24,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 
 import can
-from cantools.database.can import Database, Message
+from cantools.database.can import Database
 
-from dbc.codec import MessageCodec
-from dbc.e2e import COUNTER_MODULO
+from dbc.transmitter import Transmitter
 from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.errors import ConfigError
@@ -48,28 +48,6 @@ class GatewayState(enum.IntEnum):
     DEGRADED = 2
     STOPPING = 3
     FAULT = 4
-
-
-class _Packer:
-    """Strict single-frame encoder of one DBC message with its running E2E counter."""
-
-    def __init__(self, message: Message) -> None:
-        self._codec = MessageCodec(message)
-        self.frame_id = self._codec.frame_id
-        self.ranges = self._codec.ranges()
-        self.counter = 0
-
-    def pack(self, values: Mapping[str, float]) -> bytes:
-        """Encode ``values`` (every data signal, inside its range) with the next counter and seal it.
-
-        Raises
-        ------
-        ValueError
-            If a value is outside its DBC range or not finite.
-        """
-        payload = self._codec.encode_one(values, self.counter)
-        self.counter = (self.counter + 1) % COUNTER_MODULO
-        return payload
 
 
 @dataclass(frozen=True)
@@ -139,11 +117,13 @@ class GatewayCore:
         if estimator_instances is None:
             estimator_instances = {c: _build(c, name, config) for c, name in config.estimators.items()}
         self.estimators: Mapping[str, Estimator] = dict(estimator_instances)
-        self._packers = {c: _Packer(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators}
+        self._transmitters = {
+            c: Transmitter(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators
+        }
         self._every = {c: max(1, round(config.rate_hz / e.rate_hz)) for c, e in self.estimators.items()}
         self._ticks = 0
-        self._status = _Packer(db.get_message_by_name(STATUS_MESSAGE))
-        self._health = {name: _Packer(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
+        self._status = Transmitter(db.get_message_by_name(STATUS_MESSAGE))
+        self._health = {name: Transmitter(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
         status_msg = db.get_message_by_name(STATUS_MESSAGE)
         if config.status_period is not None:
             self.status_period = config.status_period
@@ -159,7 +139,6 @@ class GatewayCore:
         self.faults: dict[str, str] = {}
         self.state = GatewayState.STARTING
         self.overruns = 0
-        self.range_clamps = 0
         self.estimator_errors = 0
         self._first_status: float | None = None
         self._status_slot = 0
@@ -167,6 +146,11 @@ class GatewayCore:
     def on_frame(self, msg: can.Message, now: float) -> FrameKind:
         """Feed one received frame, received at ``now`` (s), to the input checks."""
         return self.inputs.on_frame(msg, now)
+
+    @property
+    def range_clamps(self) -> int:
+        """Values clamped to their DBC range so far (the estimates': counts saturate instead)."""
+        return sum(t.clamped for t in self._transmitters.values())
 
     def count_overruns(self, n: int) -> None:
         """Record ``n`` ticks the loop skipped because it was late."""
@@ -238,23 +222,15 @@ class GatewayCore:
             return GatewayState.STARTING
         return GatewayState.RUNNING
 
-    def _clamped(self, packer: _Packer, name: str, value: float) -> float:
-        lo, hi = packer.ranges[name]
-        if lo <= value <= hi:
-            return value
-        self.range_clamps += 1
-        return min(max(value, lo), hi)
-
     def _estimate_frame(self, clutch: str, e: Estimate, now: float) -> can.Message:
-        packer = self._packers[clutch]
+        tx = self._transmitters[clutch]
         if math.isnan(e.pressure):
             # No estimate: zero pressure with the largest std the frame can carry, so a
             # receiver that ignores Status still sees that the value is worthless.
-            pressure, std = 0.0, packer.ranges["ClutchPressureStd"][1]
+            pressure, std = 0.0, tx.ranges["ClutchPressureStd"][1]
         else:
-            pressure = self._clamped(packer, "ClutchPressure", e.pressure / PA_PER_MPA)
-            std = self._clamped(packer, "ClutchPressureStd", e.std / PA_PER_MPA)
-        payload = packer.pack(
+            pressure, std = e.pressure / PA_PER_MPA, e.std / PA_PER_MPA
+        payload = tx.pack(
             {
                 "ClutchPressure": pressure,
                 "ClutchPressureStd": std,
@@ -262,7 +238,7 @@ class GatewayCore:
                 "Status": int(e.status),
             }
         )
-        return self._message(packer.frame_id, payload, now)
+        return self._message(tx.frame_id, payload, now)
 
     def _status_due(self, now: float) -> bool:
         # Slots on an absolute schedule from the first tick; after skipped ticks one frame
@@ -307,9 +283,10 @@ class GatewayCore:
             },
         }
         out = []
-        for name, packer in self._health.items():
-            capped = {k: min(v, int(packer.ranges[k][1])) for k, v in values[name].items()}
-            out.append(self._message(packer.frame_id, packer.pack(capped), now))
+        for name, tx in self._health.items():
+            # Counts saturate at the signal's maximum (a saturation, not a clamp to count).
+            capped = {k: min(v, int(tx.ranges[k][1])) for k, v in values[name].items()}
+            out.append(self._message(tx.frame_id, tx.pack(capped), now))
         return out
 
     def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:

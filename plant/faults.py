@@ -75,7 +75,8 @@ import can
 import numpy as np
 from cantools.database.can import Database
 
-from dbc.e2e import COUNTER_MODULO, data_id, profile2_crc
+from dbc.e2e import COUNTER_MODULO, counter_of
+from dbc.transmitter import Transmitter
 from plant.errors import PlantError
 from plant.frames import RAD_S_PER_RPM, SIGNAL_MAP
 from plant.sensors import CHANNEL_INDEX, CHANNELS
@@ -517,7 +518,7 @@ class _Schedule(Generic[_F]):
 class _Sender:
     """What the frame faults need of one message, and its counter shift."""
 
-    data_id: int
+    tx: Transmitter
     faults: _Schedule[_FrameFault] = field(default_factory=_Schedule)
     counter_shift: int = 0
 
@@ -575,7 +576,7 @@ class FaultInjector:
                 end = math.inf if w.duration is None else w.start + w.duration
                 ff = _FrameFault(f, rng, end, w.count, 8 * msg.length)
                 self._appliers.append(ff)
-                self._senders.setdefault(msg.frame_id, _Sender(data_id(msg))).faults.add(ff)
+                self._senders.setdefault(msg.frame_id, _Sender(Transmitter(msg))).faults.add(ff)
                 continue
             if w.duration is None:
                 message = _CHANNEL_MESSAGE[f.target]
@@ -710,9 +711,7 @@ class FaultInjector:
                 assert ff.fault.value is not None
                 sender.counter_shift += int(ff.fault.value)
         if sender.counter_shift % COUNTER_MODULO:
-            counter = (data[1] + sender.counter_shift) % COUNTER_MODULO
-            data[1] = (data[1] & 0xF0) | counter
-            data[0] = profile2_crc(data, sender.data_id)
+            data = sender.tx.reseal(data, counter_of(data) + sender.counter_shift)
         for ff in hits:
             kind = ff.fault.kind
             if kind is FaultKind.CRC:

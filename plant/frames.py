@@ -3,8 +3,9 @@
 Which channel feeds which DBC signal, and the unit conversion at the interface
 (SI inside the plant; MPa, A and rpm on the bus, as the DBC says), live here and only
 here. Cycle times come from the DBC's ``GenMsgCycleTime``. Frames are built a block of
-ticks at a time (:class:`dbc.codec.MessageCodec`), which is what lets ``record`` run
-far faster than real time.
+ticks at a time (:meth:`dbc.transmitter.Transmitter.pack_block`, which also clamps to
+the DBC range, counts on and seals), which is what lets ``record`` run far faster than
+real time.
 """
 
 from __future__ import annotations
@@ -19,8 +20,7 @@ import numpy as np
 from cantools.database.can import Database
 
 from dbc.busload import DEFAULT_BITRATE, frame_bits
-from dbc.codec import MessageCodec
-from dbc.e2e import COUNTER_MODULO
+from dbc.transmitter import Transmitter
 from plant.sensors import CHANNEL_INDEX
 
 PA_PER_MPA = 1.0e6
@@ -41,12 +41,11 @@ SIGNAL_MAP: Mapping[str, Mapping[str, tuple[str, float]]] = MappingProxyType(
 )
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Outgoing:
-    codec: MessageCodec
+    tx: Transmitter
     period_ticks: int
-    signals: tuple[tuple[str, int, float, float, float], ...]  # name, column, factor, min, max
-    counter: int = 0
+    signals: tuple[tuple[str, int, float], ...]  # name, column, factor
 
 
 class RigFramer:
@@ -71,25 +70,23 @@ class RigFramer:
         self.channel = channel
         self._out: list[_Outgoing] = []
         for name in sorted(SIGNAL_MAP, key=lambda n: db.get_message_by_name(n).frame_id):
-            codec = MessageCodec(db.get_message_by_name(name))
-            if not codec.message.cycle_time:
+            tx = Transmitter(db.get_message_by_name(name))
+            if not tx.codec.message.cycle_time:
                 raise ValueError(f"{name}: the DBC gives no GenMsgCycleTime")
-            period = codec.message.cycle_time * 1e-3
+            period = tx.codec.message.cycle_time * 1e-3
             period_ticks = round(period / tick)
             if period_ticks < 1 or abs(period_ticks * tick - period) > 1e-9:
                 raise ValueError(f"{name}: cycle time {period * 1e3:g} ms is not a multiple of the tick")
-            if set(codec.signal_names) != set(SIGNAL_MAP[name]):
-                raise ValueError(
-                    f"{name}: DBC signals {sorted(codec.signal_names)} differ from the rig's map"
-                )
-            ranges = codec.ranges()
-            sigs = tuple(
-                (sig, CHANNEL_INDEX[ch], factor, *ranges[sig])
-                for sig, (ch, factor) in SIGNAL_MAP[name].items()
-            )
-            self._out.append(_Outgoing(codec, period_ticks, sigs))
+            if set(tx.ranges) != set(SIGNAL_MAP[name]):
+                raise ValueError(f"{name}: DBC signals {sorted(tx.ranges)} differ from the rig's map")
+            sigs = tuple((sig, CHANNEL_INDEX[ch], factor) for sig, (ch, factor) in SIGNAL_MAP[name].items())
+            self._out.append(_Outgoing(tx, period_ticks, sigs))
         self._slot = frame_bits(8, worst_case_stuffing=False) / bitrate
-        self.clamped = 0
+
+    @property
+    def clamped(self) -> int:
+        """Values clamped to their DBC range so far."""
+        return sum(item.tx.clamped for item in self._out)
 
     def frames(self, ticks: np.ndarray, measured: np.ndarray, times: np.ndarray) -> list[can.Message]:
         """Frames due in a block of ticks, in bus order.
@@ -121,14 +118,8 @@ class RigFramer:
             due_before += due
             if rows.size == 0:
                 continue
-            values = {}
-            for sig, col, factor, lo, hi in item.signals:
-                v = measured[rows, col] * factor
-                self.clamped += int(np.count_nonzero((v < lo) | (v > hi)))
-                values[sig] = np.clip(v, lo, hi)
-            counters = item.counter + np.arange(rows.size)
-            item.counter = int(counters[-1] + 1) % COUNTER_MODULO
-            parts.append((rows, position, item.codec.encode(values, counters), item.codec.frame_id))
+            values = {sig: measured[rows, col] * factor for sig, col, factor in item.signals}
+            parts.append((rows, position, item.tx.pack_block(values), item.tx.frame_id))
         order_keys = [
             (int(r), int(p), payload, fid)
             for rows, pos, payloads, fid in parts
@@ -152,19 +143,11 @@ class RigFramer:
         for item in self._out:
             if tick % item.period_ticks:
                 continue
-            values = {}
-            for sig, col, factor, lo, hi in item.signals:
-                v = float(row[col]) * factor
-                if not lo <= v <= hi:
-                    self.clamped += 1
-                    v = min(max(v, lo), hi)
-                values[sig] = v
-            payload = item.codec.encode_one(values, item.counter)
-            item.counter = (item.counter + 1) % COUNTER_MODULO
+            payload = item.tx.pack({sig: float(row[col]) * factor for sig, col, factor in item.signals})
             out.append(
                 can.Message(
                     timestamp=time + (len(out) + 1) * self._slot,
-                    arbitration_id=item.codec.frame_id,
+                    arbitration_id=item.tx.frame_id,
                     is_extended_id=False,
                     dlc=8,
                     data=payload,

@@ -12,7 +12,7 @@ import pytest
 from dbc.codec import MessageCodec
 from gateway import estimators
 from gateway.config import GatewayConfig
-from gateway.core import HEALTH_MESSAGES, GatewayCore, GatewayState, _Packer
+from gateway.core import GatewayCore, GatewayState
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
 
@@ -64,26 +64,6 @@ def _by_name(
 ) -> list[dict[str, float]]:
     msg = db.get_message_by_name(name)
     return [msg.decode(m.data, decode_choices=False) for m in sent if m.arbitration_id == msg.frame_id]
-
-
-def test_packer_is_byte_identical_to_the_block_codec(db: cantools.database.can.Database) -> None:
-    rng = np.random.default_rng(11)
-    for name in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus", *HEALTH_MESSAGES):
-        msg = db.get_message_by_name(name)
-        codec, packer = MessageCodec(msg), _Packer(msg)
-        ranges = codec.ranges()
-        for i in range(300):
-            # Edges first, then random values on the signal's grid and between grid points.
-            vals = {}
-            for sig in codec.signal_names:
-                lo, hi = ranges[sig]
-                scale = float(msg.get_signal_by_name(sig).scale)
-                vals[sig] = [lo, hi, lo + scale][i] if i < 3 else float(lo + rng.uniform(0, 1) * (hi - lo))
-                if scale == 1:
-                    vals[sig] = float(round(vals[sig]))
-            assert bytes(packer.pack(vals)) == codec.encode_one(vals, i % 16), (name, vals)
-        with pytest.raises(ValueError, match="outside"):
-            packer.pack(dict.fromkeys(codec.signal_names, ranges[codec.signal_names[0]][1] + 1.0))
 
 
 def test_fresh_inputs_give_ok_estimates_with_their_own_counters(

@@ -1,0 +1,120 @@
+"""The sending side of one DBC message: running E2E counter, clamp-and-count, seal.
+
+As opendbc's ``CANPacker`` owns the counter and checksum of each message it packs, one
+:class:`Transmitter` per message owns what every sender of the contract does to a frame
+before it leaves: a value outside its signal's DBC range is clamped to the range and
+counted (a transmitter reports its full scale; it does not wrap or refuse to send), the
+4-bit counter runs on from frame to frame, and the AUTOSAR E2E Profile 2 CRC seals the
+payload (:mod:`dbc.e2e`, the same CRC as :func:`cantools.autosar.end_to_end.compute_profile2_crc`).
+The rig frames blocks of ticks (:meth:`Transmitter.pack_block`), the gateway one frame at
+a time (:meth:`Transmitter.pack`); the fault injector re-seals a frame whose counter it
+shifted (:meth:`Transmitter.reseal`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+from cantools.database.can import Message
+
+from dbc.codec import MessageCodec
+from dbc.e2e import COUNTER_MODULO, profile2_crc
+
+
+class Transmitter:
+    """Counter, range clamp and E2E seal of one message.
+
+    Parameters
+    ----------
+    message : cantools Message
+        A message of the contract (see :class:`dbc.codec.MessageCodec`).
+
+    Attributes
+    ----------
+    counter : int
+        E2E counter of the next frame, 0..15.
+    clamped : int
+        Values clamped to their DBC range so far.
+    """
+
+    def __init__(self, message: Message) -> None:
+        self.codec = MessageCodec(message)
+        self.name = self.codec.name
+        self.frame_id = self.codec.frame_id
+        self.length = self.codec.length
+        #: Data signal -> its DBC range [min, max], physical units.
+        self.ranges = self.codec.ranges()
+        self.counter = 0
+        self.clamped = 0
+
+    def clamp(self, name: str, value: float) -> float:
+        """``value`` clamped to the DBC range of signal ``name``, counted when it was outside.
+
+        A NaN is returned as it is: it has no nearest value, and the encoder refuses it.
+        """
+        lo, hi = self.ranges[name]
+        if lo <= value <= hi or math.isnan(value):
+            return value
+        self.clamped += 1
+        return lo if value < lo else hi
+
+    def pack(self, values: Mapping[str, float]) -> bytes:
+        """One frame of ``values`` (every data signal), clamped, with the next counter, sealed.
+
+        Raises
+        ------
+        ValueError
+            If a signal is missing or unknown, or a value is NaN.
+        """
+        # An unknown signal passes through for the encoder to name it.
+        clamped = {n: self.clamp(n, v) if n in self.ranges else v for n, v in values.items()}
+        payload = self.codec.encode_one(clamped, self.counter)
+        self.counter = (self.counter + 1) % COUNTER_MODULO
+        return payload
+
+    def pack_block(self, values: Mapping[str, np.ndarray]) -> np.ndarray:
+        """A block of ``n`` frames, one per row of ``values``, clamped, counted on, sealed.
+
+        Parameters
+        ----------
+        values : mapping
+            Every data signal -> array of ``n`` physical values.
+
+        Returns
+        -------
+        ndarray, shape (n, length), uint8
+            The payloads, with consecutive counters from :attr:`counter`.
+
+        Raises
+        ------
+        ValueError
+            If a signal is missing or unknown, or a value is NaN.
+        """
+        clamped = {}
+        for name, v in values.items():
+            if name in self.ranges:
+                lo, hi = self.ranges[name]
+                self.clamped += int(np.count_nonzero((v < lo) | (v > hi)))
+                v = np.clip(v, lo, hi)
+            clamped[name] = v
+        n = len(next(iter(values.values()))) if values else 0
+        counters = self.counter + np.arange(n)
+        payloads = self.codec.encode(clamped, counters)
+        if n:
+            self.counter = int(counters[-1] + 1) % COUNTER_MODULO
+        return payloads
+
+    def reseal(self, payload: bytes | bytearray, counter: int) -> bytearray:
+        """``payload`` with its counter set to ``counter`` (modulo 16) and its CRC recomputed.
+
+        What a sender whose counter misbehaves puts on the bus: a frame that passes the
+        CRC check and fails only the counter's.
+        """
+        start = self.codec.counter_start
+        word = int.from_bytes(payload, "little") & ~((COUNTER_MODULO - 1) << start)
+        word |= (counter % COUNTER_MODULO) << start
+        data = bytearray(word.to_bytes(len(payload), "little"))
+        data[0] = profile2_crc(data, self.codec.data_id)
+        return data
