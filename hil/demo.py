@@ -54,7 +54,8 @@ from gateway.estimators.base import Estimate, Status
 from gateway.replay import ReplayResult, replay
 from gateway.report import plot_replay, report_document, write_report
 from plant.errors import PlantError
-from plant.faults import FaultCount, FaultInjector, check_within, parse_faults
+from plant.fault_grammar import check_within, parse_faults
+from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import PA_PER_MPA, RigFramer
 from plant.parameters import load_parameters
 from plant.realtime import frames_to_send

@@ -34,7 +34,8 @@ import can
 from calib.parameters import SOURCE_MARKS, ParameterError
 from dbc import load_database
 from plant.errors import OutputError, PlantError
-from plant.faults import FaultCount, FaultInjector, check_within, parse_faults
+from plant.fault_grammar import check_within, parse_faults
+from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.recorder import record

@@ -19,7 +19,7 @@ import can
 import numpy as np
 
 from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
-from plant.faults import FaultCount, FaultInjector
+from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
 from plant.rig import TICK, Rig, RigBlock
 

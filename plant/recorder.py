@@ -16,7 +16,8 @@ from pathlib import Path
 from dbc import load_database
 from dbc.logwriter import LogWriter
 from plant.errors import OutputError
-from plant.faults import FaultCount, FaultInjector, parse_faults
+from plant.fault_grammar import parse_faults
+from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.rig import TICK, Rig

@@ -20,7 +20,7 @@ from numba import njit
 
 from calib.parameters import ParameterSet, check_mismatch
 from plant import hydraulics, powertrain
-from plant.faults import FaultInjector
+from plant.fault_injector import FaultInjector
 from plant.scenario import INPUT_NAMES, Scenario
 from plant.sensors import CHANNELS, SensorModel
 

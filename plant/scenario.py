@@ -29,7 +29,7 @@ to their own)::
     [phases]                       # optional named windows [t0, t1] for reports
     fill_b = [7.5, 7.7]
 
-    [[faults]]                     # optional, repeatable: see plant.faults
+    [[faults]]                     # optional, repeatable: see plant.fault_grammar
     kind = "drop"
     target = "RIG_PressuresA"
     start = 2.0
@@ -54,7 +54,7 @@ from types import MappingProxyType
 import numpy as np
 
 from plant.errors import ScenarioError
-from plant.faults import Fault, FaultError, fault_from_table
+from plant.fault_grammar import Fault, FaultError, fault_from_table
 
 #: Command inputs of the rig, in the column order of :meth:`Scenario.commands`.
 INPUT_NAMES = ("current_a", "current_b", "throttle", "brake_torque", "grade")

@@ -22,16 +22,16 @@ from gateway.inputs import InputCounts
 from gateway.replay import replay
 from plant.cli import main
 from plant.errors import ScenarioError
-from plant.faults import (
+from plant.fault_grammar import (
     Fault,
     FaultError,
-    FaultInjector,
     FaultKind,
     Window,
     fault_from_table,
     parse_fault,
     parse_faults,
 )
+from plant.fault_injector import FaultInjector
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.realtime import broadcast
