@@ -34,6 +34,7 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from dbc import load_database
+from dbc.units import PA_PER_MPA
 from gateway.config import GatewayConfig
 from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
 from gateway.estimators.model import ModelEstimator
@@ -42,7 +43,6 @@ from plant.recorder import record_scenario
 
 #: Settling window left out of the metrics, s (the issue's "after 0.2 s").
 SETTLE = 0.2
-_PA_PER_MPA = 1.0e6
 _INVALID = Measurement(float("nan"), InputState.INVALID, float("inf"))
 
 
@@ -81,8 +81,8 @@ def read_log(path: Path, clutch: str = "A") -> ClutchLog:
             cur.append(float(sol.decode(msg.data)[f"Current{clutch}"]))
         elif msg.arbitration_id == prs.frame_id:
             values = prs.decode(msg.data)
-            ps4.append(float(values["PS4"]) * _PA_PER_MPA)
-            ps3.append(float(values["PS3"]) * _PA_PER_MPA)
+            ps4.append(float(values["PS4"]) * PA_PER_MPA)
+            ps3.append(float(values["PS3"]) * PA_PER_MPA)
     n = min(len(t), len(ps4))
     return ClutchLog(np.asarray(t[:n]) - t[0], np.asarray(cur[:n]), np.asarray(ps4[:n]), np.asarray(ps3[:n]))
 
@@ -110,7 +110,7 @@ def run_estimator(estimator: Estimator, log: ClutchLog, clutch: str = "A") -> np
 def errors(estimate: np.ndarray, log: ClutchLog, settle: float = SETTLE) -> tuple[float, float]:
     """RMS and maximum absolute error against PS3 after ``settle`` s, in MPa."""
     sel = log.time >= settle - 1e-9
-    err = (estimate[sel] - log.ps3[sel]) / _PA_PER_MPA
+    err = (estimate[sel] - log.ps3[sel]) / PA_PER_MPA
     return float(np.sqrt(np.mean(err**2))), float(np.max(np.abs(err)))
 
 

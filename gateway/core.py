@@ -27,11 +27,12 @@ import can
 from cantools.database.can import Database
 
 from dbc.transmitter import Transmitter
+from dbc.units import PA_PER_MPA
 from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.errors import ConfigError
 from gateway.estimators.base import CLUTCHES, Estimate, Estimator, EstimatorStats, Status
-from gateway.inputs import PA_PER_MPA, TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
+from gateway.inputs import TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
 
 #: Name of the estimate message of each clutch.
 ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}

@@ -35,11 +35,9 @@ import can
 from cantools.database.can import Database
 
 from dbc.codec import MessageCodec
+from dbc.units import PA_PER_MPA, RAD_S_PER_RPM
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
-
-PA_PER_MPA = 1.0e6
-RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
 #: The rig's messages the gateway consumes: message -> signal -> factor from the DBC unit to SI.
 RIG_INPUTS: Mapping[str, Mapping[str, float]] = MappingProxyType(
@@ -268,10 +266,6 @@ class InputMonitor:
             state, age = self.state(st, now)
             ms.append(Measurement(st.values[i] if state is not InputState.INVALID else math.nan, state, age))
         return ClutchInputs(clutch, *ms)
-
-    def all_seen(self) -> bool:
-        """Whether every rig message has had a frame accepted."""
-        return all(st.last_accepted is not None for st in self.messages.values())
 
     def counts(self) -> InputCounts:
         """Totals of the checks so far."""

@@ -47,6 +47,7 @@ from calib.parameters import ParameterError, check_mismatch
 from dbc import load_database
 from dbc.codec import MessageCodec
 from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from dbc.units import PA_PER_MPA
 from gateway.config import GatewayConfig, load_config
 from gateway.core import GatewayCore, GatewayCounts
 from gateway.errors import ConfigError
@@ -56,7 +57,7 @@ from gateway.report import plot_replay, report_document, write_report
 from plant.errors import PlantError
 from plant.fault_grammar import check_within, parse_faults
 from plant.fault_injector import FaultCount, FaultInjector
-from plant.frames import PA_PER_MPA, RigFramer
+from plant.frames import RigFramer
 from plant.parameters import load_parameters
 from plant.realtime import frames_to_send
 from plant.rig import TICK, Rig

@@ -59,8 +59,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 
 from dbc.e2e import COUNTER_MODULO
+from dbc.units import RAD_S_PER_RPM
 from plant.errors import PlantError
-from plant.frames import RAD_S_PER_RPM, SIGNAL_MAP
+from plant.frames import SIGNAL_MAP
 from plant.sensors import CHANNEL_INDEX, CHANNELS
 
 

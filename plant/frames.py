@@ -10,7 +10,6 @@ real time.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -21,10 +20,8 @@ from cantools.database.can import Database
 
 from dbc.busload import DEFAULT_BITRATE, frame_bits
 from dbc.transmitter import Transmitter
+from dbc.units import PA_PER_MPA, RAD_S_PER_RPM
 from plant.sensors import CHANNEL_INDEX
-
-PA_PER_MPA = 1.0e6
-RAD_S_PER_RPM = 2.0 * math.pi / 60.0
 
 #: message -> signal -> (channel, factor from SI to the DBC unit).
 SIGNAL_MAP: Mapping[str, Mapping[str, tuple[str, float]]] = MappingProxyType(

@@ -18,11 +18,12 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from dbc.units import PA_PER_MPA
 from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.core import ESTIMATE_MESSAGES, STATUS_MESSAGE, GatewayCore, GatewayState
 from gateway.estimators.base import CLUTCHES, Status
-from gateway.inputs import PA_PER_MPA, RIG_INPUTS
+from gateway.inputs import RIG_INPUTS
 
 from .strategies import CODECS, DB, frame, sealed
 
