@@ -38,7 +38,7 @@ from gateway.estimators import iss, smo, valve  # noqa: F401  (they register the
 from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
 from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.recorder import record
 from plant.rig import Rig
 from plant.scenario import load_scenario
@@ -71,7 +71,7 @@ class Trace:
 def record_log(path: Path, mismatch: float, seed: int, duration: float | None = None) -> Path:
     """Record ``shift-1-2`` to ``path`` as ``clutch-plant record`` does (default noise)."""
     scenario = load_scenario(SCENARIO)
-    rig = Rig(scenario, load_parameters(), seed=seed, mismatch=mismatch)
+    rig = Rig(scenario, load_parameter_sets(), seed=seed, mismatch=mismatch)
     record(
         rig,
         RigFramer(load_database(), channel="vcan0"),
@@ -239,7 +239,7 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
     ci = CHANNEL_INDEX
     speed_rms: dict[Phase, list[float]] = {p: [] for p in SPEED_PHASES}
     for seed in seeds:
-        rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch, noiseless=True)
+        rig = Rig(sc, load_parameter_sets(), seed=seed, mismatch=mismatch, noiseless=True)
         block = rig.run(round(sc.duration / 1e-3))
         t, tr = block.times, block.truth
         w_e, w_t, w_c, p_b = (

@@ -28,7 +28,7 @@ from deadline_baseline import describe, idle_lateness
 from dbc import load_database
 from dbc.ticker import DEFAULT_SPIN
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.realtime import broadcast
 from plant.recorder import record
 from plant.rig import TICK, Rig
@@ -36,7 +36,7 @@ from plant.scenario import load_scenario
 
 
 def bench_record(names: list[str], out_dir: Path) -> None:
-    params = load_parameters()
+    params = load_parameter_sets()
     db = load_database()
     # Compile (or load from numba's cache) before timing anything.
     record(Rig(load_scenario("step"), params), RigFramer(db), out_dir / "warm.log", 0.01)
@@ -77,7 +77,7 @@ def bench_live(seconds: float) -> None:
     reader = threading.Thread(target=drain)
     reader.start()
     try:
-        rig = Rig(load_scenario("sine"), load_parameters(), seed=1)
+        rig = Rig(load_scenario("sine"), load_parameter_sets(), seed=1)
         s = broadcast(rig, RigFramer(db), tx, seconds)
     finally:
         time.sleep(0.2)

@@ -24,7 +24,7 @@ from dbc import load_database
 from gateway.config import load_config
 from gateway.replay import replay
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.recorder import record
 from plant.rig import Rig
 from plant.scenario import load_scenario
@@ -39,7 +39,7 @@ def main() -> None:
     db = load_database()
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "bench.log"
-        rig = Rig(load_scenario(args.scenario), load_parameters(), seed=1, mismatch=0.05)
+        rig = Rig(load_scenario(args.scenario), load_parameter_sets(), seed=1, mismatch=0.05)
         rec = record(rig, RigFramer(db), log, args.seconds)
         started = time.perf_counter()
         n = 0

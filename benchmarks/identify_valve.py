@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from plant import hydraulics
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 
 #: Current grid of the static map, A: the dead band, the kiss region and the working range.
 MAP_CURRENTS = (0.0, 0.05, 0.07, 0.08, 0.085, 0.09, 0.10, 0.12, 0.14, 0.17, 0.20, 0.23, 0.25, 0.26, 0.30)
@@ -64,7 +64,7 @@ def step_time_constant(p: np.ndarray, i0: float, i1: float) -> float:
 
 
 def main() -> None:
-    p = hydraulics.pack(load_parameters()["hydraulics"])
+    p = hydraulics.pack(load_parameter_sets()["hydraulics"])
     table = static_map(p)
     print("current_A  pressure_Pa")
     for i, pc in table:

@@ -58,7 +58,7 @@ from plant.errors import PlantError
 from plant.fault_grammar import check_within, parse_faults
 from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.realtime import frames_to_send
 from plant.rig import TICK, Rig
 from plant.scenario import Scenario, load_scenario
@@ -287,7 +287,7 @@ class Demo:
             self.faults = FaultInjector(specs, self.db, seed=settings.seed)
             self.rig = Rig(
                 self.scenario,
-                load_parameters(),
+                load_parameter_sets(),
                 seed=settings.seed,
                 mismatch=settings.mismatch,
                 faults=self.faults,

@@ -37,7 +37,7 @@ from plant.errors import OutputError, PlantError
 from plant.fault_grammar import check_within, parse_faults
 from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.recorder import record
 from plant.rig import Rig
 from plant.scenario import list_scenarios, load_scenario
@@ -322,7 +322,7 @@ def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
         raise PlantError(f"--duration must be positive, got {duration!r}")
     faults = scenario.faults + parse_faults(args.fault)
     check_within(faults, duration)
-    params = load_parameters(args.params)
+    params = load_parameter_sets(args.params)
     injector = FaultInjector(faults, load_database(), seed=args.seed)
     rig = Rig(
         scenario, params, seed=args.seed, mismatch=args.mismatch, noiseless=args.noiseless, faults=injector
@@ -342,7 +342,7 @@ def _cmd_scenarios() -> int:
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
-    for model, ps in load_parameters(args.params).items():
+    for model, ps in load_parameter_sets(args.params).items():
         print(f"# {model} {ps.version}: {ps.title} ({ps.origin})")
         for par in ps.parameters.values():
             value = par.value if isinstance(par.value, float) else "table[" + str(len(par.value)) + "]"
@@ -437,7 +437,7 @@ def _cmd_plot_step(args: argparse.Namespace) -> int:
             f"cannot write {args.out}: "
             + ("it is a directory" if args.out.is_dir() else f"no such directory {args.out.parent}")
         )
-    params = load_parameters(args.params)
+    params = load_parameter_sets(args.params)
     plot_step(args.out, params["hydraulics"])
     print(f"wrote {args.out}")
     return 0

@@ -9,17 +9,21 @@ from __future__ import annotations
 from collections.abc import Iterable
 from pathlib import Path
 
-from calib.parameters import ParameterSet, load_parameter_sets, packaged_parameters
+from calib import parameters as calib
 
 #: The rig's models, each with a shipped parameter file.
 MODELS = ("hydraulics", "powertrain", "sensors")
 
 
-def default_parameters(model: str) -> ParameterSet:
+def default_parameters(model: str) -> calib.ParameterSet:
     """The shipped parameters of ``model``."""
-    return packaged_parameters("plant", model, MODELS)
+    return calib.packaged_parameters("plant", model, MODELS)
 
 
-def load_parameters(overrides: Iterable[str | Path] = ()) -> dict[str, ParameterSet]:
-    """Every model's shipped parameters, each replaced by the override file naming it."""
-    return load_parameter_sets("plant", MODELS, overrides)
+def load_parameter_sets(overrides: Iterable[str | Path] = ()) -> dict[str, calib.ParameterSet]:
+    """Every model's shipped parameters, each replaced by the override file naming it.
+
+    :func:`calib.parameters.load_parameter_sets` for the rig's models; one model's
+    shipped set alone is :func:`default_parameters`.
+    """
+    return calib.load_parameter_sets("plant", MODELS, overrides)

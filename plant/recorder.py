@@ -19,7 +19,7 @@ from plant.errors import OutputError
 from plant.fault_grammar import parse_faults
 from plant.fault_injector import FaultCount, FaultInjector
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.rig import TICK, Rig
 from plant.scenario import load_scenario
 
@@ -137,5 +137,5 @@ def record_scenario(
     sc = load_scenario(scenario)
     db = load_database()
     injector = FaultInjector(parse_faults(faults), db, seed=seed)
-    rig = Rig(sc, load_parameters(), seed=seed, mismatch=mismatch, faults=injector)
+    rig = Rig(sc, load_parameter_sets(), seed=seed, mismatch=mismatch, faults=injector)
     return record(rig, RigFramer(db), path, sc.duration if duration is None else duration, faults=injector)

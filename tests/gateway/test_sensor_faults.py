@@ -29,7 +29,7 @@ from gateway.estimators.ukf import UkfEstimator
 from gateway.replay import ClutchSeries, ReplayResult, replay
 from hil.demo import DemoSettings, run_demo
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.recorder import record, record_scenario
 from plant.rig import Rig
 from plant.scenario import load_scenario
@@ -281,7 +281,7 @@ def test_an_estimator_raising_leaves_the_ukf_on_the_other_clutch_running(
     tmp_path: Path, db: cantools.database.can.Database
 ) -> None:
     log = tmp_path / "rig.log"
-    record(Rig(load_scenario("step"), load_parameters(), seed=0, mismatch=0.05), RigFramer(db), log, 1.4)
+    record(Rig(load_scenario("step"), load_parameter_sets(), seed=0, mismatch=0.05), RigFramer(db), log, 1.4)
     cfg = GatewayConfig()
     core = GatewayCore(db, cfg, estimator_instances={"A": UkfEstimator("A", 1000.0, cfg),
                                                      "B": _Exploding("B", 1000.0, cfg)})

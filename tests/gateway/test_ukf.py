@@ -221,12 +221,12 @@ def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
 
 def _fill_time_ratio(seed: int) -> float:
     """The rig's fill time over the model's under --mismatch 0.05: swept volume / orifice-2 area."""
-    from plant.parameters import load_parameters
+    from plant.parameters import load_parameter_sets
     from plant.rig import Rig
     from plant.scenario import load_scenario
 
-    rig = Rig(load_scenario("step"), load_parameters(), seed=seed, mismatch=0.05)
-    nominal = load_parameters()["hydraulics"]
+    rig = Rig(load_scenario("step"), load_parameter_sets(), seed=seed, mismatch=0.05)
+    nominal = load_parameter_sets()["hydraulics"]
     h = rig.hydraulics_a
 
     def ratio(name: str) -> float:

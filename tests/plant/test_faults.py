@@ -33,7 +33,7 @@ from plant.fault_grammar import (
 )
 from plant.fault_injector import FaultInjector
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.realtime import broadcast
 from plant.recorder import RecordSummary, record_scenario
 from plant.rig import TICK, Rig
@@ -468,7 +468,7 @@ def _frames_as_live(specs: Sequence[str], n_ticks: int) -> list[can.Message]:
     """Frames of ``n_ticks`` single ticks passed through the injector as ``broadcast`` does."""
     db = load_database()
     faults = FaultInjector(parse_faults(specs), db, seed=7)
-    rig = Rig(load_scenario("step"), load_parameters(), seed=7, faults=faults)
+    rig = Rig(load_scenario("step"), load_parameter_sets(), seed=7, faults=faults)
     framer = RigFramer(db)
     out: list[can.Message] = []
     for _ in range(n_ticks):
@@ -502,7 +502,7 @@ def test_run_live_sends_the_faulted_frames() -> None:
     rx = can.Bus(interface="virtual", channel="faults-test")
     try:
         faults = FaultInjector(parse_faults(["crc:RIG_Solenoid@0.05x2", "drop:RIG_Speeds@0.02"]), db)
-        rig = Rig(load_scenario("step"), load_parameters(), faults=faults)
+        rig = Rig(load_scenario("step"), load_parameter_sets(), faults=faults)
         summary = broadcast(rig, RigFramer(db), tx, 0.1, faults=faults)
         received = []
         while (msg := rx.recv(timeout=0)) is not None:

@@ -13,7 +13,7 @@ from cantools.autosar.end_to_end import check_profile2_crc
 
 from dbc.e2e import counter_of, data_id
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
+from plant.parameters import load_parameter_sets
 from plant.realtime import broadcast
 from plant.rig import Rig
 from plant.scenario import load_scenario
@@ -30,7 +30,7 @@ def buses() -> tuple[can.BusABC, can.BusABC]:
 
 def test_live_frames_arrive_with_valid_e2e(buses, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
     tx, rx = buses
-    rig = Rig(load_scenario("step"), load_parameters(), seed=2)
+    rig = Rig(load_scenario("step"), load_parameter_sets(), seed=2)
     summary = broadcast(rig, RigFramer(db), tx, 0.3)
     received = []
     while (msg := rx.recv(timeout=0)) is not None:
@@ -52,7 +52,7 @@ def test_live_frames_arrive_with_valid_e2e(buses, db: cantools.database.can.Data
 
 def test_stop_event_ends_the_run_early(buses, db: cantools.database.can.Database) -> None:  # type: ignore[no-untyped-def]
     tx, _ = buses
-    rig = Rig(load_scenario("step"), load_parameters())
+    rig = Rig(load_scenario("step"), load_parameter_sets())
     rig.run(1)  # compiles the physics before the clock starts (a fresh clone has no numba cache)
     stop = threading.Event()
     timer = threading.Timer(0.2, stop.set)

@@ -133,7 +133,7 @@ def test_a_sqlite_recording_holds_every_frame_it_reports(tmp_path: Path) -> None
 
 def test_a_stop_flag_ends_the_recording_at_a_block_with_the_log_complete(tmp_path: Path) -> None:
     from dbc import load_database
-    from plant.parameters import load_parameters
+    from plant.parameters import load_parameter_sets
     from plant.recorder import BLOCK_TICKS, record
     from plant.rig import TICK, Rig
     from plant.scenario import load_scenario
@@ -147,7 +147,7 @@ def test_a_stop_flag_ends_the_recording_at_a_block_with_the_log_complete(tmp_pat
             stop.set()
 
     path = tmp_path / "x.blf"
-    rig = Rig(load_scenario("step"), load_parameters())
+    rig = Rig(load_scenario("step"), load_parameter_sets())
     summary = record(rig, RigFramer(load_database()), path, 3.0, stop=stop, progress=progress)
     assert summary.interrupted
     assert reached == [BLOCK_TICKS * TICK, 2 * BLOCK_TICKS * TICK]
