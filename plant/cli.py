@@ -30,6 +30,7 @@ from types import FrameType
 from typing import Any
 
 import can
+import can.cli
 
 from calib.parameters import SOURCE_MARKS, ParameterError
 from dbc import load_database
@@ -249,7 +250,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_global_arguments(common, suppress=True)
     sub = parser.add_subparsers(dest="command", required=True)
 
-    _command(sub, "scenarios", "list the shipped scenarios", "clutch-plant scenarios", common)
+    p_scenarios = _command(sub, "scenarios", "list the shipped scenarios", "clutch-plant scenarios", common)
+    p_scenarios.set_defaults(func=_cmd_scenarios)
 
     p_params = _command(
         sub,
@@ -259,6 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
         common,
     )
     p_params.add_argument("--params", action="append", default=[], metavar="FILE")
+    p_params.set_defaults(func=_cmd_params)
 
     p_rec = _command(
         sub,
@@ -285,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_model_arguments(p_rec)
     _add_fault_arguments(p_rec)
+    p_rec.set_defaults(func=_cmd_record)
 
     p_run = _command(
         sub,
@@ -295,11 +299,13 @@ def build_parser() -> argparse.ArgumentParser:
         FAULT_HELP,
     )
     _add_scenario_arguments(p_run)
-    p_run.add_argument("--interface", required=True, help="python-can interface, e.g. socketcan or virtual")
-    p_run.add_argument("--channel", required=True, help="python-can channel, e.g. vcan0")
-    p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
+    # python-can's own bus options (-i/--interface, -c/--channel, -b/--bitrate, --fd,
+    # --timing, --bus-kwargs ...); what is not given comes from python-can's configuration
+    # ($CAN_INTERFACE, ~/.canrc ...), as for can.logger and can.viewer.
+    can.cli.add_bus_arguments(p_run)
     _add_model_arguments(p_run)
     _add_fault_arguments(p_run)
+    p_run.set_defaults(func=_cmd_run)
 
     p_plot = _command(
         sub,
@@ -312,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", required=True, type=Path, help="image file; format by suffix (.png, .pdf, .svg...)"
     )
     p_plot.add_argument("--params", action="append", default=[], metavar="FILE")
+    p_plot.set_defaults(func=_cmd_plot_step)
     return parser
 
 
@@ -335,7 +342,7 @@ def _print_faults(counts: tuple[FaultCount, ...]) -> None:
         print(f"fault {c}")
 
 
-def _cmd_scenarios() -> int:
+def _cmd_scenarios(args: argparse.Namespace) -> int:
     for sc in list_scenarios():
         print(f"{sc.name:12s} {sc.duration:6.1f} s  {sc.description}")
     return 0
@@ -390,7 +397,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from plant.realtime import broadcast
 
     rig, duration, faults = _rig(args)
-    framer = RigFramer(load_database(), channel=args.channel)
     stop = threading.Event()
 
     def _stop(signum: int, _frame: FrameType | None) -> None:
@@ -398,16 +404,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, _stop)
-    kwargs = {} if args.bitrate is None else {"bitrate": args.bitrate}
+    given = ":".join(str(getattr(args, k, "")) for k in ("interface", "channel") if k in args)
     try:
-        bus = can.Bus(interface=args.interface, channel=args.channel, **kwargs)
-    except (can.CanError, ValueError, OSError, ImportError) as err:
-        raise PlantError(f"cannot open bus {args.interface}:{args.channel}: {err}") from err
+        bus = can.cli.create_bus_from_namespace(args)
+    except argparse.ArgumentError as err:
+        # python-can wraps whatever the interface raised; its message is the cause's.
+        if "interface" not in args and isinstance(err.__cause__, can.CanInterfaceNotImplementedError):
+            raise PlantError(
+                f"interface: not set (give --interface, or python-can's CAN_INTERFACE or interface in its "
+                f"~/.canrc or /etc/can.conf): {err.__cause__}"
+            ) from err
+        raise PlantError(f"cannot open bus {given or '(python-can configuration)'}: {err.__cause__}") from err
+    framer = RigFramer(load_database(), channel=str(getattr(args, "channel", None) or bus.channel_info))
     try:
-        print(
-            f"broadcasting {rig.scenario.name} on {args.interface}:{args.channel} for {duration:g} s",
-            flush=True,
-        )
+        print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
         s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
     finally:
         bus.shutdown()
@@ -462,15 +472,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args.log_level, args.quiet)
     try:
-        if args.command == "scenarios":
-            return _cmd_scenarios()
-        if args.command == "params":
-            return _cmd_params(args)
-        if args.command == "record":
-            return _cmd_record(args)
-        if args.command == "run":
-            return _cmd_run(args)
-        return _cmd_plot_step(args)
+        status: int = args.func(args)
+        return status
     except (PlantError, ParameterError) as err:
         if args.debug:
             raise

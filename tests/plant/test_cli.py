@@ -280,3 +280,30 @@ def test_an_mf4_log_without_asammdf_names_the_extra(
         pytest.skip("asammdf is installed: MF4 can be written")
     assert main(["record", "--scenario", "step", "--duration", "0.01", "--out", str(tmp_path / "t.mf4")]) == 1
     assert "[mf4]" in _error_line(capsys)
+
+
+def test_run_takes_its_bus_from_python_cans_configuration(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The bus options are python-can's (can.cli): what the command line does not give,
+    # python-can's configuration discovery supplies, as for can.logger.
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "plant-from-env")
+    assert main(["run", "--scenario", "step", "--duration", "0.05"]) == 0
+    assert "broadcasting step on Virtual bus channel plant-from-env" in capsys.readouterr().out
+
+
+def test_run_without_any_interface_names_what_to_set(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr("can.util.load_file_config", lambda *a, **k: {})
+    assert main(["run", "--channel", "x", "--scenario", "step", "--duration", "0.05"]) == 1
+    assert _error_line(capsys).startswith("error: interface: not set (give --interface")
+
+
+def test_an_unknown_interface_is_a_usage_error() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--interface", "bogus", "--channel", "x", "--scenario", "step"])
+    assert exc.value.code == 2
