@@ -286,6 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
         common,
     )
     p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
+    p_check.set_defaults(func=lambda args: _cmd_check(args.log))
 
     p_run = _command(
         sub,
@@ -294,9 +295,15 @@ def build_parser() -> argparse.ArgumentParser:
         "clutch-gateway run --interface socketcan --channel vcan0 --estimator A=ukf,B=iss",
         common,
     )
-    p_run.add_argument("--interface", default=None, help="python-can interface, e.g. socketcan or virtual")
-    p_run.add_argument("--channel", default=None, help="python-can channel, e.g. vcan0")
-    p_run.add_argument("--bitrate", type=int, default=None, help="bit rate for interfaces that take one")
+    # python-can's own bus options (can.cli), for the parser only: interface, channel and
+    # bitrate then take the gateway's precedence (CLI > CLUTCH_GATEWAY_* > --config >
+    # python-can's configuration, gateway.live.bus_config), which can.cli's
+    # create_bus_from_namespace (CLI > python-can's configuration) does not know; the
+    # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given.
+    import can.cli
+
+    can.cli.add_bus_arguments(p_run)
+    p_run.set_defaults(func=_cmd_run)
     p_run.add_argument(
         "--metrics",
         type=_metrics_address,
@@ -315,6 +322,7 @@ def build_parser() -> argparse.ArgumentParser:
         common,
     )
     _add_replay_arguments(p_replay)
+    p_replay.set_defaults(func=_cmd_replay)
 
     p_demo = _command(
         sub,
@@ -350,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="F",
         help="rig model error against the gateway's nominal model (default 0.05)",
     )
+    p_demo.set_defaults(func=_cmd_demo)
     return parser
 
 
@@ -367,7 +376,8 @@ def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
     from gateway.config import load_config
 
     options = {"rate_hz": args.rate, "estimator": args.estimator}
-    options.update({k: getattr(args, k) for k in keys})
+    # python-can's bus options are absent from ``args`` when not given (can.cli).
+    options.update({k: getattr(args, k, None) for k in keys})
     return load_config(options, os.environ, args.config)
 
 
@@ -439,12 +449,20 @@ def _close(observers: Sequence[LoopObserver]) -> None:
             close()
 
 
+def _bus_extras(args: argparse.Namespace) -> dict[str, Any]:
+    """python-can's bus options other than interface, channel and bitrate, as given."""
+    extra = {k: getattr(args, k) for k in ("fd", "data_bitrate", "timing") if k in args}
+    extra.update(getattr(args, "bus_kwargs", {}))
+    return extra
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from gateway.core import GatewayCore
     from gateway.live import bus_config, open_bus, run_gateway
 
     config = _config(args, ("interface", "channel", "bitrate"))
-    bus_args = bus_config(config)
+    extra = _bus_extras(args)
+    bus_args = bus_config(config, extra)
     db = load_database()
     core = GatewayCore(db, config, channel=str(bus_args["channel"]))
     stop = threading.Event()
@@ -455,7 +473,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     estimators = ", ".join(f"{c}={n}" for c, n in config.estimators.items())
     observers = _observers(args, bus_args, estimators.replace(" ", ""))
     try:
-        bus = open_bus(config, db)
+        bus = open_bus(config, db, extra)
     except GatewayError:
         _close(observers)
         raise
@@ -669,13 +687,8 @@ def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
     _setup_logging(args.log_level, args.quiet)
     try:
-        if args.command == "check":
-            return _cmd_check(args.log)
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "demo":
-            return _cmd_demo(args)
-        return _cmd_replay(args)
+        status: int = args.func(args)
+        return status
     except GatewayError as err:
         if args.debug:
             raise

@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -64,7 +64,7 @@ def rig_filters(db: Database) -> list[can.typechecking.CanFilter]:
     ]
 
 
-def bus_config(config: GatewayConfig) -> dict[str, Any]:
+def bus_config(config: GatewayConfig, extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The python-can bus arguments (``interface``, ``channel``, ...) of ``config``.
 
     When the gateway's configuration names no interface, python-can's own configuration
@@ -72,7 +72,9 @@ def bus_config(config: GatewayConfig) -> dict[str, Any]:
     ``$CAN_CHANNEL``, ``$CAN_BITRATE``, ``$CAN_CONFIG``, then the ``[default]`` section of
     ``~/can.conf``, ``/etc/can.conf``, ``~/.can`` or ``~/.canrc``), with every other key
     of it (a PCAN ``fd`` flag, a Vector ``app_name``, an slcan ``ttyBaudrate``); the
-    gateway's own channel and bitrate, where set, win over python-can's.
+    gateway's own channel and bitrate, where set, win over python-can's. ``extra`` (the
+    command line's other python-can bus options: ``fd``, ``data_bitrate``, ``timing``,
+    ``--bus-kwargs``) wins over both.
 
     Raises
     ------
@@ -92,6 +94,7 @@ def bus_config(config: GatewayConfig) -> dict[str, Any]:
             if _python_can_names_an_interface():
                 raise ConfigError(f"interface: python-can's configuration: {err}") from err
             found = dict(ours)
+    found.update(extra or {})
     for key in ("interface", "channel"):
         if found.get(key) is None:
             raise ConfigError(
@@ -106,8 +109,8 @@ def _python_can_names_an_interface() -> bool:
     return any(src.get("interface") or src.get("bustype") for src in sources)
 
 
-def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
-    """Open the configured bus (:func:`bus_config`) with the rig's receive filters.
+def open_bus(config: GatewayConfig, db: Database, extra: Mapping[str, Any] | None = None) -> can.BusABC:
+    """Open the configured bus (:func:`bus_config`, with ``extra``) with the rig's receive filters.
 
     Raises
     ------
@@ -116,7 +119,7 @@ def open_bus(config: GatewayConfig, db: Database) -> can.BusABC:
     BusError
         If python-can cannot open it.
     """
-    kwargs = bus_config(config)
+    kwargs = bus_config(config, extra)
     interface, channel = kwargs.pop("interface"), kwargs.pop("channel")
     try:
         if interface == "socketcan":

@@ -97,3 +97,32 @@ def test_cli_run_without_interface_error_line(python_can_home: Path, echo: str,
     assert main(["run", "--channel", "can0", "--estimator", "echo"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("error: interface: not set") and err.count("\n") == 1
+
+
+def test_python_cans_other_bus_options_reach_the_bus_over_its_configuration(
+    python_can_home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gateway.cli import _bus_extras, build_parser
+
+    args = build_parser().parse_args(
+        ["run", "-i", "virtual", "-c", "x", "--fd", "--bus-kwargs", "receive_own_messages=True"]
+    )
+    extra = _bus_extras(args)
+    assert extra == {"fd": True, "receive_own_messages": True}
+    assert bus_config(GatewayConfig(interface="virtual", channel="x"), extra) == {
+        "interface": "virtual",
+        "channel": "x",
+        "fd": True,
+        "receive_own_messages": True,
+    }
+    # Over python-can's discovery too: the command line's option wins over its file's.
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    found = bus_config(GatewayConfig(), {"receive_own_messages": True})
+    assert (found["channel"], found["receive_own_messages"]) == ("from-env", True)
+
+
+def test_an_interface_python_can_does_not_have_is_a_usage_error(python_can_home: Path) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--interface", "sockectan", "--channel", "vcan0", "--estimator", "echo"])
+    assert exc.value.code == 2
