@@ -2,8 +2,11 @@
 
 ``clutch_rig.dbc`` is the one file both sides read; this package ships it inside the
 installed distribution and holds the helpers that interpret what it declares: the
-AUTOSAR E2E protection of every frame (:mod:`dbc.e2e`) and the bus load of the default
-schedule (:mod:`dbc.busload`).
+AUTOSAR E2E protection of every frame (:mod:`dbc.e2e`), the sending side of a message
+(:mod:`dbc.transmitter`: counter, range clamp, seal), the units on the bus
+(:mod:`dbc.units`) and the bus load of the default schedule (:mod:`dbc.busload`). Being
+the one package both sides import, it also holds their deadline scheduler
+(:mod:`dbc.ticker`).
 """
 
 from __future__ import annotations

@@ -86,7 +86,7 @@ def broadcast(
     spin : float
         Busy-wait margin before each deadline, s.
     clock, sleep : callable
-        Monotonic clock and sleep, s; only this loop reads the clock.
+        Monotonic clock and sleep, s; replaced by fakes in tests.
     faults : FaultInjector, optional
         The injector the rig was built with: disturbs the sealed frames; a delayed
         frame is held back to the first tick at or after its later time.
