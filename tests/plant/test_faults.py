@@ -496,7 +496,7 @@ def test_tick_by_tick_injection_matches_the_recording(tmp_path: Path) -> None:
     assert summary.frames == len(live)
 
 
-def test_run_live_sends_the_faulted_frames() -> None:
+def test_broadcast_sends_the_faulted_frames() -> None:
     db = load_database()
     tx = can.Bus(interface="virtual", channel="faults-test")
     rx = can.Bus(interface="virtual", channel="faults-test")
