@@ -22,19 +22,19 @@ from gateway.inputs import InputCounts
 from gateway.replay import replay
 from plant.cli import main
 from plant.errors import ScenarioError
-from plant.faults import (
+from plant.fault_grammar import (
     Fault,
     FaultError,
-    FaultInjector,
     FaultKind,
     Window,
     fault_from_table,
     parse_fault,
     parse_faults,
 )
+from plant.fault_injector import FaultInjector
 from plant.frames import RigFramer
-from plant.parameters import load_parameters
-from plant.realtime import run_live
+from plant.parameters import load_parameter_sets
+from plant.realtime import broadcast
 from plant.recorder import RecordSummary, record_scenario
 from plant.rig import TICK, Rig
 from plant.scenario import load_scenario, parse_scenario
@@ -465,10 +465,10 @@ def test_sensor_faults_pass_the_gateway_checks(recorder) -> None:  # type: ignor
 
 
 def _frames_as_live(specs: Sequence[str], n_ticks: int) -> list[can.Message]:
-    """Frames of ``n_ticks`` single ticks passed through the injector as ``run_live`` does."""
+    """Frames of ``n_ticks`` single ticks passed through the injector as ``broadcast`` does."""
     db = load_database()
     faults = FaultInjector(parse_faults(specs), db, seed=7)
-    rig = Rig(load_scenario("step"), load_parameters(), seed=7, faults=faults)
+    rig = Rig(load_scenario("step"), load_parameter_sets(), seed=7, faults=faults)
     framer = RigFramer(db)
     out: list[can.Message] = []
     for _ in range(n_ticks):
@@ -496,14 +496,14 @@ def test_tick_by_tick_injection_matches_the_recording(tmp_path: Path) -> None:
     assert summary.frames == len(live)
 
 
-def test_run_live_sends_the_faulted_frames() -> None:
+def test_broadcast_sends_the_faulted_frames() -> None:
     db = load_database()
     tx = can.Bus(interface="virtual", channel="faults-test")
     rx = can.Bus(interface="virtual", channel="faults-test")
     try:
         faults = FaultInjector(parse_faults(["crc:RIG_Solenoid@0.05x2", "drop:RIG_Speeds@0.02"]), db)
-        rig = Rig(load_scenario("step"), load_parameters(), faults=faults)
-        summary = run_live(rig, RigFramer(db), tx, 0.1, faults=faults)
+        rig = Rig(load_scenario("step"), load_parameter_sets(), faults=faults)
+        summary = broadcast(rig, RigFramer(db), tx, 0.1, faults=faults)
         received = []
         while (msg := rx.recv(timeout=0)) is not None:
             received.append(msg)
