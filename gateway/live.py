@@ -10,8 +10,10 @@ and what the kernel then cannot hold it drops and counts), runs
 When a tick ends after the next deadline has passed, the loop runs the newest tick
 that is due and skips the ones in between, counting them as overruns: estimates of
 instants already past are worth nothing, and a burst of them would only load the bus.
-Frames received are stamped with the deadline of the tick that drains them, the same
-time base as a replay.
+The core runs on loop time, ``k / rate_hz`` s since the first deadline, as a replay runs
+on log time since the first frame: frames received are given to it at the time of the
+tick that drains them, and its periodic frames are due on the same grid whatever the
+machine's uptime.
 
 Send and receive errors (interface down, transmit buffer full) are counted, reported
 at most once per second, and the loop goes on: the interface may come back. On
@@ -297,7 +299,12 @@ def run_gateway(
         overruns_told = ticker.skipped
 
     deadline: float | None = None
+    now = 0.0
     for k, deadline in ticker:
+        # The core runs on loop time, s since the first deadline: the monotonic clock
+        # counts from boot, and at 2**22 s (48 days) a float of it no longer resolves the
+        # microseconds by which the core's periodic frames are scheduled.
+        now = k / core.config.rate_hz
         count_overruns()
         receive_until = deadline + RECEIVE_BUDGET * period
         while True:
@@ -311,7 +318,7 @@ def run_gateway(
             received += 1
             if msg.is_error_frame:
                 progress.bus_errors.on_error_frame(msg, deadline)
-            core.on_frame(msg, deadline)
+            core.on_frame(msg, now)
             if clock() >= receive_until:
                 break
         drops = getattr(bus, "kernel_drops", 0)
@@ -319,7 +326,7 @@ def run_gateway(
             told = dropped.tell(f"receive queue full: the kernel dropped {drops - drops_told} frames "
                                 f"({drops} so far, SO_RXQ_OVFL)", deadline)
             drops_told = drops if told else drops_told
-        for out in core.tick(deadline):
+        for out in core.tick(now):
             send(out, deadline)
         if observers:
             update(k + 1)
@@ -329,7 +336,7 @@ def run_gateway(
     if deadline is None:
         # Stopped before the first tick: the stop frame carries the first deadline.
         deadline = ticker.t0
-    send(core.stop(deadline), deadline)
+    send(core.stop(now), deadline)
     update(ticker.scheduled)
     for observer in observers:
         observer.on_stop(progress, deadline)

@@ -27,8 +27,8 @@ PERIOD = 1.0 / RATE
 class FakeClock:
     """A monotonic clock that only moves when slept on, or a nanosecond per reading."""
 
-    def __init__(self) -> None:
-        self.t = 50.0
+    def __init__(self, start: float = 50.0) -> None:
+        self.t = start
 
     def __call__(self) -> float:
         self.t += 1e-9
@@ -92,6 +92,23 @@ def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> N
     assert p50 < 1e-6
     final = db.get_message_by_name("TCU_GatewayStatus").decode(bus.sent[-1].data)
     assert final["State"] == "stopping" and final["Overruns"] == 2
+
+
+@pytest.mark.parametrize("uptime", [50.0, 4.2e6, 3.0e7])
+def test_the_core_runs_on_loop_time_whatever_the_uptime(
+    db: cantools.database.can.Database, uptime: float
+) -> None:
+    # The monotonic clock counts from boot: 4.2e6 s is 49 days, where a float of it resolves
+    # only 0.9 us, and once the core ran on it the 100 ms status frames came 42 times in 3 s.
+    clock, stop = FakeClock(uptime), threading.Event()
+    bus = FakeBus(clock, stop, ticks=3000)
+    summary = run_gateway(
+        _core(db), cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0
+    )
+    status = db.get_message_by_name("TCU_GatewayStatus").frame_id
+    # 30 periodic frames in 3000 ticks, and the stop frame.
+    assert sum(m.arbitration_id == status for m in bus.sent) == 31
+    assert summary.ticks == 3000 and summary.overruns == 0
 
 
 def test_send_errors_are_counted_and_reported_once_per_second(db: cantools.database.can.Database) -> None:
