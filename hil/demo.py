@@ -2,9 +2,10 @@
 
 ``clutch-gateway demo`` runs this (through the ``clutch_gateway.demo`` entry point, so the
 gateway package itself never imports the plant). One loop on absolute deadlines drives
-both at the rig's 1 kHz tick: the rig's frames of tick k go out on one virtual bus, the
-gateway drains its own bus, steps its estimators and answers, and a third bus taps
-everything into a candump log. One loop rather than two threads: two spinning 1 kHz
+both at the rig's 1 kHz tick: at each deadline the gateway drains its own virtual bus of
+what the rig sent before it, steps its estimators and answers, then the rig's frames of
+that tick go out on another, and a third bus taps everything into a candump log, in time
+order. One loop rather than two threads: two spinning 1 kHz
 threads would hand the GIL to each other only every switch interval (5 ms), which is
 the lateness this demo is meant to show the gateway does not have.
 
@@ -353,12 +354,16 @@ class Demo:
             pending = frames_to_send(framer, faults, block)
             for k, _ in ticker:
                 now = last_now = k * TICK
-                for msg in pending:
-                    rig_bus.send(msg)
+                # Causal, as on a real bus: the gateway's tick sees what the rig sent before
+                # its deadline (the rig's earlier ticks), each frame at the time it went out,
+                # and the rig's frames of this tick go out after it, stamped within the tick.
+                # A replay of the capture then gives every tick the same inputs.
                 while (received := gw_bus.recv(timeout=0)) is not None:
-                    core.on_frame(received, now)
+                    core.on_frame(received, received.timestamp)
                 for msg in core.tick(now):
                     gw_bus.send(msg)
+                for msg in pending:
+                    rig_bus.send(msg)
                 _drain(tap, writer.on_message_received)
                 # The rig does not read the gateway's frames, but its bus queues them: left
                 # there, they would grow its memory by 30 MB a minute.
@@ -388,8 +393,9 @@ class Demo:
                 for start in rows.remaining(n_total):
                     print(format_skipped_row(start * TICK), file=out, flush=True)
             # The last status frame says the gateway stopped cleanly (state stopping), and
-            # where: at the last tick that ran, at the end or before an interruption.
-            gw_bus.send(core.stop(last_now))
+            # where: at the deadline after the last tick that ran (after the rig's frames
+            # of that tick), at the end or before an interruption.
+            gw_bus.send(core.stop(last_now + TICK))
             _drain(tap, writer.on_message_received)
         finally:
             writer.stop()
@@ -518,10 +524,13 @@ def _live_vs_replay(
 ) -> dict[str, float]:
     """Largest |live - replayed| estimate per clutch, MPa, over the ticks both have a value.
 
-    Live and replayed ticks are paired by tick index: the replay's ticks run from the
-    first frame of the capture, a fraction of a tick after the live ones, so the two see
-    their inputs up to a tick apart and agree only to within what the pressure does in
-    a millisecond.
+    Live and replayed ticks are paired by tick index. The replay's ticks run from the
+    capture's first frame, the gateway's answer at the first deadline, so both grids are
+    the same and each tick sees the same frames: where no tick was skipped the two are the
+    same code on the same inputs, and differ by at most half the frame's resolution of
+    0.1 kPa (the live value is decoded from the capture, the replayed one is not). After a
+    skipped stretch they part for a while, as the replay steps through the gap tick by
+    tick and the live gateway took it as one step.
     """
     out = {}
     valued = (Status.OK, Status.DEGRADED)

@@ -18,6 +18,7 @@ import pytest
 
 from dbc import load_database
 from gateway.estimators.base import Estimate, Source, Status
+from gateway.logcheck import check_log
 from hil import demo as demo_module
 from hil.demo import (
     DemoInterrupted,
@@ -141,6 +142,26 @@ def test_the_table_says_what_the_capture_and_the_report_say(tmp_path: Path) -> N
     assert result.live_statuses == live
 
 
+def test_where_no_tick_is_skipped_the_capture_is_causal_and_replays_to_the_live_estimates(
+    tmp_path: Path,
+) -> None:
+    # Each tick of the gateway sees what the rig sent before its deadline, and the rig's
+    # frames of that tick go out after it: the capture is in time order, and its replay
+    # gives every tick the same inputs. Before, the gateway answered frames stamped after
+    # its own answer (4061 frames out of order in 2 s) and the two differed by 0.079 MPa.
+    fake = FakeTime()
+    result = run_demo(
+        DemoSettings(duration=2.0, out_dir=tmp_path, scenario="step", seed=1),
+        clock=fake.clock,
+        sleep=fake.sleep,
+    )
+    assert result.overruns == 0
+    assert check_log(_DB, result.capture).out_of_order == 0
+    # The live value is decoded from its frame (0.1 kPa steps), the replayed one is not.
+    assert set(result.live_vs_replay) == {"A", "B"}
+    assert all(diff <= 0.5e-4 + 1e-12 for diff in result.live_vs_replay.values()), result.live_vs_replay
+
+
 def test_a_stop_ends_the_live_run_with_the_capture_closed(tmp_path: Path) -> None:
     # A report left by an earlier run would sit next to a capture it does not describe.
     (tmp_path / "report.json").write_text("{}")
@@ -161,7 +182,8 @@ def test_a_stop_ends_the_live_run_with_the_capture_closed(tmp_path: Path) -> Non
     last = frames[-1]
     assert last.arbitration_id == _STATUS.frame_id
     assert _STATUS.decode(last.data)["State"] == "stopping"
-    assert last.timestamp == pytest.approx(0.3)
+    # At the deadline after the last tick that ran (0.300 s), after the rig's frames of it.
+    assert last.timestamp == pytest.approx(0.301)
     assert not (tmp_path / "report.json").exists() and not (tmp_path / "plot.png").exists()
 
 
