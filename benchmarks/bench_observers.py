@@ -33,9 +33,7 @@ import numpy as np
 
 from dbc import load_database
 from gateway import estimators
-from gateway.config import GatewayConfig
-from gateway.estimators import iss, smo, valve  # noqa: F401  (they register themselves)
-from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement
 from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase
 from plant.frames import RigFramer
 from plant.parameters import load_parameters
@@ -98,8 +96,7 @@ def _build(name: str, options: Mapping[str, Mapping[str, str | float | bool]]) -
     spec = estimators.lookup(name)
     if spec is None:
         raise KeyError(name)
-    rate = getattr(spec.factory, "default_rate_hz", 1000.0)
-    return spec.factory("B", rate, GatewayConfig(options=options))
+    return spec.load()("B", spec.rate_hz, EstimatorContext(options=options.get(name, {})))
 
 
 def replay_log(

@@ -34,8 +34,7 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from dbc import load_database
-from gateway.config import GatewayConfig
-from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement
 from gateway.estimators.model import ModelEstimator
 from gateway.estimators.ukf import Mode, UkfEstimator, measure
 from plant.recorder import record_scenario
@@ -140,7 +139,7 @@ def _time_per_call(fn: Callable[[], object], repeat: int) -> float:
 
 def bench_cost(repeat: int = 2000) -> None:
     """Print the cost of one predict + update, vectorised and plain, and of a gateway step."""
-    config = GatewayConfig()
+    config = EstimatorContext()
     ukf = UkfEstimator("A", 1000.0, config)
     ukf.filter.Q = np.diag(ukf._q_density * 1e-3)
     plain = plain_filter(ukf)
@@ -191,7 +190,7 @@ def bench_cost(repeat: int = 2000) -> None:
 
 def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Path) -> None:
     """Print the accuracy table (MPa, after SETTLE) over scenarios, mismatches and seeds."""
-    config = GatewayConfig()
+    config = EstimatorContext()
     print(f"\nAccuracy against PS3, clutch A, after {SETTLE} s (MPa); RMS / max; ratio = RMS ukf / RMS model")
     print(
         f"{'scenario':8s} {'mism':>5s} {'seed':>4s} | {'ukf rms':>8s} {'ukf max':>8s} | "

@@ -21,8 +21,12 @@ Example file::
     rate_hz = 1000
     estimator = "ukf"            # or a table:  [estimator]  A = "ukf"  B = "iss"
 
-    [options.ukf]                # handed to the estimator named; it checks its own keys
-    process_noise = 1e-3
+    [options.ukf]                # handed to the estimator named, checked at start-up
+    measurement_noise = 0.01
+
+Every ``[options.<name>]`` table is checked against the option schema its estimator
+registered (:mod:`gateway.estimators.registry`), whether or not that estimator runs: a
+misspelt option names the key and the file.
 """
 
 from __future__ import annotations
@@ -35,8 +39,16 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from gateway import estimators
 from gateway.errors import ConfigError
+from gateway.estimators.base import (
+    CLUTCHES,
+    DEFAULT_LINE_PRESSURE,
+    DEFAULT_NIS_CONFIDENCE,
+    DEFAULT_NIS_WINDOW,
+    DEFAULT_PRESSURE_MARGIN,
+    Scalar,
+)
+from gateway.estimators.registry import Registry, default_registry
 
 #: Prefix of the environment variables read.
 ENV_PREFIX = "CLUTCH_GATEWAY_"
@@ -56,20 +68,8 @@ DEFAULT_TIMEOUT_PERIODS = 5
 DEFAULT_MAX_BAD_COUNTERS = 5
 #: Settling window the replay report leaves out after each transient, s.
 DEFAULT_SETTLE = 0.2
-#: Line pressure at the pressure control valve inlet, Pa (the rig's 1.2 MPa).
-DEFAULT_LINE_PRESSURE = 1.2e6
-#: Margin above line pressure still physical for a clutch pressure, Pa: pressure
-#: ripple and transducer error, not a valve output beyond its supply.
-DEFAULT_PRESSURE_MARGIN = 0.2e6
-#: Sliding window of the innovation monitor (gateway.estimators.monitor), s: 100 PS4
-#: samples at 1 kHz. The reduced actuator model's error at a fill keeps the UKF's
-#: innovations inconsistent for 10-40 ms (docs/estimators.md); the window must be long
-#: enough that such a transient cannot fill it, and a faulty sensor then needs about
-#: 10-30 ms more to raise the alarm.
-DEFAULT_NIS_WINDOW = 0.1
-#: Confidence of the monitor's chi-square bound, chi2.ppf(confidence, N): a consistent
-#: filter raises a false alarm in at most one window in 10 000.
-DEFAULT_NIS_CONFIDENCE = 0.9999
+# DEFAULT_LINE_PRESSURE, DEFAULT_PRESSURE_MARGIN, DEFAULT_NIS_WINDOW and
+# DEFAULT_NIS_CONFIDENCE are the estimator context's (gateway.estimators.base).
 
 #: Command-line option of each key that has one (for error messages).
 CLI_OPTIONS: Mapping[str, str] = MappingProxyType(
@@ -83,11 +83,10 @@ CLI_OPTIONS: Mapping[str, str] = MappingProxyType(
     }
 )
 
-Scalar = str | int | float | bool
 
 
 def _default_estimators() -> Mapping[str, str]:
-    return MappingProxyType(dict.fromkeys(estimators.CLUTCHES, DEFAULT_ESTIMATOR))
+    return MappingProxyType(dict.fromkeys(CLUTCHES, DEFAULT_ESTIMATOR))
 
 
 @dataclass(frozen=True)
@@ -215,7 +214,7 @@ def _parse_estimators(raw: object, origin: str) -> dict[str, str]:
     if isinstance(raw, Mapping):
         pairs = {str(k): v for k, v in raw.items()}
     elif isinstance(raw, str) and "=" not in raw:
-        pairs = dict.fromkeys(estimators.CLUTCHES, raw)
+        pairs = dict.fromkeys(CLUTCHES, raw)
     elif isinstance(raw, str):
         pairs = {}
         for item in raw.split(","):
@@ -231,10 +230,10 @@ def _parse_estimators(raw: object, origin: str) -> dict[str, str]:
         )
     out: dict[str, str] = {}
     for clutch, name in pairs.items():
-        if clutch not in estimators.CLUTCHES:
+        if clutch not in CLUTCHES:
             raise ConfigError(
                 f"estimator: unknown clutch {clutch!r} (the rig has "
-                f"{', '.join(estimators.CLUTCHES)}){_where(origin)}"
+                f"{', '.join(CLUTCHES)}){_where(origin)}"
             )
         if not isinstance(name, str) or not name.strip():
             raise ConfigError(f"estimator.{clutch}: expected an estimator name, got {name!r}{_where(origin)}")
@@ -311,11 +310,12 @@ def _check_estimators(
     origins: Mapping[str, str],
     options: Mapping[str, Mapping[str, Scalar]],
     options_origin: str,
+    registry: Registry,
 ) -> None:
-    available = ", ".join(sorted(estimators.registered())) or "none"
+    available = ", ".join(registry.names()) or "none"
     for clutch, name in chosen.items():
         where = _where(origins[f"estimator.{clutch}"])
-        spec = estimators.lookup(name)
+        spec = registry.lookup(name)
         if spec is None:
             raise ConfigError(
                 f"estimator.{clutch}: unknown estimator {name!r} (registered: {available}){where}"
@@ -325,18 +325,25 @@ def _check_estimators(
                 f"estimator.{clutch}: {name!r} cannot serve clutch {clutch} "
                 f"(it serves {', '.join(sorted(spec.clutches))}){where}"
             )
-    for name in options:
-        if estimators.lookup(name) is None:
+    for name, table in options.items():
+        spec = registry.lookup(name)
+        if spec is None:
             raise ConfigError(
                 f"options.{name}: unknown estimator {name!r} (registered: {available})"
                 f"{_where(options_origin)}"
             )
+        try:
+            spec.options.check(name, table)
+        except ConfigError as err:
+            raise ConfigError(f"{err}{_where(options_origin)}") from err
 
 
 def load_config(
     options: Mapping[str, object] | None = None,
     environ: Mapping[str, str] | None = None,
     config_file: Path | None = None,
+    *,
+    registry: Registry | None = None,
 ) -> GatewayConfig:
     """Merge and validate the configuration (command line > environment > file > defaults).
 
@@ -350,12 +357,15 @@ def load_config(
     config_file : Path, optional
         The TOML file from ``--config``; when None, ``CLUTCH_GATEWAY_CONFIG`` names it,
         and without either no file is read.
+    registry : Registry, optional
+        The estimators names are checked against; :func:`default_registry` by default.
 
     Raises
     ------
     ConfigError
         If a value is malformed or out of range, a key is unknown, the file cannot be
-        read or parsed, or an estimator is unknown or cannot serve its clutch.
+        read or parsed, an estimator is unknown or cannot serve its clutch, or an
+        ``[options.<name>]`` table (of any estimator, running or not) fails its schema.
     """
     options = options or {}
     environ = environ or {}
@@ -363,7 +373,7 @@ def load_config(
     for f in fields(GatewayConfig):
         if f.name in _SCALAR_KEYS:
             layers.origins[f.name] = "default"
-    for clutch in estimators.CLUTCHES:
+    for clutch in CLUTCHES:
         layers.values[f"estimator.{clutch}"] = DEFAULT_ESTIMATOR
         layers.origins[f"estimator.{clutch}"] = "default"
     layers.origins["options"] = "default"
@@ -391,9 +401,10 @@ def load_config(
     for key, (ok, what) in _CHECKS.items():
         if key in values and not ok(values[key]):
             raise ConfigError(f"{key}: {values[key]!r} {what}{_where(layers.origins[key])}")
-    chosen = {c: values[f"estimator.{c}"] for c in estimators.CLUTCHES}
+    chosen = {c: values[f"estimator.{c}"] for c in CLUTCHES}
     opts = values.get("options", {})
-    _check_estimators(chosen, layers.origins, opts, layers.origins["options"])
+    _check_estimators(chosen, layers.origins, opts, layers.origins["options"],
+                      default_registry() if registry is None else registry)
     scalars = {k: values[k] for k in _SCALAR_KEYS if k in values}
     return GatewayConfig(
         **scalars,

@@ -21,16 +21,17 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 
 import can
 from cantools.database.can import Database, Message
 
 from dbc.codec import MessageCodec
 from dbc.e2e import COUNTER_MODULO
-from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.errors import ConfigError
-from gateway.estimators.base import CLUTCHES, Estimate, Estimator, EstimatorStats, Status
+from gateway.estimators.base import CLUTCHES, Estimate, Estimator, EstimatorContext, EstimatorStats, Status
+from gateway.estimators.registry import Registry, default_registry
 from gateway.inputs import PA_PER_MPA, TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
 
 #: Name of the estimate message of each clutch.
@@ -119,6 +120,8 @@ class GatewayCore:
         ``estimator_instances`` is given.
     estimator_instances : mapping, optional
         Clutch -> ready estimator, replacing the registry (tests, tools).
+    registry : Registry, optional
+        Where the configured estimators are found; :func:`default_registry` by default.
     channel : str, optional
         Channel written into the frames it returns (what a log of them shows).
     """
@@ -130,6 +133,7 @@ class GatewayCore:
         *,
         estimator_instances: Mapping[str, Estimator] | None = None,
         channel: str | None = None,
+        registry: Registry | None = None,
     ) -> None:
         self.config = config
         self.channel = channel
@@ -137,7 +141,8 @@ class GatewayCore:
             db, timeout_periods=config.timeout_periods, max_bad_counters=config.max_bad_counters
         )
         if estimator_instances is None:
-            estimator_instances = {c: _build(c, name, config) for c, name in config.estimators.items()}
+            found = default_registry() if registry is None else registry
+            estimator_instances = {c: _build(c, name, config, found) for c, name in config.estimators.items()}
         self.estimators: Mapping[str, Estimator] = dict(estimator_instances)
         self._packers = {c: _Packer(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators}
         self._every = {c: max(1, round(config.rate_hz / e.rate_hz)) for c, e in self.estimators.items()}
@@ -324,13 +329,22 @@ class GatewayCore:
         )
 
 
-def _build(clutch: str, name: str, config: GatewayConfig) -> Estimator:
-    spec = estimators.lookup(name)
+def estimator_context(config: GatewayConfig, name: str) -> EstimatorContext:
+    """What estimator ``name`` is told of ``config``: pressure range, NIS settings, its options."""
+    return EstimatorContext(
+        pressure_max=config.line_pressure + config.pressure_margin,
+        nis_window=config.nis_window,
+        nis_confidence=config.nis_confidence,
+        options=config.options.get(name, MappingProxyType({})),
+    )
+
+
+def _build(clutch: str, name: str, config: GatewayConfig, registry: Registry) -> Estimator:
+    spec = registry.lookup(name)
     if spec is None or clutch not in spec.clutches:
         # load_config has checked this; a config built by hand may not have been.
         raise ConfigError(f"estimator.{clutch}: {name!r} is not a registered estimator for clutch {clutch}")
     # Each estimator runs at its own rate (the ISS observer at the paper's 100 Hz), on
     # every n-th tick of the loop, never faster than the loop.
-    own = float(getattr(spec.factory, "default_rate_hz", config.rate_hz))
-    every = max(1, round(config.rate_hz / min(own, config.rate_hz)))
-    return spec.factory(clutch, config.rate_hz / every, config)
+    every = max(1, round(config.rate_hz / min(spec.rate_hz, config.rate_hz)))
+    return spec.load()(clutch, config.rate_hz / every, estimator_context(config, name))

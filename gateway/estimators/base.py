@@ -24,7 +24,9 @@ from __future__ import annotations
 import enum
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import numpy as np
@@ -33,7 +35,7 @@ from numpy.typing import NDArray
 from gateway.errors import EstimatorError
 
 if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
+    from gateway.estimators.options import OptionsSchema
 
 #: The clutches of the rig: A (off-going in a 1-2 upshift) and B (on-coming).
 CLUTCHES: tuple[str, ...] = ("A", "B")
@@ -49,6 +51,24 @@ INPUT_NAMES: tuple[str, ...] = ("current", "ps4", "engine_speed", "turbine_speed
 MAX_STEP_INTERVAL = 1.0
 #: Relative asymmetry of a covariance above which it counts as repaired, not just rounded.
 _ASYMMETRY_TOLERANCE = 1e-9
+
+#: Line pressure at the pressure control valve inlet, Pa (the rig's 1.2 MPa).
+DEFAULT_LINE_PRESSURE = 1.2e6
+#: Margin above line pressure still physical for a clutch pressure, Pa: pressure
+#: ripple and transducer error, not a valve output beyond its supply.
+DEFAULT_PRESSURE_MARGIN = 0.2e6
+#: Sliding window of the innovation monitor (gateway.estimators.monitor), s: 100 PS4
+#: samples at 1 kHz. The reduced actuator model's error at a fill keeps the UKF's
+#: innovations inconsistent for 10-40 ms (docs/estimators.md); the window must be long
+#: enough that such a transient cannot fill it, and a faulty sensor then needs about
+#: 10-30 ms more to raise the alarm.
+DEFAULT_NIS_WINDOW = 0.1
+#: Confidence of the monitor's chi-square bound, chi2.ppf(confidence, N): a consistent
+#: filter raises a false alarm in at most one window in 10 000.
+DEFAULT_NIS_CONFIDENCE = 0.9999
+
+#: A value of an estimator's option table (TOML ``[options.<name>]``).
+Scalar = str | int | float | bool
 
 
 class Source(enum.IntEnum):
@@ -197,6 +217,30 @@ class EstimatorStats:
     kiss_points: int = 0
 
 
+@dataclass(frozen=True)
+class EstimatorContext:
+    """What the gateway tells an estimator beyond its clutch and rate (built by the core).
+
+    Attributes
+    ----------
+    pressure_max : float
+        Upper end of the physical pressure range ``[0, pressure_max]``, Pa: the
+        configuration's line pressure plus its margin.
+    nis_window : float
+        Sliding window of an innovation monitor, s (estimators that have one).
+    nis_confidence : float
+        Confidence of that monitor's chi-square bound, in (0, 1).
+    options : mapping
+        The estimator's own ``[options.<name>]`` table, already checked against the
+        schema it registered.
+    """
+
+    pressure_max: float = DEFAULT_LINE_PRESSURE + DEFAULT_PRESSURE_MARGIN
+    nis_window: float = DEFAULT_NIS_WINDOW
+    nis_confidence: float = DEFAULT_NIS_CONFIDENCE
+    options: Mapping[str, Scalar] = field(default_factory=lambda: MappingProxyType({}))
+
+
 class Estimator(ABC):
     """Base class of the clutch-pressure estimators.
 
@@ -209,9 +253,14 @@ class Estimator(ABC):
         The clutch this instance estimates.
     rate_hz : float
         Nominal tick rate; ``dt`` of the first :meth:`_step` call is ``1 / rate_hz``.
-    config : GatewayConfig
-        The gateway's configuration (line pressure and margin for the physical clamp,
-        and the estimator's own ``options`` table).
+    context : EstimatorContext
+        The physical pressure range for the clamp, the innovation monitor's settings,
+        and the estimator's own options.
+
+    An estimator of another package registers through the entry-point group
+    ``clutch_gateway.estimators`` (:mod:`gateway.estimators.registry`); the class
+    attributes :attr:`clutches`, :attr:`default_rate_hz`, :attr:`option_schema` and the
+    first line of its docstring then describe it to the registry.
     """
 
     #: The DBC ``Source`` value this estimator's frames carry.
@@ -219,14 +268,19 @@ class Estimator(ABC):
     #: Rate the estimator is designed for, Hz; the gateway steps it at this rate, or at
     #: its loop rate if that is lower.
     default_rate_hz: ClassVar[float] = 1000.0
+    #: Clutches it can serve (read for an estimator registered by entry point).
+    clutches: ClassVar[tuple[str, ...]] = CLUTCHES
+    #: The keys its ``[options.<name>]`` table may have (read for an estimator registered
+    #: by entry point); None means no keys.
+    option_schema: ClassVar[OptionsSchema | None] = None
     #: Inputs without which the estimator cannot coast: if one of them is INVALID the
     #: hook is not called. Inputs left out may be INVALID (NaN) when the hook runs.
     requires: ClassVar[frozenset[str]] = frozenset(INPUT_NAMES)
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig) -> None:
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext) -> None:
         self.clutch = clutch
         self.rate_hz = rate_hz
-        self.pressure_max = config.line_pressure + config.pressure_margin
+        self.pressure_max = context.pressure_max
         self.stats = EstimatorStats()
         self._last_step: float | None = None
         self._required = tuple(name in self.requires for name in INPUT_NAMES)

@@ -40,13 +40,11 @@ from __future__ import annotations
 
 import math
 from abc import abstractmethod
-from collections.abc import Mapping
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 from calib.parameters import ParameterSet
 from gateway.errors import ConfigError
-from gateway.estimators import register
-from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, Status, StepOutput
 from gateway.estimators.driveline_model import (
     SPEED_PHASES,
     DrivelineModel,
@@ -55,10 +53,8 @@ from gateway.estimators.driveline_model import (
     load_parameters,
 )
 from gateway.estimators.iss_design import PHASE_KEYS, check_stability, vertices
+from gateway.estimators.options import ISS_OPTIONS, OptionsSchema
 from gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
-
-if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
 
 #: Largest speed magnitude taken from the bus, rad/s: the DBC's 16383.75 rpm. Finite but
 #: absurd readings are clipped to it so that phi (quadratic in w_e) stays finite.
@@ -82,34 +78,6 @@ def _std_by_phase(settings: ParameterSet) -> dict[Phase, float]:
     }
 
 
-#: Option key -> the type its value must have.
-OptionTypes = Mapping[str, type[float] | type[str] | type[bool]]
-
-
-def parse_options(name: str, options: Mapping[str, object],
-                  allowed: OptionTypes) -> dict[str, float | str | bool]:
-    """Check an estimator's option table against ``allowed`` (key -> type).
-
-    Raises
-    ------
-    ConfigError
-        If a key is unknown or its value is of the wrong type.
-    """
-    out: dict[str, float | str | bool] = {}
-    for key, value in options.items():
-        kind = allowed.get(key)
-        if kind is None:
-            known = ", ".join(sorted(allowed)) or "none"
-            raise ConfigError(f"options.{name}: unknown key {key!r} (known: {known})")
-        if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
-            out[key] = float(value)
-        elif (kind is str and isinstance(value, str)) or (kind is bool and isinstance(value, bool)):
-            out[key] = value
-        else:
-            raise ConfigError(f"options.{name}.{key}: expected a {kind.__name__}, got {value!r}")
-    return out
-
-
 class SpeedObserver(Estimator):
     """What the speed-based observers of clutch B share: inputs, phases, sub-steps, bounds.
 
@@ -123,8 +91,9 @@ class SpeedObserver(Estimator):
         ``"B"``: the speed models describe the on-coming clutch of the 1-2 upshift.
     rate_hz : float
         Observer rate; its inverse is the longest integration step.
-    config : GatewayConfig
-        Gateway configuration (pressure range, ``options``).
+    context : EstimatorContext
+        Pressure range and the ``[options.<name>]`` table, checked against
+        :attr:`option_schema`.
     model : DrivelineModel, optional
         Nominal driveline; the shipped ``driveline.toml`` by default.
     settings : ParameterSet, optional
@@ -135,17 +104,18 @@ class SpeedObserver(Estimator):
         {"current", "engine_speed", "turbine_speed", "output_speed"})
     #: Rate the paper discretises at, Hz.
     default_rate_hz: ClassVar[float] = 100.0
+    clutches: ClassVar[tuple[str, ...]] = ("B",)
     #: Configuration name of the estimator, for its ``[options.<name>]`` table.
     option_name: ClassVar[str]
-    #: Options of the subclass beyond ``carry_offset``: key -> type.
-    extra_options: ClassVar[OptionTypes] = {}
+    #: The keys of that table (each subclass its own).
+    option_schema: ClassVar[OptionsSchema]
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
         if clutch != "B":
             raise ConfigError(f"{type(self).__name__} estimates clutch B (the on-coming clutch), "
                               f"not {clutch!r}")
-        super().__init__(clutch, rate_hz, config)
+        super().__init__(clutch, rate_hz, context)
         self.model = DrivelineModel.from_parameters() if model is None else model
         self.settings = load_parameters("observers") if settings is None else settings
         self.step_size = 1.0 / rate_hz
@@ -155,8 +125,7 @@ class SpeedObserver(Estimator):
         self._std = _std_by_phase(self.settings)
         self._low = -STATE_ROOM
         self._high = self.pressure_max + STATE_ROOM
-        self.options = parse_options(self.option_name, config.options.get(self.option_name, {}),
-                                     {"carry_offset": bool, **self.extra_options})
+        self.options = self.option_schema.check(self.option_name, context.options)
         self.carry_offset = bool(self.options.get("carry_offset", True))
         self.offset_time_constant = self.settings.scalar("offset_filter_time_constant")
         self.phase = Phase.BEFORE
@@ -238,12 +207,11 @@ class IssEstimator(SpeedObserver):
 
     source = Source.ISS
     option_name = "iss"
-    extra_options: ClassVar[OptionTypes] = {
-        f"{key}_gain": float for key in PHASE_KEYS.values()}
+    option_schema: ClassVar[OptionsSchema] = ISS_OPTIONS
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
-        super().__init__(clutch, rate_hz, config, model=model, settings=settings)
+        super().__init__(clutch, rate_hz, context, model=model, settings=settings)
         self.gains: dict[Phase, float] = {p: 0.0 for p in Phase}
         for phase, key in PHASE_KEYS.items():
             gain = float(self.options.get(f"{key}_gain", self.settings.scalar(f"{key}_gain")))
@@ -280,6 +248,3 @@ class IssEstimator(SpeedObserver):
         self._z = p_hat - self._ly
         return p_hat
 
-
-register("iss", IssEstimator, clutches=("B",),
-         description="reduced-order ISS observer of clutch B from turbine and slip speed (Gao et al. 2010)")

@@ -9,17 +9,14 @@ feedback would believe the clutch pressure p_c to be.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 import numpy as np
 
 from calib.parameters import ParameterSet
-from gateway.estimators import register
 from gateway.estimators.actuator_model import CLUTCH, ActuatorModel, default_parameters, rest_state
-from gateway.estimators.base import CLUTCHES, ClutchInputs, Estimator, Source, StepOutput
-
-if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
+from gateway.estimators.options import NO_OPTIONS, OptionsSchema
 
 
 class ModelEstimator(Estimator):
@@ -31,23 +28,25 @@ class ModelEstimator(Estimator):
 
     Parameters
     ----------
-    clutch, rate_hz, config
-        As :class:`~gateway.estimators.base.Estimator`.
+    clutch, rate_hz, context
+        As :class:`~gateway.estimators.base.Estimator`; ``[options.model]`` takes no keys.
     actuator : ParameterSet, optional
         The actuator calibration; ``gateway/params/actuator.toml`` when omitted.
     """
 
     source: ClassVar[Source] = Source.MODEL
     requires: ClassVar[frozenset[str]] = frozenset({"current"})
-    #: Rate the gateway steps this estimator at unless configured otherwise, Hz.
+    #: Rate the gateway steps this estimator at, Hz, or at the loop rate if that is lower.
     default_rate_hz: ClassVar[float] = 1000.0
     #: Reported standard deviation, Pa: the open-loop RMS error on the seed's step at
     #: exact parameters (docs/estimators.md, UKF results), a model cannot know its own.
     model_std: ClassVar[float] = 4.0e4
+    option_schema: ClassVar[OptionsSchema | None] = NO_OPTIONS
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  actuator: ParameterSet | None = None) -> None:
-        super().__init__(clutch, rate_hz, config)
+        super().__init__(clutch, rate_hz, context)
+        NO_OPTIONS.check("model", context.options)
         self.model = ActuatorModel(actuator or default_parameters("actuator"), self.pressure_max)
         self.state = rest_state()[np.newaxis, :]
         self._previous_current: float | None = None
@@ -59,6 +58,3 @@ class ModelEstimator(Estimator):
         self.state = self.model.propagate(self.state, held, dt)
         return StepOutput(float(self.state[0, CLUTCH]), self.model_std)
 
-
-register("model", ModelEstimator, clutches=CLUTCHES,
-         description="reduced 4-state actuator model open loop from the solenoid current (no correction)")

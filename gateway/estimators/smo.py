@@ -34,20 +34,13 @@ from __future__ import annotations
 
 import math
 import statistics
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 from calib.parameters import ParameterSet
-from gateway.errors import ConfigError
-from gateway.estimators import register
-from gateway.estimators.base import Source
+from gateway.estimators.base import EstimatorContext, Source
 from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, SpeedModel
-from gateway.estimators.iss import OptionTypes, SpeedObserver
-
-if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
-
-#: The gain sets of ``observers.toml`` (the paper's two discrete sliding-mode observers).
-GAIN_SETS: tuple[str, ...] = ("large", "small")
+from gateway.estimators.iss import SpeedObserver
+from gateway.estimators.options import GAIN_SETS, SMO_OPTIONS, OptionsSchema
 
 
 class SmoEstimator(SpeedObserver):
@@ -61,14 +54,12 @@ class SmoEstimator(SpeedObserver):
 
     source = Source.SMO
     option_name = "smo"
-    extra_options: ClassVar[OptionTypes] = {"gains": str}
+    option_schema: ClassVar[OptionsSchema] = SMO_OPTIONS
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
-        super().__init__(clutch, rate_hz, config, model=model, settings=settings)
-        name = str(self.options.get("gains", "large"))
-        if name not in GAIN_SETS:
-            raise ConfigError(f"options.smo.gains: {name!r} is not one of {', '.join(GAIN_SETS)}")
+        super().__init__(clutch, rate_hz, context, model=model, settings=settings)
+        name = str(self.options.get("gains", GAIN_SETS[0]))
         s = self.settings
         self.gain_set = name
         self.layer = s.scalar(f"smo_{name}_boundary_layer")
@@ -102,6 +93,3 @@ class SmoEstimator(SpeedObserver):
         self._injection += h / max(self.filter_time_constant, h) * (self.speed_gain * sat - self._injection)
         return self._clip(self._p_hat + self._injection / g) if g != 0.0 else self._p_hat
 
-
-register("smo", SmoEstimator, clutches=("B",),
-         description="boundary-layer sliding-mode observer of clutch B with filtered equivalent injection")

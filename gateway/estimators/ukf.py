@@ -39,7 +39,7 @@ import enum
 import math
 from collections import deque
 from collections.abc import Callable, Mapping
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 from filterpy.kalman import (  # type: ignore[import-untyped, unused-ignore]
@@ -49,9 +49,8 @@ from filterpy.kalman import (  # type: ignore[import-untyped, unused-ignore]
 from numba import njit
 from numpy.typing import NDArray
 
-from calib.parameters import ParameterError, ParameterSet
+from calib.parameters import ParameterSet
 from gateway.errors import ConfigError, EstimatorError
-from gateway.estimators import register
 from gateway.estimators.actuator_model import (
     CLUTCH,
     OUTPUT,
@@ -60,13 +59,19 @@ from gateway.estimators.actuator_model import (
     default_parameters,
     propagate,
 )
-from gateway.estimators.base import CLUTCHES, ClutchInputs, Estimator, InputState, Source, Status, StepOutput
+from gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Source,
+    Status,
+    StepOutput,
+)
 from gateway.estimators.kiss_detector import KissStepDetector
 from gateway.estimators.model import ModelEstimator
 from gateway.estimators.monitor import NisMonitor, RepeatCounter
-
-if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
+from gateway.estimators.options import UKF_OPTIONS, OptionsSchema
 
 #: Names of the filter states, in order; the first four are the model's.
 FILTER_STATE_NAMES: tuple[str, ...] = (
@@ -247,18 +252,7 @@ def load_tuning(options: Mapping[str, object]) -> ParameterSet:
         If an option is not a parameter of ``gateway/params/ukf.toml``, not a number, or
         outside the parameter's range.
     """
-    tuning = default_parameters("ukf")
-    values: dict[str, float] = {}
-    for key, raw in options.items():
-        if key not in tuning:
-            raise ConfigError(f"options.ukf: unknown option {key!r} (known: {', '.join(tuning.parameters)})")
-        if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise ConfigError(f"options.ukf.{key}: expected a number, got {raw!r}")
-        values[key] = float(raw)
-    try:
-        return tuning.with_values(**values)
-    except ParameterError as err:
-        raise ConfigError(f"options.ukf: {err}") from err
+    return UKF_OPTIONS.parameters("ukf", options)
 
 
 class UkfEstimator(Estimator):
@@ -272,8 +266,8 @@ class UkfEstimator(Estimator):
     The filter watches its own innovations (docs/estimators.md, "Faults"): a single
     PS4 sample far outside the prediction is gated (not used, counted in
     ``stats.nis_rejections``, the tick ``degraded``); a window of inconsistent samples
-    (:class:`~gateway.estimators.monitor.NisMonitor`, ``config.nis_window`` and
-    ``config.nis_confidence``) or a frozen PS4 is an alarm (``stats.nis_alarms``): the
+    (:class:`~gateway.estimators.monitor.NisMonitor`, ``context.nis_window`` and
+    ``context.nis_confidence``) or a frozen PS4 is an alarm (``stats.nis_alarms``): the
     estimate falls back to the open-loop model from the last consistent filter state
     until PS4 agrees with the model for a whole window, and the filter then restarts
     from the model's state. A filter that diverges (non-finite state, a covariance
@@ -282,9 +276,9 @@ class UkfEstimator(Estimator):
 
     Parameters
     ----------
-    clutch, rate_hz, config
-        As :class:`~gateway.estimators.base.Estimator`; ``config.options["ukf"]``
-        overrides values of ``gateway/params/ukf.toml``.
+    clutch, rate_hz, context
+        As :class:`~gateway.estimators.base.Estimator`; ``context.options`` (the
+        ``[options.ukf]`` table) overrides values of ``gateway/params/ukf.toml``.
     actuator : ParameterSet, optional
         The actuator calibration; ``gateway/params/actuator.toml`` when omitted.
 
@@ -316,13 +310,14 @@ class UkfEstimator(Estimator):
 
     source: ClassVar[Source] = Source.UKF
     requires: ClassVar[frozenset[str]] = frozenset({"current", "ps4"})
-    #: Rate the gateway steps this estimator at unless configured otherwise, Hz.
+    #: Rate the gateway steps this estimator at, Hz, or at the loop rate if that is lower.
     default_rate_hz: ClassVar[float] = 1000.0
+    option_schema: ClassVar[OptionsSchema | None] = UKF_OPTIONS
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  actuator: ParameterSet | None = None) -> None:
-        super().__init__(clutch, rate_hz, config)
-        t = load_tuning(config.options.get("ukf", {}))
+        super().__init__(clutch, rate_hz, context)
+        t = load_tuning(context.options)
         self.tuning = t
         for gain in ("fill_gain", "kiss_gain"):
             if not t.scalar(f"{gain}_min") <= t.scalar(f"initial_{gain}") <= t.scalar(f"{gain}_max"):
@@ -356,7 +351,7 @@ class UkfEstimator(Estimator):
         # The monitor allows the reduced model's own PS4 error on top of the filter's S,
         # which ignores it: without it every fill of a clean log would be an alarm.
         self._model_variance = t.scalar("monitor_model_error") ** 2
-        self.monitor = NisMonitor(max(1, round(config.nis_window * rate_hz)), config.nis_confidence)
+        self.monitor = NisMonitor(max(1, round(context.nis_window * rate_hz)), context.nis_confidence)
         self._kiss_stroke = params.scalar("kiss_stroke") / FILTER_SCALE[_PISTON]
         self._kiss_watch_from = t.scalar("kiss_watch_from") * self._kiss_stroke
         self._kiss_rearm_below = _REARM_FRACTION * self._kiss_watch_from
@@ -700,6 +695,3 @@ class UkfEstimator(Estimator):
         f.x = f.x_prior + gain @ f.y
         f.P = f.P_prior - gain @ pxz.T - pxz @ gain.T + gain @ f.S @ gain.T
 
-
-register("ukf", UkfEstimator, clutches=CLUTCHES,
-         description="UKF on the seed's reduced actuator model, learning fill, kiss point, line pressure")

@@ -20,17 +20,14 @@ clutches A and B share that actuator design.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
 from calib.parameters import ParameterSet
 from gateway.errors import ConfigError
-from gateway.estimators import register
-from gateway.estimators.base import ClutchInputs, Estimator, Source, StepOutput
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
 from gateway.estimators.driveline_model import DrivelineModel, load_parameters
-from gateway.estimators.iss import CURRENT_LIMIT, parse_options
-
-if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
+from gateway.estimators.iss import CURRENT_LIMIT
+from gateway.estimators.options import NO_OPTIONS, OptionsSchema
 
 
 class ValveEstimator(Estimator):
@@ -42,8 +39,8 @@ class ValveEstimator(Estimator):
         ``"A"`` or ``"B"``.
     rate_hz : float
         Estimator rate; its inverse is the longest Euler step.
-    config : GatewayConfig
-        Gateway configuration (``[options.valve]`` takes no keys).
+    context : EstimatorContext
+        Pressure range and options (``[options.valve]`` takes no keys).
     model : DrivelineModel, optional
         Nominal model with the valve map; the shipped one by default.
     settings : ParameterSet, optional
@@ -60,11 +57,12 @@ class ValveEstimator(Estimator):
     requires: ClassVar[frozenset[str]] = frozenset({"current"})
     #: Rate the paper discretises at, Hz.
     default_rate_hz: ClassVar[float] = 100.0
+    option_schema: ClassVar[OptionsSchema | None] = NO_OPTIONS
 
-    def __init__(self, clutch: str, rate_hz: float, config: GatewayConfig, *,
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext, *,
                  model: DrivelineModel | None = None, settings: ParameterSet | None = None) -> None:
-        super().__init__(clutch, rate_hz, config)
-        parse_options("valve", config.options.get("valve", {}), {})
+        super().__init__(clutch, rate_hz, context)
+        NO_OPTIONS.check("valve", context.options)
         self.model = DrivelineModel.from_parameters() if model is None else model
         settings = load_parameters("observers") if settings is None else settings
         self.step_size = 1.0 / rate_hz
@@ -83,6 +81,3 @@ class ValveEstimator(Estimator):
             self.pressure += dt / n * self.model.valve_rate(self.pressure, u)
         return StepOutput(self.pressure, self.std)
 
-
-register("valve", ValveEstimator,
-         description="open-loop first-order valve model from the current (the ISS observer with L = 0)")

@@ -1,16 +1,27 @@
-"""Fixtures of the gateway tests: test-only estimators in the registry, and a rig frame builder."""
+"""Fixtures of the gateway tests: test-only estimators, and a rig frame builder.
+
+The test estimators reach the gateway as a user's would: ``registry`` is a
+:class:`~gateway.estimators.registry.Registry` of its own for the tests that pass one,
+and ``echo`` puts a distribution whose entry points name them on ``sys.path`` for the
+tests that go through the default registry (``replay``, the CLI). Neither changes the
+gateway's table.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
+from pathlib import Path
 
 import can
 import cantools
 import pytest
 
 from dbc.codec import MessageCodec
-from gateway import estimators
-from gateway.estimators.base import ClutchInputs, Estimator, Source, StepOutput
+from gateway.config import GatewayConfig
+from gateway.core import estimator_context
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
+from gateway.estimators.options import OptionTable
+from gateway.estimators.registry import ENTRY_POINT_GROUP, Registry, default_registry, spec_of_class
 
 #: Values (DBC units) of a quiet rig: 0.5 A, PS4 0.8 MPa, 1200/1000/600 rpm.
 QUIET: Mapping[str, Mapping[str, float]] = {
@@ -23,13 +34,48 @@ RIG_ORDER = ("RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds")
 
 
 class EchoPS4(Estimator):
-    """Test estimator: the estimate is the clutch's PS4, with a fixed std of 1 kPa."""
+    """test: PS4 as the estimate (fixed std of 1 kPa).
+
+    Built with the gateway's config as well as with a context: the tests that hand a
+    core ready instances have the config at hand, and the core would tell it as much.
+    """
 
     source = Source.MODEL
     requires = frozenset({"ps4"})
+    option_schema = OptionTable({"gain": float, "mode": str})
+
+    def __init__(self, clutch: str, rate_hz: float, context: EstimatorContext | GatewayConfig) -> None:
+        if isinstance(context, GatewayConfig):
+            context = estimator_context(context, "echo")
+        super().__init__(clutch, rate_hz, context)
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         return StepOutput(inputs.ps4.value, 1e3)
+
+
+class EchoPS4B(EchoPS4):
+    """test: clutch B only."""
+
+    clutches = ("B",)
+
+
+#: The test estimators by name, as the ``echo`` distribution's entry points give them.
+TEST_ESTIMATORS: Mapping[str, type[Estimator]] = {"echo": EchoPS4, "echo_b": EchoPS4B}
+
+
+def write_distribution(root: Path, name: str, entry_points: Mapping[str, str]) -> Path:
+    """Write an installed-looking distribution ``name`` into ``root`` (for ``sys.path``).
+
+    ``entry_points`` maps estimator names to ``"module:Class"`` in the group
+    :data:`~gateway.estimators.registry.ENTRY_POINT_GROUP`; importlib.metadata finds
+    the ``.dist-info`` folder on ``sys.path`` as it finds pip's.
+    """
+    info = root / f"{name}-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: 1.0\n")
+    lines = "".join(f"{k} = {v}\n" for k, v in entry_points.items())
+    (info / "entry_points.txt").write_text(f"[{ENTRY_POINT_GROUP}]\n{lines}")
+    return root
 
 
 class RigFrames:
@@ -84,10 +130,14 @@ def rig(db: cantools.database.can.Database) -> RigFrames:
 
 
 @pytest.fixture
-def echo() -> Iterator[str]:
-    """Register :class:`EchoPS4` as ``echo`` (both clutches) and ``echo_b`` (clutch B only)."""
-    estimators.register("echo", EchoPS4, description="test: PS4 as the estimate")
-    estimators.register("echo_b", EchoPS4, clutches=("B",), description="test: clutch B only")
-    yield "echo"
-    estimators.unregister("echo")
-    estimators.unregister("echo_b")
+def registry() -> Registry:
+    """The gateway's estimators plus ``echo`` (both clutches) and ``echo_b`` (clutch B only)."""
+    return default_registry().with_specs(*(spec_of_class(n, c) for n, c in TEST_ESTIMATORS.items()))
+
+
+@pytest.fixture
+def echo(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> str:
+    """``echo`` and ``echo_b`` found by the default registry, from a distribution on ``sys.path``."""
+    eps = {n: f"{c.__module__}:{c.__qualname__}" for n, c in TEST_ESTIMATORS.items()}
+    monkeypatch.syspath_prepend(str(write_distribution(tmp_path_factory.mktemp("site"), "echo-test", eps)))
+    return "echo"

@@ -6,9 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from gateway import estimators
 from gateway.config import DEFAULT_TIMEOUT_PERIODS, load_config
+from gateway.core import estimator_context
 from gateway.errors import ConfigError
+from gateway.estimators.registry import BUILTIN, EstimatorSpec, Registry, spec_of_class
+
+from .conftest import EchoPS4
 
 
 def _toml(tmp_path: Path, text: str) -> Path:
@@ -110,18 +113,14 @@ def test_bad_values_name_key_and_origin(
     assert expected in str(info.value)
 
 
-def test_the_default_estimator_must_be_registered() -> None:
-    spec = estimators.lookup("ukf")
-    assert spec is not None, "the default estimator ships with the gateway"
-    assert load_config().estimators == {"A": "ukf", "B": "ukf"}
-    estimators.unregister("ukf")
-    try:
-        with pytest.raises(
-            ConfigError, match=r"estimator.A: unknown estimator 'ukf' \(registered: .*\(from default\)"
-        ):
-            load_config()
-    finally:
-        estimators.register("ukf", spec.factory, clutches=spec.clutches, description=spec.description)
+def test_the_default_estimator_must_be_registered(registry: Registry) -> None:
+    assert registry.lookup("ukf") is not None, "the default estimator ships with the gateway"
+    assert load_config(registry=registry).estimators == {"A": "ukf", "B": "ukf"}
+    with pytest.raises(
+        ConfigError, match=r"estimator.A: unknown estimator 'ukf' \(registered: .*\(from default\)"
+    ):
+        load_config(registry=registry.without("ukf"))
+    assert registry.lookup("ukf") is not None
 
 
 def test_unreadable_and_malformed_files(tmp_path: Path, echo: str) -> None:
@@ -141,7 +140,7 @@ def test_the_innovation_monitor_is_configured_by_file_and_environment(tmp_path: 
     cfg = load_config({}, {"CLUTCH_GATEWAY_NIS_WINDOW": "0.2"}, path)
     assert (cfg.nis_window, cfg.nis_confidence) == (0.2, 0.999)
     assert cfg.origins["nis_window"] == "environment CLUTCH_GATEWAY_NIS_WINDOW"
-    monitor = UkfEstimator("A", 500.0, cfg).monitor
+    monitor = UkfEstimator("A", 500.0, estimator_context(cfg, "ukf")).monitor
     # 0.2 s at 500 Hz.
     assert monitor.window == 100 and monitor.clip == pytest.approx(10.83, abs=0.01)
 
@@ -151,9 +150,48 @@ def test_estimator_options_reach_the_config(tmp_path: Path, echo: str) -> None:
     assert dict(load_config({}, {}, path).options["echo"]) == {"gain": 0.5, "mode": "fast"}
 
 
-def test_registry_refuses_duplicates_and_unknown_clutches(echo: str) -> None:
-    with pytest.raises(ValueError, match="already registered"):
-        estimators.register("echo", estimators.registered()["echo"].factory)
+def test_registry_refuses_duplicates_and_unknown_clutches(registry: Registry) -> None:
+    with pytest.raises(ValueError, match="listed twice"):
+        registry.with_specs(EstimatorSpec("echo", EchoPS4))
     with pytest.raises(ValueError, match="subset"):
-        estimators.register("other", estimators.registered()["echo"].factory, clutches=("C",))
-    assert "other" not in estimators.registered()
+        EstimatorSpec("other", EchoPS4, clutches=frozenset({"C"}))
+    with pytest.raises(ValueError, match="lower-case identifier"):
+        EstimatorSpec("Other", EchoPS4)
+    assert "other" not in registry.names()
+
+
+@pytest.mark.parametrize(
+    ("table", "expected"),
+    [
+        ("[options.smo]\ngain = \"small\"\n", "options.smo: unknown key 'gain' (known: carry_offset, gains)"),
+        ("[options.smo]\ngains = \"medium\"\n", "options.smo.gains: 'medium' is not one of large, small"),
+        ("[options.iss]\ntorque_gain = \"high\"\n", "options.iss.torque_gain: expected a float, got 'high'"),
+        ("[options.iss]\ninertia = 1.0\n", "options.iss: unknown key 'inertia'"),
+        ("[options.ukf]\nprocess_noize = 1.0\n", "options.ukf: unknown option 'process_noize'"),
+        ("[options.ukf]\nalpha = 5.0\n", "options.ukf: "),
+        ("[options.model]\nstd = 1.0\n", "options.model: unknown key 'std' (known: none)"),
+        ("[options.valve]\nrate = 1.0\n", "options.valve: unknown key 'rate' (known: none)"),
+        ("[options.echo_b]\nlevel = 1.0\n", "options.echo_b: unknown key 'level' (known: gain, mode)"),
+    ],
+)
+def test_every_options_table_is_checked_at_start_up_running_or_not(
+    tmp_path: Path, registry: Registry, table: str, expected: str
+) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\n' + table)
+    with pytest.raises(ConfigError) as info:
+        load_config({}, {}, path, registry=registry)
+    assert expected in str(info.value)
+    assert str(info.value).endswith(f"(from file {path})")
+
+
+def test_a_good_options_table_of_an_idle_estimator_passes(tmp_path: Path, registry: Registry) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\n[options.smo]\ngains = "small"\n[options.ukf]\nalpha = 0.5\n')
+    cfg = load_config({}, {}, path, registry=registry)
+    assert dict(cfg.options["smo"]) == {"gains": "small"} and dict(cfg.options["ukf"]) == {"alpha": 0.5}
+
+
+def test_the_builtin_table_agrees_with_the_classes() -> None:
+    # The table is read without importing the estimators; their classes say the same.
+    for name, spec in BUILTIN.items():
+        own = spec_of_class(name, spec.load())  # type: ignore[arg-type]
+        assert (own.clutches, own.rate_hz, own.options) == (spec.clutches, spec.rate_hz, spec.options), name

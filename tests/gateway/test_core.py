@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from dbc.codec import MessageCodec
-from gateway import estimators
 from gateway.config import GatewayConfig
-from gateway.core import HEALTH_MESSAGES, GatewayCore, GatewayState, _Packer
+from gateway.core import HEALTH_MESSAGES, GatewayCore, GatewayState, _Packer, estimator_context
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from gateway.estimators.registry import Registry, spec_of_class
 
 from .conftest import RIG_ORDER, EchoPS4, RigFrames, corrupted
 
@@ -43,7 +43,8 @@ def _core(
     **config: Any,
 ) -> GatewayCore:
     cfg = GatewayConfig(**config)
-    return GatewayCore(db, cfg, estimator_instances={"A": a("A", 1000.0, cfg), "B": b("B", 1000.0, cfg)})
+    ctx = estimator_context(cfg, "test")
+    return GatewayCore(db, cfg, estimator_instances={"A": a("A", 1000.0, ctx), "B": b("B", 1000.0, ctx)})
 
 
 def _run(
@@ -200,17 +201,17 @@ def test_value_tables_match_the_dbc(db: cantools.database.can.Database) -> None:
 
 
 class _SlowEcho(EchoPS4):
+    """test: PS4 at 100 Hz, clutch B."""
+
     default_rate_hz = 100.0
+    clutches = ("B",)
 
 
 def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
-    db: cantools.database.can.Database, rig: RigFrames, echo: str
+    db: cantools.database.can.Database, rig: RigFrames, registry: Registry
 ) -> None:
-    estimators.register("slow_echo", _SlowEcho, clutches=("B",))
-    try:
-        core = GatewayCore(db, GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0))
-    finally:
-        estimators.unregister("slow_echo")
+    own = registry.with_specs(spec_of_class("slow_echo", _SlowEcho))
+    core = GatewayCore(db, GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0), registry=own)
     assert core.estimators["B"].rate_hz == 100.0
     sent: dict[int, int] = {}
     for k in range(50):

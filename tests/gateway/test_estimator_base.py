@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from gateway.config import GatewayConfig
 from gateway.errors import EstimatorError
 from gateway.estimators.base import (
     MAX_STEP_INTERVAL,
     ClutchInputs,
     Estimator,
+    EstimatorContext,
     InputState,
     Measurement,
     Source,
@@ -33,7 +33,7 @@ class Scripted(Estimator):
     requires = frozenset({"current", "ps4"})
 
     def __init__(self, out: StepOutput = DEFAULT_OUT) -> None:
-        super().__init__("A", 1000.0, GatewayConfig())
+        super().__init__("A", 1000.0, EstimatorContext())
         self.out = out
         self.calls: list[float] = []
 

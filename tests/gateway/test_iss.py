@@ -4,9 +4,8 @@ The shift log is recorded once per module from the rig (``shift-1-2``, default s
 noise, ``--mismatch 0.05``, seed 0: the issue's acceptance log) and replayed through
 ``benchmarks/bench_observers.py``'s loop, which decodes it with the DBC as the gateway does.
 
-The estimator modules register themselves on import; they are imported by the fixture
-``obs``, not at collection, so that test modules collected before this one see the
-registry without them.
+The estimator modules (numba, filterpy, scipy) are imported by the fixture ``obs``, not
+at collection.
 """
 
 from __future__ import annotations
@@ -20,12 +19,11 @@ from types import ModuleType, SimpleNamespace
 import numpy as np
 import pytest
 
-from gateway import estimators
-from gateway.config import GatewayConfig
 from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, InputState, Measurement, Status
+from gateway.estimators.base import ClutchInputs, EstimatorContext, InputState, Measurement, Status
 from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, load_parameters
 from gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
+from gateway.estimators.registry import BUILTIN
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -42,7 +40,7 @@ def _bench() -> ModuleType:
 
 @pytest.fixture(scope="module")
 def obs() -> SimpleNamespace:
-    """The observer classes (importing them registers ``iss``, ``valve`` and ``smo``)."""
+    """The observer classes."""
     from gateway.estimators.iss import IssEstimator
     from gateway.estimators.smo import SmoEstimator
     from gateway.estimators.valve import ValveEstimator
@@ -93,13 +91,13 @@ def test_inertia_gain_is_negative_and_torque_gain_zero() -> None:
 
 
 def test_guard_rejects_an_unstable_gain(obs: SimpleNamespace) -> None:
-    est = obs.Iss("B", 100.0, GatewayConfig())
+    est = obs.Iss("B", 100.0, EstimatorContext())
     vertices = est.vertices[Phase.INERTIA]
     tau = est.model.valve_time_constant
     assert check_stability(est.gains[Phase.INERTIA], vertices, tau, 0.01) > 0.3
     with pytest.raises(ValueError, match="unstable"):
         check_stability(-5.0e4, vertices, tau, 0.01)
-    config = GatewayConfig(options={"iss": {"inertia_gain": -5.0e4}})
+    config = EstimatorContext(options={"inertia_gain": -5.0e4})
     with pytest.raises(ConfigError, match="inertia-phase gain at 100 Hz"):
         obs.Iss("B", 100.0, config)
     # The same gain passes the guard at 1 kHz, where T_s (1/tau + l g) is ten times smaller.
@@ -108,26 +106,25 @@ def test_guard_rejects_an_unstable_gain(obs: SimpleNamespace) -> None:
 
 def test_options_and_clutches_are_checked(obs: SimpleNamespace) -> None:
     with pytest.raises(ConfigError, match="unknown key"):
-        obs.Iss("B", 100.0, GatewayConfig(options={"iss": {"gain": 1.0}}))
+        obs.Iss("B", 100.0, EstimatorContext(options={"gain": 1.0}))
     with pytest.raises(ConfigError, match="expected a float"):
-        obs.Iss("B", 100.0, GatewayConfig(options={"iss": {"torque_gain": "high"}}))
+        obs.Iss("B", 100.0, EstimatorContext(options={"torque_gain": "high"}))
     with pytest.raises(ConfigError, match="not one of"):
-        obs.Smo("B", 100.0, GatewayConfig(options={"smo": {"gains": "medium"}}))
+        obs.Smo("B", 100.0, EstimatorContext(options={"gains": "medium"}))
     with pytest.raises(ConfigError, match="clutch B"):
-        obs.Iss("A", 100.0, GatewayConfig())
+        obs.Iss("A", 100.0, EstimatorContext())
     with pytest.raises(ConfigError, match="too slow"):
-        obs.Valve("A", 20.0, GatewayConfig())
-    assert estimators.lookup("iss") is not None and estimators.lookup("iss").clutches == {"B"}
-    assert estimators.lookup("smo") is not None and estimators.lookup("smo").clutches == {"B"}
-    assert estimators.lookup("valve") is not None and estimators.lookup("valve").clutches == {"A", "B"}
+        obs.Valve("A", 20.0, EstimatorContext())
+    assert BUILTIN["iss"].clutches == {"B"} and BUILTIN["smo"].clutches == {"B"}
+    assert BUILTIN["valve"].clutches == {"A", "B"}
     assert obs.Iss.default_rate_hz == 100.0
 
 
 # --- behaviour ------------------------------------------------------------------------------
 
 def test_zero_gain_iss_is_the_valve_model(obs: SimpleNamespace) -> None:
-    config = GatewayConfig(options={"iss": {"inertia_gain": 0.0, "torque_gain": 0.0}})
-    iss, valve = obs.Iss("B", 100.0, config), obs.Valve("B", 100.0, config)
+    config = EstimatorContext(options={"inertia_gain": 0.0, "torque_gain": 0.0})
+    iss, valve = obs.Iss("B", 100.0, config), obs.Valve("B", 100.0, EstimatorContext())
     rng = np.random.default_rng(3)
     w_c = 100.0
     for k in range(300):
@@ -142,7 +139,7 @@ def test_outputs_stay_finite_on_adversarial_inputs(obs: SimpleNamespace) -> None
     rng = np.random.default_rng(7)
     extremes = (0.0, -1.0, 1e-300, 1e300, -1e300, 6.5535, 16383.75 * math.pi / 30)
     for cls in (obs.Iss, obs.Smo, obs.Valve):
-        est = cls("B", 100.0, GatewayConfig())
+        est = cls("B", 100.0, EstimatorContext())
         t = 0.0
         for _ in range(400):
             values = [float(rng.choice(extremes)) if rng.random() < 0.5 else float(rng.uniform(-2e3, 2e3))
@@ -158,7 +155,7 @@ def test_long_gap_is_sub_stepped(obs: SimpleNamespace) -> None:
     # A 5 s gap at 100 Hz (T_s h/tau_v = 294 in one Euler step) is taken in 500 steps:
     # the estimate settles on the valve map instead of diverging. The speeds are those of
     # 1st gear, the torque phase, whose gain is 0.
-    est = obs.Iss("B", 100.0, GatewayConfig())
+    est = obs.Iss("B", 100.0, EstimatorContext())
     w_t = 120.0 * est.model.i_1
     est.step(_inputs(0.12, 250.0, w_t, 120.0), 0.0)
     out = est.step(_inputs(0.12, 250.0, w_t, 120.0), 5.0)
@@ -201,7 +198,7 @@ def test_iss_accuracy_in_the_inertia_phase(shift_traces: dict[str, object], benc
 
 
 def test_speed_models_share_one_model_module(obs: SimpleNamespace) -> None:
-    iss, smo = obs.Iss("B", 100.0, GatewayConfig()), obs.Smo("B", 100.0, GatewayConfig())
+    iss, smo = obs.Iss("B", 100.0, EstimatorContext()), obs.Smo("B", 100.0, EstimatorContext())
     for phase in SPEED_PHASES:
         assert iss.speed_models[phase] == smo.speed_models[phase]
         assert iss.vertices[phase] == smo.vertices[phase]

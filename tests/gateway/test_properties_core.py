@@ -18,10 +18,10 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import estimators
 from gateway.config import GatewayConfig
 from gateway.core import ESTIMATE_MESSAGES, STATUS_MESSAGE, GatewayCore, GatewayState
 from gateway.estimators.base import CLUTCHES, Status
+from gateway.estimators.registry import BUILTIN
 from gateway.inputs import PA_PER_MPA, RIG_INPUTS
 
 from .strategies import CODECS, DB, frame, sealed
@@ -33,7 +33,7 @@ TCU = {m.frame_id: m.name for m in DB.messages if "TCU" in m.senders}
 
 def _configs() -> list[dict[str, str]]:
     """Clutch -> estimator, so that every registered estimator runs on a clutch it serves."""
-    specs = estimators.registered()
+    specs = BUILTIN
     on_a = [n for n, s in sorted(specs.items()) if "A" in s.clutches]
     on_b = [n for n, s in sorted(specs.items()) if "B" in s.clutches]
     pairs = max(len(on_a), len(on_b))

@@ -18,14 +18,21 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import estimators
-from gateway.config import GatewayConfig
 from gateway.errors import EstimatorError
-from gateway.estimators.base import ClutchInputs, Estimate, Estimator, InputState, Measurement, Source, Status
+from gateway.estimators.base import (
+    ClutchInputs,
+    Estimate,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Measurement,
+    Source,
+    Status,
+)
+from gateway.estimators.registry import BUILTIN
 
-#: (name, clutch) of every built-in estimator, read when the module is collected: the
-#: test-only estimators that fixtures register come and go with their tests.
-SERVED = sorted((name, c) for name, spec in estimators.registered().items() for c in spec.clutches)
+#: (name, clutch) of every built-in estimator.
+SERVED = sorted((name, c) for name, spec in BUILTIN.items() for c in spec.clutches)
 
 #: Values a wire cannot carry but a caller of the seam may pass, and ones the DBC can.
 ANY_VALUE = st.one_of(
@@ -59,11 +66,8 @@ def _ticks(rate_hz: float) -> st.SearchStrategy[list[float]]:
 
 
 def _build(name: str, clutch: str) -> Estimator:
-    spec = estimators.lookup(name)
-    assert spec is not None
-    cfg = GatewayConfig()
-    rate = min(float(getattr(spec.factory, "default_rate_hz", cfg.rate_hz)), cfg.rate_hz)
-    return spec.factory(clutch, rate, cfg)
+    spec = BUILTIN[name]
+    return spec.load()(clutch, spec.rate_hz, EstimatorContext())
 
 
 def _check(est: Estimator, inputs: ClutchInputs, out: Estimate) -> None:

@@ -23,7 +23,7 @@ import pytest
 
 from dbc import load_database
 from gateway.config import GatewayConfig, load_config
-from gateway.core import GatewayCore
+from gateway.core import GatewayCore, estimator_context
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
 from gateway.estimators.ukf import UkfEstimator
 from gateway.replay import ClutchSeries, ReplayResult, replay
@@ -283,8 +283,8 @@ def test_an_estimator_raising_leaves_the_ukf_on_the_other_clutch_running(
     log = tmp_path / "rig.log"
     record(Rig(load_scenario("step"), load_parameters(), seed=0, mismatch=0.05), RigFramer(db), log, 1.4)
     cfg = GatewayConfig()
-    core = GatewayCore(db, cfg, estimator_instances={"A": UkfEstimator("A", 1000.0, cfg),
-                                                     "B": _Exploding("B", 1000.0, cfg)})
+    core = GatewayCore(db, cfg, estimator_instances={"A": UkfEstimator("A", 1000.0, estimator_context(cfg, "ukf")),
+                                                     "B": _Exploding("B", 1000.0, estimator_context(cfg, "x"))})
     out = tmp_path / "out.log"
     result = replay(log, out, cfg, core=core)
     a, b = result.series["A"], result.series["B"]

@@ -12,12 +12,12 @@ import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from dbc import load_database
-from gateway import estimators
 from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
+from gateway.core import GatewayCore, estimator_context
 from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, Estimator, InputState, Measurement, Status
+from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement, Status
 from gateway.estimators.model import ModelEstimator
+from gateway.estimators.registry import BUILTIN
 from gateway.estimators.ukf import CholeskySigmaPoints, Mode, UkfEstimator, measure
 
 from .conftest import RigFrames
@@ -30,14 +30,13 @@ def inputs(current: float, ps4: float, *, ps4_state: InputState = InputState.OK)
                         SPEED, SPEED, SPEED)
 
 
-def config(**ukf: float) -> GatewayConfig:
-    return GatewayConfig(options=MappingProxyType({"ukf": MappingProxyType(ukf)}))
+def config(**ukf: float) -> EstimatorContext:
+    return EstimatorContext(options=MappingProxyType(ukf))
 
 
 def test_both_estimators_are_registered_for_both_clutches() -> None:
     for name in ("ukf", "model"):
-        spec = estimators.lookup(name)
-        assert spec is not None and spec.clutches == frozenset({"A", "B"})
+        assert BUILTIN[name].clutches == frozenset({"A", "B"})
     assert UkfEstimator.default_rate_hz == 1000.0
 
 
@@ -54,7 +53,7 @@ def test_sigma_points_equal_filterpys() -> None:
 
 
 def test_vectorised_step_equals_filterpys_per_sigma_point_loop() -> None:
-    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    est = UkfEstimator("A", 1000.0, EstimatorContext())
     f = est.filter
     plain = UnscentedKalmanFilter(dim_x=f._dim_x, dim_z=1, dt=1e-3, hx=measure, fx=est.propagate_point,
                                   points=MerweScaledSigmaPoints(f._dim_x, alpha=1.0, beta=2.0, kappa=0.0))
@@ -77,7 +76,7 @@ def test_vectorised_step_equals_filterpys_per_sigma_point_loop() -> None:
 
 
 def test_covariance_stays_symmetric_positive_definite_under_noisy_inputs() -> None:
-    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    est = UkfEstimator("A", 1000.0, EstimatorContext())
     rng = np.random.default_rng(5)
     current = 0.0
     for k in range(3000):
@@ -109,7 +108,7 @@ def test_unknown_initial_state_converges(start: dict[str, float], current: float
 
 def test_finite_outputs_for_adversarial_finite_inputs() -> None:
     rng = np.random.default_rng(7)
-    for est in (UkfEstimator("A", 1000.0, GatewayConfig()), ModelEstimator("A", 1000.0, GatewayConfig())):
+    for est in (UkfEstimator("A", 1000.0, EstimatorContext()), ModelEstimator("A", 1000.0, EstimatorContext())):
         now = 1.0
         for k in range(2000):
             now += 0.011 if k % 7 == 0 else 0.001
@@ -122,7 +121,7 @@ def test_finite_outputs_for_adversarial_finite_inputs() -> None:
 
 
 def test_innovation_is_exposed_and_a_spike_is_gated() -> None:
-    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    est = UkfEstimator("A", 1000.0, EstimatorContext())
     rng = np.random.default_rng(8)
     # Transducer noise: an exactly constant PS4 would be a frozen sensor.
     for k in range(300):
@@ -187,8 +186,8 @@ def _rms_max(est: Estimator, log: Log) -> tuple[float, float]:
 def test_accuracy_on_recorded_logs(rig_log: Callable[[str, float, int], Log], scenario: str,
                                    mismatch: float) -> None:
     log = rig_log(scenario, mismatch, 0)
-    ukf_rms, ukf_max = _rms_max(UkfEstimator("A", 1000.0, GatewayConfig()), log)
-    model_rms, _ = _rms_max(ModelEstimator("A", 1000.0, GatewayConfig()), log)
+    ukf_rms, ukf_max = _rms_max(UkfEstimator("A", 1000.0, EstimatorContext()), log)
+    model_rms, _ = _rms_max(ModelEstimator("A", 1000.0, EstimatorContext()), log)
     naive = (log[2] - log[3])[log[0] >= 0.2] / 1e6
     assert ukf_rms <= 0.02
     assert ukf_rms <= 0.25 * float(np.sqrt(np.mean(naive**2)))
@@ -205,7 +204,7 @@ def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
     # The first ms of a fill: the reduced model's spool opens 9 ms early, PS4 stays at 0,
     # and the update leaves a mean with p_c = 0.16 MPa on a piston still on its stop.
     t, cur, ps4, ps3 = rig_log("step", 0.0, 0)
-    est = UkfEstimator("A", 1000.0, GatewayConfig())
+    est = UkfEstimator("A", 1000.0, EstimatorContext())
     onset = []
     for tk, c, z, truth in zip(t, cur, ps4, ps3, strict=True):
         out = est.step(inputs(float(c), float(z)), 1.0 + float(tk))
@@ -240,7 +239,7 @@ def test_the_kiss_factor_learns_from_wide_open_fills_and_from_kisses_seen_in_reg
         rig_log: Callable[[str, float, int], Log], seed: int) -> None:
     def learnt(scenario: str) -> tuple[float, float, int]:
         t, cur, ps4, _ = rig_log(scenario, 0.05, seed)
-        est = UkfEstimator("A", 1000.0, GatewayConfig())
+        est = UkfEstimator("A", 1000.0, EstimatorContext())
         for tk, c, z in zip(t, cur, ps4, strict=True):
             est.step(inputs(float(c), float(z)), 1.0 + float(tk))
         return float(est.filter.x[6]), float(np.sqrt(est.filter.P[6, 6])), est.stats.kiss_points
@@ -310,7 +309,7 @@ def _nan_state(est: UkfEstimator) -> None:
 def test_a_diverged_filter_is_reinitialised_and_invalid_until_it_settles(
     break_it: Callable[[UkfEstimator], None], gap: float, options: dict[str, float]
 ) -> None:
-    est = UkfEstimator("A", 1000.0, GatewayConfig(options={"ukf": options}))
+    est = UkfEstimator("A", 1000.0, EstimatorContext(options=options))
     rng = np.random.default_rng(9)
     now = _converged(est, rng) + gap
     break_it(est)
@@ -334,8 +333,9 @@ def test_divergence_reaches_the_bus_as_invalid_and_counted_never_as_an_exception
     db: cantools.database.can.Database, rig: RigFrames
 ) -> None:
     cfg = GatewayConfig()
-    est = UkfEstimator("A", 1000.0, cfg)
-    core = GatewayCore(db, cfg, estimator_instances={"A": est, "B": ModelEstimator("B", 1000.0, cfg)})
+    est = UkfEstimator("A", 1000.0, estimator_context(cfg, "ukf"))
+    core = GatewayCore(db, cfg, estimator_instances={"A": est,
+                                                     "B": ModelEstimator("B", 1000.0, estimator_context(cfg, "model"))})
     rng = np.random.default_rng(10)
     estimate_a = db.get_message_by_name("TCU_EstimateA")
     health = db.get_message_by_name("TCU_EstimatorHealth")
