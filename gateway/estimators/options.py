@@ -69,7 +69,8 @@ class OptionTable:
         for key, value in table.items():
             kind = self.types.get(key)
             if kind is None:
-                raise ConfigError(f"options.{name}: unknown key {key!r} (known: {', '.join(self.keys()) or 'none'})")
+                known = ", ".join(self.keys()) or "none"
+                raise ConfigError(f"options.{name}: unknown key {key!r} (known: {known})")
             if kind is float and isinstance(value, int | float) and not isinstance(value, bool):
                 out[key] = float(value)
             elif (kind is str and isinstance(value, str)) or (kind is bool and isinstance(value, bool)):
@@ -116,7 +117,8 @@ class ParameterOptions:
         values: dict[str, float] = {}
         for key, raw in table.items():
             if key not in shipped:
-                raise ConfigError(f"options.{name}: unknown option {key!r} (known: {', '.join(shipped.parameters)})")
+                known = ", ".join(shipped.parameters)
+                raise ConfigError(f"options.{name}: unknown option {key!r} (known: {known})")
             if isinstance(raw, bool) or not isinstance(raw, int | float):
                 raise ConfigError(f"options.{name}.{key}: expected a number, got {raw!r}")
             values[key] = float(raw)
@@ -140,7 +142,8 @@ GAIN_SETS: tuple[str, ...] = ("large", "small")
 #: ``[options.ukf]``: any scalar of ``gateway/params/ukf.toml``, within its range.
 UKF_OPTIONS = ParameterOptions("gateway", "ukf")
 #: ``[options.iss]``: the two phase gains (Pa per rad/s) and whether to carry the offset.
-ISS_OPTIONS = OptionTable(MappingProxyType({"carry_offset": bool, "torque_gain": float, "inertia_gain": float}))
+ISS_OPTIONS = OptionTable(
+    MappingProxyType({"carry_offset": bool, "torque_gain": float, "inertia_gain": float}))
 #: ``[options.smo]``: the gain set and whether to carry the offset.
 SMO_OPTIONS = OptionTable(MappingProxyType({"carry_offset": bool, "gains": str}),
                           MappingProxyType({"gains": GAIN_SETS}))

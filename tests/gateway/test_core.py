@@ -211,7 +211,8 @@ def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
     db: cantools.database.can.Database, rig: RigFrames, registry: Registry
 ) -> None:
     own = registry.with_specs(spec_of_class("slow_echo", _SlowEcho))
-    core = GatewayCore(db, GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0), registry=own)
+    cfg = GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0)
+    core = GatewayCore(db, cfg, registry=own)
     assert core.estimators["B"].rate_hz == 100.0
     sent: dict[int, int] = {}
     for k in range(50):

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 
 from gateway.errors import EstimatorError
 from gateway.estimators.base import (
+    INPUT_NAMES,
     ClutchInputs,
     Estimate,
     Estimator,
@@ -94,7 +95,7 @@ def test_any_input_gives_a_finite_estimate_or_none(name: str, clutch: str, data:
     now = data.draw(st.floats(-1e3, 1e6), label="start")
     for dt in data.draw(_ticks(est.rate_hz), label="ticks"):
         now += dt
-        inputs = ClutchInputs(clutch, *(data.draw(measurements(), label=f) for f in estimators.INPUT_NAMES))
+        inputs = ClutchInputs(clutch, *(data.draw(measurements(), label=f) for f in INPUT_NAMES))
         try:
             out = est.step(inputs, now)
         except EstimatorError:
@@ -116,7 +117,7 @@ def test_inputs_inside_the_dbc_ranges_never_fault_an_estimator(
     for dt in data.draw(_ticks(est.rate_hz), label="ticks"):
         now += dt
         ms = []
-        for field in estimators.INPUT_NAMES:
+        for field in INPUT_NAMES:
             lo, hi = bounds.get(field, speed)
             state = data.draw(st.sampled_from([InputState.OK] * 4 + [InputState.STALE]), label="state")
             ms.append(Measurement(data.draw(st.floats(lo, hi), label=field), state, 0.0))

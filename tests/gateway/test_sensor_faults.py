@@ -283,8 +283,9 @@ def test_an_estimator_raising_leaves_the_ukf_on_the_other_clutch_running(
     log = tmp_path / "rig.log"
     record(Rig(load_scenario("step"), load_parameters(), seed=0, mismatch=0.05), RigFramer(db), log, 1.4)
     cfg = GatewayConfig()
-    core = GatewayCore(db, cfg, estimator_instances={"A": UkfEstimator("A", 1000.0, estimator_context(cfg, "ukf")),
-                                                     "B": _Exploding("B", 1000.0, estimator_context(cfg, "x"))})
+    ukf = UkfEstimator("A", 1000.0, estimator_context(cfg, "ukf"))
+    exploding = _Exploding("B", 1000.0, estimator_context(cfg, "x"))
+    core = GatewayCore(db, cfg, estimator_instances={"A": ukf, "B": exploding})
     out = tmp_path / "out.log"
     result = replay(log, out, cfg, core=core)
     a, b = result.series["A"], result.series["B"]

@@ -108,7 +108,8 @@ def test_unknown_initial_state_converges(start: dict[str, float], current: float
 
 def test_finite_outputs_for_adversarial_finite_inputs() -> None:
     rng = np.random.default_rng(7)
-    for est in (UkfEstimator("A", 1000.0, EstimatorContext()), ModelEstimator("A", 1000.0, EstimatorContext())):
+    ctx = EstimatorContext()
+    for est in (UkfEstimator("A", 1000.0, ctx), ModelEstimator("A", 1000.0, ctx)):
         now = 1.0
         for k in range(2000):
             now += 0.011 if k % 7 == 0 else 0.001
@@ -334,8 +335,8 @@ def test_divergence_reaches_the_bus_as_invalid_and_counted_never_as_an_exception
 ) -> None:
     cfg = GatewayConfig()
     est = UkfEstimator("A", 1000.0, estimator_context(cfg, "ukf"))
-    core = GatewayCore(db, cfg, estimator_instances={"A": est,
-                                                     "B": ModelEstimator("B", 1000.0, estimator_context(cfg, "model"))})
+    model = ModelEstimator("B", 1000.0, estimator_context(cfg, "model"))
+    core = GatewayCore(db, cfg, estimator_instances={"A": est, "B": model})
     rng = np.random.default_rng(10)
     estimate_a = db.get_message_by_name("TCU_EstimateA")
     health = db.get_message_by_name("TCU_EstimatorHealth")
