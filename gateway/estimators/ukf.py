@@ -20,7 +20,9 @@ the kiss, and held as a consider parameter while the valve regulates
 (:meth:`UkfEstimator._hold_kiss_factor`; docs/estimators.md, "Fill adaptation"). There
 PS4 cannot tell the kiss before it comes, so the filter holds it open until
 :mod:`~gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
-(:meth:`UkfEstimator._place_kiss`; docs/estimators.md, "Kiss-point detection").
+(:class:`~gateway.estimators.kiss_detector.KissWatch`, :meth:`UkfEstimator._place_kiss`;
+docs/estimators.md, "Kiss-point detection"). Whether PS4 can be trusted at all is the
+:class:`~gateway.estimators.supervisor.ConsistencySupervisor`'s to say.
 
 Filter state, in filter units (MPa, mm: docs/models.md §9.4, so that P is well conditioned)::
 
@@ -28,16 +30,16 @@ Filter state, in filter units (MPa, mm: docs/models.md §9.4, so that P is well 
 
 The filter object is filterpy's :class:`~filterpy.kalman.UnscentedKalmanFilter` with
 :class:`~filterpy.kalman.MerweScaledSigmaPoints` (alpha = 1, beta = 2, kappa = 0:
-docs/models.md §4.1, §9.3). :class:`VectorisedUKF` overrides only ``compute_process_sigmas``, so
-that all 2n + 1 sigma points go through the compiled model in one call instead of one
-Python call each; the numbers are those of filterpy's own loop.
+docs/models.md §4.1, §9.3). :class:`VectorisedUKF` replaces filterpy's per-point loops
+(``compute_process_sigmas``, so that all 2n + 1 sigma points go through the compiled model
+in one call instead of one Python call each, and ``cross_variance``) with array versions,
+and :class:`CholeskySigmaPoints` builds the points in one compiled call; the numbers are
+those of filterpy's own loops.
 """
 
 from __future__ import annotations
 
-import enum
 import math
-from collections import deque
 from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
@@ -68,10 +70,11 @@ from gateway.estimators.base import (
     Status,
     StepOutput,
 )
-from gateway.estimators.kiss_detector import KissStepDetector
+from gateway.estimators.kiss_detector import KissStepDetector, KissWatch
 from gateway.estimators.model import ModelEstimator
 from gateway.estimators.monitor import NisMonitor, RepeatCounter
 from gateway.estimators.options import UKF_OPTIONS, OptionsSchema
+from gateway.estimators.supervisor import ConsistencySupervisor, Mode
 
 #: Names of the filter states, in order; the first four are the model's.
 FILTER_STATE_NAMES: tuple[str, ...] = (
@@ -96,9 +99,6 @@ _PISTON, _LINE, _KISS = (FILTER_STATE_NAMES.index(n) for n in ("piston_position"
 #: A posterior piston position (mm) at or below which the piston is on its retracted stop.
 #: 1e-4 mm changes the chamber volume by 3e-5 of its dead volume.
 _AT_STOP = 1.0e-4
-#: Fraction of ``kiss_watch_from`` below which a piston is back from its fill: the next
-#: fill's kiss is watched for again (hysteresis, so that a stroke does not re-arm).
-_REARM_FRACTION = 0.5
 
 FxBatch = Callable[..., NDArray[np.float64]]
 
@@ -114,7 +114,7 @@ def _merwe_sigmas(x: NDArray[np.float64], P: NDArray[np.float64], c: float,
     """Fill ``out`` with ``x``, ``x + U_k``, ``x - U_k`` for ``U^T U = c P``; False if ``c P`` is not PD.
 
     The Cholesky factorisation is the textbook row-oriented one (Golub & Van Loan,
-    Algorithm 4.2.1), written out because LAPACK's call overhead is most of the cost at n = 6.
+    Algorithm 4.2.1), written out because LAPACK's call overhead is most of the cost at n = 7.
     """
     n = x.shape[0]
     U = np.zeros((n, n))
@@ -207,37 +207,6 @@ class VectorisedUKF(UnscentedKalmanFilter):  # type: ignore[misc]
         return pxz
 
 
-class Mode(enum.Enum):
-    """What a :class:`UkfEstimator` is doing (docs/estimators.md, "Faults").
-
-    ``STARTING``: the filter converges from its unknown initial state (status ``init``).
-    ``FILTER``: the filter runs and the innovation monitor watches PS4 (``ok``).
-    ``FALLBACK``: PS4 is inconsistent; the open-loop model runs from the filter's last
-    consistent state on the current alone (``degraded``, source ``model``).
-    ``RECOVERING``: PS4 is consistent again; the filter restarted from the model's state
-    and converges (``degraded``). ``SETTLING``: the filter diverged and was
-    re-initialised; it converges from its initial state (``invalid``).
-    """
-
-    STARTING = "starting"
-    FILTER = "filter"
-    FALLBACK = "fallback"
-    RECOVERING = "recovering"
-    SETTLING = "settling"
-
-
-#: Status of the modes in which the filter has not yet converged; they end when the
-#: clutch-pressure std falls below ``converged_std``.
-_UNSETTLED: Mapping[Mode, Status] = {
-    Mode.STARTING: Status.INIT,
-    Mode.RECOVERING: Status.DEGRADED,
-    Mode.SETTLING: Status.INVALID,
-}
-#: Modes in which the innovation monitor can raise an alarm: not while the filter
-#: converges from an initial state it does not know.
-_ARMED = frozenset({Mode.FILTER, Mode.RECOVERING})
-
-
 def load_tuning(options: Mapping[str, object]) -> ParameterSet:
     """The shipped ``ukf`` tuning with the scalar values of ``options`` replacing its own.
 
@@ -298,14 +267,12 @@ class UkfEstimator(Estimator):
     forced : bool
         True when the last sample failed the gate but was taken in, the gate having
         skipped ``gate_max_skips`` in a row; that tick goes out ``degraded``.
-    kiss_detector : KissStepDetector
-        The step test on PS4 that sees the kiss in a regulated fill (each kiss taken in
-        counts in ``stats.kiss_points``: :meth:`_place_kiss`).
-    monitor : NisMonitor
-        The windowed chi-square test of ``innovation**2 / (innovation_variance +
-        monitor_model_error**2)``.
-    mode : Mode
-        What the estimator is doing.
+    kiss_watch : KissWatch
+        The watch of regulated fills, with the step test on PS4 that sees their kiss
+        (each kiss taken in counts in ``stats.kiss_points``: :meth:`_place_kiss`).
+    supervisor : ConsistencySupervisor
+        The NIS window (:attr:`monitor`), the frozen-PS4 check, the rollback point and the
+        open-loop fallback; it holds the :attr:`mode`.
     """
 
     source: ClassVar[Source] = Source.UKF
@@ -350,47 +317,39 @@ class UkfEstimator(Estimator):
         self._max_trace = t.scalar("divergence_trace")
         # The monitor allows the reduced model's own PS4 error on top of the filter's S,
         # which ignores it: without it every fill of a clean log would be an alarm.
-        self._model_variance = t.scalar("monitor_model_error") ** 2
-        self.monitor = NisMonitor(max(1, round(context.nis_window * rate_hz)), context.nis_confidence)
-        self._kiss_stroke = params.scalar("kiss_stroke") / FILTER_SCALE[_PISTON]
-        self._kiss_watch_from = t.scalar("kiss_watch_from") * self._kiss_stroke
-        self._kiss_rearm_below = _REARM_FRACTION * self._kiss_watch_from
-        self._kiss_lead = t.scalar("kiss_hold_lead")
-        self._kiss_variance = t.scalar("kiss_detection_std") ** 2
-        self.kiss_detector = KissStepDetector(max(3, round(t.scalar("kiss_fit_window") * rate_hz)),
-                                              max(1, round(t.scalar("kiss_step_window") * rate_hz)),
-                                              t.scalar("kiss_step_threshold"))
-        # The filter before each of the detector's step samples, with that tick's inputs:
-        # where a kiss seen now began.
-        self._recent: deque[tuple[NDArray[np.float64], NDArray[np.float64], float, float, float]] = (
-            deque(maxlen=self.kiss_detector.step_samples))
-        self._kiss_seen = False
-        # The factor on the kiss stroke below which no sigma point kisses: raised while the
-        # filter watches a fill, in force until the kiss is seen or the piston is back.
-        self._kiss_hold = 0.0
-        self._repeats = RepeatCounter(int(t.scalar("frozen_samples")))
+        self.supervisor = ConsistencySupervisor(
+            NisMonitor(max(1, round(context.nis_window * rate_hz)), context.nis_confidence),
+            RepeatCounter(int(t.scalar("frozen_samples"))), t.scalar("monitor_model_error") ** 2, OUTPUT,
+            self.filter.x)
+        detector = KissStepDetector(max(3, round(t.scalar("kiss_fit_window") * rate_hz)),
+                                    max(1, round(t.scalar("kiss_step_window") * rate_hz)),
+                                    t.scalar("kiss_step_threshold"))
+        self.kiss_watch = KissWatch(
+            detector, stroke=params.scalar("kiss_stroke") / FILTER_SCALE[_PISTON],
+            watch_from=t.scalar("kiss_watch_from"), lead=t.scalar("kiss_hold_lead"),
+            gain_max=self._kiss_bounds[1], detection_std=t.scalar("kiss_detection_std"),
+            prior_variance=float(self._P0[_KISS, _KISS]), piston=_PISTON, kiss=_KISS)
         self._skips = 0
-        self.mode = Mode.STARTING
         self._previous_current: float | None = None
         self.innovation = math.nan
         self.innovation_variance = math.nan
         self.gated = self.forced = False
-        # The rollback point of a fallback: the filter state before the first sample the
-        # window holds as inconsistent, with the inputs of every tick since. A fault's
-        # first samples are taken in before the window fills up; the fallback must not
-        # start from the state they have pulled away.
-        self._trusted = self.filter.x.copy()
-        self._trusted_variance = math.nan
-        self._pending: list[tuple[float, float]] = []
-        self._max_pending = 2 * self.monitor.window
-        self._model_state = self._trusted[np.newaxis, :]
-        self._fallback_variance = math.nan
+
+    @property
+    def mode(self) -> Mode:
+        """What the estimator is doing (the supervisor's mode)."""
+        return self.supervisor.mode
+
+    @property
+    def monitor(self) -> NisMonitor:
+        """The supervisor's windowed chi-square test of the innovations."""
+        return self.supervisor.monitor
 
     def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""
         return propagate(sigmas, current, dt, self.model.packed, scale=FILTER_SCALE,
                          fill_bounds=self._fill_bounds, kiss_bounds=self._kiss_bounds,
-                         kiss_hold=self._kiss_hold)
+                         kiss_hold=self.kiss_watch.hold)
 
     def propagate_point(self, sigma: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on one sigma point (shape (n,)): filterpy's per-point interface."""
@@ -403,7 +362,7 @@ class UkfEstimator(Estimator):
         self._previous_current = current
         # A stale PS4 is the last accepted value again, not a new measurement: coast.
         z = inputs.ps4.value / _PA_PER_MPA if inputs.ps4.state is InputState.OK else None
-        frozen = z is not None and self._repeats.add(z)
+        frozen = self.supervisor.frozen(z)
         if self.mode is Mode.FALLBACK:
             return self._fallback_step(held, dt, z, frozen)
         try:
@@ -417,11 +376,12 @@ class UkfEstimator(Estimator):
         if not (math.isfinite(math.fsum(f.x.tolist())) and float(f.P.trace()) <= self._max_trace):
             return self._reinitialise()
         std = math.sqrt(f.P[CLUTCH, CLUTCH])
-        if self.mode in _UNSETTLED and std < self._converged_std:
-            self.mode = Mode.FILTER
-        if self._watch(held, dt, z, frozen):
+        if std < self._converged_std:
+            self.supervisor.converged()
+        sampled = z is not None
+        if self.supervisor.watch(self.innovation, self.innovation_variance, f.x, held, dt, sampled, frozen):
             return self._enter_fallback()
-        status = _UNSETTLED.get(self.mode, Status.DEGRADED if flagged else Status.OK)
+        status = self.supervisor.status(flagged)
         return StepOutput(self._clutch_pressure(f.x) * _PA_PER_MPA, std * _PA_PER_MPA, status)
 
     @staticmethod
@@ -447,16 +407,9 @@ class UkfEstimator(Estimator):
         forced in) or P was repaired.
         """
         f = self.filter
-        if f.x[_PISTON] < self._kiss_rearm_below:
-            self._kiss_seen = False
-            self._kiss_hold = 0.0
-        watching = self._watching_for_kiss()
-        if watching:
-            # Never lowered within a fill: a kiss point that fell back behind the piston
-            # (the watch ending, the inlet opening wide) would compress the pack at once.
-            self._kiss_hold = max(self._kiss_hold, self._kiss_point_ahead())
+        watching = self.kiss_watch.arm(f.x, f.P, self._wide_open)
         if z is not None:
-            self._recent.append((f.x.copy(), f.P.copy(), held, dt, z))
+            self.kiss_watch.remember(f.x, f.P, held, dt, z)
         repairs = self.stats.covariance_repairs
         self._predict(held, dt)
         if z is None:
@@ -465,7 +418,9 @@ class UkfEstimator(Estimator):
         else:
             self._update(z)
         self._constrain()
-        self._look_for_kiss(z, watching)
+        if self.kiss_watch.sample(z, self.gated or self.forced) and watching:
+            self._place_kiss()
+        self.kiss_watch.settle(f.x)
         return self.gated or self.forced or self.stats.covariance_repairs > repairs
 
     def _predict(self, held: float, dt: float) -> None:
@@ -478,126 +433,50 @@ class UkfEstimator(Estimator):
         f.x = np.clip(f.x, self._lower, self._upper)
         f.P = self._healthy_or_repaired(f.P)
 
-    def _watching_for_kiss(self) -> bool:
-        """Whether this tick's fill is one whose kiss the filter must see rather than predict.
-
-        It is while the valve regulates, the piston is past ``kiss_watch_from`` of its kiss
-        stroke and no kiss has been seen since it was last back near its stop. With the
-        inlet wide open PS4 shows the fill flow itself, and xi is learnt from it.
-        """
+    def _wide_open(self) -> bool:
+        """Whether the valve's inlet is wide open at the filter's state (PS4 shows the fill flow)."""
         x = self.filter.x
-        return (not self._kiss_seen and x[_PISTON] > self._kiss_watch_from
-                and not self.model.inlet_wide_open(x[0] * _PA_PER_MPA, x[OUTPUT] * _PA_PER_MPA,
-                                                   x[_LINE] * _PA_PER_MPA))
-
-    def _kiss_point_ahead(self) -> float:
-        """The factor on the kiss stroke that keeps every sigma point's kiss ahead of its piston.
-
-        While PS4 has not shown the kiss, the piston has not reached it: the kiss point is
-        held ``kiss_hold_lead`` plus 3 std ahead of the piston, up to ``kiss_gain_max``,
-        where a kiss the detector missed comes after all. Held to xi plus 3 std instead, a
-        false kiss that had put xi low would have ended the watch early in every later fill.
-        """
-        f = self.filter
-        ahead = (f.x[_PISTON] + 3.0 * math.sqrt(f.P[_PISTON, _PISTON]) + self._kiss_lead) / self._kiss_stroke
-        return min(float(ahead), self._kiss_bounds[1])
-
-    def _look_for_kiss(self, z: float | None, watching: bool) -> None:
-        """Feed the detector this tick's sample if the filter took it in; take in a kiss it sees."""
-        f = self.filter
-        if z is None or self.gated or self.forced:
-            # A sample the filter refused or doubted is no evidence of a kiss, and the
-            # window would hold a step that is the sensor's.
-            self.kiss_detector.clear()
-            self._recent.clear()
-        elif self.kiss_detector.add(z) and watching:
-            self._place_kiss()
-        if not self._kiss_seen and f.x[_PISTON] >= max(f.x[_KISS], self._kiss_hold) * self._kiss_stroke:
-            # The model has kissed on its own: a wide-open fill, or a hold at its limit.
-            self._kiss_seen = True
+        return bool(self.model.inlet_wide_open(x[0] * _PA_PER_MPA, x[OUTPUT] * _PA_PER_MPA,
+                                               x[_LINE] * _PA_PER_MPA))
 
     def _place_kiss(self) -> None:
         """Take in the kiss PS4 has shown: at the step's onset, x_c = xi x_kiss.
 
         The filter goes back to the tick before the detector's first step sample, takes in
-        the kiss there as a linear measurement xi - x_c / x_kiss = 0 with std
-        ``kiss_detection_std`` (a Kalman update, Joseph form), and runs the step samples'
-        ticks again from it (docs/estimators.md, "Kiss-point detection"). xi's variance is
-        first set back to its prior, its correlations to 0: each fill's kiss is measured
-        afresh. Otherwise a false kiss (a PS4 offset that steps in a fill) would leave xi
-        sure of a wrong value, and the next fill's true kiss would move the piston instead.
+        the kiss there (:meth:`KissWatch.onset <gateway.estimators.kiss_detector.KissWatch.onset>`)
+        and runs the step samples' ticks again from it (docs/estimators.md, "Kiss-point
+        detection").
         """
         f = self.filter
-        ticks = list(self._recent)
-        self._kiss_hold = 0.0
-        x, P = ticks[0][0].copy(), ticks[0][1].copy()
-        P[_KISS, :] = P[:, _KISS] = 0.0
-        P[_KISS, _KISS] = self._P0[_KISS, _KISS]
-        h = np.zeros(_DIM_X)
-        h[_KISS], h[_PISTON] = 1.0, -1.0 / self._kiss_stroke
-        ph = P @ h
-        gain = ph / (float(h @ ph) + self._kiss_variance)
-        keep = self._eye - np.outer(gain, h)
-        f.x = x - gain * float(h @ x)
-        f.P = keep @ P @ keep.T + self._kiss_variance * np.outer(gain, gain)
+        f.x, f.P, ticks = self.kiss_watch.onset(self._eye)
         self._constrain()
         for _, _, held, dt, z in ticks:
             self._predict(held, dt)
             self._innovate(z)
             self._correct(z)
             self._constrain()
-        self._recent.clear()
-        self._kiss_seen = True
+        self.kiss_watch.taken()
         self.stats.kiss_points += 1
-
-    def _watch(self, held: float, dt: float, z: float | None, frozen: bool) -> bool:
-        """Feed this tick's sample to the monitor and keep the rollback point; True on an alarm."""
-        alarm = False
-        if z is not None and self.mode in _ARMED:
-            alarm = self.monitor.add(self._monitored_nis()) or frozen
-        if self.monitor.outliers == 0 or len(self._pending) >= self._max_pending:
-            # Outliers that never add up to an alarm cannot hold the rollback point back
-            # for ever: after two windows their effect is taken as the filter's own.
-            self._trusted = self.filter.x.copy()
-            self._trusted_variance = self.innovation_variance
-            self._pending.clear()
-        else:
-            self._pending.append((held, dt))
-        return alarm
 
     def _enter_fallback(self) -> StepOutput:
         """Start the open-loop model at the rollback point, run it up to now, return its estimate."""
         self.stats.nis_alarms += 1
-        m = self._trusted[np.newaxis, :]
-        for held, dt in self._pending:
-            m = self.propagate_sigmas(m, dt, held)
-        self._pending.clear()
-        self._model_state = m
         # Before the filter's first update there is no S yet: PS4's own noise is all it has.
-        variance = self._trusted_variance
-        self._fallback_variance = variance if math.isfinite(variance) else float(self.filter.R[0, 0])
-        self.monitor.reset()
-        self.mode = Mode.FALLBACK
+        self.supervisor.enter_fallback(self.propagate_sigmas, float(self.filter.R[0, 0]))
         return self._model_output()
 
     def _fallback_step(self, held: float, dt: float, z: float | None, frozen: bool) -> StepOutput:
         """One tick of the open-loop model; restart the filter once PS4 agrees with it for a window."""
-        self._model_state = self.propagate_sigmas(self._model_state, dt, held)
-        m = self._model_state[0]
-        if z is not None:
-            self.innovation = float(z - m[OUTPUT])
-            self.innovation_variance = self._fallback_variance
-            inconsistent = self.monitor.add(self._monitored_nis())
-            if self.monitor.full and not inconsistent and not frozen:
-                self._restart(m.copy())
+        innovation, agrees = self.supervisor.fallback_step(self.propagate_sigmas, held, dt, z, frozen)
+        if innovation is not None:
+            self.innovation = innovation
+            self.innovation_variance = self.supervisor.fallback_variance
+        if agrees:
+            self._restart(self.supervisor.model_state[0].copy())
         return self._model_output()
 
-    def _monitored_nis(self) -> float:
-        y = self.innovation
-        return y * y / (self.innovation_variance + self._model_variance)
-
     def _model_output(self) -> StepOutput:
-        m = self._model_state[0]
+        m = self.supervisor.model_state[0]
         return StepOutput(m[CLUTCH] * _PA_PER_MPA, ModelEstimator.model_std, Status.DEGRADED, Source.MODEL)
 
     def _restart(self, x: NDArray[np.float64]) -> None:
@@ -616,16 +495,10 @@ class UkfEstimator(Estimator):
         return StepOutput(math.nan, math.nan, Status.INVALID)
 
     def _reset_watch(self, mode: Mode) -> None:
-        self.mode = mode
-        self.monitor.reset()
-        self._trusted = self.filter.x.copy()
-        self._pending.clear()
+        self.supervisor.reset(mode, self.filter.x)
         self._skips = 0
         self.gated = self.forced = False
-        self.kiss_detector.clear()
-        self._recent.clear()
-        # The kiss hold stays: the state the filter restarts from was propagated with it.
-        self._kiss_seen = False
+        self.kiss_watch.reset()
 
     def _healthy_or_repaired(self, P: NDArray[np.float64]) -> NDArray[np.float64]:
         """``P`` itself when the base's repair would leave it unchanged, else the repaired ``P``.
