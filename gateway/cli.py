@@ -112,8 +112,10 @@ def _version() -> str:
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Examples in the epilog kept as written; ``--estimator`` and ``--compare`` list the registry.
 
-    The registry is read only when help is shown: importing the estimators (filterpy,
-    scipy) costs about a second, which a command that does not run them should not pay.
+    The registry is read only when help is shown. Its built-in table lists the
+    estimators without importing them (filterpy, scipy, numba); an estimator another
+    package registers by entry point is imported to describe itself, which a command
+    that does not show help should not pay for.
     """
 
     def _get_help_string(self, action: argparse.Action) -> str | None:
