@@ -14,7 +14,7 @@ from gateway.config import GatewayConfig
 from gateway.core import HEALTH_MESSAGES, GatewayCore, GatewayState, _Packer, estimator_context
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
-from gateway.estimators.registry import Registry, spec_of_class
+from gateway.estimators.registry import EstimatorSpec, Registry
 
 from .conftest import RIG_ORDER, EchoPS4, RigFrames, corrupted
 
@@ -200,17 +200,11 @@ def test_value_tables_match_the_dbc(db: cantools.database.can.Database) -> None:
     assert {int(k): str(v) for k, v in state.items()} == {int(e): e.name.lower() for e in GatewayState}
 
 
-class _SlowEcho(EchoPS4):
-    """test: PS4 at 100 Hz, clutch B."""
-
-    default_rate_hz = 100.0
-    clutches = ("B",)
-
-
 def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
     db: cantools.database.can.Database, rig: RigFrames, registry: Registry
 ) -> None:
-    own = registry.with_specs(spec_of_class("slow_echo", _SlowEcho))
+    # The rate is the registry's, not read off the class (EchoPS4 says 1 kHz).
+    own = registry.with_specs(EstimatorSpec("slow_echo", EchoPS4, frozenset({"B"}), rate_hz=100.0))
     cfg = GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0)
     core = GatewayCore(db, cfg, registry=own)
     assert core.estimators["B"].rate_hz == 100.0
