@@ -231,8 +231,8 @@ class EstimatorContext:
     nis_confidence : float
         Confidence of that monitor's chi-square bound, in (0, 1).
     options : mapping
-        The estimator's own ``[options.<name>]`` table, already checked against the
-        schema it registered.
+        The estimator's own ``[options.<name>]`` table; the configuration has checked
+        it against the schema the estimator registered at start-up.
     """
 
     pressure_max: float = DEFAULT_LINE_PRESSURE + DEFAULT_PRESSURE_MARGIN
@@ -266,7 +266,8 @@ class Estimator(ABC):
     #: The DBC ``Source`` value this estimator's frames carry.
     source: ClassVar[Source]
     #: Rate the estimator is designed for, Hz; the gateway steps it at this rate, or at
-    #: its loop rate if that is lower.
+    #: its loop rate if that is lower (read for an estimator registered by entry point;
+    #: the built-in table states the built-ins' own).
     default_rate_hz: ClassVar[float] = 1000.0
     #: Clutches it can serve (read for an estimator registered by entry point).
     clutches: ClassVar[tuple[str, ...]] = CLUTCHES
