@@ -95,7 +95,7 @@ class Phase(enum.IntEnum):
 SPEED_PHASES: tuple[Phase, ...] = (Phase.TORQUE, Phase.INERTIA)
 
 
-def load_parameters(model: str) -> ParameterSet:
+def default_parameters(model: str) -> ParameterSet:
     """The shipped ``gateway/params/<model>.toml`` (``"driveline"`` or ``"observers"``)."""
     return packaged_parameters("gateway", model, MODELS)
 
@@ -183,7 +183,7 @@ class DrivelineModel:
         ValueError
             If a table axis does not increase or the drive and coast axes overlap e = 1.
         """
-        p = load_parameters("driveline") if params is None else params
+        p = default_parameters("driveline") if params is None else params
         if p.model != "driveline":
             raise ValueError(f"{p.origin}: model {p.model!r} is not 'driveline'")
         rho = p.scalar("sun_teeth") / p.scalar("ring_teeth")

@@ -48,7 +48,7 @@ from gateway.estimators.driveline_model import (
     SPEED_PHASES,
     DrivelineModel,
     Phase,
-    load_parameters,
+    default_parameters,
 )
 
 #: Prefix of each phase's parameters in ``observers.toml``.
@@ -188,7 +188,7 @@ def design(model: DrivelineModel | None = None,
            settings: ParameterSet | None = None) -> dict[Phase, PhaseDesign]:
     """Design both phases' gains from the shipped (or given) parameters."""
     model = DrivelineModel.from_parameters() if model is None else model
-    settings = load_parameters("observers") if settings is None else settings
+    settings = default_parameters("observers") if settings is None else settings
     return {phase: design_phase(model, phase, settings) for phase in SPEED_PHASES}
 
 
@@ -220,7 +220,7 @@ def report(designs: dict[Phase, PhaseDesign], settings: ParameterSet) -> str:
 
 def main() -> None:
     """Print the design of the shipped parameters (``python -m gateway.estimators.iss_design``)."""
-    settings = load_parameters("observers")
+    settings = default_parameters("observers")
     sys.stdout.write(report(design(settings=settings), settings))
 
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 
 from dbc.codec import MessageCodec
-from gateway import estimators
 from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, GatewayState
+from gateway.core import GatewayCore, GatewayState, estimator_context
 from gateway.e2e import E2EReceiver, E2EStatus
 from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from gateway.estimators.registry import EstimatorSpec, Registry
 
 from .conftest import RIG_ORDER, EchoPS4, RigFrames, corrupted
 
@@ -43,7 +43,8 @@ def _core(
     **config: Any,
 ) -> GatewayCore:
     cfg = GatewayConfig(**config)
-    return GatewayCore(db, cfg, estimator_instances={"A": a("A", 1000.0, cfg), "B": b("B", 1000.0, cfg)})
+    ctx = estimator_context(cfg, "test")
+    return GatewayCore(db, cfg, estimator_instances={"A": a("A", 1000.0, ctx), "B": b("B", 1000.0, ctx)})
 
 
 def _run(
@@ -179,18 +180,13 @@ def test_value_tables_match_the_dbc(db: cantools.database.can.Database) -> None:
     assert {int(k): str(v) for k, v in state.items()} == {int(e): e.name.lower() for e in GatewayState}
 
 
-class _SlowEcho(EchoPS4):
-    default_rate_hz = 100.0
-
-
 def test_a_slower_estimator_steps_and_sends_on_every_nth_tick(
-    db: cantools.database.can.Database, rig: RigFrames, echo: str
+    db: cantools.database.can.Database, rig: RigFrames, registry: Registry
 ) -> None:
-    estimators.register("slow_echo", _SlowEcho, clutches=("B",))
-    try:
-        core = GatewayCore(db, GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0))
-    finally:
-        estimators.unregister("slow_echo")
+    # The rate is the registry's, not read off the class (EchoPS4 says 1 kHz).
+    own = registry.with_specs(EstimatorSpec("slow_echo", EchoPS4, frozenset({"B"}), rate_hz=100.0))
+    cfg = GatewayConfig(estimators={"A": "echo", "B": "slow_echo"}, rate_hz=1000.0)
+    core = GatewayCore(db, cfg, registry=own)
     assert core.estimators["B"].rate_hz == 100.0
     sent: dict[int, int] = {}
     for k in range(50):

@@ -18,14 +18,22 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway import estimators
-from gateway.config import GatewayConfig
 from gateway.errors import EstimatorError
-from gateway.estimators.base import ClutchInputs, Estimate, Estimator, InputState, Measurement, Source, Status
+from gateway.estimators.base import (
+    INPUT_NAMES,
+    ClutchInputs,
+    Estimate,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Measurement,
+    Source,
+    Status,
+)
+from gateway.estimators.registry import BUILTIN
 
-#: (name, clutch) of every built-in estimator, read when the module is collected: the
-#: test-only estimators that fixtures register come and go with their tests.
-SERVED = sorted((name, c) for name, spec in estimators.registered().items() for c in spec.clutches)
+#: (name, clutch) of every built-in estimator.
+SERVED = sorted((name, c) for name, spec in BUILTIN.items() for c in spec.clutches)
 
 #: Values a wire cannot carry but a caller of the seam may pass, and ones the DBC can.
 ANY_VALUE = st.one_of(
@@ -59,11 +67,8 @@ def _ticks(rate_hz: float) -> st.SearchStrategy[list[float]]:
 
 
 def _build(name: str, clutch: str) -> Estimator:
-    spec = estimators.lookup(name)
-    assert spec is not None
-    cfg = GatewayConfig()
-    rate = min(float(getattr(spec.factory, "default_rate_hz", cfg.rate_hz)), cfg.rate_hz)
-    return spec.factory(clutch, rate, cfg)
+    spec = BUILTIN[name]
+    return spec.load()(clutch, spec.rate_hz, EstimatorContext())
 
 
 def _check(est: Estimator, inputs: ClutchInputs, out: Estimate) -> None:
@@ -90,7 +95,7 @@ def test_any_input_gives_a_finite_estimate_or_none(name: str, clutch: str, data:
     now = data.draw(st.floats(-1e3, 1e6), label="start")
     for dt in data.draw(_ticks(est.rate_hz), label="ticks"):
         now += dt
-        inputs = ClutchInputs(clutch, *(data.draw(measurements(), label=f) for f in estimators.INPUT_NAMES))
+        inputs = ClutchInputs(clutch, *(data.draw(measurements(), label=f) for f in INPUT_NAMES))
         try:
             out = est.step(inputs, now)
         except EstimatorError:
@@ -112,7 +117,7 @@ def test_inputs_inside_the_dbc_ranges_never_fault_an_estimator(
     for dt in data.draw(_ticks(est.rate_hz), label="ticks"):
         now += dt
         ms = []
-        for field in estimators.INPUT_NAMES:
+        for field in INPUT_NAMES:
             lo, hi = bounds.get(field, speed)
             state = data.draw(st.sampled_from([InputState.OK] * 4 + [InputState.STALE]), label="state")
             ms.append(Measurement(data.draw(st.floats(lo, hi), label=field), state, 0.0))
