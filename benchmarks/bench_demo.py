@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/bench_demo.py [--seconds 60] [--estimator ukf] [--scenario shift-1-2]
 
-Runs ``hil.demo.run_demo`` (the rig's frames out, the gateway's estimates back, every
+Runs ``clutch_gateway.hil.demo.run_demo`` (the rig's frames out, the gateway's estimates back, every
 tick on an absolute deadline) and prints the lateness of the gateway's ticks against
 their deadlines (p50/p99/max) and the overruns (ticks skipped because the loop was
 late). As a baseline in the same process, the same deadline loop with nothing to do.
@@ -19,8 +19,8 @@ from pathlib import Path
 
 from deadline_baseline import describe, idle_lateness
 
-from hil.demo import SPIN, DemoSettings, run_demo
-from plant.rig import TICK
+from clutch_gateway.hil.demo import SPIN, DemoSettings, run_demo
+from clutch_gateway.plant.rig import TICK
 
 
 def main() -> None:

@@ -9,9 +9,9 @@ current, PS4 and speeds, never PS3). The error against the decoded PS3 of RIG_Pr
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/bench_observers.py                       # 0, 0.05, 0.10 x seeds 0-4
-    PYTHONPATH=. python benchmarks/bench_observers.py --mismatch 0.05 --seeds 0 1 2
-    PYTHONPATH=. python benchmarks/bench_observers.py --model-errors        # bounds for observers.toml
+    .venv/bin/python benchmarks/bench_observers.py                       # 0, 0.05, 0.10 x seeds 0-4
+    .venv/bin/python benchmarks/bench_observers.py --mismatch 0.05 --seeds 0 1 2
+    .venv/bin/python benchmarks/bench_observers.py --model-errors        # bounds for observers.toml
 
 ``--model-errors`` prints the model-error figures the ISS design uses (``observers.toml``):
 the RMS of dy/dt - phi - g P_B per phase on the rig's noiseless truth (the paper's bound
@@ -31,16 +31,22 @@ from pathlib import Path
 import can
 import numpy as np
 
-from dbc import load_database
-from gateway import estimators
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement
-from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import load_scenario
-from plant.sensors import CHANNEL_INDEX
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway import estimators
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Measurement,
+)
+from clutch_gateway.gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.recorder import record
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
+from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
 SCENARIO = "shift-1-2"
 RPM = math.pi / 30.0
@@ -53,7 +59,10 @@ RUNS: dict[str, tuple[str, Mapping[str, Mapping[str, str | float | bool]]]] = {
     "smo_small": ("smo", {"smo": {"gains": "small"}}),
 }
 #: Estimators of other engineers reported when their modules are importable.
-OPTIONAL = {"model": "gateway.estimators.model", "ukf": "gateway.estimators.ukf"}
+OPTIONAL = {
+    "model": "clutch_gateway.gateway.estimators.model",
+    "ukf": "clutch_gateway.gateway.estimators.ukf",
+}
 
 
 @dataclass

@@ -25,14 +25,14 @@ from pathlib import Path
 import can
 from deadline_baseline import describe, idle_lateness
 
-from dbc import load_database
-from dbc.ticker import DEFAULT_SPIN
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.realtime import broadcast
-from plant.recorder import record
-from plant.rig import TICK, Rig
-from plant.scenario import load_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.realtime import broadcast
+from clutch_gateway.plant.recorder import record
+from clutch_gateway.plant.rig import TICK, Rig
+from clutch_gateway.plant.scenario import load_scenario
 
 
 def bench_record(names: list[str], out_dir: Path) -> None:

@@ -20,14 +20,14 @@ from pathlib import Path
 
 import can
 
-from dbc import load_database
-from gateway.config import load_config
-from gateway.replay import replay
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.replay import replay
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.recorder import record
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
 
 
 def main() -> None:

@@ -2,10 +2,10 @@
 
 Usage::
 
-    PYTHONPATH=. python benchmarks/bench_soak.py [--minutes 10] [--scenario sine] [--estimator E]
+    .venv/bin/python benchmarks/bench_soak.py [--minutes 10] [--scenario sine] [--estimator E]
 
 Runs ``clutch-gateway demo`` (rig and gateway in one 1 kHz loop on python-can's virtual
-bus, :func:`hil.demo.run_demo`) for ``--minutes`` with one fault every second, cycling
+bus, :func:`clutch_gateway.hil.demo.run_demo`) for ``--minutes`` with one fault every second, cycling
 through the communication faults (CRC, short frame, counter jump, counter freeze, dropped
 frame) and sensor faults on PS4 (spike, stuck-at), then replays its capture through the
 same gateway configuration (the demo's own end). Prints:
@@ -28,7 +28,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from hil.demo import DemoSettings, run_demo
+from clutch_gateway.hil.demo import DemoSettings, run_demo
 
 #: One fault a second, in turn; each is a single frame or sample so that the counting
 #: rules give exact numbers (a CRC or short frame is also one counter error at the next

@@ -5,7 +5,7 @@ Prints:
 1. the cost of one UKF step (predict + update) of one clutch with the vectorised sigma-point
    propagation, next to filterpy's plain per-sigma-point loop on the same model and filter
    (same process, same inputs), their ratio, and the cost of a whole ``Estimator.step``;
-2. the accuracy table of the issue: on logs from the rig (``plant.recorder.record``, as
+2. the accuracy table of the issue: on logs from the rig (``clutch_gateway.plant.recorder.record``, as
    ``clutch-plant record`` writes them, default sensor noise) of the scenarios ``step`` and
    ``sine`` for clutch A at ``--mismatch`` 0, 0.05 and 0.10 and several seeds, the RMS and
    maximum error against PS3 after 0.2 s of the UKF, of the open-loop ``model`` and of the
@@ -13,7 +13,7 @@ Prints:
 
 Run::
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR]
+    .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR]
 
 The logs are read back with python-can's ``LogReader`` and decoded with cantools, one
 estimator step per 1 ms tick, as the gateway's replay would.
@@ -33,12 +33,18 @@ import can
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from dbc import load_database
-from dbc.units import PA_PER_MPA
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement
-from gateway.estimators.model import ModelEstimator
-from gateway.estimators.ukf import Mode, UkfEstimator, measure
-from plant.recorder import record_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.units import PA_PER_MPA
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Measurement,
+)
+from clutch_gateway.gateway.estimators.model import ModelEstimator
+from clutch_gateway.gateway.estimators.ukf import Mode, UkfEstimator, measure
+from clutch_gateway.plant.recorder import record_scenario
 
 #: Settling window left out of the metrics, s (the issue's "after 0.2 s").
 SETTLE = 0.2

@@ -8,11 +8,11 @@ from __future__ import annotations
 
 import time
 
-from dbc.ticker import LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import LatenessRecord, Ticker
 
 
 def idle_lateness(duration: float, tick: float, spin: float) -> LatenessRecord:
-    """Lateness (s) of each tick of an idle loop on the loops' :class:`~dbc.ticker.Ticker`."""
+    """Lateness (s) of each tick of an idle loop on the loops' :class:`~clutch_gateway.dbc.ticker.Ticker`."""
     ticker = Ticker(tick, time.monotonic, time.sleep, spin=spin, start_delay=10 * tick,
                     ticks=round(duration / tick))
     for _ in ticker:

@@ -3,7 +3,7 @@
 The ISS observer of Gao, Chen, Zhao and Sanada (IEEE TCST 18(2) 2010) needs the
 "simplified control valve dynamics" (1c), ``dP/dt = (-P + K_v f(u)) / tau_v``: a static
 current -> clutch-pressure map and one time constant. A TCU gets both from bench steps of
-its valves; here the bench is the rig's nominal 8-state actuator (:mod:`plant.hydraulics`,
+its valves; here the bench is the rig's nominal 8-state actuator (:mod:`clutch_gateway.plant.hydraulics`,
 shipped parameters, no mismatch, no sensor noise), so that the gateway's nominal model is
 identified the way a calibration engineer would identify it, never copied from the
 plant's equations.
@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from plant import hydraulics
-from plant.parameters import load_parameter_sets
+from clutch_gateway.plant import hydraulics
+from clutch_gateway.plant.parameters import load_parameter_sets
 
 #: Current grid of the static map, A: the dead band, the kiss region and the working range.
 MAP_CURRENTS = (0.0, 0.05, 0.07, 0.08, 0.085, 0.09, 0.10, 0.12, 0.14, 0.17, 0.20, 0.23, 0.25, 0.26, 0.30)

@@ -14,7 +14,7 @@ first two fills and the largest error in each of them.
 
 Run::
 
-    PYTHONPATH=. .venv/bin/python benchmarks/ps4_fault_table.py
+    .venv/bin/python benchmarks/ps4_fault_table.py
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from dbc import load_database
-from gateway.config import load_config
-from gateway.estimators.base import Source, Status
-from gateway.replay import ReplayResult, replay
-from plant.recorder import record_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.estimators.base import Source, Status
+from clutch_gateway.gateway.replay import ReplayResult, replay
+from clutch_gateway.plant.recorder import record_scenario
 
 _MPA = 1.0e6
 _SPIKES = tuple(f"spike:ps4_a=0.3MPa@{1.5 + 0.004 * k:.3f}" for k in range(15))

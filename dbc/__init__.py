@@ -2,11 +2,12 @@
 
 ``clutch_rig.dbc`` is the one file both sides read; this package ships it inside the
 installed distribution and holds the helpers that interpret what it declares: the
-AUTOSAR E2E protection of every frame (:mod:`dbc.e2e`), the sending side of a message
-(:mod:`dbc.transmitter`: counter, range clamp, seal), the units on the bus
-(:mod:`dbc.units`) and the bus load of the default schedule (:mod:`dbc.busload`). Being
+AUTOSAR E2E protection of every frame (:mod:`clutch_gateway.dbc.e2e`), the sending side of a message
+(:mod:`clutch_gateway.dbc.transmitter`: counter, range clamp, seal), the units on the bus
+(:mod:`clutch_gateway.dbc.units`) and the bus load of the default schedule
+(:mod:`clutch_gateway.dbc.busload`). Being
 the one package both sides import, it also holds their deadline scheduler
-(:mod:`dbc.ticker`).
+(:mod:`clutch_gateway.dbc.ticker`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ DBC_NAME = "clutch_rig.dbc"
 
 def dbc_path() -> Path:
     """Return the file-system path of the shipped ``clutch_rig.dbc``."""
-    return Path(str(resources.files("dbc") / DBC_NAME))
+    return Path(str(resources.files("clutch_gateway.dbc") / DBC_NAME))
 
 
 def load_database(*, strict: bool = True) -> cantools.database.can.Database:

@@ -18,7 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 from cantools.database.can import Message
 
-from dbc.e2e import COUNTER_MODULO, COUNTER_SIGNAL, CRC_SIGNAL, data_id, profile2_crc, profile2_crc_block
+from clutch_gateway.dbc.e2e import (
+    COUNTER_MODULO,
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    data_id,
+    profile2_crc,
+    profile2_crc_block,
+)
 
 
 @dataclass(frozen=True)

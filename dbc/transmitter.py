@@ -5,7 +5,8 @@ As opendbc's ``CANPacker`` owns the counter and checksum of each message it pack
 before it leaves: a value outside its signal's DBC range is clamped to the range and
 counted (a transmitter reports its full scale; it does not wrap or refuse to send), the
 4-bit counter runs on from frame to frame, and the AUTOSAR E2E Profile 2 CRC seals the
-payload (:mod:`dbc.e2e`, the same CRC as :func:`cantools.autosar.end_to_end.compute_profile2_crc`).
+payload (:mod:`clutch_gateway.dbc.e2e`, the same CRC as
+:func:`cantools.autosar.end_to_end.compute_profile2_crc`).
 The rig frames blocks of ticks (:meth:`Transmitter.pack_block`), the gateway one frame at
 a time (:meth:`Transmitter.pack`); the fault injector re-seals a frame whose counter it
 shifted (:meth:`Transmitter.reseal`).
@@ -19,8 +20,8 @@ from collections.abc import Mapping
 import numpy as np
 from cantools.database.can import Message
 
-from dbc.codec import MessageCodec
-from dbc.e2e import COUNTER_MODULO, profile2_crc
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, profile2_crc
 
 
 class Transmitter:
@@ -29,7 +30,7 @@ class Transmitter:
     Parameters
     ----------
     message : cantools Message
-        A message of the contract (see :class:`dbc.codec.MessageCodec`).
+        A message of the contract (see :class:`clutch_gateway.dbc.codec.MessageCodec`).
 
     Attributes
     ----------

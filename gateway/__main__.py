@@ -1,7 +1,7 @@
-"""``python -m gateway``: the same as ``clutch-gateway``."""
+"""``python -m clutch_gateway.gateway``: the same as ``clutch-gateway``."""
 
 import sys
 
-from gateway.cli import main
+from clutch_gateway.gateway.cli import main
 
 sys.exit(main())

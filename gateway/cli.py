@@ -1,7 +1,7 @@
 """``clutch-gateway``: the gateway's command line.
 
 Thin: each command merges its options into the configuration
-(:func:`gateway.config.load_config`: options > ``CLUTCH_GATEWAY_*`` environment >
+(:func:`clutch_gateway.gateway.config.load_config`: options > ``CLUTCH_GATEWAY_*`` environment >
 ``--config`` file > defaults), calls a pure function of the package and prints its
 summary. Errors a user can cause end with one ``error: ...`` line and exit status 1
 (2 for malformed arguments, as argparse does); ``--debug`` shows the traceback.
@@ -34,17 +34,17 @@ from pathlib import Path
 from types import FrameType, MappingProxyType
 from typing import TYPE_CHECKING, Any
 
-from dbc import load_database
-from gateway.errors import GatewayError
-from gateway.logcheck import check_log
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.errors import GatewayError
+from clutch_gateway.gateway.logcheck import check_log
 
 # The estimators (filterpy, scipy, matplotlib) take a second to import on a PC and far
 # longer on a small target: only the commands that run them import them.
 if TYPE_CHECKING:
-    from gateway.config import GatewayConfig
-    from gateway.core import GatewayCounts
-    from gateway.live import LoopObserver
-    from gateway.replay import ReplayResult
+    from clutch_gateway.gateway.config import GatewayConfig
+    from clutch_gateway.gateway.core import GatewayCounts
+    from clutch_gateway.gateway.live import LoopObserver
+    from clutch_gateway.gateway.replay import ReplayResult
 
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
 #: Entry point group through which a rig emulator offers ``clutch-gateway demo``.
@@ -98,7 +98,7 @@ def _setup_logging(level_name: str, quiet: bool) -> None:
     root.addHandler(handler)
     # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
     root.setLevel(min(level, logging.WARNING))
-    for ours in ("gateway", "hil"):
+    for ours in ("clutch_gateway.gateway", "clutch_gateway.hil"):
         logging.getLogger(ours).setLevel(level)
 
 
@@ -121,7 +121,7 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str | None:
         text = super()._get_help_string(action)
         if text is not None and action.dest in ("estimator", "compare"):
-            from gateway import estimators
+            from clutch_gateway.gateway import estimators
 
             listing = "; ".join(
                 f"{s.name} (clutch {'/'.join(sorted(s.clutches))}): {s.description}"
@@ -317,7 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     # python-can's own bus options (can.cli), for the parser only: interface, channel and
     # bitrate then take the gateway's precedence (CLI > CLUTCH_GATEWAY_* > --config >
-    # python-can's configuration, gateway.live.bus_config), which can.cli's
+    # python-can's configuration, clutch_gateway.gateway.live.bus_config), which can.cli's
     # create_bus_from_namespace (CLI > python-can's configuration) does not know; the
     # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given.
     import can.cli
@@ -393,7 +393,7 @@ def _metrics_address(text: str) -> tuple[str, int]:
 
 
 def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
-    from gateway.config import load_config
+    from clutch_gateway.gateway.config import load_config
 
     options = {"rate_hz": args.rate, "estimator": args.estimator}
     # python-can's bus options are absent from ``args`` when not given (can.cli).
@@ -449,12 +449,12 @@ def _counts_line(c: GatewayCounts) -> str:
 
 def _observers(args: argparse.Namespace, bus_args: dict[str, object], estimators: str) -> list[LoopObserver]:
     """systemd's notifications when run by it, the metrics server when asked for."""
-    from gateway.sdnotify import ServiceNotifier
+    from clutch_gateway.gateway.sdnotify import ServiceNotifier
 
     observers: list[LoopObserver] = []
     if args.metrics is not None:
         try:
-            from gateway.metrics import MetricsExporter
+            from clutch_gateway.gateway.metrics import MetricsExporter
         except ModuleNotFoundError as err:
             if err.name != "prometheus_client":
                 raise
@@ -491,8 +491,8 @@ def _bus_extras(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from gateway.core import GatewayCore
-    from gateway.live import bus_config, open_bus, run_gateway
+    from clutch_gateway.gateway.core import GatewayCore
+    from clutch_gateway.gateway.live import bus_config, open_bus, run_gateway
 
     config = _config(args, ("interface", "channel", "bitrate"))
     extra = _bus_extras(args)
@@ -544,7 +544,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from gateway.replay import replay
+    from clutch_gateway.gateway.replay import replay
 
     config = _config(args, ("skip_bad",))
     phases = _check_replay_outputs(args, config)
@@ -561,7 +561,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 kept if args.out else "no output file was asked for",
             )
             return EXIT_INTERRUPTED
-        from gateway.report import replay_warnings
+        from clutch_gateway.gateway.report import replay_warnings
 
         for warning in replay_warnings(result):
             log.warning("%s", warning)
@@ -570,11 +570,11 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             return EXIT_INTERRUPTED
     # Files first: a reader that closes stdout early (| head) must not cost them.
     if args.report and doc is not None:
-        from gateway.report import write_report
+        from clutch_gateway.gateway.report import write_report
 
         write_report(args.report, doc)
     if args.plot:
-        from gateway.report import plot_replay
+        from clutch_gateway.gateway.report import plot_replay
 
         plot_replay(args.plot, result, phases=phases)
     print(
@@ -619,7 +619,7 @@ def _check_replay_outputs(
     _compare_configs(config, args.compare or "")
     if args.phases is None:
         return None
-    from gateway.report import read_phases
+    from clutch_gateway.gateway.report import read_phases
 
     phases = read_phases(args.phases)
     if not args.report:
@@ -653,7 +653,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _compare_configs(config: GatewayConfig, names: str) -> dict[str, GatewayConfig]:
-    from gateway import estimators
+    from clutch_gateway.gateway import estimators
 
     out = {}
     for name in filter(None, (n.strip() for n in names.split(","))):
@@ -673,8 +673,8 @@ def _report(
     stop: threading.Event,
 ) -> dict[str, Any] | None:
     """The report document of ``result`` and the ``--compare`` replays; None if one was interrupted."""
-    from gateway.replay import replay
-    from gateway.report import report_document
+    from clutch_gateway.gateway.replay import replay
+    from clutch_gateway.gateway.report import report_document
 
     label = ",".join(f"{c}={e}" for c, e in config.estimators.items())
     results = {label: result}

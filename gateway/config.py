@@ -9,7 +9,7 @@ Each key is taken from the first of these that sets it:
 
 The estimators merge clutch by clutch: ``--estimator B=iss`` replaces clutch B's
 estimator and keeps clutch A's from the lower layers. Every value is validated at
-start-up; a bad one is a :class:`~gateway.errors.ConfigError` naming the key and where
+start-up; a bad one is a :class:`~clutch_gateway.gateway.errors.ConfigError` naming the key and where
 it came from (option, environment variable, or file). Unknown keys and unknown
 ``CLUTCH_GATEWAY_*`` variables are errors too: a misspelt key silently ignored would
 leave the default in force.
@@ -25,7 +25,7 @@ Example file::
     measurement_noise = 0.01
 
 Every ``[options.<name>]`` table is checked against the option schema its estimator
-registered (:mod:`gateway.estimators.registry`), whether or not that estimator runs: a
+registered (:mod:`clutch_gateway.gateway.estimators.registry`), whether or not that estimator runs: a
 misspelt option names the key and the file.
 """
 
@@ -39,8 +39,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from gateway.errors import ConfigError
-from gateway.estimators.base import (
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
     CLUTCHES,
     DEFAULT_LINE_PRESSURE,
     DEFAULT_NIS_CONFIDENCE,
@@ -48,7 +48,7 @@ from gateway.estimators.base import (
     DEFAULT_PRESSURE_MARGIN,
     Scalar,
 )
-from gateway.estimators.registry import Registry, default_registry
+from clutch_gateway.gateway.estimators.registry import Registry, default_registry
 
 #: Prefix of the environment variables read.
 ENV_PREFIX = "CLUTCH_GATEWAY_"
@@ -69,7 +69,7 @@ DEFAULT_MAX_BAD_COUNTERS = 5
 #: Settling window the replay report leaves out after each transient, s.
 DEFAULT_SETTLE = 0.2
 # DEFAULT_LINE_PRESSURE, DEFAULT_PRESSURE_MARGIN, DEFAULT_NIS_WINDOW and
-# DEFAULT_NIS_CONFIDENCE are the estimator context's (gateway.estimators.base).
+# DEFAULT_NIS_CONFIDENCE are the estimator context's (clutch_gateway.gateway.estimators.base).
 
 #: Command-line option of each key that has one (for error messages).
 CLI_OPTIONS: Mapping[str, str] = MappingProxyType(

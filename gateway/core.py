@@ -8,11 +8,11 @@ clutch's estimator on the zero-order hold of the inputs and returns the frames t
 of :class:`GatewayCounts` (saturating at the signals' 4095).
 
 What goes out is never better than what came in: an estimator returns ``ok`` only on
-inputs that passed every check (the base class in :mod:`gateway.estimators.base`
+inputs that passed every check (the base class in :mod:`clutch_gateway.gateway.estimators.base`
 enforces it), a clutch whose estimator raised is ``invalid`` from then on while the
 other clutch keeps running, and a value outside its DBC range is clamped and counted
 before the strict encoder sees it (a transmitter reports its full scale; it does not
-wrap or refuse to send): each message's :class:`dbc.transmitter.Transmitter` does that,
+wrap or refuse to send): each message's :class:`clutch_gateway.dbc.transmitter.Transmitter` does that,
 runs its E2E counter and seals it.
 """
 
@@ -27,13 +27,20 @@ from types import MappingProxyType
 import can
 from cantools.database.can import Database
 
-from dbc.transmitter import Transmitter
-from dbc.units import PA_PER_MPA
-from gateway.config import GatewayConfig
-from gateway.errors import ConfigError
-from gateway.estimators.base import CLUTCHES, Estimate, Estimator, EstimatorContext, EstimatorStats, Status
-from gateway.estimators.registry import Registry, default_registry
-from gateway.inputs import TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
+from clutch_gateway.dbc.transmitter import Transmitter
+from clutch_gateway.dbc.units import PA_PER_MPA
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
+    CLUTCHES,
+    Estimate,
+    Estimator,
+    EstimatorContext,
+    EstimatorStats,
+    Status,
+)
+from clutch_gateway.gateway.estimators.registry import Registry, default_registry
+from clutch_gateway.gateway.inputs import TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
 
 #: Name of the estimate message of each clutch.
 ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
@@ -69,9 +76,9 @@ class GatewayCounts:
     estimator_errors : int
         Exceptions raised by an estimator (its clutch is out of service from then on).
     physical_clamps, rejected_outputs, covariance_repairs, nis_rejections, nis_alarms, reinits : int
-        Totals of :class:`~gateway.estimators.base.EstimatorStats`.
+        Totals of :class:`~clutch_gateway.gateway.estimators.base.EstimatorStats`.
     clutches : mapping
-        Clutch -> a copy of its estimator's :class:`~gateway.estimators.base.EstimatorStats`.
+        Clutch -> a copy of its estimator's :class:`~clutch_gateway.gateway.estimators.base.EstimatorStats`.
     """
 
     inputs: InputCounts

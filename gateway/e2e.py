@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from dbc.e2e import COUNTER_MODULO, counter_of, crc_ok
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, counter_of, crc_ok
 
 #: Largest counter step still accepted as "some frames lost" (AUTOSAR MaxDeltaCounter).
 DEFAULT_MAX_DELTA_COUNTER = 1

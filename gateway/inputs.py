@@ -18,7 +18,7 @@ the one place that converts. Every method takes ``now`` (s); nothing here reads 
 
 Decoding is a shift-and-mask of the payload as one little-endian integer, compiled from
 cantools' signal definitions: about 1 µs a frame against 2 µs for cantools'
-``Message.decode`` and 20 µs for a one-row block of :class:`dbc.codec.MessageCodec`,
+``Message.decode`` and 20 µs for a one-row block of :class:`clutch_gateway.dbc.codec.MessageCodec`,
 which matters when a replay runs 3 100 frames per simulated second at many times real
 time. The tests compare it with cantools on every rig message.
 """
@@ -34,10 +34,10 @@ from types import MappingProxyType
 import can
 from cantools.database.can import Database
 
-from dbc.codec import MessageCodec
-from dbc.units import PA_PER_MPA, RAD_S_PER_RPM
-from gateway.e2e import E2EReceiver, E2EStatus
-from gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
 
 #: The rig's messages the gateway consumes: message -> signal -> factor from the DBC unit to SI.
 RIG_INPUTS: Mapping[str, Mapping[str, float]] = MappingProxyType(

@@ -4,8 +4,8 @@ The loop owns reception: no Notifier thread that could die silently (python-can
 #1039, #1667). Each tick it drains the receive queue without blocking, for at most half
 a period (a flood must not stop the estimates: what is left waits for the next tick,
 and what the kernel then cannot hold it drops and counts), runs
-:meth:`~gateway.core.GatewayCore.tick` and sends the frames. The deadlines are a
-:class:`dbc.ticker.Ticker`'s, absolute, ``t0 + k / rate_hz`` on the monotonic clock.
+:meth:`~clutch_gateway.gateway.core.GatewayCore.tick` and sends the frames. The deadlines are a
+:class:`clutch_gateway.dbc.ticker.Ticker`'s, absolute, ``t0 + k / rate_hz`` on the monotonic clock.
 
 When a tick ends after the next deadline has passed, the loop runs the newest tick
 that is due and skips the ones in between, counting them as overruns: estimates of
@@ -18,9 +18,9 @@ machine's uptime.
 Send and receive errors (interface down, transmit buffer full) are counted, reported
 at most once per second, and the loop goes on: the interface may come back. On
 SocketCAN the frames the kernel dropped from a full receive queue (``SO_RXQ_OVFL``, see
-:mod:`gateway.kernel_drops`) are reported the same way. Error frames, which the input
+:mod:`clutch_gateway.gateway.kernel_drops`) are reported the same way. Error frames, which the input
 checks count, are also decoded here by class and controller state (bus-off,
-error-passive, restarted: :mod:`gateway.bus_errors`).
+error-passive, restarted: :mod:`clutch_gateway.gateway.bus_errors`).
 
 Observers (:class:`LoopObserver`: systemd's notifications, the Prometheus exporter) see
 the loop's :class:`LoopProgress` after every tick and once when it stops, on the loop's
@@ -40,12 +40,12 @@ from typing import Any, Protocol
 import can
 from cantools.database.can import Database
 
-from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
-from gateway.bus_errors import BusErrorCounts, BusErrorTracker
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, GatewayCounts
-from gateway.errors import BusError, ConfigError
-from gateway.inputs import RIG_INPUTS
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.gateway.bus_errors import BusErrorCounts, BusErrorTracker
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
+from clutch_gateway.gateway.errors import BusError, ConfigError
+from clutch_gateway.gateway.inputs import RIG_INPUTS
 
 #: A send or receive failure is reported at most this often, s.
 ERROR_REPORT_INTERVAL = 1.0
@@ -125,7 +125,7 @@ def open_bus(config: GatewayConfig, db: Database, extra: Mapping[str, Any] | Non
     interface, channel = kwargs.pop("interface"), kwargs.pop("channel")
     try:
         if interface == "socketcan":
-            from gateway.kernel_drops import DropCountingSocketcanBus
+            from clutch_gateway.gateway.kernel_drops import DropCountingSocketcanBus
 
             # The kernel sets a SocketCAN interface's bit rates (ip link), not the socket.
             kwargs.pop("bitrate", None)
@@ -190,7 +190,7 @@ class GatewayRunSummary:
     ``lateness`` holds the start of each run tick minus its deadline, s, for the last
     :data:`LATENESS_WINDOW` ticks, and its maximum over the whole run.
     ``kernel_drops`` is ``None`` on a bus that does not tell them. ``bus_errors`` are
-    the error frames decoded by class (:mod:`gateway.bus_errors`).
+    the error frames decoded by class (:mod:`clutch_gateway.gateway.bus_errors`).
     """
 
     ticks: int

@@ -3,9 +3,10 @@
 What ``clutch-gateway check`` prints: per message, frames, E2E failures and the observed
 period; frames the DBC does not know, error, remote and CAN FD frames are counted, never
 fatal. A record that is not a frame (unreadable, cut off, a timestamp that is not a time
-or jumps more than :data:`~gateway.logs.MAX_GAP` ahead) is a
-:class:`~gateway.errors.LogError` naming its line, as in ``replay``: both read through
-:class:`~gateway.logs.LogFrames` and take time by the same :class:`~gateway.logs.LogClock`,
+or jumps more than :data:`~clutch_gateway.gateway.logs.MAX_GAP` ahead) is a
+:class:`~clutch_gateway.gateway.errors.LogError` naming its line, as in ``replay``: both read through
+:class:`~clutch_gateway.gateway.logs.LogFrames` and take time by the same
+:class:`~clutch_gateway.gateway.logs.LogClock`,
 so frames stamped earlier than the latest one are counted out of order and taken at the
 latest time, and a period is never negative.
 
@@ -27,11 +28,11 @@ import can
 import cantools
 from cantools.database.can import Database
 
-from dbc.e2e import data_id
-from gateway.e2e import E2EReceiver, E2EStatus
-from gateway.estimators.base import CLUTCHES
-from gateway.inputs import RIG_INPUTS
-from gateway.logs import LogClock, LogFrames
+from clutch_gateway.dbc.e2e import data_id
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.gateway.estimators.base import CLUTCHES
+from clutch_gateway.gateway.inputs import RIG_INPUTS
+from clutch_gateway.gateway.logs import LogClock, LogFrames
 
 #: Largest relative difference of a message's mean period from its DBC cycle time.
 PERIOD_TOLERANCE = 0.10
@@ -181,7 +182,7 @@ def check_log(db: Database, path: Path, *, channel: str | None = None) -> LogChe
     path : Path
         The log.
     channel : str, optional
-        Check only the frames of this channel (:func:`gateway.logs.channel_name`); the
+        Check only the frames of this channel (:func:`clutch_gateway.gateway.logs.channel_name`); the
         others are counted in ``other_channels``.
 
     Raises
@@ -189,7 +190,7 @@ def check_log(db: Database, path: Path, *, channel: str | None = None) -> LogChe
     LogError
         If the log cannot be read, holds no frames or a bad record, or carries the rig's
         messages on several channels and no ``channel`` is chosen
-        (:class:`gateway.logs.LogFrames`), named by its file and line or frame.
+        (:class:`clutch_gateway.gateway.logs.LogFrames`), named by its file and line or frame.
     """
     rig = {db.get_message_by_name(name).frame_id for name in RIG_INPUTS}
     frames = LogFrames(path, skip_bad=False, channel=channel, rig_ids=rig)

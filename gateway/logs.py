@@ -6,7 +6,7 @@ file its readers raise whatever their parser met (``struct.error`` and ``zlib.er
 inside a BLF container, ``BLFParseError``, ``sqlite3.DatabaseError``), read a line cut
 off inside its data as a shorter frame, read a BLF cut off inside a container as a
 shorter log, and drop a TRC line they cannot split with no more than a log message.
-:class:`LogFrames` makes each of these a bad record: a :class:`~gateway.errors.LogError`
+:class:`LogFrames` makes each of these a bad record: a :class:`~clutch_gateway.gateway.errors.LogError`
 naming the file and the line (text formats) or the frame it follows (binary ones), or
 with ``skip_bad`` a count. For candump ``.log`` files the reading goes on with the next
 line; the other formats cannot be resumed inside python-can's readers, so there a bad
@@ -60,7 +60,7 @@ import can
 from can.io.asc import ASC_MESSAGE_REGEX
 from can.io.blf import BLFParseError
 
-from gateway.errors import LogError
+from clutch_gateway.gateway.errors import LogError
 
 #: What python-can's readers raise on a record they cannot read, in any format (TypeError:
 #: a SQLite column holding a value of another type than the frame field it fills).

@@ -32,11 +32,11 @@ from prometheus_client.core import (
     Metric,
 )
 
-from gateway.bus_errors import ERROR_CLASSES, BusErrorCounts, ControllerState
-from gateway.core import GatewayCounts, GatewayState
-from gateway.errors import GatewayError
-from gateway.estimators.base import InputState, Status
-from gateway.live import LoopProgress
+from clutch_gateway.gateway.bus_errors import ERROR_CLASSES, BusErrorCounts, ControllerState
+from clutch_gateway.gateway.core import GatewayCounts, GatewayState
+from clutch_gateway.gateway.errors import GatewayError
+from clutch_gateway.gateway.estimators.base import InputState, Status
+from clutch_gateway.gateway.live import LoopProgress
 
 _log = logging.getLogger(__name__)
 

@@ -1,10 +1,10 @@
 """Replay a CAN log through the gateway on log time, as fast as it runs.
 
-The same :class:`~gateway.core.GatewayCore` as the live daemon is driven by the log's
+The same :class:`~clutch_gateway.gateway.core.GatewayCore` as the live daemon is driven by the log's
 timestamps: ticks at ``k / rate_hz`` after the first frame, interleaved with the
 frames, a frame stamped at or before a tick being seen by that tick, as the live loop
 drains everything received before its deadline. Frames and ticks are placed in integer
-nanoseconds since the first frame (:class:`gateway.logs.LogClock`), and the core sees
+nanoseconds since the first frame (:class:`clutch_gateway.gateway.logs.LogClock`), and the core sees
 that time in seconds, small floats whose differences are exact: the same frames stamped
 from 0 s or from the Unix epoch give the same estimates, byte for byte. The output log,
 if asked for, holds the input frames and the gateway's own frames at the times it would
@@ -14,12 +14,12 @@ python-can writes (by suffix).
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
 through. A record python-can cannot read, a line that is malformed or cut off, a
 timestamp that is not a time or comes more than :data:`MAX_GAP` after the frames
-before it, ends the replay with a :class:`~gateway.errors.LogError` naming the file and
+before it, ends the replay with a :class:`~clutch_gateway.gateway.errors.LogError` naming the file and
 the line; with ``skip_bad`` it is counted instead and, for candump ``.log`` files and
 timestamps, the replay goes on with the next record. Other formats cannot be resumed
 inside python-can's readers, so there a bad record ends the input early
 (``ReplayResult.truncated``), as does a BLF shorter than its header states;
-:mod:`gateway.logs` has the details, and the rules for channels (``channel``).
+:mod:`clutch_gateway.gateway.logs` has the details, and the rules for channels (``channel``).
 
 Per clutch, the result keeps time series of PS3 (the rig's truth, decoded from the log
 but never given to an estimator), PS4, and the estimate with its std and status, at the
@@ -41,12 +41,12 @@ import numpy as np
 from cantools.database.can import Database
 from numpy.typing import NDArray
 
-from dbc import load_database
-from dbc.logwriter import LogWriter
-from gateway.config import GatewayConfig, load_config
-from gateway.core import GatewayCore, GatewayCounts
-from gateway.errors import LogError
-from gateway.logs import MAX_GAP, LogFrames
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.logwriter import LogWriter
+from clutch_gateway.gateway.config import GatewayConfig, load_config
+from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.logs import MAX_GAP, LogFrames
 
 #: Input frames between two calls of ``replay``'s progress callback (about 0.2 s of rig log).
 PROGRESS_FRAMES = 1024
@@ -68,9 +68,9 @@ class ClutchSeries:
     pressure, std : ndarray
         The estimate and its standard deviation, NaN when its status is init or invalid.
     status : ndarray of int8
-        The estimate's :class:`~gateway.estimators.base.Status`.
+        The estimate's :class:`~clutch_gateway.gateway.estimators.base.Status`.
     source : ndarray of int8
-        Its :class:`~gateway.estimators.base.Source` (``model`` while a UKF falls back).
+        Its :class:`~clutch_gateway.gateway.estimators.base.Source` (``model`` while a UKF falls back).
     """
 
     time: NDArray[np.float64]
@@ -166,7 +166,7 @@ class _Series:
 
 
 def _open_writer(path: Path) -> LogWriter:
-    # dbc.logwriter, not can.Logger: python-can's SQLite writer drops what it still has
+    # clutch_gateway.dbc.logwriter, not can.Logger: python-can's SQLite writer drops what it still has
     # queued when stopped, and the writer's stop() checks the file holds every frame.
     return LogWriter(path, error=LogError)
 
@@ -191,15 +191,16 @@ def replay(
     out_path : Path, optional
         Where to write the input frames interleaved with the gateway's; format by suffix.
     config : GatewayConfig, optional
-        Rate, checks, estimators, ``skip_bad``; by default :func:`~gateway.config.load_config`'s.
+        Rate, checks, estimators, ``skip_bad``; by default
+        :func:`~clutch_gateway.gateway.config.load_config`'s.
     db : cantools Database, optional
-        The contract; by default :func:`dbc.load_database`'s.
+        The contract; by default :func:`clutch_gateway.dbc.load_database`'s.
     core : GatewayCore, optional
         A core built by the caller (for estimators not in the registry); by default one
         is built from ``config``.
     channel : str, optional
         Replay only the frames of this channel of the log (as
-        :func:`gateway.logs.channel_name` names it); the others are counted, not written.
+        :func:`clutch_gateway.gateway.logs.channel_name` names it); the others are counted, not written.
     stop : threading.Event, optional
         When set, the replay ends before the next input frame: the output log holds
         what was read and sent until then, and the result says ``interrupted``.

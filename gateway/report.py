@@ -30,10 +30,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.errors import GatewayError
-from gateway.estimators.base import EstimatorStats, Source, Status
-from gateway.inputs import RIG_INPUTS
-from gateway.replay import ClutchSeries, ReplayResult
+from clutch_gateway.gateway.errors import GatewayError
+from clutch_gateway.gateway.estimators.base import EstimatorStats, Source, Status
+from clutch_gateway.gateway.inputs import RIG_INPUTS
+from clutch_gateway.gateway.replay import ClutchSeries, ReplayResult
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure

@@ -5,7 +5,7 @@ socket named by ``$NOTIFY_SOCKET`` (a path, or ``@name`` in the abstract namespa
 about fifteen lines of Python: no library (systemd-python needs libsystemd's headers to
 build, the ``sdnotify`` package is unmaintained) earns its place for it.
 
-:class:`ServiceNotifier` watches the gateway's loop (:func:`gateway.live.run_gateway` calls
+:class:`ServiceNotifier` watches the gateway's loop (:func:`clutch_gateway.gateway.live.run_gateway` calls
 it after every tick) and tells systemd:
 
 * ``READY=1`` once the bus is open and the first tick has run;
@@ -27,10 +27,10 @@ import socket
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
-from gateway.errors import GatewayError
+from clutch_gateway.gateway.errors import GatewayError
 
 if TYPE_CHECKING:
-    from gateway.live import LoopProgress
+    from clutch_gateway.gateway.live import LoopProgress
 
 _log = logging.getLogger(__name__)
 

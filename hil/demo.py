@@ -44,26 +44,26 @@ import can
 import numpy as np
 from cantools.database.can import Database
 
-from calib.parameters import ParameterError, check_mismatch
-from dbc import load_database
-from dbc.codec import MessageCodec
-from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
-from dbc.units import PA_PER_MPA
-from gateway.config import GatewayConfig, load_config
-from gateway.core import GatewayCore, GatewayCounts
-from gateway.errors import ConfigError
-from gateway.estimators.base import Estimate, Status
-from gateway.replay import ReplayResult, replay
-from gateway.report import plot_replay, report_document, write_report
-from plant.errors import PlantError
-from plant.fault_grammar import check_within, parse_faults
-from plant.fault_injector import FaultCount, FaultInjector
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.realtime import frames_to_send
-from plant.rig import TICK, Rig
-from plant.scenario import Scenario, load_scenario
-from plant.sensors import CHANNEL_INDEX
+from clutch_gateway.calib.parameters import ParameterError, check_mismatch
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.dbc.units import PA_PER_MPA
+from clutch_gateway.gateway.config import GatewayConfig, load_config
+from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import Estimate, Status
+from clutch_gateway.gateway.replay import ReplayResult, replay
+from clutch_gateway.gateway.report import plot_replay, report_document, write_report
+from clutch_gateway.plant.errors import PlantError
+from clutch_gateway.plant.fault_grammar import check_within, parse_faults
+from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.realtime import frames_to_send
+from clutch_gateway.plant.rig import TICK, Rig
+from clutch_gateway.plant.scenario import Scenario, load_scenario
+from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
 #: Margin before a deadline below which the loop spins instead of sleeping, s.
 SPIN = DEFAULT_SPIN

@@ -1,7 +1,7 @@
-"""``python -m plant``: the same as ``clutch-plant``."""
+"""``python -m clutch_gateway.plant``: the same as ``clutch-plant``."""
 
 import sys
 
-from plant.cli import main
+from clutch_gateway.plant.cli import main
 
 sys.exit(main())

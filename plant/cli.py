@@ -32,16 +32,16 @@ from typing import Any
 import can
 import can.cli
 
-from calib.parameters import SOURCE_MARKS, ParameterError
-from dbc import load_database
-from plant.errors import OutputError, PlantError
-from plant.fault_grammar import check_within, parse_faults
-from plant.fault_injector import FaultCount, FaultInjector
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.recorder import record
-from plant.rig import Rig
-from plant.scenario import list_scenarios, load_scenario
+from clutch_gateway.calib.parameters import SOURCE_MARKS, ParameterError
+from clutch_gateway.dbc import load_database
+from clutch_gateway.plant.errors import OutputError, PlantError
+from clutch_gateway.plant.fault_grammar import check_within, parse_faults
+from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.recorder import record
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import list_scenarios, load_scenario
 
 #: Exit status of a command stopped by SIGINT, and of one whose stdout was closed (128 + SIGPIPE).
 EXIT_INTERRUPTED = 130
@@ -92,7 +92,7 @@ def _setup_logging(level_name: str, quiet: bool) -> None:
     root.addHandler(handler)
     # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
     root.setLevel(min(level, logging.WARNING))
-    logging.getLogger("plant").setLevel(level)
+    logging.getLogger("clutch_gateway.plant").setLevel(level)
 
 
 def _version() -> str:
@@ -394,7 +394,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from plant.realtime import broadcast
+    from clutch_gateway.plant.realtime import broadcast
 
     rig, duration, faults = _rig(args)
     stop = threading.Event()
@@ -434,7 +434,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_plot_step(args: argparse.Namespace) -> int:
     from matplotlib.backend_bases import FigureCanvasBase
 
-    from plant.step_response import plot_step
+    from clutch_gateway.plant.step_response import plot_step
 
     formats = FigureCanvasBase.get_supported_filetypes()
     if args.out.suffix and args.out.suffix[1:].lower() not in formats:

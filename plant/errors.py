@@ -2,22 +2,22 @@
 
 Every error a user can cause (a bad scenario name, a parameter file that cannot be read
 or holds an unphysical value, an output that cannot be written) is a :class:`PlantError`
-or a :class:`calib.parameters.ParameterError`; the CLI turns it into a one-line
+or a :class:`clutch_gateway.calib.parameters.ParameterError`; the CLI turns it into a one-line
 ``error: ...`` and a non-zero exit status.
 """
 
 from __future__ import annotations
 
-import calib.parameters
+import clutch_gateway.calib.parameters
 
 
 class PlantError(Exception):
     """Base class of every error raised by the rig emulator."""
 
 
-class ParameterError(PlantError, calib.parameters.ParameterError):
+class ParameterError(PlantError, clutch_gateway.calib.parameters.ParameterError):
     """A parameter set is unusable by a model of the rig (file-level errors are
-    :class:`calib.parameters.ParameterError`, of which this is a kind).
+    :class:`clutch_gateway.calib.parameters.ParameterError`, of which this is a kind).
 
     Example scenarios: a table's breakpoints do not increase; the kiss stroke exceeds
     the piston stroke.

@@ -31,7 +31,7 @@ kind (TARGET)               VALUE                           effect
 ==========================  ==============================  ===================================
 
 A message is ``RIG_Solenoid``, ``RIG_PressuresA``, ``RIG_PressuresB`` or ``RIG_Speeds``;
-a channel one of :data:`plant.sensors.CHANNELS` (``ps4_a``, ``current_b``,
+a channel one of :data:`clutch_gateway.plant.sensors.CHANNELS` (``ps4_a``, ``current_b``,
 ``engine_speed``...) or its signal as ``MESSAGE.SIGNAL`` (``RIG_PressuresA.PS4``).
 Values carry a unit: ``MPa kPa bar Pa`` for pressures, ``A mA`` for currents, ``rpm
 rad/s`` for speeds.
@@ -45,7 +45,7 @@ from ``T`` to the end, except a spike, which then lasts one period of its channe
 message (one sample on the bus).
 
 Where and how each kind acts, and the order of several on one frame, is
-:mod:`plant.fault_injector`'s.
+:mod:`clutch_gateway.plant.fault_injector`'s.
 """
 
 
@@ -58,11 +58,11 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
-from dbc.e2e import COUNTER_MODULO
-from dbc.units import RAD_S_PER_RPM
-from plant.errors import PlantError
-from plant.frames import SIGNAL_MAP
-from plant.sensors import CHANNEL_INDEX, CHANNELS
+from clutch_gateway.dbc.e2e import COUNTER_MODULO
+from clutch_gateway.dbc.units import RAD_S_PER_RPM
+from clutch_gateway.plant.errors import PlantError
+from clutch_gateway.plant.frames import SIGNAL_MAP
+from clutch_gateway.plant.sensors import CHANNEL_INDEX, CHANNELS
 
 
 class FaultError(PlantError, ValueError):

@@ -1,4 +1,4 @@
-"""Fault injection: the faults of :mod:`plant.fault_grammar` applied to the rig, in their layers.
+"""Fault injection: the faults of the grammar (:mod:`clutch_gateway.plant.fault_grammar`) applied.
 
 The layers: the dropout changes the command before the physics (the valve really loses
 its current, so the measured current falls too); sensor faults change the measured
@@ -13,7 +13,7 @@ the order counter, crc, dlc, delay, drop.
 ticks it changed. Random choices (``rate=``, the bit a CRC fault flips) come from a
 generator seeded by the run's seed, one stream per fault, so adding a fault does not
 move the others. A counter fault's re-seal is the message's
-:meth:`dbc.transmitter.Transmitter.reseal`.
+:meth:`clutch_gateway.dbc.transmitter.Transmitter.reseal`.
 """
 
 from __future__ import annotations
@@ -30,11 +30,11 @@ import can
 import numpy as np
 from cantools.database.can import Database
 
-from dbc.e2e import COUNTER_MODULO, counter_of
-from dbc.transmitter import Transmitter
-from plant.fault_grammar import Fault, FaultError, FaultKind, Layer
-from plant.frames import SIGNAL_MAP
-from plant.sensors import CHANNEL_INDEX
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, counter_of
+from clutch_gateway.dbc.transmitter import Transmitter
+from clutch_gateway.plant.fault_grammar import Fault, FaultError, FaultKind, Layer
+from clutch_gateway.plant.frames import SIGNAL_MAP
+from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
 #: Window edges are compared with this slack: tick times are ``k * 1e-3`` in floats.
 TIME_TOLERANCE = 1e-9

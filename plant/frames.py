@@ -3,7 +3,7 @@
 Which channel feeds which DBC signal, and the unit conversion at the interface
 (SI inside the plant; MPa, A and rpm on the bus, as the DBC says), live here and only
 here. Cycle times come from the DBC's ``GenMsgCycleTime``. Frames are built a block of
-ticks at a time (:meth:`dbc.transmitter.Transmitter.pack_block`, which also clamps to
+ticks at a time (:meth:`clutch_gateway.dbc.transmitter.Transmitter.pack_block`, which also clamps to
 the DBC range, counts on and seals), which is what lets ``record`` run far faster than
 real time.
 """
@@ -18,10 +18,10 @@ import can
 import numpy as np
 from cantools.database.can import Database
 
-from dbc.busload import DEFAULT_BITRATE, frame_bits
-from dbc.transmitter import Transmitter
-from dbc.units import PA_PER_MPA, RAD_S_PER_RPM
-from plant.sensors import CHANNEL_INDEX
+from clutch_gateway.dbc.busload import DEFAULT_BITRATE, frame_bits
+from clutch_gateway.dbc.transmitter import Transmitter
+from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
+from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
 #: message -> signal -> (channel, factor from SI to the DBC unit).
 SIGNAL_MAP: Mapping[str, Mapping[str, tuple[str, float]]] = MappingProxyType(
@@ -51,7 +51,7 @@ class RigFramer:
     Parameters
     ----------
     db : cantools Database
-        The contract (``dbc.load_database()``).
+        The contract (``clutch_gateway.dbc.load_database()``).
     tick : float
         The rig's tick in s; every cycle time must be a whole number of ticks.
     channel : str

@@ -56,9 +56,9 @@ import numpy as np
 from numba import njit
 from scipy.optimize import brentq
 
-from calib.parameters import ParameterSet
-from plant.errors import ParameterError
-from plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.plant.errors import ParameterError
+from clutch_gateway.plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
 
 #: Names of the states, in state-vector order.
 STATE_NAMES: tuple[str, ...] = (
@@ -387,7 +387,7 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _ros2(x: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """One ROS2 step of :func:`rhs` (see :mod:`plant.integrator` for why it is spelt out)."""
+    """One ROS2 step of :func:`rhs` (see :mod:`clutch_gateway.plant.integrator` for why it is spelt out)."""
     f0 = rhs(x, u, p)
     xs, dx = fd_points(x, _SCALE)
     fs = np.empty_like(xs)

@@ -52,7 +52,7 @@ needs the torque a locked clutch must carry, which for two clutches on one plane
 means solving four constraint configurations and detecting switching events inside a
 fixed step; the regularised law instead is one smooth right-hand side whose stiffness
 (slope ``mu z R F / eps``, up to ~1e6 1/s on the ring) the L-stable ROS2 integrator of
-:mod:`plant.integrator` absorbs. A locked clutch carrying the fraction ``f`` of its
+:mod:`clutch_gateway.plant.integrator` absorbs. A locked clutch carrying the fraction ``f`` of its
 capacity slips ``eps artanh(f)``: with ``eps = 0.02 rad/s`` that is 0.1 rpm at half
 capacity and 0.28 rpm at 90 %, well below 1 rpm; the test suite checks it. The brake
 and the rolling-resistance sign are regularised alike, so a held wheel creeps below
@@ -71,9 +71,9 @@ import math
 import numpy as np
 from numba import njit
 
-from calib.parameters import ParameterSet
-from plant.errors import ParameterError
-from plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.plant.errors import ParameterError
+from clutch_gateway.plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
 
 #: Names of the states, in state-vector order (rad/s, rad, m/s).
 STATE_NAMES: tuple[str, ...] = (
@@ -447,7 +447,7 @@ def rhs(y: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _ros2(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """One ROS2 step of :func:`rhs` (see :mod:`plant.integrator` for why it is spelt out)."""
+    """One ROS2 step of :func:`rhs` (see :mod:`clutch_gateway.plant.integrator` for why it is spelt out)."""
     f0 = rhs(y, u, p)
     ys, dy = fd_points(y, _SCALE)
     fs = np.empty_like(ys)

@@ -1,6 +1,6 @@
 """Broadcast the rig's frames on a live CAN bus, tick by tick, in real time.
 
-The deadlines are a :class:`dbc.ticker.Ticker`'s, absolute, ``t0 + k * TICK`` on the
+The deadlines are a :class:`clutch_gateway.dbc.ticker.Ticker`'s, absolute, ``t0 + k * TICK`` on the
 monotonic clock. When the loop falls behind by whole ticks (a stalled process), the
 physics still advances through the missed ticks, so the rig's time stays locked to wall
 time, but their frames are dropped and counted: a real rig does not burst-send stale
@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
-from plant.fault_injector import FaultCount, FaultInjector
-from plant.frames import RigFramer
-from plant.rig import TICK, Rig, RigBlock
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.rig import TICK, Rig, RigBlock
 
 LOG = logging.getLogger(__name__)
 

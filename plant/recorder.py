@@ -13,15 +13,15 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from dbc import load_database
-from dbc.logwriter import LogWriter
-from plant.errors import OutputError
-from plant.fault_grammar import parse_faults
-from plant.fault_injector import FaultCount, FaultInjector
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.rig import TICK, Rig
-from plant.scenario import load_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.logwriter import LogWriter
+from clutch_gateway.plant.errors import OutputError
+from clutch_gateway.plant.fault_grammar import parse_faults
+from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.rig import TICK, Rig
+from clutch_gateway.plant.scenario import load_scenario
 
 #: Ticks simulated per compiled call: large enough to hide Python's overhead.
 BLOCK_TICKS = 1000
@@ -47,7 +47,7 @@ class RecordSummary:
 
 
 def open_log_writer(path: Path) -> LogWriter:
-    """Open a log writer chosen by the suffix of ``path`` (:class:`dbc.logwriter.LogWriter`).
+    """Open a log writer chosen by the suffix of ``path`` (:class:`clutch_gateway.dbc.logwriter.LogWriter`).
 
     Its ``stop()`` closes the file and checks that it holds every frame written.
 

@@ -1,7 +1,7 @@
 """The rig emulator: two clutch actuators and the powertrain, stepped on the 1 ms tick.
 
-The hydraulics of clutches A and B (:mod:`plant.hydraulics`, 8 states each) drive the
-powertrain (:mod:`plant.powertrain`) through the normal force on each plate pack; the
+The hydraulics of clutches A and B (:mod:`clutch_gateway.plant.hydraulics`, 8 states each) drive the
+powertrain (:mod:`clutch_gateway.plant.powertrain`) through the normal force on each plate pack; the
 powertrain does not act back on the hydraulics, so the three models are stepped in turn
 inside each powertrain step (hydraulics first, with its finer step if it has one).
 All of a block of ticks runs in one compiled call, so Python costs nothing per substep.
@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from calib.parameters import ParameterSet, check_mismatch
-from plant import hydraulics, powertrain
-from plant.fault_injector import FaultInjector
-from plant.scenario import INPUT_NAMES, Scenario
-from plant.sensors import CHANNELS, SensorModel
+from clutch_gateway.calib.parameters import ParameterSet, check_mismatch
+from clutch_gateway.plant import hydraulics, powertrain
+from clutch_gateway.plant.fault_injector import FaultInjector
+from clutch_gateway.plant.scenario import INPUT_NAMES, Scenario
+from clutch_gateway.plant.sensors import CHANNELS, SensorModel
 
 #: The rig's tick: command and pressure-frame period, s.
 TICK = 1e-3

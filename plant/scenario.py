@@ -29,7 +29,7 @@ to their own)::
     [phases]                       # optional named windows [t0, t1] for reports
     fill_b = [7.5, 7.7]
 
-    [[faults]]                     # optional, repeatable: see plant.fault_grammar
+    [[faults]]                     # optional, repeatable: see clutch_gateway.plant.fault_grammar
     kind = "drop"
     target = "RIG_PressuresA"
     start = 2.0
@@ -53,8 +53,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from plant.errors import ScenarioError
-from plant.fault_grammar import Fault, FaultError, fault_from_table
+from clutch_gateway.plant.errors import ScenarioError
+from clutch_gateway.plant.fault_grammar import Fault, FaultError, fault_from_table
 
 #: Command inputs of the rig, in the column order of :meth:`Scenario.commands`.
 INPUT_NAMES = ("current_a", "current_b", "throttle", "brake_torque", "grade")
@@ -239,7 +239,7 @@ def parse_scenario(text: str, origin: str) -> Scenario:
 
 
 def _shipped() -> dict[str, str]:
-    folder = resources.files("plant") / "scenarios"
+    folder = resources.files("clutch_gateway.plant") / "scenarios"
     return {
         entry.name.removesuffix(".toml"): entry.read_text(encoding="utf-8")
         for entry in folder.iterdir()

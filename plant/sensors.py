@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from calib.parameters import ParameterSet
+from clutch_gateway.calib.parameters import ParameterSet
 
 #: Measured channels, in the column order of the rig's output arrays (SI units).
 CHANNELS = (

@@ -7,7 +7,7 @@ output) recorded. It reports a pilot rise and fall of about 50 ms, an output-pre
 response of about 0.1 s, a clutch pressure that lags the output pressure during the
 fill before all three pressures reach line pressure, and release times of about 40 ms
 (feedback) and 60 ms (clutch). :func:`simulate_step` reruns that experiment on
-:mod:`plant.hydraulics` and measures the same characteristics; :func:`plot_step` draws
+:mod:`clutch_gateway.plant.hydraulics` and measures the same characteristics; :func:`plot_step` draws
 it. The measures are defined in :class:`StepCharacteristics`.
 """
 
@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
-from calib.parameters import ParameterSet
-from plant import hydraulics
-from plant.errors import OutputError
-from plant.parameters import default_parameters
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.plant import hydraulics
+from clutch_gateway.plant.errors import OutputError
+from clutch_gateway.plant.parameters import default_parameters
 
 #: Times of the step in s: current on, current off, end of record.
 STEP_ON = 1.0
@@ -93,7 +93,7 @@ class StepResult:
     current : ndarray
         Solenoid current in A held over the frame ending at each sample.
     states : ndarray, shape (len(time), 8)
-        Model states, columns as :data:`plant.hydraulics.STATE_NAMES`.
+        Model states, columns as :data:`clutch_gateway.plant.hydraulics.STATE_NAMES`.
     pressures : ndarray, shape (len(time), 4)
         PS1, PS2, PS3, PS4 in Pa (noise-free sensor readings).
     characteristics : StepCharacteristics

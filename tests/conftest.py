@@ -10,7 +10,7 @@ import cantools
 import pytest
 from hypothesis import HealthCheck, settings
 
-from dbc import load_database
+from clutch_gateway.dbc import load_database
 
 # Property tests are deterministic so that a clean clone in CI runs exactly the examples
 # a developer ran: derandomized, no example database carried between runs, and no

@@ -1,14 +1,14 @@
 """Clutch-pressure estimators: the seam types and the registry the configuration names them by.
 
-Importing this package imports no estimator: the seam (:mod:`gateway.estimators.base`),
-the option schemas (:mod:`gateway.estimators.options`) and the lazy registry
-(:mod:`gateway.estimators.registry`) need neither numba, filterpy nor scipy. An
+Importing this package imports no estimator: the seam (:mod:`clutch_gateway.gateway.estimators.base`),
+the option schemas (:mod:`clutch_gateway.gateway.estimators.options`) and the lazy registry
+(:mod:`clutch_gateway.gateway.estimators.registry`) need neither numba, filterpy nor scipy. An
 estimator's module is imported when the gateway builds it.
 """
 
 from __future__ import annotations
 
-from gateway.estimators.base import (
+from clutch_gateway.gateway.estimators.base import (
     CLUTCHES,
     INPUT_NAMES,
     ClutchInputs,
@@ -22,7 +22,7 @@ from gateway.estimators.base import (
     Status,
     StepOutput,
 )
-from gateway.estimators.registry import (
+from clutch_gateway.gateway.estimators.registry import (
     BUILTIN,
     ENTRY_POINT_GROUP,
     EstimatorFactory,

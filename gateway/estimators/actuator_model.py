@@ -58,8 +58,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from calib.parameters import ParameterSet, packaged_parameters
-from gateway.errors import ConfigError
+from clutch_gateway.calib.parameters import ParameterSet, packaged_parameters
+from clutch_gateway.gateway.errors import ConfigError
 
 #: Models of the gateway's shipped parameter files (``gateway/params/<model>.toml``).
 PARAMETER_MODELS: tuple[str, ...] = ("actuator", "ukf")
@@ -134,7 +134,7 @@ SCALAR_PARAMETERS: tuple[str, ...] = (
 
 def default_parameters(model: str) -> ParameterSet:
     """The shipped parameters of ``model`` (``"actuator"`` or ``"ukf"``), from ``gateway/params``."""
-    return packaged_parameters("gateway", model, PARAMETER_MODELS)
+    return packaged_parameters("clutch_gateway.gateway", model, PARAMETER_MODELS)
 
 
 def pack_parameters(params: ParameterSet, pressure_limit: float) -> NDArray[np.float64]:

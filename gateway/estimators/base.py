@@ -32,10 +32,10 @@ from typing import TYPE_CHECKING, ClassVar, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.errors import EstimatorError
+from clutch_gateway.gateway.errors import EstimatorError
 
 if TYPE_CHECKING:
-    from gateway.estimators.options import OptionsSchema
+    from clutch_gateway.gateway.estimators.options import OptionsSchema
 
 #: The clutches of the rig: A (off-going in a 1-2 upshift) and B (on-coming).
 CLUTCHES: tuple[str, ...] = ("A", "B")
@@ -57,7 +57,7 @@ DEFAULT_LINE_PRESSURE = 1.2e6
 #: Margin above line pressure still physical for a clutch pressure, Pa: pressure
 #: ripple and transducer error, not a valve output beyond its supply.
 DEFAULT_PRESSURE_MARGIN = 0.2e6
-#: Sliding window of the innovation monitor (gateway.estimators.monitor), s: 100 PS4
+#: Sliding window of the innovation monitor (clutch_gateway.gateway.estimators.monitor), s: 100 PS4
 #: samples at 1 kHz. The reduced actuator model's error at a fill keeps the UKF's
 #: innovations inconsistent for 10-40 ms (docs/estimators.md); the window must be long
 #: enough that such a transient cannot fill it, and a faulty sensor then needs about
@@ -258,7 +258,7 @@ class Estimator(ABC):
         and the estimator's own options.
 
     An estimator of another package registers through the entry-point group
-    ``clutch_gateway.estimators`` (:mod:`gateway.estimators.registry`); the class
+    ``clutch_gateway.estimators`` (:mod:`clutch_gateway.gateway.estimators.registry`); the class
     attributes :attr:`clutches`, :attr:`default_rate_hz`, :attr:`option_schema` and the
     first line of its docstring then describe it to the registry.
     """
@@ -357,7 +357,7 @@ class Estimator(ABC):
 
         Raises
         ------
-        gateway.errors.EstimatorError
+        clutch_gateway.gateway.errors.EstimatorError
             If ``P`` is not finite: no repair recovers it.
         """
         if not np.all(np.isfinite(P)):

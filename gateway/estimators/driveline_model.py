@@ -51,7 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.parameters import ParameterSet, packaged_parameters
+from clutch_gateway.calib.parameters import ParameterSet, packaged_parameters
 
 #: Parameter models shipped in ``gateway/params``: this module's and the observers' settings.
 MODELS: tuple[str, ...] = ("driveline", "observers")
@@ -97,7 +97,7 @@ SPEED_PHASES: tuple[Phase, ...] = (Phase.TORQUE, Phase.INERTIA)
 
 def default_parameters(model: str) -> ParameterSet:
     """The shipped ``gateway/params/<model>.toml`` (``"driveline"`` or ``"observers"``)."""
-    return packaged_parameters("gateway", model, MODELS)
+    return packaged_parameters("clutch_gateway.gateway", model, MODELS)
 
 
 def _axis(params: ParameterSet, name: str) -> NDArray[np.float64]:
@@ -178,7 +178,7 @@ class DrivelineModel:
 
         Raises
         ------
-        calib.parameters.ParameterError
+        clutch_gateway.calib.parameters.ParameterError
             If a parameter is missing or out of range.
         ValueError
             If a table axis does not increase or the drive and coast axes overlap e = 1.

@@ -7,13 +7,13 @@ Automatic Transmission", IEEE TCST 18(2) 2010, (16)-(17): with the auxiliary sta
     dz/dt = (-P_hat + K_v f(u)) / tau_v - l (phi(y, w_e) + g(y) P_hat),
 
 so no measured speed is differentiated and the lookup tables in phi appear in their
-original form (:mod:`gateway.estimators.driveline_model`). y is the phase's combination
+original form (:mod:`clutch_gateway.gateway.estimators.driveline_model`). y is the phase's combination
 of the measured turbine and output speeds (equivalently the paper's turbine speed and
 clutch-B slip, y = [w_t, w_s]); the gain l is designed offline per phase
-(:mod:`gateway.estimators.iss_design`) for the torque and inertia phases, and before the
+(:mod:`clutch_gateway.gateway.estimators.iss_design`) for the torque and inertia phases, and before the
 shift and after lock-up l = 0, i.e. the pressure comes from the valve model (1c) alone,
 as in the paper. The phase is detected from B's current and the speeds
-(:mod:`gateway.estimators.shift_phase`).
+(:mod:`clutch_gateway.gateway.estimators.shift_phase`).
 
 Discretisation: forward Euler at the observer's rate (the paper's 100 Hz by default),
 ``z_{k+1} = z_k + T_s dz/dt``. At construction the guard ``|1 - T_s (1/tau_v + l g)| < 1``
@@ -32,7 +32,7 @@ map's error within tau_v of lock-up. ``carry_offset = false`` gives the paper's 
 
 Options (``[options.iss]`` of the gateway configuration): ``torque_gain``,
 ``inertia_gain`` (Pa per rad/s of y) replace the shipped gains; a gain that fails the
-guard at the configured rate is a :class:`~gateway.errors.ConfigError`;
+guard at the configured rate is a :class:`~clutch_gateway.gateway.errors.ConfigError`;
 ``carry_offset`` (default true) as above.
 """
 
@@ -42,19 +42,26 @@ import math
 from abc import abstractmethod
 from typing import ClassVar
 
-from calib.parameters import ParameterSet
-from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, Status, StepOutput
-from gateway.estimators.driveline_model import (
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    Source,
+    Status,
+    StepOutput,
+)
+from clutch_gateway.gateway.estimators.driveline_model import (
     SPEED_PHASES,
     DrivelineModel,
     Phase,
     SpeedModel,
     default_parameters,
 )
-from gateway.estimators.iss_design import PHASE_KEYS, check_stability, vertices
-from gateway.estimators.options import ISS_OPTIONS, OptionsSchema
-from gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
+from clutch_gateway.gateway.estimators.iss_design import PHASE_KEYS, check_stability, vertices
+from clutch_gateway.gateway.estimators.options import ISS_OPTIONS, OptionsSchema
+from clutch_gateway.gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
 
 #: Largest speed magnitude taken from the bus, rad/s: the DBC's 16383.75 rpm. Finite but
 #: absurd readings are clipped to it so that phi (quadratic in w_e) stays finite.

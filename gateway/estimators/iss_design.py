@@ -31,7 +31,7 @@ are vertices), z_B R_B A_B scaled by 1 +- ``design_clutch_uncertainty``, the ine
 1 +- ``design_inertia_uncertainty`` and, in the torque phase, the vehicle mass at its
 nominal and off-nominal value (the paper's 1500 and 1725 kg).
 
-Run ``python -m gateway.estimators.iss_design`` to print the gains, vertices, bounds and
+Run ``python -m clutch_gateway.gateway.estimators.iss_design`` to print the gains, vertices, bounds and
 discrete margins of the shipped parameters.
 """
 
@@ -42,8 +42,8 @@ import math
 import sys
 from dataclasses import dataclass
 
-from calib.parameters import ParameterSet
-from gateway.estimators.driveline_model import (
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.estimators.driveline_model import (
     SLIP_SIGN_SCALE,
     SPEED_PHASES,
     DrivelineModel,
@@ -219,7 +219,8 @@ def report(designs: dict[Phase, PhaseDesign], settings: ParameterSet) -> str:
 
 
 def main() -> None:
-    """Print the design of the shipped parameters (``python -m gateway.estimators.iss_design``)."""
+    """Print the design of the shipped parameters (``python -m
+    clutch_gateway.gateway.estimators.iss_design``)."""
     settings = default_parameters("observers")
     sys.stdout.write(report(design(settings=settings), settings))
 

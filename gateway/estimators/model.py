@@ -1,6 +1,6 @@
 """Open-loop model estimator (source ``MODEL``): the baseline the UKF must beat.
 
-The reduced 4-state actuator model of :mod:`gateway.estimators.actuator_model` (seed
+The reduced 4-state actuator model of :mod:`clutch_gateway.gateway.estimators.actuator_model` (seed
 paper: SAGE *Advances in Mechanical Engineering*, 2024, DOI 10.1177/16878132241278409,
 "Model reduction of the hydraulic system") run from the measured solenoid current i
 alone, with the nominal calibration and no correction: what a TCU without the PS4
@@ -13,10 +13,21 @@ from typing import ClassVar
 
 import numpy as np
 
-from calib.parameters import ParameterSet
-from gateway.estimators.actuator_model import CLUTCH, ActuatorModel, default_parameters, rest_state
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
-from gateway.estimators.options import NO_OPTIONS, OptionsSchema
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.estimators.actuator_model import (
+    CLUTCH,
+    ActuatorModel,
+    default_parameters,
+    rest_state,
+)
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    Source,
+    StepOutput,
+)
+from clutch_gateway.gateway.estimators.options import NO_OPTIONS, OptionsSchema
 
 
 class ModelEstimator(Estimator):
@@ -29,7 +40,7 @@ class ModelEstimator(Estimator):
     Parameters
     ----------
     clutch, rate_hz, context
-        As :class:`~gateway.estimators.base.Estimator`; ``[options.model]`` takes no keys.
+        As :class:`~clutch_gateway.gateway.estimators.base.Estimator`; ``[options.model]`` takes no keys.
     actuator : ParameterSet, optional
         The actuator calibration; ``gateway/params/actuator.toml`` when omitted.
     """

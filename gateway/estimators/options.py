@@ -3,7 +3,7 @@
 The registry holds one schema per estimator, so that the configuration checks every
 option table at start-up, whether or not its estimator runs, without importing the
 estimator (and its numba, filterpy or scipy). An estimator checks its own table against
-the same schema when it is built from an :class:`~gateway.estimators.base.EstimatorContext`
+the same schema when it is built from an :class:`~clutch_gateway.gateway.estimators.base.EstimatorContext`
 by hand.
 
 Two kinds: :class:`OptionTable`, a fixed set of keys with a type each (and the strings
@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Protocol
 
-from calib.parameters import ParameterError, ParameterSet, packaged_parameters
-from gateway.errors import ConfigError
-from gateway.estimators.base import Scalar
+from clutch_gateway.calib.parameters import ParameterError, ParameterSet, packaged_parameters
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import Scalar
 
 #: The type an option's value must have.
 OptionType = type[float] | type[str] | type[bool]
@@ -90,7 +90,7 @@ class ParameterOptions:
     Parameters
     ----------
     package, model : str
-        ``<package>/params/<model>.toml``, e.g. ``("gateway", "ukf")``.
+        ``<package>/params/<model>.toml``, e.g. ``("clutch_gateway.gateway", "ukf")``.
     """
 
     package: str
@@ -140,7 +140,7 @@ NO_OPTIONS = OptionTable()
 GAIN_SETS: tuple[str, ...] = ("large", "small")
 
 #: ``[options.ukf]``: any scalar of ``gateway/params/ukf.toml``, within its range.
-UKF_OPTIONS = ParameterOptions("gateway", "ukf")
+UKF_OPTIONS = ParameterOptions("clutch_gateway.gateway", "ukf")
 #: ``[options.iss]``: the two phase gains (Pa per rad/s) and whether to carry the offset.
 ISS_OPTIONS = OptionTable(
     MappingProxyType({"carry_offset": bool, "torque_gain": float, "inertia_gain": float}))

@@ -8,7 +8,7 @@ so validating a configuration, listing the estimators in ``--help`` or importing
 seam types costs no numba, filterpy or scipy.
 
 Another package adds an estimator without editing this one through the entry-point group
-:data:`ENTRY_POINT_GROUP`, naming an :class:`~gateway.estimators.base.Estimator`
+:data:`ENTRY_POINT_GROUP`, naming an :class:`~clutch_gateway.gateway.estimators.base.Estimator`
 subclass::
 
     [project.entry-points."clutch_gateway.estimators"]
@@ -17,7 +17,8 @@ subclass::
 Its class attributes ``clutches``, ``default_rate_hz`` and ``option_schema`` and the
 first line of its docstring describe it; its module is imported when the registry lists
 the estimators. A :class:`Registry` of one's own (tests, tools) is passed to
-:func:`~gateway.config.load_config` and :class:`~gateway.core.GatewayCore`; the global
+:func:`~clutch_gateway.gateway.config.load_config` and :class:`~clutch_gateway.gateway.core.GatewayCore`; the
+global
 table is never changed.
 
 The registry holds only real estimators; the DBC's ``Source`` value ``none`` means that
@@ -32,9 +33,15 @@ from dataclasses import dataclass, field
 from importlib.metadata import EntryPoint, entry_points
 from types import MappingProxyType
 
-from gateway.errors import ConfigError
-from gateway.estimators.base import CLUTCHES, Estimator, EstimatorContext
-from gateway.estimators.options import ISS_OPTIONS, NO_OPTIONS, SMO_OPTIONS, UKF_OPTIONS, OptionsSchema
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import CLUTCHES, Estimator, EstimatorContext
+from clutch_gateway.gateway.estimators.options import (
+    ISS_OPTIONS,
+    NO_OPTIONS,
+    SMO_OPTIONS,
+    UKF_OPTIONS,
+    OptionsSchema,
+)
 
 #: Entry-point group through which other packages register estimators.
 ENTRY_POINT_GROUP = "clutch_gateway.estimators"
@@ -110,15 +117,15 @@ def _spec(name: str, target: str, clutches: Iterable[str], rate_hz: float, optio
 
 #: The built-in estimators, imported only when built.
 BUILTIN: Mapping[str, EstimatorSpec] = MappingProxyType({s.name: s for s in (
-    _spec("iss", "gateway.estimators.iss:IssEstimator", ("B",), 100.0, ISS_OPTIONS,
+    _spec("iss", "clutch_gateway.gateway.estimators.iss:IssEstimator", ("B",), 100.0, ISS_OPTIONS,
           "reduced-order ISS observer of clutch B from turbine and slip speed (Gao et al. 2010)"),
-    _spec("model", "gateway.estimators.model:ModelEstimator", CLUTCHES, 1000.0, NO_OPTIONS,
+    _spec("model", "clutch_gateway.gateway.estimators.model:ModelEstimator", CLUTCHES, 1000.0, NO_OPTIONS,
           "reduced 4-state actuator model open loop from the solenoid current (no correction)"),
-    _spec("smo", "gateway.estimators.smo:SmoEstimator", ("B",), 100.0, SMO_OPTIONS,
+    _spec("smo", "clutch_gateway.gateway.estimators.smo:SmoEstimator", ("B",), 100.0, SMO_OPTIONS,
           "boundary-layer sliding-mode observer of clutch B with filtered equivalent injection"),
-    _spec("ukf", "gateway.estimators.ukf:UkfEstimator", CLUTCHES, 1000.0, UKF_OPTIONS,
+    _spec("ukf", "clutch_gateway.gateway.estimators.ukf:UkfEstimator", CLUTCHES, 1000.0, UKF_OPTIONS,
           "UKF on the seed's reduced actuator model, learning fill, kiss point, line pressure"),
-    _spec("valve", "gateway.estimators.valve:ValveEstimator", CLUTCHES, 100.0, NO_OPTIONS,
+    _spec("valve", "clutch_gateway.gateway.estimators.valve:ValveEstimator", CLUTCHES, 100.0, NO_OPTIONS,
           "open-loop first-order valve model from the current (the ISS observer with L = 0)"),
 )})
 

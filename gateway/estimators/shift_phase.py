@@ -39,8 +39,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from calib.parameters import ParameterSet
-from gateway.estimators.driveline_model import Phase
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.estimators.driveline_model import Phase
 
 
 @dataclass(frozen=True)

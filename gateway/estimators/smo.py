@@ -6,7 +6,7 @@ with a full-order sliding-mode observer after Watechagit and Srinivasan, discret
 and small gains with little chatter and large errors ("sliding 2"). The exact equations
 were not recovered; this is the standard boundary-layer form with filtered equivalent
 injection (``docs/models.md`` §6.7), on the same phase models as the ISS
-observer (:mod:`gateway.estimators.driveline_model`):
+observer (:mod:`clutch_gateway.gateway.estimators.driveline_model`):
 
     dy_hat/dt = phi(y, w_e) + g(y) P_hat + k_1 sat((y - y_hat) / Phi),
     dP_hat/dt = (-P_hat + K_v f(u)) / tau_v + sgn(g) k_2 sat((y - y_hat) / Phi),
@@ -36,11 +36,11 @@ import math
 import statistics
 from typing import ClassVar
 
-from calib.parameters import ParameterSet
-from gateway.estimators.base import EstimatorContext, Source
-from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, SpeedModel
-from gateway.estimators.iss import SpeedObserver
-from gateway.estimators.options import GAIN_SETS, SMO_OPTIONS, OptionsSchema
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.estimators.base import EstimatorContext, Source
+from clutch_gateway.gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, SpeedModel
+from clutch_gateway.gateway.estimators.iss import SpeedObserver
+from clutch_gateway.gateway.estimators.options import GAIN_SETS, SMO_OPTIONS, OptionsSchema
 
 
 class SmoEstimator(SpeedObserver):

@@ -1,15 +1,15 @@
 """The consistency supervisor of a filter: NIS window, rollback point, fallback and recovery.
 
 A filter that takes in a faulty measurement follows it. The supervisor watches the
-filter's innovations with a :class:`~gateway.estimators.monitor.NisMonitor` and the
-measurement itself with a :class:`~gateway.estimators.monitor.RepeatCounter`, keeps the
+filter's innovations with a :class:`~clutch_gateway.gateway.estimators.monitor.NisMonitor` and the
+measurement itself with a :class:`~clutch_gateway.gateway.estimators.monitor.RepeatCounter`, keeps the
 last state it still trusts (the rollback point) with the inputs of every tick since, and
 on an alarm runs the open-loop model from that point instead of the filter until the
 measurement agrees with the model for a whole window (docs/estimators.md, "Faults").
 
 It knows nothing of the model but a ``propagate(states, dt, current)`` callable and the
 index of the measured state, so that its logic is tested on its own
-(``tests/gateway/test_supervisor.py``); the UKF (:mod:`gateway.estimators.ukf`) owns the
+(``tests/gateway/test_supervisor.py``); the UKF (:mod:`clutch_gateway.gateway.estimators.ukf`) owns the
 filter and says when it converged, diverged or restarts.
 """
 
@@ -22,8 +22,8 @@ from collections.abc import Callable, Mapping
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.estimators.base import Status
-from gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.base import Status
+from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
 
 #: ``propagate(states, dt, current) -> states`` on arrays of shape (k, n), filter units.
 Propagate = Callable[[NDArray[np.float64], float, float], NDArray[np.float64]]

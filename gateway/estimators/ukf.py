@@ -3,7 +3,7 @@
 The observer of the seed's UKF paper (SAGE *Advances in Mechanical Engineering*, 2024,
 DOI 10.1177/16878132241278409; ``docs/models.md`` §1.1, §4), section "State observer
 design": a UKF on the reduced 4-state actuator model of
-:mod:`gateway.estimators.actuator_model`, driven by the measured solenoid current i and
+:mod:`clutch_gateway.gateway.estimators.actuator_model`, driven by the measured solenoid current i and
 corrected by the measured PCV output pressure PS4 = p_o.
 
 Beyond the seed, the state is augmented with theta, a slowly varying factor on the
@@ -19,10 +19,10 @@ of a TCU): learnt from fills with the inlet wide open, where PS4 shows the fill 
 the kiss, and held as a consider parameter while the valve regulates
 (:meth:`UkfEstimator._hold_kiss_factor`; docs/estimators.md, "Fill adaptation"). There
 PS4 cannot tell the kiss before it comes, so the filter holds it open until
-:mod:`~gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
-(:class:`~gateway.estimators.kiss_detector.KissWatch`, :meth:`UkfEstimator._place_kiss`;
+:mod:`~clutch_gateway.gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
+(:class:`~clutch_gateway.gateway.estimators.kiss_detector.KissWatch`, :meth:`UkfEstimator._place_kiss`;
 docs/estimators.md, "Kiss-point detection"). Whether PS4 can be trusted at all is the
-:class:`~gateway.estimators.supervisor.ConsistencySupervisor`'s to say.
+:class:`~clutch_gateway.gateway.estimators.supervisor.ConsistencySupervisor`'s to say.
 
 Filter state, in filter units (MPa, mm: docs/models.md §9.4, so that P is well conditioned)::
 
@@ -51,10 +51,10 @@ from filterpy.kalman import (  # type: ignore[import-untyped, unused-ignore]
 from numba import njit
 from numpy.typing import NDArray
 
-from calib.parameters import ParameterSet
-from dbc.units import PA_PER_MPA
-from gateway.errors import ConfigError, EstimatorError
-from gateway.estimators.actuator_model import (
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.dbc.units import PA_PER_MPA
+from clutch_gateway.gateway.errors import ConfigError, EstimatorError
+from clutch_gateway.gateway.estimators.actuator_model import (
     CLUTCH,
     OUTPUT,
     STATE_SCALE,
@@ -62,7 +62,7 @@ from gateway.estimators.actuator_model import (
     default_parameters,
     propagate,
 )
-from gateway.estimators.base import (
+from clutch_gateway.gateway.estimators.base import (
     ClutchInputs,
     Estimator,
     EstimatorContext,
@@ -71,11 +71,11 @@ from gateway.estimators.base import (
     Status,
     StepOutput,
 )
-from gateway.estimators.kiss_detector import KissStepDetector, KissWatch
-from gateway.estimators.model import ModelEstimator
-from gateway.estimators.monitor import NisMonitor, RepeatCounter
-from gateway.estimators.options import UKF_OPTIONS, OptionsSchema
-from gateway.estimators.supervisor import ConsistencySupervisor, Mode
+from clutch_gateway.gateway.estimators.kiss_detector import KissStepDetector, KissWatch
+from clutch_gateway.gateway.estimators.model import ModelEstimator
+from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.options import UKF_OPTIONS, OptionsSchema
+from clutch_gateway.gateway.estimators.supervisor import ConsistencySupervisor, Mode
 
 #: Names of the filter states, in order; the first four are the model's.
 FILTER_STATE_NAMES: tuple[str, ...] = (
@@ -90,7 +90,7 @@ FILTER_STATE_NAMES: tuple[str, ...] = (
 #: SI value of one filter unit of each model state (MPa, MPa, mm, MPa).
 FILTER_SCALE: NDArray[np.float64] = STATE_SCALE
 _DIM_X = len(FILTER_STATE_NAMES)
-#: Relative asymmetry the base's covariance repair lets pass (gateway.estimators.base).
+#: Relative asymmetry the base's covariance repair lets pass (clutch_gateway.gateway.estimators.base).
 _ASYMMETRY_TOLERANCE = 1e-9
 
 _NOISES = ("pilot", "output", "piston", "clutch", "fill", "line", "kiss")
@@ -235,7 +235,7 @@ class UkfEstimator(Estimator):
     The filter watches its own innovations (docs/estimators.md, "Faults"): a single
     PS4 sample far outside the prediction is gated (not used, counted in
     ``stats.nis_rejections``, the tick ``degraded``); a window of inconsistent samples
-    (:class:`~gateway.estimators.monitor.NisMonitor`, ``context.nis_window`` and
+    (:class:`~clutch_gateway.gateway.estimators.monitor.NisMonitor`, ``context.nis_window`` and
     ``context.nis_confidence``) or a frozen PS4 is an alarm (``stats.nis_alarms``): the
     estimate falls back to the open-loop model from the last consistent filter state
     until PS4 agrees with the model for a whole window, and the filter then restarts
@@ -246,7 +246,7 @@ class UkfEstimator(Estimator):
     Parameters
     ----------
     clutch, rate_hz, context
-        As :class:`~gateway.estimators.base.Estimator`; ``context.options`` (the
+        As :class:`~clutch_gateway.gateway.estimators.base.Estimator`; ``context.options`` (the
         ``[options.ukf]`` table) overrides values of ``gateway/params/ukf.toml``.
     actuator : ParameterSet, optional
         The actuator calibration; ``gateway/params/actuator.toml`` when omitted.
@@ -443,7 +443,8 @@ class UkfEstimator(Estimator):
         """Take in the kiss PS4 has shown: at the step's onset, x_c = xi x_kiss.
 
         The filter goes back to the tick before the detector's first step sample, takes in
-        the kiss there (:meth:`KissWatch.onset <gateway.estimators.kiss_detector.KissWatch.onset>`)
+        the kiss there (:meth:`KissWatch.onset
+        <clutch_gateway.gateway.estimators.kiss_detector.KissWatch.onset>`)
         and runs the step samples' ticks again from it (docs/estimators.md, "Kiss-point
         detection").
         """

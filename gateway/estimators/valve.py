@@ -8,7 +8,7 @@ zero, which leaves the "simplified control valve dynamics" (1c)
 
 driven by the measured valve current u alone: the open-loop model a TCU has without speed
 feedback (the paper reports 35 % lower peak and 31 % lower mean error with the gain). With
-l = 0 the z-form of :class:`~gateway.estimators.iss.IssEstimator` is exactly this, so the
+l = 0 the z-form of :class:`~clutch_gateway.gateway.estimators.iss.IssEstimator` is exactly this, so the
 estimator shares its valve model (:meth:`DrivelineModel.valve_rate`) and discretisation
 (forward Euler, sub-steps no longer than ``1/rate_hz``; stable while T_s < 2 tau_v).
 
@@ -22,12 +22,18 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
-from calib.parameters import ParameterSet
-from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
-from gateway.estimators.driveline_model import DrivelineModel, default_parameters
-from gateway.estimators.iss import CURRENT_LIMIT
-from gateway.estimators.options import NO_OPTIONS, OptionsSchema
+from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    Source,
+    StepOutput,
+)
+from clutch_gateway.gateway.estimators.driveline_model import DrivelineModel, default_parameters
+from clutch_gateway.gateway.estimators.iss import CURRENT_LIMIT
+from clutch_gateway.gateway.estimators.options import NO_OPTIONS, OptionsSchema
 
 
 class ValveEstimator(Estimator):

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calib.parameters import (
+from clutch_gateway.calib.parameters import (
     ParameterError,
     load_parameter_file,
     load_parameter_sets,
@@ -80,11 +80,11 @@ def test_override_replaces_the_model_it_names(tmp_path: Path) -> None:
     path = tmp_path / "mine.toml"
     path.write_text(GOOD)
     models = ("hydraulics", "powertrain", "sensors")
-    sets = load_parameter_sets("plant", models, [path])
+    sets = load_parameter_sets("clutch_gateway.plant", models, [path])
     assert sets["sensors"].version == "9.9.9"
     assert sets["hydraulics"].origin == "plant/params/hydraulics.toml"
     with pytest.raises(ParameterError, match="a second parameter file"):
-        load_parameter_sets("plant", models, [path, path])
+        load_parameter_sets("clutch_gateway.plant", models, [path, path])
 
 
 def test_mismatch_is_reproducible_bounded_and_spares_numerics() -> None:

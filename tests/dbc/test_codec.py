@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from dbc.codec import MessageCodec
-from dbc.e2e import profile2_crc, profile2_crc_block
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import profile2_crc, profile2_crc_block
 
 
 def _random_values(codec: MessageCodec, n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -8,10 +8,10 @@ import sys
 import cantools
 import pytest
 
-from dbc import dbc_path
-from dbc.busload import bus_load, frame_bits
-from dbc.codec import MessageCodec
-from dbc.e2e import counter_of, crc_ok, data_id
+from clutch_gateway.dbc import dbc_path
+from clutch_gateway.dbc.busload import bus_load, frame_bits
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import counter_of, crc_ok, data_id
 
 EXPECTED = {
     "RIG_Solenoid": ({"CurrentA", "CurrentB"}, 1),

@@ -8,8 +8,8 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc import logwriter
-from dbc.logwriter import LogWriteError, LogWriter, count_frames
+from clutch_gateway.dbc import logwriter
+from clutch_gateway.dbc.logwriter import LogWriteError, LogWriter, count_frames
 
 
 def _frames(n: int) -> list[can.Message]:

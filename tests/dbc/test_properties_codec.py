@@ -1,6 +1,6 @@
 """Properties of the contract's codec and E2E CRC on arbitrary payloads and values (hypothesis).
 
-cantools stays the reference: every payload :class:`dbc.codec.MessageCodec` decodes is
+cantools stays the reference: every payload :class:`clutch_gateway.dbc.codec.MessageCodec` decodes is
 decoded by cantools too, and every CRC is cantools' ``compute_profile2_crc``. What may
 go wrong on the encoding side (a value outside its DBC range, not finite, a signal missing)
 is the documented ``ValueError``, never another exception and never a frame.
@@ -17,9 +17,16 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import load_database
-from dbc.codec import MessageCodec
-from dbc.e2e import COUNTER_MODULO, counter_of, crc_ok, data_id, profile2_crc, profile2_crc_block
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import (
+    COUNTER_MODULO,
+    counter_of,
+    crc_ok,
+    data_id,
+    profile2_crc,
+    profile2_crc_block,
+)
 
 DB = load_database()
 CODECS = {m.name: MessageCodec(m) for m in DB.messages}

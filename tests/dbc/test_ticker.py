@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import pytest
 
-from dbc.ticker import LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import LatenessRecord, Ticker
 
 PERIOD = 1e-3
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
 
-from dbc.codec import MessageCodec
-from dbc.e2e import counter_of, data_id
-from dbc.transmitter import Transmitter
-from gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import counter_of, data_id
+from clutch_gateway.dbc.transmitter import Transmitter
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
 
 ESTIMATE = "TCU_EstimateA"
 PRESSURES = "RIG_PressuresA"

@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from gateway.cli import build_parser as gateway_parser
-from gateway.config import load_config
-from plant.cli import build_parser as plant_parser
+from clutch_gateway.gateway.cli import build_parser as gateway_parser
+from clutch_gateway.gateway.config import load_config
+from clutch_gateway.plant.cli import build_parser as plant_parser
 
 DEPLOY = Path(__file__).resolve().parents[2] / "deploy"
 UNITS = ("clutch-gateway@.service", "clutch-plant@.service")
@@ -128,7 +128,7 @@ def test_gateway_unit_is_a_watched_notify_service() -> None:
 def test_numba_takes_its_cache_directory_from_the_environment(tmp_path: Path) -> None:
     # What CacheDirectory= and NUMBA_CACHE_DIR rely on: compiled code goes there even
     # though the installed package beside it may be read-only.
-    code = ("import numpy as np; from gateway.estimators.actuator_model import pilot_target; "
+    code = ("import numpy as np; from clutch_gateway.gateway.estimators.actuator_model import pilot_target; "
             "pilot_target(0.5, np.zeros(64))")
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
     subprocess.run([sys.executable, "-c", code], env=env, check=True, timeout=300, capture_output=True)

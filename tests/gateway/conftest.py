@@ -1,7 +1,7 @@
 """Fixtures of the gateway tests: test-only estimators, and a rig frame builder.
 
 The test estimators reach the gateway as a user's would: ``registry`` is a
-:class:`~gateway.estimators.registry.Registry` of its own for the tests that pass one,
+:class:`~clutch_gateway.gateway.estimators.registry.Registry` of its own for the tests that pass one,
 and ``echo`` puts a distribution whose entry points name them on ``sys.path`` for the
 tests that go through the default registry (``replay``, the CLI). Neither changes the
 gateway's table.
@@ -16,12 +16,23 @@ import can
 import cantools
 import pytest
 
-from dbc.codec import MessageCodec
-from gateway.config import GatewayConfig
-from gateway.core import estimator_context
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, Source, StepOutput
-from gateway.estimators.options import OptionTable
-from gateway.estimators.registry import ENTRY_POINT_GROUP, Registry, default_registry, spec_of_class
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import estimator_context
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    Source,
+    StepOutput,
+)
+from clutch_gateway.gateway.estimators.options import OptionTable
+from clutch_gateway.gateway.estimators.registry import (
+    ENTRY_POINT_GROUP,
+    Registry,
+    default_registry,
+    spec_of_class,
+)
 
 #: Values (DBC units) of a quiet rig: 0.5 A, PS4 0.8 MPa, 1200/1000/600 rpm.
 QUIET: Mapping[str, Mapping[str, float]] = {
@@ -67,7 +78,7 @@ def write_distribution(root: Path, name: str, entry_points: Mapping[str, str]) -
     """Write an installed-looking distribution ``name`` into ``root`` (for ``sys.path``).
 
     ``entry_points`` maps estimator names to ``"module:Class"`` in the group
-    :data:`~gateway.estimators.registry.ENTRY_POINT_GROUP`; importlib.metadata finds
+    :data:`~clutch_gateway.gateway.estimators.registry.ENTRY_POINT_GROUP`; importlib.metadata finds
     the ``.dist-info`` folder on ``sys.path`` as it finds pip's.
     """
     info = root / f"{name}-1.0.dist-info"

@@ -12,8 +12,8 @@ from collections.abc import Mapping
 import can
 from hypothesis import strategies as st
 
-from dbc import load_database
-from dbc.codec import MessageCodec
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.codec import MessageCodec
 
 DB = load_database()
 CODECS: Mapping[str, MessageCodec] = {m.name: MessageCodec(m) for m in DB.messages}

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gateway.estimators.actuator_model import (
+from clutch_gateway.gateway.estimators.actuator_model import (
     CLUTCH,
     OUTPUT,
     STATE_SCALE,
@@ -100,8 +100,8 @@ def test_rest_is_an_equilibrium_and_full_current_reaches_line_pressure(model: Ac
 
 
 def test_open_loop_close_to_the_full_model_on_the_seed_step(model: ActuatorModel) -> None:
-    from plant import hydraulics
-    from plant.parameters import default_parameters as plant_parameters
+    from clutch_gateway.plant import hydraulics
+    from clutch_gateway.plant.parameters import default_parameters as plant_parameters
 
     p = hydraulics.pack(plant_parameters("hydraulics"))
     x = hydraulics.advance(hydraulics.initial_state(p), 0.0, p, hydraulics.DEFAULT_STEP, 800)

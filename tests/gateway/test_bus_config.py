@@ -11,10 +11,10 @@ import can
 import cantools
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.errors import ConfigError
-from gateway.live import bus_config, open_bus
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.live import bus_config, open_bus
 
 CAN_VARIABLES = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
 
@@ -102,7 +102,7 @@ def test_cli_run_without_interface_error_line(python_can_home: Path, echo: str,
 def test_python_cans_other_bus_options_reach_the_bus_over_its_configuration(
     python_can_home: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from gateway.cli import _bus_extras, build_parser
+    from clutch_gateway.gateway.cli import _bus_extras, build_parser
 
     args = build_parser().parse_args(
         ["run", "-i", "virtual", "-c", "x", "--fd", "--bus-kwargs", "receive_own_messages=True"]

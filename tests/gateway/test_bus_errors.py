@@ -11,11 +11,11 @@ import can
 import cantools
 import pytest
 
-from gateway.bus_errors import BusErrorTracker, ControllerState, decode_error_frame
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
-from gateway.estimators.base import Status
-from gateway.live import run_gateway
+from clutch_gateway.gateway.bus_errors import BusErrorTracker, ControllerState, decode_error_frame
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore
+from clutch_gateway.gateway.estimators.base import Status
+from clutch_gateway.gateway.live import run_gateway
 
 from .conftest import EchoPS4, RigFrames
 
@@ -51,7 +51,7 @@ def test_error_classes_and_states_are_decoded() -> None:
 def test_tracker_counts_entries_into_each_state_and_logs_the_changes(
     caplog: pytest.LogCaptureFixture,
 ) -> None:
-    caplog.set_level(logging.INFO, logger="gateway.bus_errors")
+    caplog.set_level(logging.INFO, logger="clutch_gateway.gateway.bus_errors")
     tracker = BusErrorTracker("can0")
     for t, frame in enumerate([
         error_frame(0x004, bytes([0, 0x08, 0, 0, 0, 0, 0, 0])),  # warning

@@ -22,9 +22,9 @@ from typing import Any
 import can
 import pytest
 
-import gateway.replay
-from gateway.cli import main
-from plant.recorder import record_scenario
+import clutch_gateway.gateway.replay
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.plant.recorder import record_scenario
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +44,7 @@ def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
 
 
 def _gateway(*args: str, **kwargs: Any) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "gateway", *args], text=True, **kwargs)
+    return subprocess.Popen([sys.executable, "-m", "clutch_gateway.gateway", *args], text=True, **kwargs)
 
 
 def test_replay_into_sqlite_keeps_every_frame(
@@ -134,12 +134,12 @@ def test_replay_options_are_checked_before_the_replay_runs(
     (tmp_path / "shift.toml").write_text("[phases]\ntorque = [0.1, 0.2]\n")
     calls: list[Path] = []
 
-    def counted(path: Path, *args: Any, **kwargs: Any) -> gateway.replay.ReplayResult:
+    def counted(path: Path, *args: Any, **kwargs: Any) -> clutch_gateway.gateway.replay.ReplayResult:
         calls.append(path)
         return original(path, *args, **kwargs)
 
-    original = gateway.replay.replay
-    monkeypatch.setattr(gateway.replay, "replay", counted)
+    original = clutch_gateway.gateway.replay.replay
+    monkeypatch.setattr(clutch_gateway.gateway.replay, "replay", counted)
     args = [o if o.startswith("-") or "," in o else str(tmp_path / o) for o in options]
     assert main(["replay", str(rig_log), "--estimator", "model", *args]) == 1
     assert expected.format(tmp=tmp_path) in _error_line(capsys)
@@ -183,7 +183,7 @@ def test_errors_show_at_any_log_level_and_with_quiet(
 def test_estimator_help_lists_the_registry_and_the_clutches_each_serves(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from gateway import estimators
+    from clutch_gateway.gateway import estimators
 
     with pytest.raises(SystemExit):
         main(["replay", "--help"])

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from gateway.config import DEFAULT_TIMEOUT_PERIODS, load_config
-from gateway.core import estimator_context
-from gateway.errors import ConfigError
-from gateway.estimators.registry import BUILTIN, EstimatorSpec, Registry, spec_of_class
+from clutch_gateway.gateway.config import DEFAULT_TIMEOUT_PERIODS, load_config
+from clutch_gateway.gateway.core import estimator_context
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.registry import BUILTIN, EstimatorSpec, Registry, spec_of_class
 
 from .conftest import EchoPS4
 
@@ -131,8 +131,8 @@ def test_unreadable_and_malformed_files(tmp_path: Path, echo: str) -> None:
 
 
 def test_the_innovation_monitor_is_configured_by_file_and_environment(tmp_path: Path) -> None:
-    from gateway.config import DEFAULT_NIS_CONFIDENCE, DEFAULT_NIS_WINDOW
-    from gateway.estimators.ukf import UkfEstimator
+    from clutch_gateway.gateway.config import DEFAULT_NIS_CONFIDENCE, DEFAULT_NIS_WINDOW
+    from clutch_gateway.gateway.estimators.ukf import UkfEstimator
 
     defaults = load_config()
     assert (defaults.nis_window, defaults.nis_confidence) == (DEFAULT_NIS_WINDOW, DEFAULT_NIS_CONFIDENCE)

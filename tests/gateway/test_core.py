@@ -9,12 +9,12 @@ import cantools
 import numpy as np
 import pytest
 
-from dbc.codec import MessageCodec
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, GatewayState, estimator_context
-from gateway.e2e import E2EReceiver, E2EStatus
-from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
-from gateway.estimators.registry import EstimatorSpec, Registry
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore, GatewayState, estimator_context
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from clutch_gateway.gateway.estimators.registry import EstimatorSpec, Registry
 
 from .conftest import RIG_ORDER, EchoPS4, RigFrames, corrupted
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import cantools
 
-from dbc.codec import MessageCodec
-from gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
 
 
 def _frames(db: cantools.database.can.Database, counters: list[int]) -> list[bytes]:

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from gateway.errors import EstimatorError
-from gateway.estimators.base import (
+from clutch_gateway.gateway.errors import EstimatorError
+from clutch_gateway.gateway.estimators.base import (
     MAX_STEP_INTERVAL,
     ClutchInputs,
     Estimator,

@@ -13,20 +13,22 @@ import can
 import cantools
 import pytest
 
-from gateway.config import load_config
-from gateway.errors import ConfigError
-from gateway.estimators.registry import ENTRY_POINT_GROUP, Registry
+from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.registry import ENTRY_POINT_GROUP, Registry
 
 from .conftest import RigFrames, write_distribution
 
 ROOT = Path(__file__).resolve().parents[2]
 #: The project's own top-level packages.
 PACKAGES = ("calib", "dbc", "gateway", "hil", "plant")
+NAMESPACE = "clutch_gateway"
 HEAVY = ("numba", "filterpy", "scipy")
 
 
 def _module_name(path: Path) -> str:
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    """The installed name of the module at ``path``: its folder under the namespace."""
+    parts = [NAMESPACE, *path.relative_to(ROOT).with_suffix("").parts]
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
@@ -100,29 +102,31 @@ def test_the_cycle_finder_finds_the_cycle_the_estimators_had() -> None:
 
 def test_no_import_cycle_among_the_projects_modules() -> None:
     graph = import_graph()
-    assert "gateway.estimators.registry" in graph["gateway.config"]
+    assert "clutch_gateway.gateway.estimators.registry" in graph["clutch_gateway.gateway.config"]
     assert find_cycle(graph) is None
 
 
 def test_the_seam_and_the_configuration_import_no_estimator() -> None:
     code = (
         "import sys\n"
-        "import gateway.estimators.base, gateway.estimators.registry, gateway.inputs, gateway.config\n"
-        "from gateway.config import load_config\n"
-        "from gateway.estimators import registered\n"
+        "import clutch_gateway.gateway.estimators.base, clutch_gateway.gateway.estimators.registry\n"
+        "import clutch_gateway.gateway.inputs, clutch_gateway.gateway.config\n"
+        "from clutch_gateway.gateway.config import load_config\n"
+        "from clutch_gateway.gateway.estimators import registered\n"
         "load_config({'estimator': 'A=ukf,B=iss'})\n"
         "assert 'iss (clutch B)' in ' '.join(f'{s.name} (clutch {\"/\".join(sorted(s.clutches))})' "
         "for s in registered().values())\n"
         f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r} or m.startswith("
-        "'gateway.estimators.') and m.rsplit('.', 1)[1] in ('ukf', 'iss', 'smo', 'valve', 'model')))\n"
+        "'clutch_gateway.gateway.estimators.')\n"
+        "    and m.rsplit('.', 1)[1] in ('ukf', 'iss', 'smo', 'valve', 'model')))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
 
 
 DUMMY = '''
-from gateway.estimators.base import ClutchInputs, Estimator, Source, StepOutput
-from gateway.estimators.options import OptionTable
+from clutch_gateway.gateway.estimators.base import ClutchInputs, Estimator, Source, StepOutput
+from clutch_gateway.gateway.estimators.options import OptionTable
 
 
 class Dummy(Estimator):
@@ -167,7 +171,7 @@ def test_a_third_party_estimator_runs_in_replay(
     toml = tmp_path / "gw.toml"
     toml.write_text("[options.dummy]\nlevel = 300000.0\n", encoding="utf-8")
     run = subprocess.run(
-        [sys.executable, "-m", "gateway", "replay", str(src), "--estimator", "A=dummy,B=model",
+        [sys.executable, "-m", "clutch_gateway.gateway", "replay", str(src), "--estimator", "A=dummy,B=model",
          "--config", str(toml), "--out", str(out)],
         capture_output=True, text=True, env=dummy_site, check=False,
     )
@@ -180,7 +184,8 @@ def test_a_third_party_estimator_runs_in_replay(
     assert {str(d["Source"]) for d in sent} == {"model"}
     valued = [d["ClutchPressure"] for d in sent if str(d["Status"]) in ("ok", "degraded")]
     assert len(valued) >= len(sent) - 2 and valued == pytest.approx([0.3] * len(valued), abs=1e-4)
-    help_text = subprocess.run([sys.executable, "-m", "gateway", "replay", "--help"], capture_output=True,
+    help_text = subprocess.run([sys.executable, "-m", "clutch_gateway.gateway", "replay", "--help"],
+                               capture_output=True,
                                text=True, env=dummy_site, check=True).stdout
     assert "dummy (clutch A): dummy: a constant pressure from another package" in " ".join(help_text.split())
 
@@ -191,7 +196,8 @@ def test_a_third_party_estimators_options_are_checked_at_start_up(
     toml = tmp_path / "gw.toml"
     toml.write_text("[options.dummy]\nlevle = 1.0\n", encoding="utf-8")
     run = subprocess.run(
-        [sys.executable, "-m", "gateway", "replay", str(tmp_path / "absent.log"), "--config", str(toml)],
+        [sys.executable, "-m", "clutch_gateway.gateway", "replay", str(tmp_path / "absent.log"),
+         "--config", str(toml)],
         capture_output=True, text=True, env=dummy_site, check=False,
     )
     assert run.returncode == 1

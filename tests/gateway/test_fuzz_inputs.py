@@ -11,7 +11,7 @@ Targets (hypothesis drives all of them):
   that pass the line check, built from its own regular expression.
 
 Each log goes through ``replay`` (strict and ``skip_bad``) and ``check``. What may come
-out is a result, or a :class:`~gateway.errors.LogError` that names the file and its line
+out is a result, or a :class:`~clutch_gateway.gateway.errors.LogError` that names the file and its line
 or frame, or says what is wrong with the whole file (it cannot be opened at all, holds no
 CAN frames, carries the rig's frames on several channels); with ``skip_bad`` only the
 latter, every other bad record counted; ``check`` fails only where the strict replay
@@ -45,12 +45,12 @@ import pytest
 from hypothesis import HealthCheck, given, seed, settings
 from hypothesis import strategies as st
 
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
-from gateway.errors import LogError
-from gateway.logcheck import check_log
-from gateway.logs import CANDUMP_LINE
-from gateway.replay import MAX_GAP, replay
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.logcheck import check_log
+from clutch_gateway.gateway.logs import CANDUMP_LINE
+from clutch_gateway.gateway.replay import MAX_GAP, replay
 
 from .conftest import QUIET, RIG_ORDER, EchoPS4
 from .strategies import CODECS, DB

@@ -9,8 +9,8 @@ import cantools
 import numpy as np
 import pytest
 
-from gateway.estimators.base import InputState
-from gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor
+from clutch_gateway.gateway.estimators.base import InputState
+from clutch_gateway.gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor
 
 from .conftest import RigFrames, corrupted
 

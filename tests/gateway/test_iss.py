@@ -19,11 +19,22 @@ from types import ModuleType, SimpleNamespace
 import numpy as np
 import pytest
 
-from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, EstimatorContext, InputState, Measurement, Status
-from gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, default_parameters
-from gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
-from gateway.estimators.registry import BUILTIN
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    EstimatorContext,
+    InputState,
+    Measurement,
+    Status,
+)
+from clutch_gateway.gateway.estimators.driveline_model import (
+    SPEED_PHASES,
+    DrivelineModel,
+    Phase,
+    default_parameters,
+)
+from clutch_gateway.gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
+from clutch_gateway.gateway.estimators.registry import BUILTIN
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -41,9 +52,9 @@ def _bench() -> ModuleType:
 @pytest.fixture(scope="module")
 def obs() -> SimpleNamespace:
     """The observer classes."""
-    from gateway.estimators.iss import IssEstimator
-    from gateway.estimators.smo import SmoEstimator
-    from gateway.estimators.valve import ValveEstimator
+    from clutch_gateway.gateway.estimators.iss import IssEstimator
+    from clutch_gateway.gateway.estimators.smo import SmoEstimator
+    from clutch_gateway.gateway.estimators.valve import ValveEstimator
     return SimpleNamespace(Iss=IssEstimator, Smo=SmoEstimator, Valve=ValveEstimator)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.estimators.kiss_detector import KissStepDetector
+from clutch_gateway.gateway.estimators.kiss_detector import KissStepDetector
 
 #: As gateway/params/ukf.toml at 1 kHz: 15 ms of fit, 3 ms of step, 10 kPa.
 FIT, STEP, THRESHOLD = 15, 3, 0.010

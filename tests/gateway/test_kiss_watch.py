@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.estimators.kiss_detector import KissStepDetector, KissWatch
+from clutch_gateway.gateway.estimators.kiss_detector import KissStepDetector, KissWatch
 
 STROKE = 2.0
 PISTON, KISS = 0, 1

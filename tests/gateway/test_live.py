@@ -12,11 +12,11 @@ import can
 import cantools
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, GatewayState
-from gateway.estimators.base import Status
-from gateway.live import open_bus, run_gateway
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore, GatewayState
+from clutch_gateway.gateway.estimators.base import Status
+from clutch_gateway.gateway.live import open_bus, run_gateway
 
 from .conftest import EchoPS4, RigFrames
 

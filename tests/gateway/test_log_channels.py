@@ -9,12 +9,12 @@ import can
 import cantools
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.errors import LogError
-from gateway.logcheck import check_log
-from gateway.logs import channel_name
-from gateway.replay import ReplayResult, replay
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.logcheck import check_log
+from clutch_gateway.gateway.logs import channel_name
+from clutch_gateway.gateway.replay import ReplayResult, replay
 
 from .conftest import RigFrames
 

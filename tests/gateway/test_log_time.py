@@ -13,13 +13,13 @@ import cantools
 import numpy as np
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.errors import LogError
-from gateway.logcheck import check_log
-from gateway.logs import MAX_GAP, LogClock
-from gateway.replay import replay
-from plant.recorder import record_scenario
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.logcheck import check_log
+from clutch_gateway.gateway.logs import MAX_GAP, LogClock
+from clutch_gateway.gateway.replay import replay
+from clutch_gateway.plant.recorder import record_scenario
 
 from .conftest import RigFrames
 

@@ -8,9 +8,9 @@ import can
 import cantools
 import pytest
 
-from dbc.codec import MessageCodec
-from gateway.cli import main
-from gateway.logcheck import check_log, check_messages
+from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.logcheck import check_log, check_messages
 
 from .conftest import RigFrames
 

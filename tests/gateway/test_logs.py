@@ -20,11 +20,11 @@ import cantools
 import pytest
 from can.io.blf import BLFParseError
 
-from dbc.e2e import profile2_crc
-from gateway.config import GatewayConfig
-from gateway.errors import LogError
-from gateway.logcheck import check_log, check_messages
-from gateway.replay import MAX_GAP, ReplayResult, replay
+from clutch_gateway.dbc.e2e import profile2_crc
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.logcheck import check_log, check_messages
+from clutch_gateway.gateway.replay import MAX_GAP, ReplayResult, replay
 
 from .conftest import RigFrames
 from .watchdog import watchdog

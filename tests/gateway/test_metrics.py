@@ -16,11 +16,11 @@ import cantools
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
-from gateway.live import run_gateway
-from gateway.metrics import MetricsError, MetricsExporter
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore
+from clutch_gateway.gateway.live import run_gateway
+from clutch_gateway.gateway.metrics import MetricsError, MetricsExporter
 
 from .conftest import EchoPS4, RigFrames, corrupted
 
@@ -159,13 +159,13 @@ def test_nothing_is_exported_before_the_first_tick_and_a_taken_port_is_an_error(
 def test_cli_run_serves_metrics_while_it_runs(
     echo: str, caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    caplog.set_level("INFO", logger="gateway.metrics")
+    caplog.set_level("INFO", logger="clutch_gateway.gateway.metrics")
     channel = f"gw-metrics-{uuid.uuid4().hex}"
     scraped: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
 
     def watch() -> None:
         for _ in range(3000):
-            lines = [r.getMessage() for r in caplog.records if r.name == "gateway.metrics"]
+            lines = [r.getMessage() for r in caplog.records if r.name == "clutch_gateway.gateway.metrics"]
             if lines:
                 port = int(lines[0].rsplit(":", 1)[1].split("/")[0])
                 for _ in range(3000):
@@ -204,7 +204,7 @@ def test_metrics_without_the_client_is_one_error_line_naming_the_extra(
     echo: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     monkeypatch.setitem(sys.modules, "prometheus_client", None)
-    monkeypatch.delitem(sys.modules, "gateway.metrics", raising=False)
+    monkeypatch.delitem(sys.modules, "clutch_gateway.gateway.metrics", raising=False)
     channel = f"gw-{uuid.uuid4().hex}"
     code = main(["run", "--interface", "virtual", "--channel", channel, "--estimator", "echo",
                  "--metrics", "127.0.0.1:0"])

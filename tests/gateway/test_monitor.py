@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
 
 
 def test_the_bounds_are_the_chi_square_quantiles() -> None:

@@ -1,6 +1,6 @@
 """Properties of the gateway end to end, frames in and frames out (hypothesis).
 
-A :class:`~gateway.core.GatewayCore` with the registry's estimators (every one of them on
+A :class:`~clutch_gateway.gateway.core.GatewayCore` with the registry's estimators (every one of them on
 some clutch) is fed rig frames with any in-range values, held or changing, with gaps,
 corrupted and foreign frames in between, and ticked at its rate. Every frame it sends is
 a classic 8-byte frame of a TCU message, sealed (cantools' CRC) with a counter that runs
@@ -18,12 +18,12 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc.units import PA_PER_MPA
-from gateway.config import GatewayConfig
-from gateway.core import ESTIMATE_MESSAGES, STATUS_MESSAGE, GatewayCore, GatewayState
-from gateway.estimators.base import CLUTCHES, Status
-from gateway.estimators.registry import BUILTIN
-from gateway.inputs import RIG_INPUTS
+from clutch_gateway.dbc.units import PA_PER_MPA
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import ESTIMATE_MESSAGES, STATUS_MESSAGE, GatewayCore, GatewayState
+from clutch_gateway.gateway.estimators.base import CLUTCHES, Status
+from clutch_gateway.gateway.estimators.registry import BUILTIN
+from clutch_gateway.gateway.inputs import RIG_INPUTS
 
 from .strategies import CODECS, DB, frame, sealed
 

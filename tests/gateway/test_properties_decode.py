@@ -2,9 +2,9 @@
 
 Any ID (standard or extended, in the DBC or not), any payload length (classic 0..8, CAN
 FD up to 64, a classic frame longer than 8), remote, error and FD flags, sealed or
-corrupted payloads and any counter sequence go into :class:`gateway.inputs.InputMonitor`
-(what the live loop and the replay call per frame), :class:`gateway.e2e.E2EReceiver` and
-:func:`gateway.logcheck.check_messages` (what ``clutch-gateway check`` calls). Nothing
+corrupted payloads and any counter sequence go into :class:`clutch_gateway.gateway.inputs.InputMonitor`
+(what the live loop and the replay call per frame), :class:`clutch_gateway.gateway.e2e.E2EReceiver` and
+:func:`clutch_gateway.gateway.logcheck.check_messages` (what ``clutch-gateway check`` calls). Nothing
 raises, every frame is counted exactly once, and a value reaches an input only from a
 frame a reference check (cantools' CRC, a counter model kept here) accepts.
 """
@@ -21,10 +21,10 @@ from cantools.autosar.end_to_end import compute_profile2_crc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.e2e import E2EReceiver, E2EStatus
-from gateway.estimators.base import CLUTCHES, InputState
-from gateway.inputs import RIG_INPUTS, TIME_TOLERANCE, FrameKind, InputMonitor
-from gateway.logcheck import check_messages
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.gateway.estimators.base import CLUTCHES, InputState
+from clutch_gateway.gateway.inputs import RIG_INPUTS, TIME_TOLERANCE, FrameKind, InputMonitor
+from clutch_gateway.gateway.logcheck import check_messages
 
 from .strategies import BY_ID, CODECS, DB, frame_list
 
@@ -32,7 +32,7 @@ RIG_IDS = {CODECS[n].frame_id for n in RIG_INPUTS}
 
 
 class Reference:
-    """The frame checks written out again from the documentation of :mod:`gateway.inputs`.
+    """The frame checks written out again from the documentation of :mod:`clutch_gateway.gateway.inputs`.
 
     cantools' CRC; per message a last good counter, a counter-fault score (+1 per bad
     counter, -1 per good one, saturating), the time of the last accepted frame and a

@@ -6,7 +6,7 @@ any state and age, and ticks at irregular times. Whatever it is fed, it returns 
 :class:`Estimate` that is either "no value" (NaN pressure and std) or a finite pressure
 inside the physical range with a finite, non-negative std, and it is ``ok`` only when
 every input was. The one exception it may raise is the documented
-:class:`~gateway.errors.EstimatorError` (a state no repair recovers), which the gateway
+:class:`~clutch_gateway.gateway.errors.EstimatorError` (a state no repair recovers), which the gateway
 turns into an invalid clutch.
 """
 
@@ -18,8 +18,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.errors import EstimatorError
-from gateway.estimators.base import (
+from clutch_gateway.gateway.errors import EstimatorError
+from clutch_gateway.gateway.estimators.base import (
     INPUT_NAMES,
     ClutchInputs,
     Estimate,
@@ -30,7 +30,7 @@ from gateway.estimators.base import (
     Source,
     Status,
 )
-from gateway.estimators.registry import BUILTIN
+from clutch_gateway.gateway.estimators.registry import BUILTIN
 
 #: (name, clutch) of every built-in estimator.
 SERVED = sorted((name, c) for name, spec in BUILTIN.items() for c in spec.clutches)

@@ -10,11 +10,11 @@ import cantools
 import numpy as np
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.errors import LogError
-from gateway.estimators.base import Status
-from gateway.replay import replay
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.estimators.base import Status
+from clutch_gateway.gateway.replay import replay
 
 from .conftest import RigFrames
 

@@ -9,10 +9,10 @@ import can
 import numpy as np
 import pytest
 
-from gateway.cli import main
-from gateway.errors import GatewayError
-from gateway.replay import ClutchSeries
-from gateway.report import ErrorStats, clutch_report, read_phases
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.errors import GatewayError
+from clutch_gateway.gateway.replay import ClutchSeries
+from clutch_gateway.gateway.report import ErrorStats, clutch_report, read_phases
 
 from .conftest import RigFrames
 from .test_replay import _rig_log

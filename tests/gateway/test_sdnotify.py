@@ -20,11 +20,11 @@ import can
 import cantools
 import pytest
 
-from gateway.cli import main
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore
-from gateway.live import run_gateway
-from gateway.sdnotify import (
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore
+from clutch_gateway.gateway.live import run_gateway
+from clutch_gateway.gateway.sdnotify import (
     MIN_TICK_SHARE,
     NotifyError,
     ServiceNotifier,
@@ -269,7 +269,7 @@ def test_a_missing_socket_is_logged_once_and_the_loop_goes_on(
     finally:
         notifier.close()
     assert summary.ticks == 1500
-    warnings = [r for r in caplog.records if r.name == "gateway.sdnotify"]
+    warnings = [r for r in caplog.records if r.name == "clutch_gateway.gateway.sdnotify"]
     assert len(warnings) == 1 and "cannot notify systemd" in warnings[0].getMessage()
 
 

@@ -21,18 +21,18 @@ import cantools
 import numpy as np
 import pytest
 
-from dbc import load_database
-from gateway.config import GatewayConfig, load_config
-from gateway.core import GatewayCore, estimator_context
-from gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
-from gateway.estimators.ukf import UkfEstimator
-from gateway.replay import ClutchSeries, ReplayResult, replay
-from hil.demo import DemoSettings, run_demo
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.recorder import record, record_scenario
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.config import GatewayConfig, load_config
+from clutch_gateway.gateway.core import GatewayCore, estimator_context
+from clutch_gateway.gateway.estimators.base import ClutchInputs, Estimator, Source, Status, StepOutput
+from clutch_gateway.gateway.estimators.ukf import UkfEstimator
+from clutch_gateway.gateway.replay import ClutchSeries, ReplayResult, replay
+from clutch_gateway.hil.demo import DemoSettings, run_demo
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.recorder import record, record_scenario
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
 
 from ..hil.fake_time import FakeTime
 

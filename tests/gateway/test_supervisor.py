@@ -11,9 +11,9 @@ import math
 import numpy as np
 import pytest
 
-from gateway.estimators.base import Status
-from gateway.estimators.monitor import NisMonitor, RepeatCounter
-from gateway.estimators.supervisor import ConsistencySupervisor, Mode
+from clutch_gateway.gateway.estimators.base import Status
+from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.supervisor import ConsistencySupervisor, Mode
 
 WINDOW = 5
 #: An innovation whose NIS (variance 1) is above the one-sample clip (6.63 at 0.99).

@@ -11,14 +11,21 @@ import numpy as np
 import pytest
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from dbc import load_database
-from gateway.config import GatewayConfig
-from gateway.core import GatewayCore, estimator_context
-from gateway.errors import ConfigError
-from gateway.estimators.base import ClutchInputs, Estimator, EstimatorContext, InputState, Measurement, Status
-from gateway.estimators.model import ModelEstimator
-from gateway.estimators.registry import BUILTIN
-from gateway.estimators.ukf import CholeskySigmaPoints, Mode, UkfEstimator, measure
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.core import GatewayCore, estimator_context
+from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimator,
+    EstimatorContext,
+    InputState,
+    Measurement,
+    Status,
+)
+from clutch_gateway.gateway.estimators.model import ModelEstimator
+from clutch_gateway.gateway.estimators.registry import BUILTIN
+from clutch_gateway.gateway.estimators.ukf import CholeskySigmaPoints, Mode, UkfEstimator, measure
 
 from .conftest import RigFrames
 
@@ -152,7 +159,7 @@ Log = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 @pytest.fixture(scope="module")
 def rig_log(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, float, int], Log]:
     """Record a scenario as ``clutch-plant record`` does, decode clutch A: (t, current, PS4, PS3)."""
-    from plant.recorder import record_scenario
+    from clutch_gateway.plant.recorder import record_scenario
 
     db = load_database()
     sol, prs = db.get_message_by_name("RIG_Solenoid"), db.get_message_by_name("RIG_PressuresA")
@@ -221,9 +228,9 @@ def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
 
 def _fill_time_ratio(seed: int) -> float:
     """The rig's fill time over the model's under --mismatch 0.05: swept volume / orifice-2 area."""
-    from plant.parameters import load_parameter_sets
-    from plant.rig import Rig
-    from plant.scenario import load_scenario
+    from clutch_gateway.plant.parameters import load_parameter_sets
+    from clutch_gateway.plant.rig import Rig
+    from clutch_gateway.plant.scenario import load_scenario
 
     rig = Rig(load_scenario("step"), load_parameter_sets(), seed=seed, mismatch=0.05)
     nominal = load_parameter_sets()["hydraulics"]

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import can
 
-from gateway.cli import main
-from hil.demo import DemoSettings, run_demo
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.hil.demo import DemoSettings, run_demo
 
 
 def test_demo_writes_capture_report_and_plot(tmp_path: Path) -> None:

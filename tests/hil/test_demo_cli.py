@@ -10,10 +10,10 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc import load_database
-from gateway.cli import main
-from hil import demo as demo_module
-from plant.scenario import Scenario
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.cli import main
+from clutch_gateway.hil import demo as demo_module
+from clutch_gateway.plant.scenario import Scenario
 
 _STATUS = load_database().get_message_by_name("TCU_GatewayStatus")
 
@@ -66,7 +66,7 @@ def test_an_out_under_a_file_is_refused(tmp_path: Path, capsys: pytest.CaptureFi
 def test_ctrl_c_stops_the_demo_with_130_and_keeps_the_capture_closed(tmp_path: Path) -> None:
     command = ["demo", "--duration", "600", "--scenario", "step", "--out", str(tmp_path)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "gateway", *command],
+        [sys.executable, "-m", "clutch_gateway.gateway", *command],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -1,6 +1,6 @@
 """Communication faults live: the rig injects them on the virtual bus while the gateway runs.
 
-Each case is one short demo (rig and gateway in one 1 kHz loop, :func:`hil.demo.run_demo`)
+Each case is one short demo (rig and gateway in one 1 kHz loop, :func:`clutch_gateway.hil.demo.run_demo`)
 with one fault at :data:`T`, and judges what the gateway counted (exactly, by the rules
 of docs/faults.md, from what the rig reports it injected) and what its estimates said
 around the fault, read back from the demo's capture as a user would with candump. The
@@ -24,8 +24,8 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc import load_database
-from hil.demo import DemoResult, DemoSettings, run_demo
+from clutch_gateway.dbc import load_database
+from clutch_gateway.hil.demo import DemoResult, DemoSettings, run_demo
 
 DURATION = 0.9
 #: Every fault starts here: the gateway has seen every message for 0.4 s.

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from gateway.report import replay_figure
-from hil.demo import Demo, DemoResult, DemoSettings
-from plant.scenario import load_scenario
+from clutch_gateway.gateway.report import replay_figure
+from clutch_gateway.hil.demo import Demo, DemoResult, DemoSettings
+from clutch_gateway.plant.scenario import load_scenario
 
 from .fake_time import FakeTime
 

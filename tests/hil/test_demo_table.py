@@ -16,11 +16,11 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc import load_database
-from gateway.estimators.base import Estimate, Source, Status
-from gateway.logcheck import check_log
-from hil import demo as demo_module
-from hil.demo import (
+from clutch_gateway.dbc import load_database
+from clutch_gateway.gateway.estimators.base import Estimate, Source, Status
+from clutch_gateway.gateway.logcheck import check_log
+from clutch_gateway.hil import demo as demo_module
+from clutch_gateway.hil.demo import (
     DemoInterrupted,
     DemoSettings,
     RowSchedule,

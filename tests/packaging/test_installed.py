@@ -6,16 +6,15 @@ import os
 import shutil
 import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import pytest
 
-import dbc
-import gateway
-import plant
-from dbc import dbc_path
-from plant.parameters import MODELS, default_parameters
-from plant.scenario import list_scenarios
+from clutch_gateway import dbc, gateway, plant
+from clutch_gateway.dbc import dbc_path
+from clutch_gateway.plant.parameters import MODELS, default_parameters
+from clutch_gateway.plant.scenario import list_scenarios
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -36,7 +35,7 @@ def test_data_files_are_inside_the_imported_packages() -> None:
 )
 def test_tests_run_against_the_installed_copy_not_the_checkout() -> None:
     for pkg in (dbc, plant, gateway):
-        assert Path(pkg.__file__).resolve().parent != REPO / pkg.__name__, pkg.__file__
+        assert Path(pkg.__file__).resolve().parent != REPO / pkg.__name__.rpartition(".")[2], pkg.__file__
         assert "site-packages" in Path(pkg.__file__).parts
 
 
@@ -47,3 +46,12 @@ def test_console_scripts_are_installed() -> None:
         assert path, f"{script} not installed next to {sys.executable}"
         run = subprocess.run([path, "--help"], capture_output=True, text=True, check=False, timeout=60)
         assert run.returncode == 0 and "usage:" in run.stdout
+
+
+def test_the_distribution_installs_one_namespace_and_ships_its_dbc() -> None:
+    # A generic top-level name (another distribution owns `dbc`) would break one of the two.
+    files = metadata.distribution("clutch-gateway").files or []
+    top = {f.parts[0] for f in files if not f.parts[0].startswith("..")}
+    assert {t for t in top if not t.endswith((".dist-info", ".egg-info"))} == {"clutch_gateway"}, top
+    assert any(f.parts[:3] == ("clutch_gateway", "dbc", "clutch_rig.dbc") for f in files)
+    assert dbc_path().name == "clutch_rig.dbc" and dbc_path().is_file()

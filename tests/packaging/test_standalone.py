@@ -14,11 +14,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-import calib
-import dbc
-import gateway
-import hil
-import plant
+from clutch_gateway import calib, dbc, gateway, hil, plant
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -134,7 +130,8 @@ def test_models_md_cross_references_its_own_sections() -> None:
 
 
 def test_clutch_plant_params_cites_the_repositorys_own_documents() -> None:
-    run = subprocess.run([sys.executable, "-m", "plant", "params"], capture_output=True, text=True,
+    run = subprocess.run([sys.executable, "-m", "clutch_gateway.plant", "params"],
+                         capture_output=True, text=True,
                          check=False, timeout=120)
     assert run.returncode == 0, run.stderr
     assert OUTSIDE.search(run.stdout) is None

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from plant.recorder import record_scenario
+from clutch_gateway.plant.recorder import record_scenario
 
 Recorder = Callable[..., Path]
 

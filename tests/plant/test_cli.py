@@ -20,7 +20,7 @@ from typing import Any
 import can
 import pytest
 
-from plant.cli import main
+from clutch_gateway.plant.cli import main
 
 
 def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
@@ -71,10 +71,10 @@ def test_unreadable_parameter_file(tmp_path: Path, capsys: pytest.CaptureFixture
 
 
 def test_parameter_out_of_physical_range(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from plant.parameters import default_parameters
+    from clutch_gateway.plant.parameters import default_parameters
 
     shipped = default_parameters("sensors")
-    text = (Path(sys.modules["plant"].__file__).parent / "params" / "sensors.toml").read_text()  # type: ignore[arg-type]
+    text = (Path(sys.modules["clutch_gateway.plant"].__file__).parent / "params" / "sensors.toml").read_text()  # type: ignore[arg-type]
     assert shipped.scalar("ps4_noise") == 3.0e3
     bad = tmp_path / "sensors.toml"
     bad.write_text(text.replace("value = 3.0e3", "value = -3.0e3", 1))
@@ -97,7 +97,8 @@ def test_bad_mismatch(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
 
 def test_python_dash_m_plant_runs() -> None:
     run = subprocess.run(
-        [sys.executable, "-m", "plant", "scenarios"], capture_output=True, text=True, check=False, timeout=120
+        [sys.executable, "-m", "clutch_gateway.plant", "scenarios"],
+        capture_output=True, text=True, check=False, timeout=120,
     )
     assert run.returncode == 0, run.stderr
     assert "shift-1-2" in run.stdout
@@ -108,7 +109,7 @@ def test_run_on_a_virtual_bus_exits_cleanly() -> None:
         [
             sys.executable,
             "-m",
-            "plant",
+            "clutch_gateway.plant",
             "run",
             "--interface",
             "virtual",
@@ -133,7 +134,7 @@ def test_run_on_a_virtual_bus_exits_cleanly() -> None:
 
 
 def _plant(*args: str, **kwargs: Any) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "plant", *args], text=True, **kwargs)
+    return subprocess.Popen([sys.executable, "-m", "clutch_gateway.plant", *args], text=True, **kwargs)
 
 
 def _wait_for_data(path: Path, size: int, proc: subprocess.Popen[str]) -> None:
@@ -216,7 +217,8 @@ def test_record_shows_progress_on_a_terminal_only_and_not_with_quiet(tmp_path: P
     assert "record step:" in shown and "%|" in shown
     assert "record step" not in _on_a_terminal(*args, "--quiet")
     piped = subprocess.run(
-        [sys.executable, "-m", "plant", *args], capture_output=True, text=True, check=False, timeout=300
+        [sys.executable, "-m", "clutch_gateway.plant", *args],
+        capture_output=True, text=True, check=False, timeout=300,
     )
     assert piped.returncode == 0 and piped.stderr == ""
 
@@ -235,7 +237,7 @@ def test_global_options_after_the_subcommand(capsys: pytest.CaptureFixture[str],
 
 
 def test_a_global_option_before_the_subcommand_is_not_reset_by_it(tmp_path: Path) -> None:
-    from plant.errors import ScenarioError
+    from clutch_gateway.plant.errors import ScenarioError
 
     with pytest.raises(ScenarioError):  # --debug: the traceback, not the one-line error
         main(["--debug", "record", "--scenario", "nope", "--out", str(tmp_path / "x.log")])

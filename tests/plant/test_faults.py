@@ -14,15 +14,15 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc
 
-import plant
-from dbc import load_database
-from dbc.e2e import counter_of, data_id
-from gateway.config import load_config
-from gateway.inputs import InputCounts
-from gateway.replay import replay
-from plant.cli import main
-from plant.errors import ScenarioError
-from plant.fault_grammar import (
+from clutch_gateway import plant
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.e2e import counter_of, data_id
+from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.inputs import InputCounts
+from clutch_gateway.gateway.replay import replay
+from clutch_gateway.plant.cli import main
+from clutch_gateway.plant.errors import ScenarioError
+from clutch_gateway.plant.fault_grammar import (
     Fault,
     FaultError,
     FaultKind,
@@ -31,13 +31,13 @@ from plant.fault_grammar import (
     parse_fault,
     parse_faults,
 )
-from plant.fault_injector import FaultInjector
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.realtime import broadcast
-from plant.recorder import RecordSummary, record_scenario
-from plant.rig import TICK, Rig
-from plant.scenario import load_scenario, parse_scenario
+from clutch_gateway.plant.fault_injector import FaultInjector
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.realtime import broadcast
+from clutch_gateway.plant.recorder import RecordSummary, record_scenario
+from clutch_gateway.plant.rig import TICK, Rig
+from clutch_gateway.plant.scenario import load_scenario, parse_scenario
 
 #: Long enough for clutch A to be engaged (step at 1.0 s) when the dropout hits it.
 DURATION = 1.4

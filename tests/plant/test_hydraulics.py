@@ -4,7 +4,7 @@ Targets (SAGE Adv. Mech. Eng. 2024, DOI 10.1177/16878132241278409, Figs. 3 and 1
 pressure rise and fall about 50 ms, PCV output pressure (PS4) response about 0.1 s, the
 clutch pressure lagging during the fill before PS2, PS3 and PS4 reach line pressure, and
 release times of about 40 ms (PS2) and 60 ms (PS3). Each must lie within a factor of two.
-The measures are defined in :class:`plant.step_response.StepCharacteristics`.
+The measures are defined in :class:`clutch_gateway.plant.step_response.StepCharacteristics`.
 """
 
 from __future__ import annotations
@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from calib.parameters import ParameterError, ParameterSet
-from plant import hydraulics as hy
-from plant.parameters import default_parameters
-from plant.step_response import (
+from clutch_gateway.calib.parameters import ParameterError, ParameterSet
+from clutch_gateway.plant import hydraulics as hy
+from clutch_gateway.plant.parameters import default_parameters
+from clutch_gateway.plant.step_response import (
     FRAME,
     STEP_CURRENT,
     STEP_OFF,

@@ -6,7 +6,13 @@ import numpy as np
 from numba import njit
 from scipy.linalg import expm
 
-from plant.integrator import fd_points, lu_factor, lu_solve, ros2_first_stage, ros2_second_stage
+from clutch_gateway.plant.integrator import (
+    fd_points,
+    lu_factor,
+    lu_solve,
+    ros2_first_stage,
+    ros2_second_stage,
+)
 
 A = np.array([[-1.0e4, 10.0, 0.0], [0.0, -1.0, 5.0], [0.0, -5.0, -0.5]])
 SCALE = (1.0, 1.0, 1.0)

@@ -11,12 +11,12 @@ import cantools
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc
 
-from dbc.e2e import counter_of, data_id
-from plant.frames import RigFramer
-from plant.parameters import load_parameter_sets
-from plant.realtime import broadcast
-from plant.rig import Rig
-from plant.scenario import load_scenario
+from clutch_gateway.dbc.e2e import counter_of, data_id
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.realtime import broadcast
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
 
 
 @pytest.fixture

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from calib.parameters import SOURCE_MARKS
-from plant.parameters import MODELS, default_parameters
+from clutch_gateway.calib.parameters import SOURCE_MARKS
+from clutch_gateway.plant.parameters import MODELS, default_parameters
 
 
 @pytest.mark.parametrize("model", MODELS)

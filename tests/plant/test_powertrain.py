@@ -1,7 +1,7 @@
 """The powertrain of the rig (plant/powertrain.py): idle, gear ratios, clutches, converter, accuracy, shift.
 
 Run as a script to print the calibration figures of ``docs/calibration.md`` (section
-Powertrain): ``PYTHONPATH=. python tests/plant/test_powertrain.py``.
+Powertrain): ``.venv/bin/python tests/plant/test_powertrain.py``.
 """
 
 from __future__ import annotations
@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from calib.parameters import ParameterError, parse_parameters
-from plant import hydraulics, powertrain
-from plant.parameters import MODELS, default_parameters
-from plant.scenario import COMMAND_PERIOD, INPUT_NAMES, load_scenario
+from clutch_gateway.calib.parameters import ParameterError, parse_parameters
+from clutch_gateway.plant import hydraulics, powertrain
+from clutch_gateway.plant.parameters import MODELS, default_parameters
+from clutch_gateway.plant.scenario import COMMAND_PERIOD, INPUT_NAMES, load_scenario
 
 RPM = 30.0 / math.pi
 STEPS = round(COMMAND_PERIOD / powertrain.DEFAULT_STEP)
@@ -137,7 +137,7 @@ def _shift_marks(run: Run, i1: float) -> ShiftMarks:
 
 def _edited(old: str, new: str) -> str:
     """The shipped parameter file with its first ``old`` replaced by ``new``."""
-    src = (resources.files("plant") / "params" / "powertrain.toml").read_text(encoding="utf-8")
+    src = (resources.files("clutch_gateway.plant") / "params" / "powertrain.toml").read_text(encoding="utf-8")
     assert old in src
     return src.replace(old, new, 1)
 

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import check_profile2_crc
 
-from dbc.e2e import counter_of, data_id
-from plant.errors import OutputError
-from plant.frames import RigFramer
-from plant.recorder import open_log_writer, record_scenario
-from plant.sensors import CHANNELS
+from clutch_gateway.dbc.e2e import counter_of, data_id
+from clutch_gateway.plant.errors import OutputError
+from clutch_gateway.plant.frames import RigFramer
+from clutch_gateway.plant.recorder import open_log_writer, record_scenario
+from clutch_gateway.plant.sensors import CHANNELS
 
 DURATION = 0.2  # s: 200 ticks, 3 frames per tick plus a speeds frame every 10
 
@@ -132,11 +132,11 @@ def test_a_sqlite_recording_holds_every_frame_it_reports(tmp_path: Path) -> None
 
 
 def test_a_stop_flag_ends_the_recording_at_a_block_with_the_log_complete(tmp_path: Path) -> None:
-    from dbc import load_database
-    from plant.parameters import load_parameter_sets
-    from plant.recorder import BLOCK_TICKS, record
-    from plant.rig import TICK, Rig
-    from plant.scenario import load_scenario
+    from clutch_gateway.dbc import load_database
+    from clutch_gateway.plant.parameters import load_parameter_sets
+    from clutch_gateway.plant.recorder import BLOCK_TICKS, record
+    from clutch_gateway.plant.rig import TICK, Rig
+    from clutch_gateway.plant.scenario import load_scenario
 
     stop = threading.Event()
     reached: list[float] = []

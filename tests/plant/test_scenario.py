@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from plant.errors import ScenarioError
-from plant.scenario import INPUT_NAMES, list_scenarios, load_scenario, parse_scenario
+from clutch_gateway.plant.errors import ScenarioError
+from clutch_gateway.plant.scenario import INPUT_NAMES, list_scenarios, load_scenario, parse_scenario
 
 BASE = """
 [meta]

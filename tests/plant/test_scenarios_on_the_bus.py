@@ -15,7 +15,7 @@ import cantools
 import numpy as np
 import pytest
 
-from plant.scenario import load_scenario
+from clutch_gateway.plant.scenario import load_scenario
 
 LINE = 1.2  # MPa
 

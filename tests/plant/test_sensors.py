@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from plant.parameters import default_parameters
-from plant.sensors import CHANNEL_INDEX, CHANNELS, SensorModel
+from clutch_gateway.plant.parameters import default_parameters
+from clutch_gateway.plant.sensors import CHANNEL_INDEX, CHANNELS, SensorModel
 
 
 @pytest.fixture

@@ -46,8 +46,8 @@ import cantools
 import numpy as np
 import pytest
 
-from dbc import load_database
-from dbc.e2e import COUNTER_MODULO, counter_of, crc_ok, data_id, profile2_crc
+from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, counter_of, crc_ok, data_id, profile2_crc
 
 from .conftest import unavailable
 

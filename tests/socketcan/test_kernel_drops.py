@@ -11,7 +11,7 @@ import socket
 
 import can
 
-from gateway.kernel_drops import DropCountingSocketcanBus
+from clutch_gateway.gateway.kernel_drops import DropCountingSocketcanBus
 
 CHANNEL = "vcan0"
 BURST = 500

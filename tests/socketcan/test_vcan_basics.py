@@ -21,8 +21,8 @@ import cantools
 import numpy as np
 from cantools.autosar.end_to_end import compute_profile2_crc
 
-from dbc.e2e import data_id
-from plant.rig import TICK
+from clutch_gateway.dbc.e2e import data_id
+from clutch_gateway.plant.rig import TICK
 
 CHANNEL = "vcan0"
 #: The checkout's contract, as a user passes it to ``cantools decode``.
