@@ -266,11 +266,17 @@ def load_parameter_file(path: str | Path, models: Collection[str]) -> ParameterS
 
 
 def packaged_parameters(package: str, model: str, models: Collection[str]) -> ParameterSet:
-    """Return the parameters of ``model`` shipped as ``<package>/params/<model>.toml``."""
+    """Return the parameters of ``model`` shipped as ``<package>/params/<model>.toml``.
+
+    ``package`` is the installed name (``clutch_gateway.plant``); the origin that messages
+    and ``clutch-plant params`` show is the file's place in the repository
+    (``plant/params/hydraulics.toml``), where a user finds and edits it.
+    """
     if model not in models:
         raise ParameterError(f"no shipped parameter file for model {model!r}")
     res = resources.files(package) / "params" / f"{model}.toml"
-    return parse_parameters(res.read_text(encoding="utf-8"), f"{package}/params/{model}.toml", models)
+    folder = package.rpartition(".")[2]
+    return parse_parameters(res.read_text(encoding="utf-8"), f"{folder}/params/{model}.toml", models)
 
 
 def load_parameter_sets(
