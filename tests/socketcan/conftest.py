@@ -10,10 +10,19 @@ Where they run:
 - If no guest can be had either, that test is skipped with the reason, or fails when
   ``CLUTCH_REQUIRE_SOCKETCAN=1`` (CI sets it), so CI never passes without them.
 
+The guest is software-emulated (QEMU TCG), 15-40x slower than the host: the Python
+plant cannot keep its 1 ms tick there. The rig traffic that must come at its real rate is
+therefore recorded on the host beforehand (``clutch-plant record``, :data:`RIG_LOGS`),
+where it runs fast, and played into vcan0 by ``canplayer`` (C, which keeps the log's
+pace). The tests judge behaviour (frames both ways, E2E, status honesty, link faults,
+signals); the accuracy of the estimates is judged on the host.
+
 To add a test, put it in a ``test_*.py`` here and use the fixtures below: ``candump``
-(a capture already listening on vcan0), ``tools`` (paths of the commands) and
-``tool_env`` (the environment to run them in); ``start_candump`` starts captures that
-last across the tests of a module (for tests that share long-running processes).
+(a capture already listening on vcan0), ``tools`` (paths of the commands),
+``tool_env`` (the environment to run them in) and ``rig_logs`` (the recorded rig
+traffic); ``start_candump`` starts captures that last across the tests of a module (for
+tests that share long-running processes). ``test_guest_harness.py`` holds the tests of
+this harness itself, which run where pytest runs, never in the guest.
 """
 
 from __future__ import annotations
@@ -25,8 +34,9 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,9 +56,23 @@ GUEST_RUNNER_FIXTURE = "guest_run"
 #: functions that a short run of the plant on the host compiles and caches (in the
 #: virtual environment) are valid in the guest too.
 GUEST_NUMBA_ENV = {"NUMBA_CPU_NAME": "generic"}
-#: A run of vcan-vm that is still going by then is stuck (the guest has its own 600 s
-#: limit; the rest is apt fetching QEMU and the kernel on a fresh machine).
+#: A run of vcan-vm that is still going by then is stuck. The guest's run takes about 4
+#: minutes on an idle 2-core machine and 6-7 with a CPU-bound process beside it; the guest
+#: gets this less a minute (the rest is apt fetching QEMU and the kernel on a fresh machine).
 GUEST_RUN_TIMEOUT = 1800
+#: pytest's options in the guest: every outcome in the short summary, the failures'
+#: tracebacks short, so that the host's failure message can carry them whole.
+GUEST_PYTEST_ARGS = ("-p", "no:cacheprovider", "-rA", "--tb=short")
+#: The module of this harness's own tests: run where pytest runs, never in the guest.
+HARNESS_TESTS = "test_guest_harness.py"
+#: The rig traffic the tests play with canplayer: log name -> ``clutch-plant record``
+#: arguments. The step scenario (3 s, clutch A's current 0 -> 0.3 A -> 0 at 1 s and 2 s)
+#: with ideal sensors: its currents are piecewise constant, so a gateway that takes its
+#: frames late or loses some still holds the same current values as one that takes them
+#: all on time (see test_gateway_vcan.py's replay test).
+RIG_LOGS: dict[str, tuple[str, ...]] = {"step": ("--scenario", "step", "--noiseless")}
+#: Folder of the recorded logs: set for the guest's run, where recording would take minutes.
+RIG_LOGS_ENV = "CLUTCH_SOCKETCAN_RIG_LOGS"
 
 _CANDUMP_LINE = re.compile(r"^\((?P<ts>\d+\.\d+)\) \S+ (?P<id>[0-9A-F]{3,8})#(?P<data>[0-9A-F]*)")
 
@@ -86,7 +110,7 @@ def unavailable(reason: str) -> None:
 
 @pytest.hookimpl(trylast=True)  # after -k/-m/--deselect: the guest re-runs what is selected
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    ours = [item for item in items if HERE in item.path.parents]
+    ours = [item for item in items if HERE in item.path.parents and item.path.name != HARNESS_TESTS]
     tests = [item for item in ours if GUEST_RUNNER_FIXTURE not in getattr(item, "fixturenames", ())]
     config.stash[_guest_nodeids] = [item.nodeid for item in tests]
     if VCAN_MISSING is not None:
@@ -114,12 +138,33 @@ class GuestRun:
         return {}
 
     def report(self) -> str:
-        """The end of what the guest printed, for a failure message."""
-        return "\n".join([*self.stdout.splitlines()[-60:], *self.stderr.splitlines()[-20:]])
+        """Why the guest's run failed, for the failure message: pytest's failure and error
+        sections (each failed test's traceback with its assertion message), its short test
+        summary of those outcomes, the closing line, and the end of the stderr (vcan-vm's
+        own errors, a crash before pytest began)."""
+        lines = self.stdout.splitlines()
+        kept: list[str] = []
+        section = ""
+        for line in lines:
+            header = re.fullmatch(r"=+ (.+?) =+", line)
+            if header:
+                section = header[1]
+                if section in ("FAILURES", "ERRORS"):
+                    kept.append(line)
+                continue
+            summary = section == "short test summary info" and not line.startswith(("PASSED ", "SKIPPED "))
+            if section in ("FAILURES", "ERRORS") or summary:
+                kept.append(line)
+        closing = next((line for line in reversed(lines) if re.fullmatch(r"=+ .+ in [\d.]+s.* =+", line)), "")
+        if not kept:  # no test failed: pytest itself did, or the guest
+            kept = lines[-40:]
+        elif closing:
+            kept.append(closing)
+        return "\n".join([*kept, *self.stderr.splitlines()[-20:]])
 
 
 @pytest.fixture
-def guest_run(request: pytest.FixtureRequest, tmp_path: Path) -> GuestRun:
+def guest_run(request: pytest.FixtureRequest) -> GuestRun:
     if VCAN_MISSING is None:
         pytest.skip(f"{CHANNEL} is usable here: the SocketCAN tests ran on it directly")
     nodeids = request.config.stash[_guest_nodeids]
@@ -128,22 +173,37 @@ def guest_run(request: pytest.FixtureRequest, tmp_path: Path) -> GuestRun:
     if not sys.platform.startswith("linux"):
         unavailable(f"{VCAN_MISSING}, and the vcan-vm guest needs a Linux host")
     env = {**os.environ, **GUEST_NUMBA_ENV}
-    # Only a head start: if it fails, the same failure shows in the guest's run of the tests.
-    subprocess.run([str(Path(sys.executable).parent / "clutch-plant"), "record", "--scenario", "step",
-                    "--duration", "0.01", "--out", str(tmp_path / "warm-up.log")],
-                   env=env, stdin=subprocess.DEVNULL, capture_output=True, check=False)
-    # A whole guest run takes 3-5 minutes here; the margin is for a loaded CI machine.
-    command = [str(ROOT / "deploy" / "vcan-vm"), "--timeout", str(GUEST_RUN_TIMEOUT - 60), "--",
-               sys.executable, "-m", "pytest", "-p", "no:cacheprovider", "-rA", *nodeids]
-    try:
-        done = subprocess.run(command, cwd=ROOT, env=env, stdin=subprocess.DEVNULL, capture_output=True,
-                              text=True, timeout=GUEST_RUN_TIMEOUT, check=False)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"deploy/vcan-vm did not finish within {GUEST_RUN_TIMEOUT} s", pytrace=False)
+    # The guest sees the host's root but has its own /tmp: the logs go in the checkout,
+    # which it shares writable, and are removed after the run. Recording them also fills
+    # numba's cache for the guest (GUEST_NUMBA_ENV).
+    with tempfile.TemporaryDirectory(prefix=".socketcan-rig-logs-", dir=ROOT) as logs:
+        record_rig_logs(Path(logs), str(Path(sys.executable).parent / "clutch-plant"), env)
+        command = [str(ROOT / "deploy" / "vcan-vm"), "--timeout", str(GUEST_RUN_TIMEOUT - 60), "--",
+                   sys.executable, "-m", "pytest", *GUEST_PYTEST_ARGS, *nodeids]
+        try:
+            done = subprocess.run(command, cwd=ROOT, env={**env, RIG_LOGS_ENV: logs},
+                                  stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                                  timeout=GUEST_RUN_TIMEOUT, check=False)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"deploy/vcan-vm did not finish within {GUEST_RUN_TIMEOUT} s", pytrace=False)
     if done.returncode == VCAN_VM_UNAVAILABLE:
         errors = [line for line in done.stderr.splitlines() if line.startswith("vcan-vm: error:")]
         unavailable(f"{VCAN_MISSING}, and no vcan-vm guest: {errors[-1] if errors else done.stderr.strip()}")
     return GuestRun(nodeids, done.returncode, done.stdout, done.stderr)
+
+
+def record_rig_logs(folder: Path, clutch_plant: str, env: Mapping[str, str]) -> dict[str, Path]:
+    """Record each log of :data:`RIG_LOGS` into ``folder`` as ``NAME.log`` (candump format,
+    channel vcan0, so that ``canplayer -I`` sends it there); name -> path."""
+    logs = {}
+    for name, args in RIG_LOGS.items():
+        path = folder / f"{name}.log"
+        done = subprocess.run([clutch_plant, "record", *args, "--channel", CHANNEL, "--out", str(path)],
+                              env=dict(env), stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                              check=False)
+        assert done.returncode == 0, f"clutch-plant record {' '.join(args)} failed:\n{done.stderr}"
+        logs[name] = path
+    return logs
 
 
 @dataclass(frozen=True)
@@ -178,6 +238,20 @@ def tool_env(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     """Environment of the commands: ``cantools`` imports matplotlib, which wants a writable
     config folder (the guest's home is read-only) and builds its font cache there once."""
     return {**os.environ, "MPLCONFIGDIR": str(tmp_path_factory.mktemp("mplconfig"))}
+
+
+@pytest.fixture(scope="session")
+def rig_logs(tools: Tools, tool_env: dict[str, str],
+             tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """Name -> path of each recorded log of :data:`RIG_LOGS`: the host's recordings in the
+    guest, recorded here otherwise (a host with vcan0 records them in seconds)."""
+    given = os.environ.get(RIG_LOGS_ENV)
+    if given:
+        logs = {name: Path(given) / f"{name}.log" for name in RIG_LOGS}
+        missing = [str(path) for path in logs.values() if not path.is_file()]
+        assert not missing, f"{RIG_LOGS_ENV}={given} lacks {missing}"
+        return logs
+    return record_rig_logs(tmp_path_factory.mktemp("rig-logs"), tools.clutch_plant, tool_env)
 
 
 @dataclass(frozen=True)

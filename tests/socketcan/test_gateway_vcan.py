@@ -1,30 +1,29 @@
-"""The gateway daemon on a real SocketCAN vcan0, with the rig emulator and the standard tools
-as separate processes (see conftest.py for where this runs).
+"""The gateway daemon on a real SocketCAN vcan0, with the rig's traffic and the standard
+tools as separate processes (see conftest.py for where this runs).
 
-One plant and one gateway run through the whole module, as on a rig bench. The
-module-scoped fixtures are the steps of that one session, each starting after the one it
-depends on: live traffic captured, the plant stopped, the link taken down and up, a flood
-of unrelated frames, a recorded log played back with a bad-CRC and a short frame,
-SIGTERM. Each step keeps what it saw; the tests judge it. A test selected alone still
-runs the steps before the one it needs. The plant is stopped right after the live capture
-because it keeps one of the guest's two CPUs busy (it simulates the ticks it skips): the
-tools run on that capture (cantools, the replay) then have both.
+One gateway runs through the whole module, as on a rig bench. The module-scoped
+fixtures are the steps of that one session, each starting after the one it depends on:
+the rig's traffic played into vcan0 and captured with the gateway's answers, the silence
+after it, the link taken down and up, a flood of unrelated frames, the log played again
+and followed by a bad-CRC and a short frame, SIGTERM. Each step keeps what it saw; the
+tests judge it. A test selected alone still runs the steps before the one it needs.
 
 The guest that runs these on hosts without CAN is software-emulated (QEMU TCG), 15-40x
 slower than the host. Choices made for it:
 
+* The rig's traffic is a log of the step scenario recorded on the host (conftest's
+  ``rig_logs``) and played by ``canplayer -I`` at its real rate, 3100 frames/s: the
+  Python plant sends only a few of its ticks per second in the guest, fewer under load.
 * The gateway runs ``--estimator valve --rate 100`` on both clutches. The valve model is
   plain Python: the ``model`` and ``ukf`` estimators are numba-compiled, which costs
   40-60 s per process on a cold cache in the guest, and the UKF cannot keep 1 kHz there.
-  100 Hz is the valve model's own rate (Gao et al. discretise at it), and a 10 ms tick is
-  what the emulated guest keeps most of the time.
-* The plant cannot keep its 1 ms tick there (it sends one tick in a hundred or fewer and
-  skips the rest, by design), so the gateway's inputs time out between the plant's ticks and most
-  of its estimates go out ``invalid``, the others ``ok`` or ``degraded``: nothing here
-  expects ``ok``.
-* Assertions are about behaviour: counts in wide bands, medians, counters, CRCs, states.
-  Every wait polls for what it waits for, with a deadline far beyond what it needs; none
-  is a timing assertion.
+  100 Hz is the valve model's own rate (Gao et al. discretise at it).
+* Even so the guest's gateway cannot take 3100 frames/s as they come: it reads a few
+  dozen frames per tick, skips ticks, and the kernel drops what its socket cannot hold
+  (counted, SO_RXQ_OVFL). Nothing here expects it to keep up: the assertions are about
+  behaviour (E2E, decoding, counts derived from what was sent, statuses, what a replay of
+  the same inputs gives), none about accuracy or timing. Every wait polls for what it
+  waits for, with a deadline far beyond what it needs.
 """
 
 from __future__ import annotations
@@ -43,7 +42,6 @@ from pathlib import Path
 from typing import Any
 
 import cantools
-import numpy as np
 import pytest
 
 from dbc import load_database
@@ -59,19 +57,14 @@ RATE_HZ = 100
 #: Generous guard for one command or one wait: imports alone take ~10 s in the guest.
 PROCESS_TIMEOUT = 480
 #: Longest wait for a daemon's frames once it runs (the guest can stall for seconds).
-WAIT = 90.0
-#: Plant time the live capture covers: the step scenario's current is 0.3 A on clutch A
-#: over [1, 2) s, so 3 s holds the step up and down.
-LIVE_PLANT_TIME = 3.2
-#: The plant runs until the test stops it (SIGTERM), far longer than the module needs.
-PLANT_DURATION = 900
+WAIT = 180.0
 
 _DB = load_database()
 MSG = {m.name: m for m in _DB.messages}
 RIG_IDS = {MSG[n].frame_id for n in ("RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds")}
 EST_A, EST_B, STATUS = (MSG[n].frame_id for n in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus"))
 TCU_IDS = {EST_A, EST_B, STATUS}
-SOLENOID, PRESSURES_A = MSG["RIG_Solenoid"].frame_id, MSG["RIG_PressuresA"].frame_id
+PRESSURES_A = MSG["RIG_PressuresA"].frame_id
 #: candump filters: the gateway's frames (0x200-0x21F), the flood's ID.
 TCU_FILTER = ",200:7E0"
 FLOOD_ID = 0x7FF
@@ -81,6 +74,8 @@ OK, DEGRADED, INVALID = 1, 2, 3
 STATE_DEGRADED, STATE_STOPPING = 2, 3
 #: Clutch A's estimate on the step's plateau (0.3 A): about 1.2 MPa (the line pressure).
 PLATEAU_MPA = 0.6
+#: Status frames in a row that make the gateway "quiet" (see :func:`quiet_tail`).
+QUIET_STATUS_FRAMES = 3
 
 _LINE = re.compile(r"^\((?P<ts>\d+\.\d+)\) \S+ (?P<id>[0-9A-F]{3,8})#(?P<data>[0-9A-F]*)(?:\s+[RT])?$")
 _GW_SUMMARY = re.compile(
@@ -90,7 +85,6 @@ _GW_SUMMARY = re.compile(
 _GW_COUNTS = re.compile(
     r"crc errors (\d+), counter errors (\d+), timeouts (\d+), malformed (\d+); unknown (\d+)"
 )
-_PLANT_SUMMARY = re.compile(r"sent (\d+) frames in \d+ ticks; skipped ticks \d+; send errors (\d+)")
 _REPLAYED = re.compile(r"replayed .*: [\d.]+ s of log, (\d+) frames, (\d+) ticks, (\d+) gateway frames")
 
 
@@ -128,7 +122,7 @@ _followed: dict[Path, tuple[int, list[Frame]]] = {}
 def captured(dump: Any) -> list[Frame]:
     """What a running capture holds so far (its complete lines). Read on from where the last
     call stopped: parsing a growing capture afresh on every poll would take the emulated
-    guest most of a CPU, which the plant needs."""
+    guest most of a CPU, which the gateway needs."""
     pos, frames = _followed.get(dump.path, (0, []))
     with dump.path.open("rb") as file:
         file.seek(pos)
@@ -151,6 +145,33 @@ def wait_for(condition: Callable[[], bool], timeout: float = WAIT) -> bool:
             return False
         time.sleep(0.25)
     return True
+
+
+def after_last_rig(frames: list[Frame]) -> list[Frame]:
+    """The frames after the last rig frame of a capture, in capture order."""
+    last = max((i for i, f in enumerate(frames) if f.can_id in RIG_IDS), default=-1)
+    return frames[last + 1:]
+
+
+def quiet_tail(frames: list[Frame]) -> list[Frame]:
+    """The end of a capture where the gateway estimates nothing: the frames after the
+    last estimate that carried a value, or that came before the last rig frame.
+
+    The gateway works through the frames its socket queued for a while after the last one
+    came (in the guest, seconds), stamping each with the tick that reads it: estimates
+    with a value after the last rig frame are legitimate. Once its queue is empty its
+    inputs time out within two ticks, and from then on no estimate may carry a value.
+    """
+    rest = after_last_rig(frames)
+    valued = [i for i, f in enumerate(rest) if f.can_id in (EST_A, EST_B) and f.decode()["Status"] != INVALID]
+    return rest[max(valued, default=-1) + 1:]
+
+
+def is_quiet(frames: list[Frame]) -> bool:
+    """Whether the gateway has gone quiet: :data:`QUIET_STATUS_FRAMES` status frames, with
+    estimates of both clutches, in :func:`quiet_tail`."""
+    tail = quiet_tail(frames)
+    return len(of(tail, STATUS)) >= QUIET_STATUS_FRAMES and bool(of(tail, EST_A)) and bool(of(tail, EST_B))
 
 
 _STARTED = time.monotonic()
@@ -203,17 +224,13 @@ class Daemon:
 @dataclass
 class Bench:
     gateway: Daemon
-    plant: Daemon
-    recorder: Daemon
-    #: The log the recorder writes for the playback step.
-    step_log: Path
-    #: Capture of everything from the plant's start until it has stopped.
-    live: Any
+    #: The rig's traffic, recorded on the host: what canplayer plays.
+    rig_log: Path
     folder: Path
 
 
 @pytest.fixture(scope="module")
-def bench(start_candump, tools, tool_env, tmp_path_factory: pytest.TempPathFactory  # type: ignore[no-untyped-def]
+def bench(tools, tool_env, rig_logs: dict[str, Path], tmp_path_factory: pytest.TempPathFactory  # type: ignore[no-untyped-def]
           ) -> Iterator[Bench]:
     global _STARTED
     _STARTED = time.monotonic()
@@ -221,86 +238,62 @@ def bench(start_candump, tools, tool_env, tmp_path_factory: pytest.TempPathFacto
     gateway = Daemon("gateway", [tools.clutch_gateway, "run", "--interface", "socketcan",
                                  "--channel", CHANNEL, "--estimator", ESTIMATOR, "--rate", str(RATE_HZ)],
                      tool_env, folder)
-    # The log for the playback step, recorded on the other CPU while the gateway starts.
-    step_log = folder / "step.log"
-    recorder = Daemon("record", [tools.clutch_plant, "record", "--scenario", "step", "--duration", "1",
-                                 "--channel", CHANNEL, "--out", str(step_log)], tool_env, folder)
-    daemons = [gateway, recorder]
     try:
-        # The plant starts once the gateway runs, so that the gateway sees the whole step.
         started = wait_for(lambda: not gateway.alive() or "gateway on " in gateway.stdout(), PROCESS_TIMEOUT)
         assert started and gateway.alive(), f"the gateway did not start\n{gateway.report()}"
         note("gateway running")
-        plant = Daemon("plant", [tools.clutch_plant, "run", "--interface", "socketcan", "--channel", CHANNEL,
-                                 "--scenario", "step", "--duration", str(PLANT_DURATION)], tool_env, folder)
-        daemons.append(plant)
-        # The capture starts with the plant's broadcast (the step comes 1 s into it): the
-        # gateway's frames from its start up to then would only make cantools' work longer.
-        started = wait_for(lambda: not plant.alive() or "broadcasting " in plant.stdout(), PROCESS_TIMEOUT)
-        assert started and plant.alive(), f"the plant did not start\n{plant.report()}"
-        live = start_candump("live")
-        note("plant broadcasting")
-        yield Bench(gateway, plant, recorder, step_log, live, folder)
+        yield Bench(gateway, rig_logs["step"], folder)
     finally:
-        for daemon in daemons:
-            daemon.stop()
+        gateway.stop()
 
 
 @dataclass(frozen=True)
-class LiveCapture:
+class Played:
+    """One ``canplayer -I`` of the rig's log into vcan0, captured with the gateway's answers."""
+
+    status: int
+    stderr: str
+    #: Frames of the log.
+    played: int
+    #: The capture: from before the playback until the gateway went quiet after it.
     path: Path
-    frames: list[Frame]
+    frames: tuple[Frame, ...]
+    #: Whether it went quiet (see :func:`is_quiet`) before the capture was stopped.
+    quiet: bool
+
+
+def play_and_capture(name: str, bench: Bench, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
+                     ) -> tuple[Played, Any]:
+    """Play the rig's log while capturing everything, then wait until every frame of it is
+    captured and the gateway has gone quiet. The capture is still running on return."""
+    played = parse(bench.rig_log.read_text())
+    dump = start_candump(name)
+    play = run([tools.canplayer, "-I", str(bench.rig_log)], tool_env)
+    wait_for(lambda: len(of(captured(dump), *RIG_IDS)) >= len(played))
+    quiet = wait_for(lambda: not bench.gateway.alive() or is_quiet(captured(dump)))
+    text = dump.path.read_text()
+    path = bench.folder / f"{name}.log"
+    path.write_text(text[: text.rfind("\n") + 1])
+    frames = tuple(parse(path.read_text()))
+    return Played(play.returncode, play.stderr, len(played), path, frames, quiet), dump
 
 
 @pytest.fixture(scope="module")
-def live_capture(bench: Bench) -> LiveCapture:
-    """Step 1: the plant's step scenario and the gateway's answers, all of it in one capture
-    (the capture so far, copied: it goes on for the next step)."""
-
-    def plant_time() -> float:
-        rig = of(captured(bench.live), *RIG_IDS)
-        return rig[-1].timestamp - rig[0].timestamp if rig else 0.0
-
-    done = wait_for(lambda: not bench.plant.alive() or plant_time() >= LIVE_PLANT_TIME, PROCESS_TIMEOUT)
-    assert done and bench.plant.alive(), f"the plant did not run\n{bench.plant.report()}"
-    text = bench.live.path.read_text()
-    path = bench.folder / "live.log"
-    path.write_text(text[: text.rfind("\n") + 1])
-    note("live capture taken")
-    return LiveCapture(path, parse(path.read_text()))
+def live(bench: Bench, start_candump, tools, tool_env) -> Played:  # type: ignore[no-untyped-def]
+    """Step 1: the rig's step traffic at its real rate and the gateway's answers, in one
+    capture, until the gateway has gone quiet after it."""
+    result, dump = play_and_capture("live", bench, start_candump, tools, tool_env)
+    dump.stop()
+    note("live playback captured")
+    return result
 
 
 @dataclass(frozen=True)
-class PlantStop:
-    status: int | None
-    stdout: str
-    last_rig: float
-    frames: tuple[Frame, ...]
-
-
-#: Gateway time after the plant's last frame by which its inputs have all timed out
-#: (RIG_Speeds, the slowest, after 5 x 10 ms), with room for a late tick in the guest.
-SETTLED = 1.0
-
-
-@pytest.fixture(scope="module")
-def plant_stopped(bench: Bench, live_capture: LiveCapture) -> PlantStop:
-    """Step 2: SIGTERM to the plant; the gateway goes on without inputs. In the live capture,
-    still running: in the guest the plant may have sent its last frame seconds ago."""
-    status = bench.plant.stop()
-
-    def after_stop() -> list[Frame]:
-        frames = captured(bench.live)
-        rig = of(frames, *RIG_IDS)
-        last = rig[-1].timestamp if rig else -math.inf
-        return [f for f in of(frames, STATUS) if f.timestamp > last + SETTLED]
-
-    wait_for(lambda: not bench.gateway.alive() or len(after_stop()) >= 3)
-    bench.live.stop()
-    frames = parse(bench.live.path.read_text())
-    rig = of(frames, *RIG_IDS)
-    note("plant stopped")
-    return PlantStop(status, bench.plant.stdout(), rig[-1].timestamp if rig else math.nan, tuple(frames))
+class Analyses:
+    decode: Tool
+    replay: Tool
+    rig_lines: int
+    replay_out: Path
 
 
 class Tool:
@@ -321,29 +314,18 @@ class Tool:
         return subprocess.CompletedProcess(self.args, self.proc.returncode, out, err)
 
 
-@dataclass(frozen=True)
-class Analyses:
-    decode: Tool
-    replay: Tool
-    rig_lines: int
-    replay_out: Path
-
-
 @pytest.fixture(scope="module")
-def analyses(live_capture: LiveCapture, plant_stopped: PlantStop, tools, tool_env  # type: ignore[no-untyped-def]
-             ) -> Iterator[Analyses]:
-    """``cantools decode`` and ``clutch-gateway replay`` of the live capture, for tests 1 and 2.
-
-    Started together once the plant has stopped (it keeps a CPU busy in the guest): each
-    takes 30-40 s in the guest, mostly imports, and side by side they take one CPU each."""
+def analyses(live: Played, tools, tool_env) -> Iterator[Analyses]:  # type: ignore[no-untyped-def]
+    """``cantools decode`` and ``clutch-gateway replay`` of the live capture, side by side
+    (each takes 30-40 s in the guest, mostly imports)."""
     # The rig's frames alone for the replay: its output then holds only its own TCU frames.
-    rig_lines = [line for line, f in zip(live_capture.path.read_text().splitlines(), live_capture.frames,
-                                         strict=True) if f.can_id in RIG_IDS]
-    rig_log = live_capture.path.with_name("rig.log")
+    rig_lines = [line for line, f in zip(live.path.read_text().splitlines(), live.frames, strict=True)
+                 if f.can_id in RIG_IDS]
+    rig_log = live.path.with_name("rig.log")
     rig_log.write_text("\n".join(rig_lines) + "\n")
-    out = live_capture.path.with_name("replayed.log")
+    out = live.path.with_name("replayed.log")
     started = Analyses(
-        Tool([tools.cantools, "decode", "--single-line", str(DBC)], tool_env, stdin=live_capture.path),
+        Tool([tools.cantools, "decode", "--single-line", str(DBC)], tool_env, stdin=live.path),
         Tool([tools.clutch_gateway, "replay", str(rig_log), "--estimator", ESTIMATOR, "--rate", str(RATE_HZ),
               "--out", str(out)], tool_env),
         len(rig_lines), out)
@@ -354,18 +336,18 @@ def analyses(live_capture: LiveCapture, plant_stopped: PlantStop, tools, tool_en
         tool.proc.communicate()
 
 
-def test_live_gateway_answers_the_plant_with_valid_frames(live_capture: LiveCapture, analyses: Analyses,
-                                                          db: cantools.database.can.Database) -> None:
-    frames = live_capture.frames
+def test_live_gateway_answers_the_rig_with_valid_frames(live: Played, analyses: Analyses,
+                                                        db: cantools.database.can.Database) -> None:
+    assert live.status == 0, live.stderr
+    frames = list(live.frames)
     est_a, est_b, status = of(frames, EST_A), of(frames, EST_B), of(frames, STATUS)
-    ticks = of(frames, SOLENOID)
-    print(f"live capture: {len(frames)} frames, {len(ticks)} plant ticks, "
+    print(f"live capture: {len(frames)} frames, {len(of(frames, *RIG_IDS))} of the rig, "
           f"{len(est_a)} + {len(est_b)} estimates, {len(status)} status frames")
-    print("plant ticks (s, A):",
-          [(round(f.timestamp - ticks[0].timestamp, 2), round(f.decode()["CurrentA"], 2)) for f in ticks])
-    assert len(est_a) >= 20 and len(est_b) >= 20 and len(status) >= 3
+    # The kernel delivered the whole log to the capture.
+    assert len(of(frames, *RIG_IDS)) == live.played
+    assert est_a and est_b and len(status) >= 2, frames[-20:]
 
-    # Every captured line, plant's and gateway's, decodes with the contract.
+    # Every captured line, the rig's and the gateway's, decodes with the contract.
     decoded = analyses.decode.result()
     assert decoded.returncode == 0, decoded.stderr
     lines = decoded.stdout.splitlines()
@@ -376,7 +358,7 @@ def test_live_gateway_answers_the_plant_with_valid_frames(live_capture: LiveCapt
         assert m and m[1] in names, f"cantools could not decode: {line}"
 
     # The E2E protection of every frame: a valid CRC, and counters that run on without a
-    # gap (both senders send every frame they seal).
+    # gap (the log's, and the gateway's, which seals only what it sends).
     for frame_id in RIG_IDS | TCU_IDS:
         mine = of(frames, frame_id)
         did = data_id(db.get_message_by_frame_id(frame_id))
@@ -385,13 +367,15 @@ def test_live_gateway_answers_the_plant_with_valid_frames(live_capture: LiveCapt
                  for a, b in itertools.pairwise(mine)}
         assert steps <= {1}, f"{frame_id:#x}: counter steps {steps}"
 
-    # The status frame goes out once per 100 ms slot of the gateway's schedule (one frame
-    # for the slots a late tick missed), the estimates on every tick: at most 10 of them per
-    # status frame at 100 Hz. By the capture's clock, the median gap is about 100 ms: the
-    # band is wide, the guest's scheduling is not the gateway's.
-    assert len(est_a) <= (RATE_HZ // 10) * (len(status) + 1)
-    gaps = np.diff([f.timestamp for f in status])
-    assert 0.05 <= float(np.median(gaps)) <= 0.5, gaps
+    # The status frame goes out once per 100 ms slot of the gateway's schedule, on a tick
+    # that also sends both estimates, and one frame for the slots a late tick missed: from
+    # one status frame to the next (the estimates of the next one's tick included) the
+    # gateway ran 1 to 10 ticks at 100 Hz, whatever it skipped.
+    at = {id(f): i for i, f in enumerate(frames)}
+    for a, b in itertools.pairwise(status):
+        between = frames[at[id(a)] + 1: at[id(b)]]
+        per_slot = (len(of(between, EST_A)), len(of(between, EST_B)))
+        assert all(1 <= n <= RATE_HZ // 10 for n in per_slot), (per_slot, a, b)
 
     # What the estimates carry: the valve model on both clutches, a status for each, and
     # clutch A's step seen (the plateau at 0.3 A) in the estimates that are not invalid.
@@ -401,52 +385,41 @@ def test_live_gateway_answers_the_plant_with_valid_frames(live_capture: LiveCapt
     valid_a = [v["ClutchPressure"] for v in values_a if v["Status"] in (OK, DEGRADED)]
     assert valid_a and max(valid_a) >= PLATEAU_MPA, valid_a
     assert min(valid_a) <= 0.1, valid_a  # and before or after it, the open clutch
-    assert [f.decode()["State"] for f in status][-1] in (1, STATE_DEGRADED)  # running or degraded
 
 
-#: How far an estimate may be from the rig's PS3, MPa: the gateway issue's maximum error,
-#: applied here to the median (see the test).
-TRACKING_MPA = 0.1
-
-
-def test_live_estimates_track_the_rigs_clutch_pressure(live_capture: LiveCapture) -> None:
-    # Each estimate that carries a value, against the last PS3 the capture holds before it.
-    # In the guest the plant sends one tick in a hundred or fewer, so that PS3 may be tens
-    # of ms old while the pressure moves: the bound is on the median over the capture and
-    # over clutch A's plateau, the instants the pressure holds still, not on the maximum.
-    frames = live_capture.frames
-    for est_id, name in ((EST_A, "RIG_PressuresA"), (EST_B, "RIG_PressuresB")):
-        truth = [(f.timestamp, f.decode()["PS3"]) for f in of(frames, MSG[name].frame_id)]
-        times = np.array([t for t, _ in truth])
-        pairs = []
-        for t, estimate in _estimates(frames, est_id):
-            k = int(np.searchsorted(times, t, side="right")) - 1
-            if k >= 0:
-                pairs.append((truth[k][1], estimate))
-        # The guest's plant sends 20-40 ticks over the capture: a value follows each.
-        assert len(pairs) >= 5, f"{name}: {len(pairs)} estimates with a value after a PS3"
-        errors = np.array([abs(e - ps3) for ps3, e in pairs])
-        print(f"{name}: {len(pairs)} estimates, |estimate - PS3| median {np.median(errors):.3f} MPa, "
-              f"p90 {np.percentile(errors, 90):.3f} MPa, max {errors.max():.3f} MPa")
-        assert float(np.median(errors)) <= TRACKING_MPA, pairs
-        if est_id == EST_A:
-            plateau = [abs(e - ps3) for ps3, e in pairs if ps3 >= PLATEAU_MPA]
-            assert plateau, pairs
-            assert float(np.median(plateau)) <= TRACKING_MPA, pairs
-
-
-def _estimates(frames: list[Frame], frame_id: int) -> list[tuple[float, float]]:
-    """(time, MPa) of the estimates that carry a value (status ok or degraded)."""
-    out = []
+def _valued(frames: list[Frame], frame_id: int) -> list[int]:
+    """Raw ``ClutchPressure`` (DBC units of 0.1 kPa) of the estimates that carry a value, in
+    order, each run of equal values once."""
+    msg = _DB.get_message_by_frame_id(frame_id)
+    raw = []
     for f in of(frames, frame_id):
-        v = f.decode()
+        v = msg.decode(f.data, decode_choices=False, scaling=False)
         if v["Status"] in (OK, DEGRADED):
-            out.append((f.timestamp, v["ClutchPressure"]))
-    return out
+            raw.append(int(v["ClutchPressure"]))
+    return [k for k, _ in itertools.groupby(raw)]
 
 
-def test_replay_of_the_live_capture_reproduces_the_live_estimates(live_capture: LiveCapture,
-                                                                   analyses: Analyses) -> None:
+def _unmatched(live: list[int], replay: list[int], tolerance: int) -> int | None:
+    """Index of the first value of ``live`` that ``replay`` does not hold, in the same
+    order, to within ``tolerance``; None if ``live`` is such a subsequence of ``replay``.
+    (Matching each value to the earliest fitting one after the last match is optimal.)"""
+    j = 0
+    for i, value in enumerate(live):
+        while j < len(replay) and abs(replay[j] - value) > tolerance:
+            j += 1
+        if j == len(replay):
+            return i
+    return None
+
+
+#: Raw units of ClutchPressure by which two estimates of the same step may differ: the
+#: live gateway's tick times are the monotonic clock's, the replay's are the capture's
+#: epoch-scale stamps (float resolution 0.24 us), so the same step's length can differ in
+#: its last digits, and an estimate that lands near a rounding boundary by one unit.
+SAME_ESTIMATE_RAW = 1
+
+
+def test_replay_of_the_live_capture_reproduces_the_live_estimates(live: Played, analyses: Analyses) -> None:
     # The same estimator and rate as the live gateway, over the rig's frames of the capture.
     replay = analyses.replay.result()
     assert replay.returncode == 0, replay.stderr
@@ -458,62 +431,47 @@ def test_replay_of_the_live_capture_reproduces_the_live_estimates(live_capture: 
     assert "crc errors 0, counter errors 0" in replay.stdout, replay.stdout
     replayed = [f for f in parse(analyses.replay_out.read_text()) if f.can_id in TCU_IDS]
 
-    # Pair each of the plant's ticks (its RIG_Solenoid frame, the valve model's only input)
-    # with the first estimate carrying a value that each gateway made from it: the first
-    # before the plant's next tick. The live gateway ran on its own 10 ms grid, the replay
-    # on the log's: they differ by the phase of that grid (up to one tick, 10 ms, more after
-    # a live overrun), in the step the model integrates. tau_v is 17 ms, so near a current
-    # step a pair may differ by most of the step for a tick; everywhere else the two agree.
-    # In the emulated guest the plant's ticks are 20-500 ms apart (3-10 a second, fewer as
-    # it falls behind) and the model settles between them, so the pairs agree nearly
-    # everywhere (to the last bit, in the runs so far). Hence: the median difference over all
-    # pairs, and over the pairs on the step's plateau (at least one: the guest's plant sends
-    # a few ticks in that second), within 0.02 MPa, under 2 % of the 1.2 MPa plateau and
-    # below the 0.025 MPa std the valve model reports for itself.
-    ticks_at = [f.timestamp for f in of(live_capture.frames, SOLENOID)]
-    bounds = [*ticks_at[1:], math.inf]
+    # The same inputs. The replay takes every frame at its capture stamp on a 10 ms grid;
+    # the live gateway took them later (its socket's queue), on its own grid, skipped
+    # ticks, and lost the frames the kernel dropped. What it held at each tick is still
+    # one of the log's current values, which are piecewise constant (ideal sensors), and
+    # they reach it in the log's order. The valve model, stepped at 10 ms over a held
+    # current (the longer steps of a skipped tick or a timed-out input are split into 10 ms
+    # ones), then gives after n steps from the value it was settled at what the replay gives
+    # after n of its steps: the values are the same, only their times differ. Each current
+    # lasts a second, 60 time constants, so both settle before it changes. Hence: the live
+    # estimates that carry a value are, in order, a subsequence of the replay's, equal to
+    # the bit of the DBC's resolution (SAME_ESTIMATE_RAW).
     for clutch, frame_id in (("A", EST_A), ("B", EST_B)):
-        live_est = _estimates(live_capture.frames, frame_id)
-        replay_est = _estimates(replayed, frame_id)
-        pairs = []
-        for start, end in zip(ticks_at, bounds, strict=True):
-            lv = next((p for t, p in live_est if start <= t < end), None)
-            rp = next((p for t, p in replay_est if start <= t < end), None)
-            if lv is not None and rp is not None:
-                pairs.append((lv, rp))
-        assert len(pairs) >= 5, f"clutch {clutch}: only {len(pairs)} ticks estimated by both"
-        diff = np.abs(np.subtract(*np.transpose(pairs)))
-        plateau = [abs(lv - rp) for lv, rp in pairs if lv >= PLATEAU_MPA]
-        print(f"clutch {clutch}: {len(pairs)} pairs, median |live - replay| {np.median(diff):.4f} MPa, "
-              f"max {diff.max():.4f} MPa; {len(plateau)} on the plateau")
-        assert float(np.median(diff)) <= 0.02, (clutch, pairs)
-        if clutch == "A":
-            assert plateau, pairs
-            assert float(np.median(plateau)) <= 0.02, pairs
+        live_values = _valued(list(live.frames), frame_id)
+        replay_values = _valued(replayed, frame_id)
+        print(f"clutch {clutch}: live {len(live_values)} distinct runs {live_values}\n"
+              f"  replay {len(replay_values)} {replay_values}")
+        assert live_values and replay_values, (live_values, replay_values)
+        miss = _unmatched(live_values, replay_values, SAME_ESTIMATE_RAW)
+        assert miss is None, (f"clutch {clutch}: the live estimate {live_values[miss]} (raw, the "
+                              f"{miss + 1}th distinct one) is not among the replay's after "
+                              f"{live_values[:miss]}: live {live_values}, replay {replay_values}")
 
 
-def test_stopped_plant_times_out_the_inputs_and_invalidates_the_estimates(plant_stopped: PlantStop,
-                                                                           bench: Bench) -> None:
-    assert plant_stopped.status == 0, bench.plant.report()
-    summary = _PLANT_SUMMARY.search(plant_stopped.stdout)
-    assert summary and int(summary[1]) > 0, plant_stopped.stdout
-    frames = list(plant_stopped.frames)
-    last = plant_stopped.last_rig
-    assert not math.isnan(last), "no plant frames before the stop"
-    before = [f.decode() for f in of(frames, STATUS) if f.timestamp < last]
-    settled = [f.decode() for f in of(frames, STATUS) if f.timestamp > last + SETTLED]
-    assert before and len(settled) >= 3, frames
+def test_rig_silence_times_out_the_inputs_and_invalidates_the_estimates(live: Played) -> None:
+    frames = list(live.frames)
+    assert live.quiet, ("the gateway's estimates still carry values after the playback ended:\n"
+                        f"{[(hex(f.can_id), f.decode()) for f in after_last_rig(frames)[-12:]]}")
+    tail = quiet_tail(frames)
+    before = [f.decode() for f in of(frames[: len(frames) - len(after_last_rig(frames))], STATUS)]
+    quiet = [f.decode() for f in of(tail, STATUS)]
+    assert before and len(quiet) >= QUIET_STATUS_FRAMES, frames[-20:]
     # Each input times out once after its last frame, and is counted once per silence:
-    # the count rose from before the stop and then stays put.
-    print(f"timeouts before the stop {before[-1]['Timeouts']}, after {[v['Timeouts'] for v in settled]}")
-    timeouts = {v["Timeouts"] for v in settled}
-    assert len(timeouts) == 1 and timeouts.pop() > before[-1]["Timeouts"], (before, settled)
-    assert {v["State"] for v in settled} == {STATE_DEGRADED}, settled
+    # the count rose from before the silence and then stays put.
+    print(f"timeouts before the silence {before[-1]['Timeouts']}, in it {[v['Timeouts'] for v in quiet]}")
+    timeouts = {v["Timeouts"] for v in quiet}
+    assert len(timeouts) == 1 and timeouts.pop() > before[-1]["Timeouts"], (before[-3:], quiet)
+    assert {v["State"] for v in quiet} == {STATE_DEGRADED}, quiet
     # Without inputs no estimate carries a value: invalid, zero, the largest std.
     for frame_id in (EST_A, EST_B):
-        late = [f.decode() for f in of(frames, frame_id) if f.timestamp > last + SETTLED]
-        assert late, frame_id
-        assert {v["Status"] for v in late} == {INVALID}, late
+        late = [f.decode() for f in of(tail, frame_id)]
+        assert late, frame_id  # all "invalid", as quiet_tail found them
         assert all(abs(v["ClutchPressure"]) < 1e-6 and v["ClutchPressureStd"] > 6.5 for v in late), late
 
 
@@ -527,7 +485,7 @@ class Outage:
 
 
 @pytest.fixture(scope="module")
-def link_outage(bench: Bench, plant_stopped: PlantStop, start_candump) -> Iterator[Outage]:  # type: ignore[no-untyped-def]
+def link_outage(bench: Bench, live: Played, start_candump) -> Iterator[Outage]:  # type: ignore[no-untyped-def]
     """Step 3: ``ip link set vcan0 down`` for a second or two, then up, under the running gateway."""
     ip = shutil.which("ip")
     if ip is None or os.geteuid() != 0:
@@ -646,13 +604,12 @@ def test_gateway_keeps_answering_through_a_flood_of_unrelated_frames(flood: Floo
 
 @dataclass(frozen=True)
 class Playback:
-    played: int
-    play_status: int
-    play_stderr: str
-    first_played: float
-    last_played: float
+    #: The log played again, up to the gateway's quiet after it.
+    log: Played
+    #: The gateway's counts in its last status frame before the bad frames.
     crc_before: int | None
     counter_errors_before: int | None
+    #: The whole capture: the log, the quiet, the bad frames and what followed.
     frames: tuple[Frame, ...]
 
 
@@ -667,36 +624,17 @@ def _sealed(payload: bytes, counter: int, did: int) -> bytearray:
 @pytest.fixture(scope="module")
 def playback(bench: Bench, flood: Flood, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
              ) -> Playback:
-    """Step 5: ``canplayer -I`` of a recorded step log, then a bad-CRC and a short frame by ``cansend``."""
-    assert bench.recorder.proc.wait(timeout=PROCESS_TIMEOUT) == 0, bench.recorder.report()
-    played = parse(bench.step_log.read_text())
-    dump = start_candump("playback")
-    play = run([tools.canplayer, "-I", str(bench.step_log)], tool_env)
-    wait_for(lambda: len(of(captured(dump), *RIG_IDS)) >= len(played))
-    rig = of(captured(dump), *RIG_IDS)
-    last_played = rig[-1].timestamp if rig else math.inf
+    """Step 5: ``canplayer -I`` of the rig's log again, then a bad-CRC and a short frame by ``cansend``."""
+    log, dump = play_and_capture("playback", bench, start_candump, tools, tool_env)
+    # The gateway's counts once it has gone quiet: every frame of the log received and checked.
+    quiet = of(quiet_tail(list(log.frames)), STATUS)
+    crc_before = quiet[-1].decode()["CrcErrors"] if quiet else None
+    counter_errors_before = quiet[-1].decode()["CounterErrors"] if quiet else None
 
-    # The gateway's counts before the bad frames, once every frame of the log has been
-    # received and checked.
-    def status_after(t: float) -> list[dict[str, Any]]:
-        return [f.decode() for f in of(captured(dump), STATUS) if f.timestamp > t]
-
-    # The gateway reads at most half a tick's worth of its queue per tick, so in the guest
-    # it works through the playback for a while after the last frame: its counts are
-    # "before" once three status frames in a row agree.
-    def settled() -> bool:
-        after = status_after(last_played)
-        return len(after) >= 3 and len({(v["CrcErrors"], v["CounterErrors"]) for v in after[-3:]}) == 1
-
-    wait_for(lambda: not bench.gateway.alive() or settled())
-    after = status_after(last_played)
-    crc_before = after[-1]["CrcErrors"] if after else None
-    counter_errors_before = after[-1]["CounterErrors"] if after else None
-
-    # The playback's last RIG_PressuresA frame, sealed with the next counter: with one data
-    # bit flipped (the CRC no longer matches), and cut to 7 bytes (the contract says 8).
+    # The log's last RIG_PressuresA frame, sealed with the next counter: with one data bit
+    # flipped (the CRC no longer matches), and cut to 7 bytes (the contract says 8).
     msg = MSG["RIG_PressuresA"]
-    last_a = of(played, PRESSURES_A)[-1].data
+    last_a = of(parse(bench.rig_log.read_text()), PRESSURES_A)[-1].data
     good = _sealed(last_a, counter_of(last_a) + 1, data_id(msg))
     bad_crc = bytearray(good)
     bad_crc[4] ^= 0x01
@@ -704,12 +642,11 @@ def playback(bench: Bench, flood: Flood, start_candump, tools, tool_env  # type:
     for payload in (bad_crc, good[:7]):
         send = run([tools.cansend, CHANNEL, f"{msg.frame_id:03X}#{payload.hex().upper()}"], tool_env)
         assert send.returncode == 0, send.stderr
-    sent_at = time.time()  # the clock of candump's timestamps
-    wait_for(lambda: not bench.gateway.alive() or len(status_after(sent_at)) >= 2)
+    # Two status frames after the bad frames: the gateway, quiet, read them on its next tick.
+    wait_for(lambda: not bench.gateway.alive() or len(of(after_last_rig(captured(dump)), STATUS)) >= 2)
     dump.stop()
     note("playback")
-    return Playback(len(played), play.returncode, play.stderr, rig[0].timestamp if rig else math.nan,
-                    last_played, crc_before, counter_errors_before, tuple(parse(dump.path.read_text())))
+    return Playback(log, crc_before, counter_errors_before, tuple(parse(dump.path.read_text())))
 
 
 @dataclass(frozen=True)
@@ -738,28 +675,26 @@ def gateway_exit(bench: Bench, playback: Playback, start_candump) -> GatewayExit
 def test_canplayer_log_drives_the_gateway_and_bad_frames_are_counted(playback: Playback,
                                                                      gateway_exit: GatewayExit,
                                                                      bench: Bench) -> None:
-    assert playback.play_status == 0, playback.play_stderr
+    assert playback.log.status == 0, playback.log.stderr
+    assert playback.log.quiet, f"the gateway did not go quiet after the log\n{bench.gateway.report()}"
     frames = list(playback.frames)
-    assert len(of(frames, *RIG_IDS)) == playback.played + 2  # the log, the bad frames
-    # The gateway estimates from the log. Its first second holds no current (the step
-    # comes at 1 s), so both clutches are open: what shows that the gateway received the
-    # log is estimates that carry a value ("ok", or "degraded"), which only a current
-    # received in the last 10 ms gives. Before the log, with the plant stopped, all are
-    # "invalid". (In the emulated guest the gateway cannot take the log's 3100 frames/s as
-    # they come: one tick's drain of the receive queue lasts about as long as the playback,
-    # the kernel drops what the socket cannot hold, and the counter errors that follow
-    # make the inputs "degraded" rather than "ok".)
+    assert len(of(frames, *RIG_IDS)) == playback.log.played + 2  # the log, the bad frames
+    # The gateway estimates from the log: before it, after the silence of the earlier
+    # steps, every estimate is "invalid"; from the log's frames it makes estimates that
+    # carry a value ("ok", or "degraded" while the kernel drops frames and the counter
+    # errors follow), and it sees clutch A's step.
+    first = next(i for i, f in enumerate(frames) if f.can_id in RIG_IDS)
     for frame_id in (EST_A, EST_B):
-        values = [(f.timestamp, f.decode()) for f in of(frames, frame_id)]
-        valued = [v["ClutchPressure"] for t, v in values
-                  if v["Status"] in (OK, DEGRADED) and t >= playback.first_played]
-        assert valued, f"{frame_id:#x}: no estimate from the inputs of the log: {values}"
-        assert float(np.median(valued)) <= 0.1, valued
-        assert all(v["Status"] == INVALID for t, v in values if t < playback.first_played), values
+        before = [f.decode() for f in of(frames[:first], frame_id)]
+        assert all(v["Status"] == INVALID for v in before), before
+        valued = [v["ClutchPressure"] for v in (f.decode() for f in of(frames[first:], frame_id))
+                  if v["Status"] in (OK, DEGRADED)]
+        assert valued, f"{frame_id:#x}: no estimate from the inputs of the log"
+        if frame_id == EST_A:
+            assert max(valued) >= PLATEAU_MPA, valued
     # The bad-CRC frame is one CRC error in the status frame (nothing else had a bad CRC);
     # it changed no counter state (no counter error) and the daemon went on sending.
-    statuses = [f.decode() for f in of(frames, STATUS)]
-    last = statuses[-1]
+    last = of(frames, STATUS)[-1].decode()
     assert playback.crc_before == 0 and last["CrcErrors"] == 1, (playback.crc_before, last)
     assert last["CounterErrors"] == playback.counter_errors_before, (playback.counter_errors_before, last)
     assert bench.gateway.proc.returncode == 0 or gateway_exit.status == 0
@@ -772,7 +707,8 @@ def test_canplayer_log_drives_the_gateway_and_bad_frames_are_counted(playback: P
 
 
 def test_sigterm_stops_the_gateway_with_status_0_a_stopping_frame_and_a_summary(
-        gateway_exit: GatewayExit, link_outage: Outage, bench: Bench) -> None:
+        gateway_exit: GatewayExit, link_outage: Outage, live: Played, playback: Playback,
+        bench: Bench) -> None:
     assert gateway_exit.status == 0, bench.gateway.report()
     print(gateway_exit.stdout)
     summary = _GW_SUMMARY.search(gateway_exit.stdout)
@@ -780,7 +716,11 @@ def test_sigterm_stops_the_gateway_with_status_0_a_stopping_frame_and_a_summary(
     assert summary and counts, gateway_exit.stdout
     ticks, _overruns, received, sent, send_errors, _receive_errors, drops = map(int, summary.groups())
     print(f"kernel drops (SO_RXQ_OVFL) over the session: {drops}")
-    assert ticks > 0 and received > 0 and sent > 0, gateway_exit.stdout
+    assert ticks > 0 and sent > 0, gateway_exit.stdout
+    # Every rig frame of the session (the log twice, the two bad frames) reached the
+    # gateway's socket: it either read it or the kernel dropped it, and counted that.
+    rig_frames = live.played + playback.log.played + 2
+    assert received + drops == rig_frames, (received, drops, rig_frames, gateway_exit.stdout)
     if not link_outage.skipped:
         assert send_errors >= 1, gateway_exit.stdout  # the sends while vcan0 was down
     # The flood's frames never reached the gateway: its receive filters pass only the rig's.

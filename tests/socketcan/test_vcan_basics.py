@@ -4,23 +4,29 @@ The guest that runs these on hosts without CAN is software-emulated (QEMU TCG): 
 runs there 15-40x slower than on the host, so the plant cannot keep its 1 ms tick and,
 by design, skips the ticks it is late for. The assertions are therefore about behaviour:
 exact frame accounting against the plant's own summary, E2E and decoding of every frame,
-and periods by their median, bounded from above only where the count of skipped ticks
-proves the median is set by the schedule rather than by the machine's speed.
+a clean exit on SIGTERM, and periods by their median, bounded from above only where the
+count of skipped ticks proves the median is set by the schedule rather than by the
+machine's speed. Traffic at the rig's real rate comes from a log recorded on the host
+and played by canplayer.
 """
 
 from __future__ import annotations
 
 import math
 import re
+import signal
 import subprocess
+import time
 from collections import Counter
 from pathlib import Path
 
 import can
 import cantools
 import numpy as np
+import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
+from dbc import load_database
 from dbc.e2e import data_id
 from plant.rig import TICK
 
@@ -30,7 +36,9 @@ DBC = Path(__file__).resolve().parents[2] / "dbc" / "clutch_rig.dbc"
 #: Generous guard for one command: the plant's numba compilation alone takes minutes in the guest.
 PROCESS_TIMEOUT = 480
 
-_SUMMARY = re.compile(r"sent (\d+) frames in \d+ ticks; skipped ticks (\d+); send errors (\d+)")
+_SUMMARY = re.compile(r"sent (\d+) frames in (\d+) ticks; skipped ticks (\d+); send errors (\d+)")
+#: RIG_Solenoid, one per tick the plant sends.
+SOLENOID = load_database().get_message_by_name("RIG_Solenoid").frame_id
 
 
 def run(args: list[str], env: dict[str, str], stdin_text: str | None = None
@@ -39,17 +47,37 @@ def run(args: list[str], env: dict[str, str], stdin_text: str | None = None
                           timeout=PROCESS_TIMEOUT, check=False)
 
 
+#: Ticks the plant must have sent before it is stopped: enough for the periods' medians.
+LIVE_TICKS = 20
+
+
 def test_live_plant_frames_decode_with_valid_e2e_at_their_periods(candump, tools, tool_env,  # type: ignore[no-untyped-def]
                                                                   db: cantools.database.can.Database) -> None:
-    duration = 2.0
-    plant = run([tools.clutch_plant, "run", "--interface", "socketcan", "--channel", CHANNEL,
-                 "--scenario", "step", "--duration", str(duration)], tool_env)
-    assert plant.returncode == 0, plant.stderr
-    print(plant.stdout)  # its timing, for the report of a failure
-    summary = _SUMMARY.search(plant.stdout)
-    assert summary, plant.stdout
-    sent, skipped, send_errors = map(int, summary.groups())
+    # The plant runs until SIGTERM, once it has sent LIVE_TICKS ticks (in the guest a
+    # few dozen a second, whatever the machine's load), and must then exit cleanly and
+    # say what it sent.
+    plant = subprocess.Popen([tools.clutch_plant, "run", "--interface", "socketcan", "--channel", CHANNEL,
+                              "--scenario", "step", "--duration", "900"],
+                             env=tool_env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + PROCESS_TIMEOUT
+        while (plant.poll() is None and time.monotonic() < deadline
+               and sum(1 for line in candump.lines() if f" {SOLENOID:03X}#" in line) < LIVE_TICKS):
+            time.sleep(0.25)
+        plant.send_signal(signal.SIGTERM)
+        out, err = plant.communicate(timeout=PROCESS_TIMEOUT)
+    finally:
+        if plant.poll() is None:
+            plant.kill()
+            plant.communicate()
+    assert plant.returncode == 0, err
+    print(out)  # its timing, for the report of a failure
+    summary = _SUMMARY.search(out)
+    assert summary, out
+    sent, ticks, skipped, send_errors = map(int, summary.groups())
     assert send_errors == 0
+    assert ticks - skipped >= LIVE_TICKS, f"stopped before it sent {LIVE_TICKS} ticks:\n{out}{err}"
     frames = candump.collect(sent)
     assert len(frames) == sent, "the kernel did not deliver every frame the plant sent"
 
@@ -69,7 +97,6 @@ def test_live_plant_frames_decode_with_valid_e2e_at_their_periods(candump, tools
 
     # Every tick the plant sends carries each 1 ms message once; RIG_Speeds goes with the
     # ticks that are multiples of 10 ms, tick 0 (always sent) included.
-    ticks = round(duration / TICK)
     sent_ticks = ticks - skipped
     counts = Counter(names)
     assert counts["RIG_Solenoid"] == counts["RIG_PressuresA"] == counts["RIG_PressuresB"] == sent_ticks
@@ -96,16 +123,13 @@ def test_live_plant_frames_decode_with_valid_e2e_at_their_periods(candump, tools
 
 
 def test_canplayer_replay_of_a_recorded_log_is_captured_frame_for_frame(candump, tools, tool_env,  # type: ignore[no-untyped-def]
-                                                                       tmp_path: Path) -> None:
-    log = tmp_path / "step.log"
-    record = run([tools.clutch_plant, "record", "--scenario", "step", "--duration", "1",
-                  "--channel", CHANNEL, "--out", str(log)], tool_env)
-    assert record.returncode == 0, record.stderr
+                                                                       rig_logs: dict[str, Path]) -> None:
+    log = rig_logs["step"]
     with can.LogReader(str(log)) as reader:
         recorded = [(msg.arbitration_id, bytes(msg.data)) for msg in reader]
     assert recorded
 
-    # With the log's own timing: 1 s of traffic at the rig's rate, through the kernel.
+    # With the log's own timing: 3 s of traffic at the rig's rate, through the kernel.
     play = run([tools.canplayer, "-I", str(log)], tool_env)
     assert play.returncode == 0, play.stderr
     captured = [(f.can_id, f.data) for f in candump.collect(len(recorded))]
@@ -138,6 +162,9 @@ def test_a_frame_with_a_bad_crc_is_one_crc_error(candump, tools, tool_env,  # ty
 
 
 def test_socketcan_tests_in_guest(guest_run) -> None:  # type: ignore[no-untyped-def]
-    print(guest_run.report())
-    assert guest_run.status == 0, guest_run.report()
-    assert guest_run.outcomes() == {"passed": len(guest_run.nodeids)}, guest_run.report()
+    print(guest_run.stdout)  # everything, with each test's notes, in the captured output
+    print(guest_run.stderr[-3000:])
+    outcomes = guest_run.outcomes()
+    if guest_run.status != 0 or outcomes != {"passed": len(guest_run.nodeids)}:
+        pytest.fail(f"in the vcan-vm guest (exit status {guest_run.status}, outcomes {outcomes}, "
+                    f"{len(guest_run.nodeids)} selected):\n{guest_run.report()}", pytrace=False)
