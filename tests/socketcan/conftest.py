@@ -69,8 +69,12 @@ HARNESS_TESTS = "test_guest_harness.py"
 #: arguments. The step scenario (3 s, clutch A's current 0 -> 0.3 A -> 0 at 1 s and 2 s)
 #: with ideal sensors: its currents are piecewise constant, so a gateway that takes its
 #: frames late or loses some still holds the same current values as one that takes them
-#: all on time (see test_gateway_vcan.py's replay test).
-RIG_LOGS: dict[str, tuple[str, ...]] = {"step": ("--scenario", "step", "--noiseless")}
+#: all on time (see test_gateway_vcan.py's replay test). Its first second, where any rig
+#: traffic will do.
+RIG_LOGS: dict[str, tuple[str, ...]] = {
+    "step": ("--scenario", "step", "--noiseless"),
+    "step-1s": ("--scenario", "step", "--noiseless", "--duration", "1"),
+}
 #: Folder of the recorded logs: set for the guest's run, where recording would take minutes.
 RIG_LOGS_ENV = "CLUTCH_SOCKETCAN_RIG_LOGS"
 

@@ -4,8 +4,8 @@ tools as separate processes (see conftest.py for where this runs).
 One gateway runs through the whole module, as on a rig bench. The module-scoped
 fixtures are the steps of that one session, each starting after the one it depends on:
 the rig's traffic played into vcan0 and captured with the gateway's answers, the silence
-after it, the link taken down and up, a flood of unrelated frames, the log played again
-and followed by a bad-CRC and a short frame, SIGTERM. Each step keeps what it saw; the
+after it, the link taken down and up, a flood of unrelated frames, the log's first second
+played and followed by a bad-CRC and a short frame, SIGTERM. Each step keeps what it saw; the
 tests judge it. A test selected alone still runs the steps before the one it needs.
 
 The guest that runs these on hosts without CAN is software-emulated (QEMU TCG), 15-40x
@@ -64,6 +64,7 @@ MSG = {m.name: m for m in _DB.messages}
 RIG_IDS = {MSG[n].frame_id for n in ("RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds")}
 EST_A, EST_B, STATUS = (MSG[n].frame_id for n in ("TCU_EstimateA", "TCU_EstimateB", "TCU_GatewayStatus"))
 TCU_IDS = {EST_A, EST_B, STATUS}
+HEALTH_IDS = {MSG[n].frame_id for n in ("TCU_GatewayHealth", "TCU_EstimatorHealth")}
 PRESSURES_A = MSG["RIG_PressuresA"].frame_id
 #: candump filters: the gateway's frames (0x200-0x21F), the flood's ID.
 TCU_FILTER = ",200:7E0"
@@ -75,7 +76,7 @@ STATE_DEGRADED, STATE_STOPPING = 2, 3
 #: Clutch A's estimate on the step's plateau (0.3 A): about 1.2 MPa (the line pressure).
 PLATEAU_MPA = 0.6
 #: Status frames in a row that make the gateway "quiet" (see :func:`quiet_tail`).
-QUIET_STATUS_FRAMES = 3
+QUIET_STATUS_FRAMES = 4
 
 _LINE = re.compile(r"^\((?P<ts>\d+\.\d+)\) \S+ (?P<id>[0-9A-F]{3,8})#(?P<data>[0-9A-F]*)(?:\s+[RT])?$")
 _GW_SUMMARY = re.compile(
@@ -224,8 +225,10 @@ class Daemon:
 @dataclass
 class Bench:
     gateway: Daemon
-    #: The rig's traffic, recorded on the host: what canplayer plays.
+    #: The rig's traffic, recorded on the host: what canplayer plays (the step scenario,
+    #: and its first second for the playback step).
     rig_log: Path
+    short_log: Path
     folder: Path
 
 
@@ -242,7 +245,7 @@ def bench(tools, tool_env, rig_logs: dict[str, Path], tmp_path_factory: pytest.T
         started = wait_for(lambda: not gateway.alive() or "gateway on " in gateway.stdout(), PROCESS_TIMEOUT)
         assert started and gateway.alive(), f"the gateway did not start\n{gateway.report()}"
         note("gateway running")
-        yield Bench(gateway, rig_logs["step"], folder)
+        yield Bench(gateway, rig_logs["step"], rig_logs["step-1s"], folder)
     finally:
         gateway.stop()
 
@@ -262,13 +265,13 @@ class Played:
     quiet: bool
 
 
-def play_and_capture(name: str, bench: Bench, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
+def play_and_capture(name: str, log: Path, bench: Bench, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
                      ) -> tuple[Played, Any]:
-    """Play the rig's log while capturing everything, then wait until every frame of it is
+    """Play ``log`` while capturing everything, then wait until every frame of it is
     captured and the gateway has gone quiet. The capture is still running on return."""
-    played = parse(bench.rig_log.read_text())
+    played = parse(log.read_text())
     dump = start_candump(name)
-    play = run([tools.canplayer, "-I", str(bench.rig_log)], tool_env)
+    play = run([tools.canplayer, "-I", str(log)], tool_env)
     wait_for(lambda: len(of(captured(dump), *RIG_IDS)) >= len(played))
     quiet = wait_for(lambda: not bench.gateway.alive() or is_quiet(captured(dump)))
     text = dump.path.read_text()
@@ -282,7 +285,7 @@ def play_and_capture(name: str, bench: Bench, start_candump, tools, tool_env  # 
 def live(bench: Bench, start_candump, tools, tool_env) -> Played:  # type: ignore[no-untyped-def]
     """Step 1: the rig's step traffic at its real rate and the gateway's answers, in one
     capture, until the gateway has gone quiet after it."""
-    result, dump = play_and_capture("live", bench, start_candump, tools, tool_env)
+    result, dump = play_and_capture("live", bench.rig_log, bench, start_candump, tools, tool_env)
     dump.stop()
     note("live playback captured")
     return result
@@ -293,6 +296,7 @@ class Analyses:
     decode: Tool
     replay: Tool
     rig_lines: int
+    tcu_lines: int
     replay_out: Path
 
 
@@ -319,16 +323,20 @@ def analyses(live: Played, tools, tool_env) -> Iterator[Analyses]:  # type: igno
     """``cantools decode`` and ``clutch-gateway replay`` of the live capture, side by side
     (each takes 30-40 s in the guest, mostly imports)."""
     # The rig's frames alone for the replay: its output then holds only its own TCU frames.
-    rig_lines = [line for line, f in zip(live.path.read_text().splitlines(), live.frames, strict=True)
-                 if f.can_id in RIG_IDS]
+    lines = list(zip(live.path.read_text().splitlines(), live.frames, strict=True))
+    rig_lines = [line for line, f in lines if f.can_id in RIG_IDS]
     rig_log = live.path.with_name("rig.log")
     rig_log.write_text("\n".join(rig_lines) + "\n")
+    # The gateway's frames alone for cantools, which takes most of a minute per 10 000 lines in the guest.
+    tcu_lines = [line for line, f in lines if f.can_id not in RIG_IDS]
+    tcu_log = live.path.with_name("tcu.log")
+    tcu_log.write_text("\n".join(tcu_lines) + "\n")
     out = live.path.with_name("replayed.log")
     started = Analyses(
-        Tool([tools.cantools, "decode", "--single-line", str(DBC)], tool_env, stdin=live.path),
+        Tool([tools.cantools, "decode", "--single-line", str(DBC)], tool_env, stdin=tcu_log),
         Tool([tools.clutch_gateway, "replay", str(rig_log), "--estimator", ESTIMATOR, "--rate", str(RATE_HZ),
               "--out", str(out)], tool_env),
-        len(rig_lines), out)
+        len(rig_lines), len(tcu_lines), out)
     yield started
     for tool in (started.decode, started.replay):
         if tool.proc.poll() is None:
@@ -347,11 +355,12 @@ def test_live_gateway_answers_the_rig_with_valid_frames(live: Played, analyses: 
     assert len(of(frames, *RIG_IDS)) == live.played
     assert est_a and est_b and len(status) >= 2, frames[-20:]
 
-    # Every captured line, the rig's and the gateway's, decodes with the contract.
+    # Every frame of the gateway decodes with the contract (the rig's log is the plant's,
+    # which test_vcan_basics.py decodes).
     decoded = analyses.decode.result()
     assert decoded.returncode == 0, decoded.stderr
     lines = decoded.stdout.splitlines()
-    assert len(lines) == len(frames)
+    assert len(lines) == len(of(frames, *TCU_IDS, *HEALTH_IDS)) == analyses.tcu_lines
     names = {m.name for m in db.messages}
     for line in lines:
         m = re.search(r" :: (\w+)\(", line)
@@ -460,8 +469,11 @@ def test_rig_silence_times_out_the_inputs_and_invalidates_the_estimates(live: Pl
                         f"{[(hex(f.can_id), f.decode()) for f in after_last_rig(frames)[-12:]]}")
     tail = quiet_tail(frames)
     before = [f.decode() for f in of(frames[: len(frames) - len(after_last_rig(frames))], STATUS)]
-    quiet = [f.decode() for f in of(tail, STATUS)]
-    assert before and len(quiet) >= QUIET_STATUS_FRAMES, frames[-20:]
+    # From the second status frame of the quiet on, 100 ms of the gateway's schedule after
+    # the first, every input has timed out (RIG_Speeds, the slowest, 50 ms after its last
+    # frame; the currents' timeout is what made the estimates invalid).
+    quiet = [f.decode() for f in of(tail, STATUS)][1:]
+    assert before and len(quiet) >= QUIET_STATUS_FRAMES - 1, frames[-20:]
     # Each input times out once after its last frame, and is counted once per silence:
     # the count rose from before the silence and then stays put.
     print(f"timeouts before the silence {before[-1]['Timeouts']}, in it {[v['Timeouts'] for v in quiet]}")
@@ -624,8 +636,9 @@ def _sealed(payload: bytes, counter: int, did: int) -> bytearray:
 @pytest.fixture(scope="module")
 def playback(bench: Bench, flood: Flood, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
              ) -> Playback:
-    """Step 5: ``canplayer -I`` of the rig's log again, then a bad-CRC and a short frame by ``cansend``."""
-    log, dump = play_and_capture("playback", bench, start_candump, tools, tool_env)
+    """Step 5: ``canplayer -I`` of the step's first second, then a bad-CRC and a short frame
+    by ``cansend``."""
+    log, dump = play_and_capture("playback", bench.short_log, bench, start_candump, tools, tool_env)
     # The gateway's counts once it has gone quiet: every frame of the log received and checked.
     quiet = of(quiet_tail(list(log.frames)), STATUS)
     crc_before = quiet[-1].decode()["CrcErrors"] if quiet else None
@@ -634,7 +647,7 @@ def playback(bench: Bench, flood: Flood, start_candump, tools, tool_env  # type:
     # The log's last RIG_PressuresA frame, sealed with the next counter: with one data bit
     # flipped (the CRC no longer matches), and cut to 7 bytes (the contract says 8).
     msg = MSG["RIG_PressuresA"]
-    last_a = of(parse(bench.rig_log.read_text()), PRESSURES_A)[-1].data
+    last_a = of(parse(bench.short_log.read_text()), PRESSURES_A)[-1].data
     good = _sealed(last_a, counter_of(last_a) + 1, data_id(msg))
     bad_crc = bytearray(good)
     bad_crc[4] ^= 0x01
@@ -682,7 +695,7 @@ def test_canplayer_log_drives_the_gateway_and_bad_frames_are_counted(playback: P
     # The gateway estimates from the log: before it, after the silence of the earlier
     # steps, every estimate is "invalid"; from the log's frames it makes estimates that
     # carry a value ("ok", or "degraded" while the kernel drops frames and the counter
-    # errors follow), and it sees clutch A's step.
+    # errors follow): both clutches open, as the step's first second holds no current.
     first = next(i for i, f in enumerate(frames) if f.can_id in RIG_IDS)
     for frame_id in (EST_A, EST_B):
         before = [f.decode() for f in of(frames[:first], frame_id)]
@@ -690,8 +703,7 @@ def test_canplayer_log_drives_the_gateway_and_bad_frames_are_counted(playback: P
         valued = [v["ClutchPressure"] for v in (f.decode() for f in of(frames[first:], frame_id))
                   if v["Status"] in (OK, DEGRADED)]
         assert valued, f"{frame_id:#x}: no estimate from the inputs of the log"
-        if frame_id == EST_A:
-            assert max(valued) >= PLATEAU_MPA, valued
+        assert max(valued) <= 0.1, valued
     # The bad-CRC frame is one CRC error in the status frame (nothing else had a bad CRC);
     # it changed no counter state (no counter error) and the daemon went on sending.
     last = of(frames, STATUS)[-1].decode()
@@ -717,7 +729,7 @@ def test_sigterm_stops_the_gateway_with_status_0_a_stopping_frame_and_a_summary(
     ticks, _overruns, received, sent, send_errors, _receive_errors, drops = map(int, summary.groups())
     print(f"kernel drops (SO_RXQ_OVFL) over the session: {drops}")
     assert ticks > 0 and sent > 0, gateway_exit.stdout
-    # Every rig frame of the session (the log twice, the two bad frames) reached the
+    # Every rig frame of the session (the two logs, the two bad frames) reached the
     # gateway's socket: it either read it or the kernel dropped it, and counted that.
     rig_frames = live.played + playback.log.played + 2
     assert received + drops == rig_frames, (received, drops, rig_frames, gateway_exit.stdout)
