@@ -56,10 +56,10 @@ GUEST_RUNNER_FIXTURE = "guest_run"
 #: functions that a short run of the plant on the host compiles and caches (in the
 #: virtual environment) are valid in the guest too.
 GUEST_NUMBA_ENV = {"NUMBA_CPU_NAME": "generic"}
-#: A run of vcan-vm that is still going by then is stuck. The guest's run takes about 4
-#: minutes on an idle 2-core machine and 6-7 with a CPU-bound process beside it; the guest
-#: gets this less a minute (the rest is apt fetching QEMU and the kernel on a fresh machine).
-GUEST_RUN_TIMEOUT = 1800
+#: A run of vcan-vm that is still going by then is stuck. The guest's run took 12-20
+#: minutes on a shared 2-core machine with a CPU-bound process beside it; the guest gets
+#: this less a minute (the rest is apt fetching QEMU and the kernel on a fresh machine).
+GUEST_RUN_TIMEOUT = 2700
 #: pytest's options in the guest: every outcome in the short summary, the failures'
 #: tracebacks short, so that the host's failure message can carry them whole.
 GUEST_PYTEST_ARGS = ("-p", "no:cacheprovider", "-rA", "--tb=short")

@@ -298,6 +298,9 @@ class Analyses:
     rig_lines: int
     tcu_lines: int
     replay_out: Path
+    #: The replay of the rig's log as recorded, every frame on its 1 ms schedule.
+    log_replay: Tool
+    log_replay_out: Path
 
 
 class Tool:
@@ -319,9 +322,9 @@ class Tool:
 
 
 @pytest.fixture(scope="module")
-def analyses(live: Played, tools, tool_env) -> Iterator[Analyses]:  # type: ignore[no-untyped-def]
-    """``cantools decode`` and ``clutch-gateway replay`` of the live capture, side by side
-    (each takes 30-40 s in the guest, mostly imports)."""
+def analyses(live: Played, bench: Bench, tools, tool_env) -> Iterator[Analyses]:  # type: ignore[no-untyped-def]
+    """``cantools decode`` and ``clutch-gateway replay`` of the live capture, and the replay
+    of the rig's log, side by side (each takes 30-60 s in the guest, mostly imports)."""
     # The rig's frames alone for the replay: its output then holds only its own TCU frames.
     lines = list(zip(live.path.read_text().splitlines(), live.frames, strict=True))
     rig_lines = [line for line, f in lines if f.can_id in RIG_IDS]
@@ -332,13 +335,17 @@ def analyses(live: Played, tools, tool_env) -> Iterator[Analyses]:  # type: igno
     tcu_log = live.path.with_name("tcu.log")
     tcu_log.write_text("\n".join(tcu_lines) + "\n")
     out = live.path.with_name("replayed.log")
+    log_out = live.path.with_name("log-replayed.log")
+
+    def replay(log: Path, to: Path) -> Tool:
+        return Tool([tools.clutch_gateway, "replay", str(log), "--estimator", ESTIMATOR,
+                     "--rate", str(RATE_HZ), "--out", str(to)], tool_env)
+
     started = Analyses(
         Tool([tools.cantools, "decode", "--single-line", str(DBC)], tool_env, stdin=tcu_log),
-        Tool([tools.clutch_gateway, "replay", str(rig_log), "--estimator", ESTIMATOR, "--rate", str(RATE_HZ),
-              "--out", str(out)], tool_env),
-        len(rig_lines), len(tcu_lines), out)
+        replay(rig_log, out), len(rig_lines), len(tcu_lines), out, replay(bench.rig_log, log_out), log_out)
     yield started
-    for tool in (started.decode, started.replay):
+    for tool in (started.decode, started.replay, started.log_replay):
         if tool.proc.poll() is None:
             tool.proc.kill()
         tool.proc.communicate()
@@ -422,9 +429,9 @@ def _unmatched(live: list[int], replay: list[int], tolerance: int) -> int | None
 
 
 #: Raw units of ClutchPressure by which two estimates of the same step may differ: the
-#: live gateway's tick times are the monotonic clock's, the replay's are the capture's
-#: epoch-scale stamps (float resolution 0.24 us), so the same step's length can differ in
-#: its last digits, and an estimate that lands near a rounding boundary by one unit.
+#: live gateway's tick times are the monotonic clock's, the replays' the logs' stamps (the
+#: capture's at epoch scale, float resolution 0.24 us), so the same step's length can
+#: differ in its last digits, and an estimate that lands near a rounding boundary by one unit.
 SAME_ESTIMATE_RAW = 1
 
 
@@ -439,28 +446,35 @@ def test_replay_of_the_live_capture_reproduces_the_live_estimates(live: Played, 
     assert frames_in == analyses.rig_lines and ticks > 0 and frames_out > 0, replay.stdout
     assert "crc errors 0, counter errors 0" in replay.stdout, replay.stdout
     replayed = [f for f in parse(analyses.replay_out.read_text()) if f.can_id in TCU_IDS]
+    log_replay = analyses.log_replay.result()
+    assert log_replay.returncode == 0, log_replay.stderr
+    from_log = [f for f in parse(analyses.log_replay_out.read_text()) if f.can_id in TCU_IDS]
 
-    # The same inputs. The replay takes every frame at its capture stamp on a 10 ms grid;
-    # the live gateway took them later (its socket's queue), on its own grid, skipped
-    # ticks, and lost the frames the kernel dropped. What it held at each tick is still
-    # one of the log's current values, which are piecewise constant (ideal sensors), and
-    # they reach it in the log's order. The valve model, stepped at 10 ms over a held
-    # current (the longer steps of a skipped tick or a timed-out input are split into 10 ms
-    # ones), then gives after n steps from the value it was settled at what the replay gives
-    # after n of its steps: the values are the same, only their times differ. Each current
-    # lasts a second, 60 time constants, so both settle before it changes. Hence: the live
-    # estimates that carry a value are, in order, a subsequence of the replay's, equal to
-    # the bit of the DBC's resolution (SAME_ESTIMATE_RAW).
+    # The same inputs. The live gateway took the log's frames late (its socket's queue), on
+    # its own 10 ms grid, skipped ticks, and lost the frames the kernel dropped; the replay
+    # of the capture takes every frame at its capture stamp, where the guest's canplayer
+    # left gaps, over which the inputs time out for a tick or more. What each held at each
+    # tick is still one of the log's current values, which are piecewise constant (ideal
+    # sensors), reached in the log's order. The valve model, stepped at 10 ms over a held
+    # current (the longer step after a skipped tick or a timed-out input is split into
+    # 10 ms ones), then gives after n steps from the value it had settled at what it gives
+    # after n steps on the log's own schedule, where every tick has fresh inputs: only
+    # the times differ. Each current lasts a second, 60 time constants, so all settle
+    # before it changes. Hence: the estimates that carry a value, live and replayed from
+    # the capture, are each, in order, a subsequence of those of the replay of the log,
+    # equal to the bit of the DBC's resolution (SAME_ESTIMATE_RAW). (In the guest the live
+    # gateway's ticks are often far apart, so it may show only the settled values.)
     for clutch, frame_id in (("A", EST_A), ("B", EST_B)):
-        live_values = _valued(list(live.frames), frame_id)
-        replay_values = _valued(replayed, frame_id)
-        print(f"clutch {clutch}: live {len(live_values)} distinct runs {live_values}\n"
-              f"  replay {len(replay_values)} {replay_values}")
-        assert live_values and replay_values, (live_values, replay_values)
-        miss = _unmatched(live_values, replay_values, SAME_ESTIMATE_RAW)
-        assert miss is None, (f"clutch {clutch}: the live estimate {live_values[miss]} (raw, the "
-                              f"{miss + 1}th distinct one) is not among the replay's after "
-                              f"{live_values[:miss]}: live {live_values}, replay {replay_values}")
+        reference = _valued(from_log, frame_id)
+        print(f"clutch {clutch}: the log's {len(reference)} distinct estimates {reference}")
+        for name, frames in (("live", list(live.frames)), ("replayed from the capture", replayed)):
+            values = _valued(frames, frame_id)
+            print(f"  {name}: {len(values)} {values}")
+            assert values, f"clutch {clutch}: no {name} estimate with a value"
+            miss = _unmatched(values, reference, SAME_ESTIMATE_RAW)
+            assert miss is None, (f"clutch {clutch}: the {name} estimate {values[miss]} (raw, distinct "
+                                  f"one {miss + 1}) is not among the log's after {values[:miss]}: "
+                                  f"{name} {values}, the log's {reference}")
 
 
 def test_rig_silence_times_out_the_inputs_and_invalidates_the_estimates(live: Played) -> None:
