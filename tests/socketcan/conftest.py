@@ -56,7 +56,7 @@ GUEST_RUNNER_FIXTURE = "guest_run"
 #: functions that a short run of the plant on the host compiles and caches (in the
 #: virtual environment) are valid in the guest too.
 GUEST_NUMBA_ENV = {"NUMBA_CPU_NAME": "generic"}
-#: A run of vcan-vm that is still going by then is stuck. The guest's run took 12-20
+#: A run of vcan-vm that is still going by then is stuck. The guest's run took 6-21
 #: minutes on a shared 2-core machine with a CPU-bound process beside it; the guest gets
 #: this less a minute (the rest is apt fetching QEMU and the kernel on a fresh machine).
 GUEST_RUN_TIMEOUT = 2700
