@@ -515,9 +515,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         where = f"{bus_args['interface']}:{bus_args['channel']}"
         print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators})", flush=True)
-        s = run_gateway(
-            core, bus, stop=stop, report=lambda line: print(line, flush=True), observers=observers
-        )
+        s = run_gateway(core, bus, stop=stop, report=log.warning, observers=observers)
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)

@@ -252,7 +252,9 @@ def test_errors_under_systemd_carry_journald_priority_and_no_time(
     assert capsys.readouterr().err.startswith("<3>error: unknown scenario 'nope'")
     monkeypatch.delenv("JOURNAL_STREAM")
     assert main(args) == 1
-    stamped = r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} clutch_gateway\.plant\.cli error: unknown scenario 'nope'"
+    stamped = (
+        r"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} clutch_gateway\.plant\.cli error: unknown scenario 'nope'"
+    )
     assert re.match(stamped, capsys.readouterr().err)
 
 

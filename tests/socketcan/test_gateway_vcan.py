@@ -202,6 +202,9 @@ class Daemon:
     def stdout(self) -> str:
         return self.out.read_text()
 
+    def stderr(self) -> str:
+        return self.err.read_text()
+
     def alive(self) -> bool:
         return self.proc.poll() is None
 
@@ -517,20 +520,21 @@ def link_outage(bench: Bench, live: Played, start_candump) -> Iterator[Outage]: 
     if ip is None or os.geteuid() != 0:
         yield Outage(skipped="taking vcan0 down needs `ip` and root (the guest has both)")
         return
-    before = len(bench.gateway.stdout())
+    before = len(bench.gateway.stderr())
     down = subprocess.run([ip, "link", "set", CHANNEL, "down"], capture_output=True, text=True, check=False)
     assert down.returncode == 0, down.stderr
     went_down = time.monotonic()
     try:
-        # The gateway's next sends fail; it reports that on stdout, at most once a second.
-        # Long enough down for a second report.
-        wait_for(lambda: "send failed" in bench.gateway.stdout()[before:] or not bench.gateway.alive())
+        # The gateway's next sends fail; it logs that as a warning (stderr), at most once a
+        # second. Long enough down for a second report.
+        wait_for(lambda: "send failed" in bench.gateway.stderr()[before:] or not bench.gateway.alive())
         time.sleep(1.5)
     finally:
         up = subprocess.run([ip, "link", "set", CHANNEL, "up"], capture_output=True, text=True, check=False)
         down_for = time.monotonic() - went_down
     assert up.returncode == 0, up.stderr
-    reports = tuple(line for line in bench.gateway.stdout()[before:].splitlines() if "failed" in line)
+    reports = tuple(line.removeprefix("warning: ") for line in bench.gateway.stderr()[before:].splitlines()
+                    if "failed" in line)
     after = start_candump("after-up", TCU_FILTER)
     wait_for(lambda: not bench.gateway.alive() or len(of(captured(after), STATUS)) >= 3)
     after.stop()
@@ -544,7 +548,7 @@ def test_gateway_survives_the_link_going_down_and_up(link_outage: Outage, bench:
     assert link_outage.alive_after, f"the gateway exited on the outage\n{bench.gateway.report()}"
     print(f"down for {link_outage.down_for:.1f} s; reported: {link_outage.reports}")
     sends = [line for line in link_outage.reports if line.startswith("send failed")]
-    assert sends, f"the outage was not reported on stdout\n{bench.gateway.report()}"
+    assert sends, f"the outage was not reported\n{bench.gateway.report()}"
     # Rate-limited: one report per second of the gateway's clock at most, per kind.
     assert len(sends) <= math.ceil(link_outage.down_for) + 1, link_outage.reports
     report = re.compile(r"(send|receive) failed \(\d+ so far\): .+")
