@@ -7,7 +7,8 @@ AUTOSAR E2E protection of every frame (:mod:`clutch_gateway.dbc.e2e`), the sendi
 (:mod:`clutch_gateway.dbc.units`) and the bus load of the default schedule
 (:mod:`clutch_gateway.dbc.busload`). Being
 the one package both sides import, it also holds their deadline scheduler
-(:mod:`clutch_gateway.dbc.ticker`).
+(:mod:`clutch_gateway.dbc.ticker`) and the conventions their command lines share
+(:mod:`clutch_gateway.dbc.cli`: logging, global options, interruption, progress bars).
 """
 
 from __future__ import annotations

@@ -25,16 +25,22 @@ import dataclasses
 import logging
 import os
 import signal
-import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType, MappingProxyType
 from typing import TYPE_CHECKING, Any
 
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.cli import (
+    EXIT_INTERRUPTED,
+    add_command,
+    check_output,
+    interruptible,
+    progress,
+    run_main,
+    tool_parser,
+)
 from clutch_gateway.gateway.errors import GatewayError
 from clutch_gateway.gateway.logcheck import check_log
 
@@ -49,64 +55,12 @@ if TYPE_CHECKING:
 _LOG_FORMATS = ".log .asc .blf .csv .trc ..."
 #: Entry point group through which a rig emulator offers ``clutch-gateway demo``.
 DEMO_ENTRY_POINTS = "clutch_gateway.demo"
-#: Exit status of a command stopped by SIGINT, and of one whose stdout was closed (128 + SIGPIPE).
-EXIT_INTERRUPTED = 130
-EXIT_BROKEN_PIPE = 141
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
-_LOG_HANDLER = "clutch-cli"
+#: The loggers ``--log-level`` applies to (the demo's rig side logs under ``hil``).
+_LOGGERS = ("clutch_gateway.gateway", "clutch_gateway.hil")
+#: Progress of a replay: seconds of log done, the end unknown to a streamed reader.
+_BAR = "{desc}: {n:.1f} s of log [{elapsed}, {rate_fmt}]"
 
 log = logging.getLogger(__name__)
-
-
-class _LineFormatter(logging.Formatter):
-    """One line per record: ``level: message``, notes (INFO) bare, as command-line tools print.
-
-    Under systemd the line starts with journald's ``<N>`` priority instead of a time
-    (sd-daemon(3)); elsewhere the time and logger are added at ``--log-level DEBUG``.
-    """
-
-    def __init__(self, *, journald: bool, stamped: bool) -> None:
-        super().__init__()
-        self._journald = journald
-        self._stamped = stamped
-
-    def format(self, record: logging.LogRecord) -> str:
-        text = record.getMessage()
-        if record.levelno != logging.INFO:
-            text = f"{record.levelname.lower()}: {text}"
-        if self._journald:
-            levels = (logging.INFO, logging.WARNING, logging.ERROR, logging.CRITICAL)
-            return f"<{(7, 6, 4, 3, 2)[sum(record.levelno >= lv for lv in levels)]}>{text}"
-        return f"{self.formatTime(record)} {record.name} {text}" if self._stamped else text
-
-
-def _setup_logging(level_name: str, quiet: bool) -> None:
-    level = logging.getLevelNamesMapping()[level_name]
-    if quiet:
-        level = max(level, logging.WARNING)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(
-        _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
-    )
-    handler.setLevel(level)
-    # Named alike by both tools (one process may run both, as the tests do): a second
-    # set-up replaces the first one's handler, whose stream may be gone.
-    handler.set_name(_LOG_HANDLER)
-    root = logging.getLogger()
-    for old in [h for h in root.handlers if h.get_name() == _LOG_HANDLER]:
-        root.removeHandler(old)
-    root.addHandler(handler)
-    # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
-    root.setLevel(min(level, logging.WARNING))
-    for ours in ("clutch_gateway.gateway", "clutch_gateway.hil"):
-        logging.getLogger(ours).setLevel(level)
-
-
-def _version() -> str:
-    try:
-        return version("clutch-gateway")
-    except PackageNotFoundError:
-        return "(not installed)"
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
@@ -129,88 +83,6 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter):
             )
             text = f"{text}. Registered: {listing}".replace("%", "%%")
         return text
-
-
-def _add_global_arguments(p: argparse.ArgumentParser, *, suppress: bool) -> None:
-    """The options every command takes, before or after its name.
-
-    After it they come from the subcommand's parser, whose defaults must not overwrite a
-    value given before the name: there they default to ``argparse.SUPPRESS``.
-    """
-
-    def default(value: object) -> Any:
-        return argparse.SUPPRESS if suppress else value
-
-    p.add_argument("--debug", action="store_true", default=default(False), help="show tracebacks")
-    p.add_argument(
-        "-q",
-        "--quiet",
-        action="store_true",
-        default=default(False),
-        help="no progress bar and no notes: only results, warnings and errors",
-    )
-    p.add_argument(
-        "--log-level",
-        type=str.upper,
-        choices=LOG_LEVELS,
-        default=default("INFO"),
-        help="least severe diagnostics shown on stderr (default INFO)",
-    )
-
-
-def _command(
-    sub: Any, name: str, summary: str, example: str, common: argparse.ArgumentParser
-) -> argparse.ArgumentParser:
-    """A subcommand with its one-line description and an example in its help."""
-    parser: argparse.ArgumentParser = sub.add_parser(
-        name,
-        help=summary,
-        description=summary[0].upper() + summary[1:] + ".",
-        epilog="example:\n  " + example,
-        formatter_class=_HelpFormatter,
-        parents=[common],
-    )
-    return parser
-
-
-@contextmanager
-def _interruptible() -> Iterator[threading.Event]:
-    """SIGINT sets the event instead of raising KeyboardInterrupt wherever the work is."""
-    stop = threading.Event()
-
-    def _stop(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGINT, _stop)
-    try:
-        yield stop
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextmanager
-def _progress(args: argparse.Namespace, desc: str) -> Iterator[Callable[[float], None] | None]:
-    """A progress bar of log seconds on stderr when it is a terminal; None otherwise or with --quiet."""
-    if args.quiet or not sys.stderr.isatty():
-        yield None
-        return
-    from tqdm import tqdm
-
-    fmt = "{desc}: {n:.1f} s of log [{elapsed}, {rate_fmt}]"
-    with tqdm(desc=desc, unit="s", file=sys.stderr, leave=False, bar_format=fmt) as bar:
-
-        def update(t: float) -> None:
-            bar.update(t - bar.n)
-
-        yield update
-
-
-def _check_output(option: str, path: Path) -> None:
-    """Refuse an output file that could not be written, before the work that produces it."""
-    if path.is_dir():
-        raise GatewayError(f"{option} {path}: is a directory")
-    if not path.parent.is_dir():
-        raise GatewayError(f"{option} {path}: no such directory {path.parent}")
 
 
 def _add_config_arguments(p: argparse.ArgumentParser) -> None:
@@ -285,19 +157,15 @@ def _add_log_channel_argument(p: argparse.ArgumentParser, verb: str) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-gateway``."""
-    parser = argparse.ArgumentParser(prog="clutch-gateway", description="Clutch-pressure gateway (TCU role).")
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    _add_global_arguments(parser, suppress=False)
-    common = argparse.ArgumentParser(add_help=False)
-    _add_global_arguments(common, suppress=True)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser, common, sub = tool_parser("clutch-gateway", "Clutch-pressure gateway (TCU role).")
 
-    p_check = _command(
+    p_check = add_command(
         sub,
         "check",
         "decode a CAN log with the DBC, verify every frame's CRC and counter",
         "clutch-gateway check capture.log",
         common,
+        formatter_class=_HelpFormatter,
     )
     p_check.add_argument("log", type=Path, help=f"log in any format python-can reads ({_LOG_FORMATS})")
     _add_log_channel_argument(p_check, "check")
@@ -308,12 +176,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_check.set_defaults(func=_cmd_check)
 
-    p_run = _command(
+    p_run = add_command(
         sub,
         "run",
         "run the gateway on a live python-can bus until SIGINT/SIGTERM",
         "clutch-gateway run --interface socketcan --channel vcan0 --estimator A=ukf,B=iss",
         common,
+        formatter_class=_HelpFormatter,
     )
     # python-can's own bus options (can.cli), for the parser only: interface, channel and
     # bitrate then take the gateway's precedence (CLI > CLUTCH_GATEWAY_* > --config >
@@ -334,22 +203,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_arguments(p_run)
 
-    p_replay = _command(
+    p_replay = add_command(
         sub,
         "replay",
         "run the gateway over a CAN log on log time, as fast as it goes",
         "clutch-gateway replay shift.log --estimator B=iss --report report.json --compare valve,smo",
         common,
+        formatter_class=_HelpFormatter,
     )
     _add_replay_arguments(p_replay)
     p_replay.set_defaults(func=_cmd_replay)
 
-    p_demo = _command(
+    p_demo = add_command(
         sub,
         "demo",
         "the embedded default: rig emulator and gateway in one process on a virtual bus",
         "clutch-gateway demo --duration 10 --out demo-out",
         common,
+        formatter_class=_HelpFormatter,
     )
     p_demo.add_argument(
         "--duration", type=float, default=10.0, metavar="S", help="seconds to run (default 10)"
@@ -546,9 +417,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     config = _config(args, ("skip_bad",))
     phases = _check_replay_outputs(args, config)
-    with _interruptible() as stop:
-        with _progress(args, f"replay {args.log.name}") as progress:
-            result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=progress)
+    with interruptible() as stop:
+        with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
+            result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=update)
         if result.interrupted:
             kept = f"partial output kept in {args.out} ({result.frames_in + result.frames_out} frames)"
             log.warning(
@@ -604,7 +475,7 @@ def _check_replay_outputs(
     """Refuse, before the replay runs, every option that would only fail after it; the phases."""
     for option, path in (("--report", args.report), ("--plot", args.plot)):
         if path is not None:
-            _check_output(option, path)
+            check_output(option, path, GatewayError)
     if args.plot is not None and args.plot.suffix:
         from matplotlib.backend_bases import FigureCanvasBase
 
@@ -678,8 +549,8 @@ def _report(
     results = {label: result}
     for name, cfg in _compare_configs(config, args.compare or "").items():
         log.info("replaying %s with %s for --compare", args.log, name)
-        with _progress(args, f"compare {name}") as progress:
-            results[name] = replay(args.log, None, cfg, channel=args.channel, stop=stop, progress=progress)
+        with progress(args.quiet, f"compare {name}", _BAR) as update:
+            results[name] = replay(args.log, None, cfg, channel=args.channel, stop=stop, progress=update)
         if results[name].interrupted:
             log.warning(
                 "interrupted in the --compare replay with %s at log time %.6f s; %sno report or plot written",
@@ -708,33 +579,4 @@ def _print_report(doc: dict[str, Any]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-gateway``; returns the exit status."""
-    try:
-        status = _main(argv)
-        sys.stdout.flush()
-    except BrokenPipeError:
-        # The reader closed stdout (| head): the files are written, the rest of the output
-        # has nowhere to go. Python's documented handling (signal module, "Note on
-        # SIGPIPE"): point stdout at devnull so the flush at exit cannot fail again.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return EXIT_BROKEN_PIPE
-    return status
-
-
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    _setup_logging(args.log_level, args.quiet)
-    try:
-        status: int = args.func(args)
-        return status
-    except GatewayError as err:
-        if args.debug:
-            raise
-        log.error("%s", err)
-        return 1
-    except KeyboardInterrupt:
-        # Commands that write files catch SIGINT themselves and say what they kept.
-        if args.debug:
-            raise
-        log.warning("interrupted")
-        return EXIT_INTERRUPTED
+    return run_main(argv, build_parser, errors=(GatewayError,), loggers=_LOGGERS, log=log)

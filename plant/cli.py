@@ -10,30 +10,34 @@ priority prefix and no time under systemd, ``JOURNAL_STREAM`` set). ``record`` s
 progress bar on stderr when it is a terminal (not with ``--quiet``); Ctrl-C stops it at
 the next block of ticks with the log closed and complete, one line saying where, and exit
 status 130. When stdout is closed early (``| head``) the files are already written and the
-command ends quietly with status 141, as a tool killed by SIGPIPE would. The logging set-up
-is a copy of ``clutch-gateway``'s few lines: the two tools must not import each other.
+command ends quietly with status 141, as a tool killed by SIGPIPE would. These conventions
+are ``clutch-gateway``'s too, from :mod:`clutch_gateway.dbc.cli`: the two tools must not
+import each other.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
-import sys
 import threading
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
-from importlib.metadata import PackageNotFoundError, version
+from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
 
 import can
 import can.cli
 
 from clutch_gateway.calib.parameters import SOURCE_MARKS, ParameterError
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.cli import (
+    EXIT_INTERRUPTED,
+    add_command,
+    interruptible,
+    progress,
+    run_main,
+    tool_parser,
+)
 from clutch_gateway.plant.errors import OutputError, PlantError
 from clutch_gateway.plant.fault_grammar import check_within, parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
@@ -43,137 +47,10 @@ from clutch_gateway.plant.recorder import record
 from clutch_gateway.plant.rig import Rig
 from clutch_gateway.plant.scenario import list_scenarios, load_scenario
 
-#: Exit status of a command stopped by SIGINT, and of one whose stdout was closed (128 + SIGPIPE).
-EXIT_INTERRUPTED = 130
-EXIT_BROKEN_PIPE = 141
-LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
-_LOG_HANDLER = "clutch-cli"
+#: Progress of a recording: seconds of scenario done out of its duration.
+_BAR = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
 
 log = logging.getLogger(__name__)
-
-
-class _LineFormatter(logging.Formatter):
-    """One line per record: ``level: message``, notes (INFO) bare, as command-line tools print.
-
-    Under systemd the line starts with journald's ``<N>`` priority instead of a time
-    (sd-daemon(3)); elsewhere the time and logger are added at ``--log-level DEBUG``.
-    """
-
-    def __init__(self, *, journald: bool, stamped: bool) -> None:
-        super().__init__()
-        self._journald = journald
-        self._stamped = stamped
-
-    def format(self, record: logging.LogRecord) -> str:
-        text = record.getMessage()
-        if record.levelno != logging.INFO:
-            text = f"{record.levelname.lower()}: {text}"
-        if self._journald:
-            levels = (logging.INFO, logging.WARNING, logging.ERROR, logging.CRITICAL)
-            return f"<{(7, 6, 4, 3, 2)[sum(record.levelno >= lv for lv in levels)]}>{text}"
-        return f"{self.formatTime(record)} {record.name} {text}" if self._stamped else text
-
-
-def _setup_logging(level_name: str, quiet: bool) -> None:
-    level = logging.getLevelNamesMapping()[level_name]
-    if quiet:
-        level = max(level, logging.WARNING)
-    handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(
-        _LineFormatter(journald="JOURNAL_STREAM" in os.environ, stamped=level <= logging.DEBUG)
-    )
-    handler.setLevel(level)
-    # Named alike by both tools (one process may run both, as the tests do): a second
-    # set-up replaces the first one's handler, whose stream may be gone.
-    handler.set_name(_LOG_HANDLER)
-    root = logging.getLogger()
-    for old in [h for h in root.handlers if h.get_name() == _LOG_HANDLER]:
-        root.removeHandler(old)
-    root.addHandler(handler)
-    # Other libraries (python-can, numba) only from WARNING, unless DEBUG is asked for.
-    root.setLevel(min(level, logging.WARNING))
-    logging.getLogger("clutch_gateway.plant").setLevel(level)
-
-
-def _version() -> str:
-    try:
-        return version("clutch-gateway")
-    except PackageNotFoundError:
-        return "(not installed)"
-
-
-def _add_global_arguments(p: argparse.ArgumentParser, *, suppress: bool) -> None:
-    """The options every command takes, before or after its name.
-
-    After it they come from the subcommand's parser, whose defaults must not overwrite a
-    value given before the name: there they default to ``argparse.SUPPRESS``.
-    """
-
-    def default(value: object) -> Any:
-        return argparse.SUPPRESS if suppress else value
-
-    p.add_argument("--debug", action="store_true", default=default(False), help="show tracebacks")
-    p.add_argument(
-        "-q",
-        "--quiet",
-        action="store_true",
-        default=default(False),
-        help="no progress bar and no notes: only results, warnings and errors",
-    )
-    p.add_argument(
-        "--log-level",
-        type=str.upper,
-        choices=LOG_LEVELS,
-        default=default("INFO"),
-        help="least severe diagnostics shown on stderr (default INFO)",
-    )
-
-
-def _command(
-    sub: Any, name: str, summary: str, example: str, common: argparse.ArgumentParser, more: str = ""
-) -> argparse.ArgumentParser:
-    """A subcommand with its one-line description and an example (then ``more``) in its help."""
-    parser: argparse.ArgumentParser = sub.add_parser(
-        name,
-        help=summary,
-        description=summary[0].upper() + summary[1:] + ".",
-        epilog="example:\n  " + example + ("\n\n" + more if more else ""),
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        parents=[common],
-    )
-    return parser
-
-
-@contextmanager
-def _interruptible() -> Iterator[threading.Event]:
-    """SIGINT sets the event instead of raising KeyboardInterrupt inside a compiled block."""
-    stop = threading.Event()
-
-    def _stop(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = signal.signal(signal.SIGINT, _stop)
-    try:
-        yield stop
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
-@contextmanager
-def _progress(args: argparse.Namespace, desc: str, total: float) -> Iterator[Callable[[float], None] | None]:
-    """A progress bar of scenario seconds on stderr when it is a terminal; None otherwise or with --quiet."""
-    if args.quiet or not sys.stderr.isatty():
-        yield None
-        return
-    from tqdm import tqdm
-
-    fmt = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
-    with tqdm(total=total, desc=desc, unit="s", file=sys.stderr, leave=False, bar_format=fmt) as bar:
-
-        def update(t: float) -> None:
-            bar.update(t - bar.n)
-
-        yield update
 
 
 def _add_model_arguments(p: argparse.ArgumentParser) -> None:
@@ -240,20 +117,16 @@ def _add_fault_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``clutch-plant``."""
-    parser = argparse.ArgumentParser(
-        prog="clutch-plant",
-        description="Emulated electro-hydraulic clutch rig (two clutches, 2-speed AT powertrain) on CAN.",
+    parser, common, sub = tool_parser(
+        "clutch-plant", "Emulated electro-hydraulic clutch rig (two clutches, 2-speed AT powertrain) on CAN."
     )
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    _add_global_arguments(parser, suppress=False)
-    common = argparse.ArgumentParser(add_help=False)
-    _add_global_arguments(common, suppress=True)
-    sub = parser.add_subparsers(dest="command", required=True)
 
-    p_scenarios = _command(sub, "scenarios", "list the shipped scenarios", "clutch-plant scenarios", common)
+    p_scenarios = add_command(
+        sub, "scenarios", "list the shipped scenarios", "clutch-plant scenarios", common
+    )
     p_scenarios.set_defaults(func=_cmd_scenarios)
 
-    p_params = _command(
+    p_params = add_command(
         sub,
         "params",
         "list every model parameter with unit and source",
@@ -263,7 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_params.add_argument("--params", action="append", default=[], metavar="FILE")
     p_params.set_defaults(func=_cmd_params)
 
-    p_rec = _command(
+    p_rec = add_command(
         sub,
         "record",
         "write a scenario's frames to a log, as fast as possible",
@@ -290,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fault_arguments(p_rec)
     p_rec.set_defaults(func=_cmd_record)
 
-    p_run = _command(
+    p_run = add_command(
         sub,
         "run",
         "broadcast a scenario in real time on a python-can bus",
@@ -307,7 +180,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fault_arguments(p_run)
     p_run.set_defaults(func=_cmd_run)
 
-    p_plot = _command(
+    p_plot = add_command(
         sub,
         "plot-step",
         "plot the seed's Fig. 11 step response of one clutch",
@@ -359,12 +232,12 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    with _interruptible() as stop:
+    with interruptible() as stop:
         rig, duration, faults = _rig(args)
         if args.out.is_dir():
             raise OutputError(f"cannot write {args.out}: it is a directory")
         framer = RigFramer(load_database(), channel=args.channel)
-        with _progress(args, f"record {rig.scenario.name}", duration) as progress:
+        with progress(args.quiet, f"record {rig.scenario.name}", _BAR, duration) as update:
             summary = record(
                 rig,
                 framer,
@@ -373,7 +246,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
                 start_time=args.start_time,
                 faults=faults,
                 stop=stop,
-                progress=progress,
+                progress=update,
             )
     if summary.interrupted:
         log.warning(
@@ -455,33 +328,6 @@ def _cmd_plot_step(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-plant``; returns the exit status."""
-    try:
-        status = _main(argv)
-        sys.stdout.flush()
-    except BrokenPipeError:
-        # The reader closed stdout (| head): the files are written, the rest of the output
-        # has nowhere to go. Python's documented handling (signal module, "Note on
-        # SIGPIPE"): point stdout at devnull so the flush at exit cannot fail again.
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return EXIT_BROKEN_PIPE
-    return status
-
-
-def _main(argv: Sequence[str] | None) -> int:
-    args = build_parser().parse_args(argv)
-    _setup_logging(args.log_level, args.quiet)
-    try:
-        status: int = args.func(args)
-        return status
-    except (PlantError, ParameterError) as err:
-        if args.debug:
-            raise
-        log.error("%s", err)
-        return 1
-    except KeyboardInterrupt:
-        # record catches SIGINT itself and says what it kept; elsewhere nothing is half-written.
-        if args.debug:
-            raise
-        log.warning("interrupted")
-        return EXIT_INTERRUPTED
+    return run_main(
+        argv, build_parser, errors=(PlantError, ParameterError), loggers=("clutch_gateway.plant",), log=log
+    )

@@ -1,0 +1,146 @@
+"""The command-line conventions both tools share: log lines, set-up, exit statuses."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import logging
+from collections.abc import Iterator
+
+import pytest
+
+from clutch_gateway.dbc.cli import (
+    EXIT_INTERRUPTED,
+    LineFormatter,
+    add_command,
+    add_global_arguments,
+    run_main,
+    setup_logging,
+)
+
+
+def _record(level: int, message: str = "valve %s", name: str = "clutch_gateway.plant.x") -> logging.LogRecord:
+    return logging.LogRecord(name, level, __file__, 1, message, ("A",), None)
+
+
+@pytest.fixture
+def clean_root() -> Iterator[None]:
+    """Restore the root logger's handlers and level, and our loggers' levels, after a set-up."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    ours = {n: logging.getLogger(n).level for n in ("clutch_gateway.plant", "clutch_gateway.gateway")}
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
+    for name, lv in ours.items():
+        logging.getLogger(name).setLevel(lv)
+
+
+@pytest.mark.parametrize(
+    ("level", "priority"),
+    [
+        (logging.DEBUG, 7),
+        (logging.INFO, 6),
+        (logging.WARNING, 4),
+        (logging.ERROR, 3),
+        (logging.CRITICAL, 2),
+    ],
+)
+def test_journald_lines_carry_the_syslog_priority(level: int, priority: int) -> None:
+    # journald adds the time itself: none in the line even when stamped is asked for.
+    text = "valve A" if level == logging.INFO else f"{logging.getLevelName(level).lower()}: valve A"
+    assert LineFormatter(journald=True, stamped=True).format(_record(level)) == f"<{priority}>{text}"
+
+
+def test_plain_lines_are_level_colon_message_and_notes_bare() -> None:
+    fmt = LineFormatter(journald=False, stamped=False)
+    assert fmt.format(_record(logging.INFO)) == "valve A"
+    assert fmt.format(_record(logging.WARNING)) == "warning: valve A"
+    assert fmt.format(_record(logging.ERROR)) == "error: valve A"
+
+
+def test_stamped_lines_name_the_logger_after_the_time() -> None:
+    line = LineFormatter(journald=False, stamped=True).format(_record(logging.WARNING))
+    time_part, rest = line.split(" clutch_gateway.plant.x ", 1)
+    assert rest == "warning: valve A"
+    assert time_part[:2] == "20" and len(time_part) >= len("2026-01-01 00:00:00")
+
+
+def test_a_second_setup_replaces_the_first_handler(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    first, second = io.StringIO(), io.StringIO()
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    monkeypatch.setattr("sys.stderr", first)
+    setup_logging("INFO", False, ("clutch_gateway.gateway",))
+    monkeypatch.setattr("sys.stderr", second)
+    setup_logging("INFO", False, ("clutch_gateway.plant",))
+    logging.getLogger("clutch_gateway.plant.rig").warning("pressure %d", 3)
+    assert first.getvalue() == ""
+    assert second.getvalue() == "warning: pressure 3\n"
+
+
+def test_quiet_shows_nothing_below_warning_whatever_the_level(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    err = io.StringIO()
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    monkeypatch.setattr("sys.stderr", err)
+    setup_logging("INFO", False, ("clutch_gateway.plant",))
+    logging.getLogger("clutch_gateway.plant").info("ours")
+    setup_logging("DEBUG", True, ("clutch_gateway.plant",))
+    logging.getLogger("clutch_gateway.plant").info("quiet note")
+    logging.getLogger("clutch_gateway.plant").warning("quiet warning")
+    assert err.getvalue() == "ours\nwarning: quiet warning\n"
+
+
+class _ToolError(Exception):
+    pass
+
+
+def _parser(func: object) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="tool")
+    add_global_arguments(parser, suppress=False)
+    common = argparse.ArgumentParser(add_help=False)
+    add_global_arguments(common, suppress=True)
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_command(sub, "go", "do it", "tool go", common).set_defaults(func=func)
+    return parser
+
+
+def _fails(args: argparse.Namespace) -> int:
+    raise _ToolError("no such file x.log")
+
+
+def _interrupted(args: argparse.Namespace) -> int:
+    raise KeyboardInterrupt
+
+
+def test_run_main_turns_the_tools_errors_into_one_line_and_status_1(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    log = logging.getLogger("clutch_gateway.plant.cli")
+    status = run_main(
+        ["go"], lambda: _parser(_fails), errors=(_ToolError,), loggers=("clutch_gateway.plant",), log=log
+    )
+    assert status == 1
+    assert capsys.readouterr().err == "error: no such file x.log\n"
+    # --debug after the command's name still reaches the top level: the traceback instead.
+    with pytest.raises(_ToolError):
+        run_main(["go", "--debug"], lambda: _parser(_fails), errors=(_ToolError,), loggers=(), log=log)
+
+
+def test_run_main_lets_other_errors_through_and_reports_ctrl_c(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    log = logging.getLogger("clutch_gateway.plant.cli")
+    with pytest.raises(_ToolError):
+        run_main(["go"], lambda: _parser(_fails), errors=(ValueError,), loggers=(), log=log)
+    capsys.readouterr()
+    status = run_main(
+        ["go"], lambda: _parser(_interrupted), errors=(), loggers=("clutch_gateway.plant",), log=log
+    )
+    assert status == EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "warning: interrupted\n"
