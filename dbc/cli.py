@@ -79,8 +79,9 @@ def setup_logging(level_name: str, quiet: bool, loggers: Sequence[str]) -> None:
     quiet : bool
         Show nothing below WARNING whatever ``level_name`` says.
     loggers : Sequence[str]
-        The tool's own loggers (e.g. ``clutch_gateway.plant``), which get the level; the
-        root logger gets it too, but never above WARNING.
+        The tool's own loggers (e.g. ``clutch_gateway.plant``), which get the level. Other
+        libraries' (python-can, numba) go through the root logger, which passes only
+        WARNING and above unless DEBUG is asked for: their notes are not the tool's.
     """
     level = logging.getLevelNamesMapping()[level_name]
     if quiet:
@@ -95,7 +96,7 @@ def setup_logging(level_name: str, quiet: bool, loggers: Sequence[str]) -> None:
     for old in [h for h in root.handlers if h.get_name() == _LOG_HANDLER]:
         root.removeHandler(old)
     root.addHandler(handler)
-    root.setLevel(min(level, logging.WARNING))
+    root.setLevel(logging.DEBUG if level <= logging.DEBUG else logging.WARNING)
     for ours in loggers:
         logging.getLogger(ours).setLevel(level)
 

@@ -275,25 +275,32 @@ def _cmd_run(args: argparse.Namespace) -> int:
     def _stop(signum: int, _frame: FrameType | None) -> None:
         stop.set()
 
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, _stop)
     given = ":".join(str(getattr(args, k, "")) for k in ("interface", "channel") if k in args)
+    # Put back on the way out: a caller in the same process (a test, an embedding tool)
+    # keeps its own Ctrl-C.
+    previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        bus = can.cli.create_bus_from_namespace(args)
-    except argparse.ArgumentError as err:
-        # python-can wraps whatever the interface raised; its message is the cause's.
-        if "interface" not in args and isinstance(err.__cause__, can.CanInterfaceNotImplementedError):
+        try:
+            bus = can.cli.create_bus_from_namespace(args)
+        except argparse.ArgumentError as err:
+            # python-can wraps whatever the interface raised; its message is the cause's.
+            if "interface" not in args and isinstance(err.__cause__, can.CanInterfaceNotImplementedError):
+                raise PlantError(
+                    f"interface: not set (give --interface, or python-can's CAN_INTERFACE or interface in "
+                    f"its ~/.canrc or /etc/can.conf): {err.__cause__}"
+                ) from err
             raise PlantError(
-                f"interface: not set (give --interface, or python-can's CAN_INTERFACE or interface in its "
-                f"~/.canrc or /etc/can.conf): {err.__cause__}"
+                f"cannot open bus {given or '(python-can configuration)'}: {err.__cause__}"
             ) from err
-        raise PlantError(f"cannot open bus {given or '(python-can configuration)'}: {err.__cause__}") from err
-    framer = RigFramer(load_database(), channel=str(getattr(args, "channel", None) or bus.channel_info))
-    try:
-        print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
-        s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
+        framer = RigFramer(load_database(), channel=str(getattr(args, "channel", None) or bus.channel_info))
+        try:
+            print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
+            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
+        finally:
+            bus.shutdown()
     finally:
-        bus.shutdown()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     p50, p99, worst = s.percentiles()
     print(
         f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "

@@ -94,6 +94,26 @@ def test_quiet_shows_nothing_below_warning_whatever_the_level(
     assert err.getvalue() == "ours\nwarning: quiet warning\n"
 
 
+@pytest.mark.parametrize(("level", "shown"), [("INFO", "ours\nwarning: can's\n"), ("DEBUG", None)])
+def test_other_libraries_notes_show_only_at_debug(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch, level: str, shown: str | None
+) -> None:
+    # python-can's and numba's INFO records are theirs, not the tool's: below WARNING
+    # they are shown only when DEBUG is asked for.
+    err = io.StringIO()
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    monkeypatch.setattr("sys.stderr", err)
+    setup_logging(level, False, ("clutch_gateway.plant",))
+    logging.getLogger("clutch_gateway.plant").info("ours")
+    logging.getLogger("can.interfaces.x").info("can's note")
+    logging.getLogger("can.interfaces.x").warning("can's")
+    if shown is not None:
+        assert err.getvalue() == shown
+    else:
+        lines = err.getvalue().splitlines()
+        assert any(line.endswith("can.interfaces.x can's note") for line in lines), lines
+
+
 class _ToolError(Exception):
     pass
 

@@ -293,8 +293,12 @@ def test_run_takes_its_bus_from_python_cans_configuration(
     # python-can's configuration discovery supplies, as for can.logger.
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", "plant-from-env")
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     assert main(["run", "--scenario", "step", "--duration", "0.05"]) == 0
     assert "broadcasting step on Virtual bus channel plant-from-env" in capsys.readouterr().out
+    # Its Ctrl-C handler goes with it: left installed, it swallowed the next SIGINT of the
+    # process (a later test's, or an embedding tool's).
+    assert {s: signal.getsignal(s) for s in handlers} == handlers
 
 
 def test_run_without_any_interface_names_what_to_set(
