@@ -2,8 +2,14 @@
 
 from __future__ import annotations
 
+import fcntl
+import os
+import pty
+import struct
+import subprocess
+import termios
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import can.interfaces.virtual as virtual
 import cantools
@@ -43,3 +49,30 @@ def no_leaks() -> Iterator[None]:
     leaked_threads = [t for t in threading.enumerate() if t not in threads_before and t.is_alive()]
     assert not open_channels, f"virtual buses left open: {open_channels}"
     assert not leaked_threads, f"threads left running: {leaked_threads}"
+
+
+def _stderr_on_a_terminal(command: list[str]) -> str:
+    """What ``command`` writes to stderr when stderr is a terminal (stdout discarded); it must exit 0."""
+    master, slave = pty.openpty()
+    # 24 x 80, as a terminal window has; a new pty is 0 x 0, and tqdm fits its bar into 0 columns.
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=slave)
+    os.close(slave)
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # EIO: the terminal's other end is closed
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    os.close(master)
+    assert proc.wait(timeout=300) == 0
+    return b"".join(chunks).decode(errors="replace")
+
+
+@pytest.fixture
+def stderr_on_a_terminal() -> Callable[[list[str]], str]:
+    """``run(command)``: the command's stderr as a terminal shows it (progress bars are drawn there)."""
+    return _stderr_on_a_terminal

@@ -2,19 +2,16 @@
 
 from __future__ import annotations
 
-import fcntl
 import importlib.util
 import json
 import os
-import pty
 import re
 import signal
 import sqlite3
-import struct
 import subprocess
 import sys
-import termios
 import time
+from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -203,27 +200,13 @@ def test_every_subcommand_help_has_a_description_and_an_example(capsys: pytest.C
         assert len(description.splitlines()) == 1 and description.endswith("."), description
 
 
-def test_replay_and_compare_show_progress_on_a_terminal(rig_log: Path) -> None:
-    master, slave = pty.openpty()
-    # 24 x 80, as a terminal window has; a new pty is 0 x 0, and tqdm fits its bar into 0 columns.
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
-    proc = _gateway(
-        "replay", str(rig_log), "--estimator", "model", "--compare", "valve",
-        stdout=subprocess.DEVNULL, stderr=slave,
-    )  # fmt: skip
-    os.close(slave)
-    chunks = []
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:  # EIO: the terminal's other end is closed
-            break
-        if not chunk:
-            break
-        chunks.append(chunk)
-    os.close(master)
-    assert proc.wait(timeout=300) == 0
-    shown = b"".join(chunks).decode(errors="replace")
+def test_replay_and_compare_show_progress_on_a_terminal(
+    rig_log: Path, stderr_on_a_terminal: Callable[[list[str]], str]
+) -> None:
+    shown = stderr_on_a_terminal(
+        [sys.executable, "-m", "clutch_gateway.gateway", "replay", str(rig_log), "--estimator", "model",
+         "--compare", "valve"]
+    )
     assert f"replay {rig_log.name}:" in shown and "s of log" in shown
     assert "compare valve:" in shown
     assert f"replaying {rig_log} with valve for --compare" in shown

@@ -2,17 +2,14 @@
 
 from __future__ import annotations
 
-import fcntl
 import importlib.util
 import os
-import pty
 import re
 import signal
-import struct
 import subprocess
 import sys
-import termios
 import time
+from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any
@@ -190,28 +187,12 @@ def test_a_closed_stdout_ends_quietly_after_the_log_is_written(tmp_path: Path) -
         assert sum(1 for _ in reader) == 3 * 100 + 10
 
 
-def _on_a_terminal(*args: str) -> str:
-    """What ``clutch-plant ARGS`` writes to stderr when stderr is a terminal (stdout discarded)."""
-    master, slave = pty.openpty()
-    # 24 x 80, as a terminal window has; a new pty is 0 x 0, and tqdm fits its bar into 0 columns.
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
-    proc = _plant(*args, stdout=subprocess.DEVNULL, stderr=slave)
-    os.close(slave)
-    chunks = []
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:  # EIO: the terminal's other end is closed
-            break
-        if not chunk:
-            break
-        chunks.append(chunk)
-    os.close(master)
-    assert proc.wait(timeout=300) == 0
-    return b"".join(chunks).decode(errors="replace")
+def test_record_shows_progress_on_a_terminal_only_and_not_with_quiet(
+    tmp_path: Path, stderr_on_a_terminal: Callable[[list[str]], str]
+) -> None:
+    def _on_a_terminal(*args: str) -> str:
+        return stderr_on_a_terminal([sys.executable, "-m", "clutch_gateway.plant", *args])
 
-
-def test_record_shows_progress_on_a_terminal_only_and_not_with_quiet(tmp_path: Path) -> None:
     args = ("record", "--scenario", "step", "--duration", "2", "--out", str(tmp_path / "x.log"))
     shown = _on_a_terminal(*args)
     assert "record step:" in shown and "%|" in shown
