@@ -254,6 +254,16 @@ def _spool(pp: float, po: float, ps: float, p: NDArray[np.float64]) -> tuple[flo
 
 
 @njit(cache=True)
+def wide_open_at(pilot: float, output: float, line: float, p: NDArray[np.float64]) -> bool:
+    """Whether the quasi-static spool at these pressures (Pa) is on its stop, the inlet wide open.
+
+    ``p`` is the packed parameter vector (:func:`pack_parameters`).
+    """
+    xv, _ = _spool(pilot, output, line, p)
+    return bool(xv >= p[_XVMAX])
+
+
+@njit(cache=True)
 def _piston_velocity(xc: float, pc: float, xkiss: float,
                      p: NDArray[np.float64]) -> tuple[float, float, float]:
     """Quasi-static piston velocity (m/s) and its derivatives in x_c and p_c; kiss point at ``xkiss``."""
@@ -480,5 +490,4 @@ class ActuatorModel:
         The valve then no longer regulates: PS4 is the line pressure less the drop that the
         fill flow makes across the open edge.
         """
-        xv, _ = _spool(pilot, output, line, self.packed)
-        return bool(xv >= self.packed[_XVMAX])
+        return bool(wide_open_at(pilot, output, line, self.packed))

@@ -41,6 +41,30 @@ REARM_FRACTION = 0.5
 Tick = tuple[NDArray[np.float64], NDArray[np.float64], float, float, float]
 
 
+def step_test_matrices(fit_samples: int, step_samples: int) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                                    NDArray[np.float64]]:
+    """The fixed matrices of the step test over ``fit_samples + step_samples`` samples.
+
+    The design has columns 1, k and the step (k >= ``fit_samples``); with its pseudo-inverse
+    fixed, each sample costs three small products.
+
+    Returns
+    -------
+    height_row : ndarray, shape (n,)
+        The step's row of the pseudo-inverse: the least-squares step height of a window.
+    residual : ndarray, shape (n, n)
+        ``I - A pinv(A)``: the window's residuals from the fitted ramp and step.
+    extrapolate : ndarray, shape (step_samples, fit_samples)
+        The ramp fitted to the fit samples alone, extrapolated over the step samples.
+    """
+    n = fit_samples + step_samples
+    k = np.arange(n, dtype=np.float64)
+    design = np.column_stack([np.ones(n), k, (k >= fit_samples).astype(np.float64)])
+    fitted = np.linalg.pinv(design)
+    ramp = design[:fit_samples, :2]
+    return fitted[2], np.eye(n) - design @ fitted, design[fit_samples:, :2] @ np.linalg.pinv(ramp)
+
+
 class KissStepDetector:
     """Least-squares height of a step in PS4 after a ramp, over a sliding window.
 
@@ -61,19 +85,9 @@ class KissStepDetector:
                              f"{step_samples}")
         if not (math.isfinite(threshold) and threshold > 0.0):
             raise ValueError(f"threshold must be positive and finite, got {threshold}")
-        n = fit_samples + step_samples
-        k = np.arange(n, dtype=np.float64)
-        design = np.column_stack([np.ones(n), k, (k >= fit_samples).astype(np.float64)])
-        # Fixed matrices, so that each sample costs three small products: the step's row
-        # of the pseudo-inverse gives the height, I - A pinv(A) the residuals.
-        fitted = np.linalg.pinv(design)
-        self._height_row: NDArray[np.float64] = fitted[2]
-        self._residual: NDArray[np.float64] = np.eye(n) - design @ fitted
-        # The ramp of the fit samples alone, extrapolated over the step samples.
-        ramp = design[:fit_samples, :2]
-        self._extrapolate: NDArray[np.float64] = design[fit_samples:, :2] @ np.linalg.pinv(ramp)
+        self._height_row, self._residual, self._extrapolate = step_test_matrices(fit_samples, step_samples)
         self._fit_samples = fit_samples
-        self._samples: deque[float] = deque(maxlen=n)
+        self._samples: deque[float] = deque(maxlen=fit_samples + step_samples)
         self.step_samples = step_samples
         self.threshold = threshold
         #: Height of the last full window (NaN until the window is full).

@@ -27,7 +27,17 @@ from __future__ import annotations
 
 import math
 
-from scipy.stats import chi2
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """``scipy.stats.chi2.ppf(probability, dof)``, without importing ``scipy.stats``.
+
+    It is the function ``chi2.ppf`` itself evaluates, ``2 gammaincinv(dof / 2, probability)``,
+    so the numbers are the same to the bit; ``scipy.stats`` takes about a second to import
+    (``scipy.special`` a third of that, and only when a monitor is built).
+    """
+    from scipy.special import gammaincinv
+
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
 class NisMonitor:
@@ -43,7 +53,7 @@ class NisMonitor:
     Attributes
     ----------
     bound : float
-        ``chi2.ppf(confidence, window)``, the alarm threshold of the window's sum.
+        ``chi2.ppf(confidence, window)`` (:func:`chi2_quantile`), the alarm threshold of the window's sum.
     clip : float
         ``chi2.ppf(confidence, 1)``: a sample at or above it is inconsistent on its own;
         it enters the sum as this value.
@@ -61,8 +71,8 @@ class NisMonitor:
         if not 0.0 < confidence < 1.0:
             raise ValueError(f"NIS confidence must lie in (0, 1), got {confidence!r}")
         self.window = window
-        self.bound = float(chi2.ppf(confidence, window))
-        self.clip = float(chi2.ppf(confidence, 1))
+        self.bound = chi2_quantile(confidence, window)
+        self.clip = chi2_quantile(confidence, 1)
         self._ring = [0.0] * window
         self._next = 0
         self.samples = 0

@@ -133,14 +133,80 @@ class ParameterOptions:
         return {key: checked.scalar(key) for key in table}
 
 
+@dataclass(frozen=True)
+class CombinedOptions:
+    """The keys of an :class:`OptionTable` next to the parameters of a :class:`ParameterOptions`.
+
+    A key of ``table`` is checked by it, any other as a parameter; an unknown key's error
+    lists both kinds.
+
+    Parameters
+    ----------
+    parameters : ParameterOptions
+        The parameter file whose scalars the table may override.
+    table : OptionTable
+        The keys that are not parameters (strings, booleans).
+    """
+
+    parameters_of: ParameterOptions
+    table: OptionTable
+
+    def keys(self) -> tuple[str, ...]:
+        """The table's keys, then the parameter names."""
+        return self.table.keys() + self.parameters_of.keys()
+
+    def _split(self, table: Mapping[str, object]) -> tuple[dict[str, object], dict[str, object]]:
+        own = {k: v for k, v in table.items() if k in self.table.types}
+        return own, {k: v for k, v in table.items() if k not in self.table.types}
+
+    def parameters(self, name: str, table: Mapping[str, object]) -> ParameterSet:
+        """The shipped parameters with the parameter keys of ``table`` replacing their own.
+
+        Raises
+        ------
+        ConfigError
+            As :meth:`ParameterOptions.parameters`; an unknown key's message also names
+            the table's own keys.
+        """
+        _, params = self._split(table)
+        try:
+            return self.parameters_of.parameters(name, params)
+        except ConfigError as err:
+            if "unknown option" not in str(err):
+                raise
+            unknown = next(k for k in params if k not in self.parameters_of.defaults())
+            known = ", ".join(self.keys())
+            raise ConfigError(f"options.{name}: unknown option {unknown!r} (known: {known})") from err
+
+    def choice(self, name: str, table: Mapping[str, object], key: str, default: str) -> str:
+        """The checked string value of ``key`` in ``table``, ``default`` when absent."""
+        own, _ = self._split(table)
+        value = self.table.check(name, own).get(key, default)
+        return str(value)
+
+    def check(self, name: str, table: Mapping[str, object]) -> dict[str, Scalar]:
+        """Check ``table``: its own keys by type and choice, the rest as parameters."""
+        own, _ = self._split(table)
+        out = self.table.check(name, own)
+        checked = self.parameters(name, table)
+        out.update({key: checked.scalar(key) for key in table if key not in own})
+        return out
+
+
 #: The schema of an estimator that takes no options.
 NO_OPTIONS = OptionTable()
 
 #: The gain sets of ``observers.toml`` (the paper's two discrete sliding-mode observers).
 GAIN_SETS: tuple[str, ...] = ("large", "small")
 
-#: ``[options.ukf]``: any scalar of ``gateway/params/ukf.toml``, within its range.
-UKF_OPTIONS = ParameterOptions("clutch_gateway.gateway", "ukf")
+#: The UKF's backends (docs/estimators.md, "Backends"): the whole tick as one compiled call,
+#: or filterpy's filter with the state machines in Python (the reference).
+UKF_BACKENDS: tuple[str, ...] = ("compiled", "filterpy")
+#: ``[options.ukf]``: ``backend`` (one of :data:`UKF_BACKENDS`, default ``compiled``) and any
+#: scalar of ``gateway/params/ukf.toml``, within its range.
+UKF_OPTIONS = CombinedOptions(
+    ParameterOptions("clutch_gateway.gateway", "ukf"),
+    OptionTable(MappingProxyType({"backend": str}), MappingProxyType({"backend": UKF_BACKENDS})))
 #: ``[options.iss]``: the two phase gains (Pa per rad/s) and whether to carry the offset.
 ISS_OPTIONS = OptionTable(
     MappingProxyType({"carry_offset": bool, "torque_gain": float, "inertia_gain": float}))
