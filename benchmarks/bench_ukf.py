@@ -2,6 +2,9 @@
 
 Prints:
 
+0. the cost of one ``Estimator.step`` of one clutch on a recorded log, with the compiled
+   backend and with the filterpy one (same process, same inputs, one after the other): mean,
+   p50 and p99 in us and their ratio;
 1. the cost of one UKF step (predict + update) of one clutch with the vectorised sigma-point
    propagation, next to filterpy's plain per-sigma-point loop on the same model and filter
    (same process, same inputs), their ratio, and the cost of a whole ``Estimator.step``;
@@ -13,7 +16,7 @@ Prints:
 
 Run::
 
-    .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR]
+    .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR] [--backends-only]
 
 The logs are read back with python-can's ``LogReader`` and decoded with cantools, one
 estimator step per 1 ms tick, as the gateway's replay would.
@@ -28,6 +31,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
 
 import can
 import numpy as np
@@ -143,9 +147,48 @@ def _time_per_call(fn: Callable[[], object], repeat: int) -> float:
     return best
 
 
+def _step_times(est: Estimator, log: ClutchLog, clutch: str) -> np.ndarray:
+    """Wall time of each ``est.step`` over ``log``, ns (inputs built before the clock starts)."""
+    ticks = [inputs_at(log, k, clutch) for k in range(log.time.size)]
+    now = (log.time + 1.0).tolist()
+    out = np.empty(len(ticks), dtype=np.int64)
+    clock = time.perf_counter_ns
+    for k, tick in enumerate(ticks):
+        t0 = clock()
+        est.step(tick, now[k])
+        out[k] = clock() - t0
+    return out
+
+
+def bench_backends(outdir: Path, scenarios: Sequence[str] = ("step", "sine", "shift-1-2")) -> None:
+    """Print the distribution of one ``Estimator.step`` per backend on recorded logs, and the ratio.
+
+    The backends alternate log by log in one process, so that a load on the machine falls on
+    both alike; the first 50 ticks (a filter that starts) are included.
+    """
+    print("UKF Estimator.step, one clutch, per backend (us; same process, same inputs):")
+    print(f"  {'scenario':10s} {'backend':9s} {'mean':>7s} {'p50':>7s} {'p99':>7s} {'max':>8s}")
+    for scenario in scenarios:
+        log = read_log(record_log(scenario, outdir / f"{scenario}-cost.log", mismatch=0.05, seed=0), "A")
+        stats = {}
+        for backend in ("compiled", "filterpy"):
+            ctx = EstimatorContext(options=MappingProxyType({"backend": backend}))
+            # A first, untimed pass: numba's cache load and filterpy's first calls.
+            run_estimator(UkfEstimator("A", 1000.0, ctx), ClutchLog(log.time[:50], log.current[:50],
+                                                                     log.ps4[:50], log.ps3[:50]))
+            us = _step_times(UkfEstimator("A", 1000.0, ctx), log, "A") / 1e3
+            stats[backend] = (float(np.mean(us)), float(np.percentile(us, 50)), float(np.percentile(us, 99)),
+                              float(np.max(us)))
+            mean, p50, p99, top = stats[backend]
+            print(f"  {scenario:10s} {backend:9s} {mean:7.1f} {p50:7.1f} {p99:7.1f} {top:8.1f}")
+        c, f = stats["compiled"], stats["filterpy"]
+        print(f"  {scenario:10s} ratio     {f[0] / c[0]:7.1f} {f[1] / c[1]:7.1f} {f[2] / c[2]:7.1f}"
+              "  (filterpy / compiled)")
+
+
 def bench_cost(repeat: int = 2000) -> None:
     """Print the cost of one predict + update, vectorised and plain, and of a gateway step."""
-    config = EstimatorContext()
+    config = EstimatorContext(options=MappingProxyType({"backend": "filterpy"}))
     ukf = UkfEstimator("A", 1000.0, config)
     ukf.filter.Q = np.diag(ukf._q_density * 1e-3)
     plain = plain_filter(ukf)
@@ -188,7 +231,7 @@ def bench_cost(repeat: int = 2000) -> None:
     print(f"  filterpy per-sigma-point loop:     {t_plain * 1e6:7.1f} us")
     print(f"  ratio vectorised / plain:          {t_vec / t_plain:7.2f}")
     print(
-        f"  whole UkfEstimator.step:           {t_gw * 1e6:7.1f} us"
+        f"  whole UkfEstimator.step, filterpy: {t_gw * 1e6:7.1f} us"
         f"  -> 2 clutches at 1 kHz: {1e-3 / (2 * t_gw):.1f}x real time"
     )
     print(f"  the same in its open-loop fallback: {t_fallback * 1e6:6.1f} us  (frozen PS4)")
@@ -225,12 +268,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--mismatch", type=float, nargs="+", default=[0.0, 0.05, 0.10])
     parser.add_argument("--out", type=Path, default=None, help="directory for the logs (default: temporary)")
     parser.add_argument("--no-cost", action="store_true", help="skip the timing")
+    parser.add_argument("--backends-only", action="store_true",
+                        help="only the per-backend cost of Estimator.step")
     args = parser.parse_args(argv)
-    if not args.no_cost:
-        bench_cost()
     with tempfile.TemporaryDirectory() as tmp:
         outdir = args.out or Path(tmp)
         outdir.mkdir(parents=True, exist_ok=True)
+        if not args.no_cost:
+            bench_backends(outdir)
+            if args.backends_only:
+                return
+            bench_cost()
         bench_accuracy(range(args.seeds), args.mismatch, outdir)
 
 

@@ -17,10 +17,14 @@ reach, which the filter would otherwise explain with a wrong clutch pressure. So
 a constant factor on the stroke to the kiss point (the fill volume, the fill adaptation
 of a TCU): learnt from fills with the inlet wide open, where PS4 shows the fill flow and
 the kiss, and held as a consider parameter while the valve regulates
-(:meth:`~clutch_gateway.gateway.estimators.ukf_filterpy.FilterpyBackend._hold_kiss_factor`; docs/estimators.md, "Fill adaptation"). There
-PS4 cannot tell the kiss before it comes, so the filter holds it open until
-:mod:`~clutch_gateway.gateway.estimators.kiss_detector` sees PS4 step, and takes it in where it began
-(:class:`~clutch_gateway.gateway.estimators.kiss_detector.KissWatch`, :meth:`~clutch_gateway.gateway.estimators.ukf_filterpy.FilterpyBackend._place_kiss`;
+(:meth:`FilterpyBackend._hold_kiss_factor
+<clutch_gateway.gateway.estimators.ukf_filterpy.FilterpyBackend._hold_kiss_factor>`;
+docs/estimators.md, "Fill adaptation"). There PS4 cannot tell the kiss before it comes, so
+the filter holds it open until :mod:`~clutch_gateway.gateway.estimators.kiss_detector` sees
+PS4 step, and takes it in where it began
+(:class:`~clutch_gateway.gateway.estimators.kiss_detector.KissWatch`,
+:meth:`FilterpyBackend._place_kiss
+<clutch_gateway.gateway.estimators.ukf_filterpy.FilterpyBackend._place_kiss>`;
 docs/estimators.md, "Kiss-point detection"). Whether PS4 can be trusted at all is the
 :class:`~clutch_gateway.gateway.estimators.supervisor.ConsistencySupervisor`'s to say.
 
@@ -40,7 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -224,6 +228,50 @@ class UkfSetup:
         )
 
 
+class FilterState(Protocol):
+    """What both backends' ``filter`` show: state, covariance and measurement noise (filter units)."""
+
+    x: NDArray[np.float64]
+    P: NDArray[np.float64]
+    R: NDArray[np.float64]
+
+
+class WindowState(Protocol):
+    """What both backends' NIS window shows."""
+
+    @property
+    def window(self) -> int:
+        """Samples in the window."""
+
+    @property
+    def bound(self) -> float:
+        """Alarm threshold of the window's sum."""
+
+    @property
+    def clip(self) -> float:
+        """One-sample bound."""
+
+    @property
+    def samples(self) -> int:
+        """Samples taken since the last reset."""
+
+    @property
+    def full(self) -> bool:
+        """Whether the window holds only samples since the last reset."""
+
+
+class WatchState(Protocol):
+    """What both backends' kiss watch shows."""
+
+    @property
+    def hold(self) -> float:
+        """The factor on the kiss stroke below which no sigma point kisses."""
+
+    @property
+    def seen(self) -> bool:
+        """Whether this fill's kiss has been seen."""
+
+
 class _FilterView:
     """The compiled filter's state as filterpy's filter shows it: ``x``, ``P``, ``R`` (filter units).
 
@@ -244,12 +292,12 @@ class _FilterView:
         self._state.x[:] = value
 
     @property
-    def P(self) -> NDArray[np.float64]:
+    def P(self) -> NDArray[np.float64]:  # noqa: N802  (filterpy's name)
         """The covariance (7, 7), a view of the buffer."""
         return self._state.P
 
     @P.setter
-    def P(self, value: NDArray[np.float64]) -> None:
+    def P(self, value: NDArray[np.float64]) -> None:  # noqa: N802
         self._state.P[:, :] = value
 
 
@@ -258,14 +306,14 @@ class _MonitorView:
 
     def __init__(self, state: k.KernelState) -> None:
         self._state = state
-        self.window = int(state.ib[k.I["NIS_WINDOW"]])
+        self.window = int(state.ib[k.INT_FIELDS["NIS_WINDOW"]])
         self.bound = float(state.fb[k.F_NIS_BOUND])
         self.clip = float(state.fb[k.F_NIS_CLIP])
 
     @property
     def samples(self) -> int:
         """Samples taken since the window was last reset."""
-        return int(self._state.ib[k.I["NIS_SAMPLES"]])
+        return int(self._state.ib[k.INT_FIELDS["NIS_SAMPLES"]])
 
     @property
     def total(self) -> float:
@@ -275,7 +323,7 @@ class _MonitorView:
     @property
     def outliers(self) -> int:
         """Samples in the window that were inconsistent on their own."""
-        return int(self._state.ib[k.I["NIS_OUTLIERS"]])
+        return int(self._state.ib[k.INT_FIELDS["NIS_OUTLIERS"]])
 
     @property
     def full(self) -> bool:
@@ -284,7 +332,8 @@ class _MonitorView:
 
 
 class _KissWatchView:
-    """The compiled kiss watch as :class:`~clutch_gateway.gateway.estimators.kiss_detector.KissWatch` shows it."""
+    """The compiled kiss watch as :class:`~clutch_gateway.gateway.estimators.kiss_detector.KissWatch`
+    shows it."""
 
     def __init__(self, state: k.KernelState) -> None:
         self._state = state
@@ -297,7 +346,7 @@ class _KissWatchView:
     @property
     def seen(self) -> bool:
         """Whether this fill's kiss has been seen (or the model kissed on its own)."""
-        return bool(self._state.ib[k.I["SEEN"]])
+        return bool(self._state.ib[k.INT_FIELDS["SEEN"]])
 
 
 class CompiledBackend:
@@ -345,7 +394,7 @@ class CompiledBackend:
             "NIS_CLIP": chi2_quantile(s.nis_confidence, 1), "MODEL_STD": ModelEstimator.model_std,
         }
         for name, value in scalars.items():
-            fb[k.F[name]] = value
+            fb[k.FLOAT_FIELDS[name]] = value
         for name, values in (("WM", wm), ("WC", wc), ("QD", s.q_density), ("X0", s.x0), ("P0", s.P0.ravel()),
                              ("LOWER", s.lower), ("UPPER", s.upper), ("SCALE", FILTER_SCALE)):
             st.vector(name, values.size)[:] = values
@@ -357,7 +406,7 @@ class CompiledBackend:
         ib[k.I_FROZEN_LIMIT] = s.frozen_samples
         for name in ("INNOVATION", "INNOVATION_VAR", "TRUSTED_VAR", "FALLBACK_VAR", "REPEAT_LAST", "HEIGHT",
                      "RISE", "MISFIT"):
-            fb[k.F[name]] = np.nan
+            fb[k.FLOAT_FIELDS[name]] = np.nan
         st.x[:] = s.x0
         st.P[:, :] = s.P0
         st.vector("TRUSTED", n)[:] = s.x0
@@ -397,8 +446,8 @@ class CompiledBackend:
         """``UkfEstimator._step`` on this backend: one kernel call."""
         ps4 = inputs.ps4
         st = self.state
-        pressure, std, status, model, counted = k.ukf_step(st.fb, st.ib, inputs.current.value,
-                                                           ps4.value / PA_PER_MPA, ps4.state is InputState.OK, dt)
+        pressure, std, status, model, counted = k.ukf_step(
+            st.fb, st.ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is InputState.OK, dt)
         if counted:
             self._count()
         return StepOutput(pressure, std, _STATUSES[status], Source.MODEL if model else None)
@@ -406,7 +455,8 @@ class CompiledBackend:
     def _count(self) -> None:
         """Add what the kernel counted since the last call to the estimator's stats."""
         stats = self._stats
-        for name, now, before in zip(k.COUNTERS, self._counters.tolist(), self._counted.tolist(), strict=True):
+        counters = zip(k.COUNTERS, self._counters.tolist(), self._counted.tolist(), strict=True)
+        for name, now, before in counters:
             setattr(stats, name, getattr(stats, name) + now - before)
         self._counted[:] = self._counters
 
@@ -501,7 +551,7 @@ class UkfEstimator(Estimator):
         return self._impl.state if isinstance(self._impl, CompiledBackend) else None
 
     @property
-    def filter(self) -> _FilterView | object:
+    def filter(self) -> FilterState:
         """The filter's ``x``, ``P`` and ``R`` (filter units)."""
         return self._impl.filter
 
@@ -511,12 +561,13 @@ class UkfEstimator(Estimator):
         return self._impl.mode
 
     @property
-    def monitor(self) -> object:
+    def monitor(self) -> WindowState:
         """The windowed chi-square test of the innovations."""
-        return self._impl.monitor if isinstance(self._impl, CompiledBackend) else self._impl.supervisor.monitor
+        impl = self._impl
+        return impl.monitor if isinstance(impl, CompiledBackend) else impl.supervisor.monitor
 
     @property
-    def kiss_watch(self) -> object:
+    def kiss_watch(self) -> WatchState:
         """The watch of regulated fills."""
         return self._impl.kiss_watch
 

@@ -24,7 +24,7 @@ formulas (docs/estimators.md, "Backends"):
 * the estimate's projection at the retracted stop (``UkfEstimator._clutch_pressure``).
 
 All of an estimator's state, constants and scratch space live in two flat buffers, one
-float64 (:data:`F`) and one int64 (:data:`I`), built once by :class:`KernelState`: a numba
+float64 (:data:`FLOAT_FIELDS`) and one int64 (:data:`INT_FIELDS`), built once by :class:`KernelState`: a numba
 call costs about 0.15 us per array argument on this machine, so two arrays instead of
 twenty-odd save some 3 us per tick. The fixed part of each buffer has compile-time offsets
 (the ``F_*`` and ``I_*`` constants); the parts whose length depends on the tuning (the
@@ -100,8 +100,10 @@ _IO = _offsets(
     "O_PARAMS O_NIS O_DET O_HROW O_RESIDUAL O_EXTRAP O_RECX O_RECP O_RECU O_PEND O_WINDOW",
     {},
 )
-F: dict[str, int] = _FO
-I: dict[str, int] = _IO
+#: Offsets of the float buffer's fixed fields, by name (``"end"``: where the variable parts start).
+FLOAT_FIELDS: dict[str, int] = _FO
+#: Offsets of the int buffer's fields, by name.
+INT_FIELDS: dict[str, int] = _IO
 #: The counters the kernel keeps, by their name in
 #: :class:`~clutch_gateway.gateway.estimators.base.EstimatorStats`, in buffer order.
 COUNTERS: tuple[str, ...] = ("covariance_repairs", "nis_rejections", "nis_alarms", "reinits", "kiss_points")
@@ -278,7 +280,7 @@ def _fsum(values: NDArray[np.float64], partials: NDArray[np.float64]) -> float:
             yr = x - hi
             if y == yr:
                 hi = x
-    return hi
+    return float(hi)
 
 
 # --- views of the buffers -----------------------------------------------------------------
@@ -468,7 +470,7 @@ def _innovate(fb: NDArray[np.float64], z: float) -> float:
     y = z - fb[F_X + OUTPUT]
     fb[F_INNOVATION] = y
     fb[F_INNOVATION_VAR] = fb[F_P + OUTPUT * N + OUTPUT] + fb[F_R]
-    return y * y / fb[F_INNOVATION_VAR]
+    return float(y * y / fb[F_INNOVATION_VAR])
 
 
 @njit(cache=True)
@@ -597,9 +599,8 @@ def _filter_step(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt
         # No evidence of a kiss, and the window would hold a step that is the sensor's.
         _detector_clear(fb, ib)
         _recent_clear(ib)
-    elif _detector_add(fb, ib, z) and watching:
-        if not _place_kiss(fb, ib):
-            return -1
+    elif _detector_add(fb, ib, z) and watching and not _place_kiss(fb, ib):
+        return -1
     x = fb[F_X:F_X + N]
     if ib[I_SEEN] == 0 and x[_PISTON] >= max(x[_KISS], fb[F_HOLD]) * fb[F_STROKE]:
         ib[I_SEEN] = 1
@@ -743,7 +744,7 @@ def _tick(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: flo
         ib[I_MODE] = mode = FILTER
     # The supervisor's watch: judge the tick, move the rollback point.
     alarm = False
-    if sampled and (mode == FILTER or mode == RECOVERING):
+    if sampled and mode in (FILTER, RECOVERING):
         y = fb[F_INNOVATION]
         alarm = _nis_add(fb, ib, y * y / (fb[F_INNOVATION_VAR] + fb[F_MODEL_VAR])) or frozen
     if ib[I_NIS_OUTLIERS] == 0 or ib[I_PEND_COUNT] >= ib[I_MAX_PENDING]:

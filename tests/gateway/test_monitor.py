@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter, chi2_quantile
 
 
 def test_the_bounds_are_the_chi_square_quantiles() -> None:
@@ -16,6 +16,13 @@ def test_the_bounds_are_the_chi_square_quantiles() -> None:
     assert m.bound == pytest.approx(chi2.ppf(0.9999, 100))
     assert m.clip == pytest.approx(chi2.ppf(0.9999, 1))
     assert (m.bound, m.clip) == pytest.approx((161.32, 15.14), abs=0.01)
+
+
+@pytest.mark.parametrize("confidence", [0.5, 0.9, 0.99, 0.999, 0.9999, 0.99999])
+def test_the_quantile_without_scipy_stats_is_chi2_ppf_to_the_bit(confidence: float) -> None:
+    # scipy.special.chdtri(n, 1 - c) differs from chi2.ppf in the last bits for a fifth of these.
+    for dof in [*range(1, 301), 1000, 2000]:
+        assert chi2_quantile(confidence, dof) == float(chi2.ppf(confidence, dof))
 
 
 def test_the_window_sums_the_last_n_clipped_samples() -> None:

@@ -25,7 +25,8 @@ from clutch_gateway.gateway.estimators.base import (
 )
 from clutch_gateway.gateway.estimators.model import ModelEstimator
 from clutch_gateway.gateway.estimators.registry import BUILTIN
-from clutch_gateway.gateway.estimators.ukf import CholeskySigmaPoints, Mode, UkfEstimator, measure
+from clutch_gateway.gateway.estimators.ukf import Mode, UkfEstimator, measure
+from clutch_gateway.gateway.estimators.ukf_filterpy import CholeskySigmaPoints
 
 from .conftest import RigFrames
 
@@ -37,7 +38,7 @@ def inputs(current: float, ps4: float, *, ps4_state: InputState = InputState.OK)
                         SPEED, SPEED, SPEED)
 
 
-def config(**ukf: float) -> EstimatorContext:
+def config(**ukf: float | str) -> EstimatorContext:
     return EstimatorContext(options=MappingProxyType(ukf))
 
 
@@ -60,7 +61,7 @@ def test_sigma_points_equal_filterpys() -> None:
 
 
 def test_vectorised_step_equals_filterpys_per_sigma_point_loop() -> None:
-    est = UkfEstimator("A", 1000.0, EstimatorContext())
+    est = UkfEstimator("A", 1000.0, config(backend="filterpy"))
     f = est.filter
     plain = UnscentedKalmanFilter(dim_x=f._dim_x, dim_z=1, dt=1e-3, hx=measure, fx=est.propagate_point,
                                   points=MerweScaledSigmaPoints(f._dim_x, alpha=1.0, beta=2.0, kappa=0.0))

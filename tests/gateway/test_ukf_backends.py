@@ -39,6 +39,9 @@ from clutch_gateway.plant.recorder import record_scenario
 
 #: Largest difference of pressure and std allowed between the backends, Pa (1e-6 MPa).
 TOLERANCE = 1.0
+#: Largest difference of the kiss watch's hold (a factor on the kiss stroke) allowed: it
+#: follows sqrt(P_xx), whose rounding the output node's 0.01 Pa solve passes on (1e-8 seen).
+HOLD_TOLERANCE = 1e-6
 _COUNTS = ("covariance_repairs", "nis_rejections", "nis_alarms", "reinits", "kiss_points")
 
 
@@ -71,7 +74,7 @@ class Twin(Estimator):
 
     def _decisions(self, est: UkfEstimator, out: StepOutput) -> tuple[object, ...]:
         counts = tuple(getattr(est.stats, name) for name in _COUNTS)
-        return (out.status, out.source, est.gated, est.forced, est.mode, est.kiss_watch.hold,  # type: ignore[attr-defined]
+        return (out.status, out.source, est.gated, est.forced, est.mode, est.kiss_watch.hold,
                 *counts)
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
@@ -91,8 +94,8 @@ class Twin(Estimator):
                 t.mismatches.append(f"clutch {self.clutch} tick {t.ticks}: estimate {a} != {b}")
             if not both_nan:
                 t.largest = max(t.largest, diff)
-        hold = abs(self.compiled.kiss_watch.hold - self.reference.kiss_watch.hold)  # type: ignore[attr-defined]
-        if hold > 1e-9 and len(t.mismatches) < 5:
+        hold = abs(self.compiled.kiss_watch.hold - self.reference.kiss_watch.hold)
+        if hold > HOLD_TOLERANCE and len(t.mismatches) < 5:
             t.mismatches.append(f"clutch {self.clutch} tick {t.ticks}: hold differs by {hold}")
         t.decisions["gated"] += int(self.compiled.gated)
         t.decisions["forced"] += int(self.compiled.forced)
@@ -139,7 +142,7 @@ def test_the_backends_agree_on_every_shipped_scenario(tmp_path: Path, scenario: 
     print(f"{scenario}: {tally.ticks} ticks, largest difference {tally.largest:.2e} Pa, {counts}")
 
 
-#: Faulted runs, each chosen for the decisions it forces (docs/faults.md, tests/gateway/test_sensor_faults.py).
+#: Faulted runs, each chosen for the decisions it forces (docs/faults.md; test_sensor_faults.py).
 _FAULTED = {
     # A stuck PS4 through the release: frozen, fallback on the model, recovery.
     "stuck": ("step", 2.6, ("stuck:ps4_a@1.9+0.3",), {}),
@@ -157,6 +160,9 @@ _FAULTED = {
     # loosely tuned filter's trace(P) passes the bound (test_ukf.py): re-initialised.
     "reinit": ("step", 2.0, ("drop:RIG_PressuresA@0.5+1.2",), {"divergence_trace": 2.0,
                                                                  "process_noise_pilot": 2.0}),
+    # A covariance floor at its largest: the update's smallest eigenvalues fall below it, and
+    # the base's eigenvalue repair runs (counted); the same fill through it on both.
+    "repairs": ("step", 1.3, (), {"covariance_floor": 1.0e-4}),
 }
 
 
@@ -170,7 +176,8 @@ def faulted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Tally, 
 
 
 @pytest.mark.parametrize("name", list(_FAULTED))
-def test_the_backends_agree_under_ps4_faults(faulted: dict[str, tuple[Tally, dict[str, int]]], name: str) -> None:
+def test_the_backends_agree_under_ps4_faults(faulted: dict[str, tuple[Tally, dict[str, int]]],
+                                             name: str) -> None:
     tally, counts = faulted[name]
     _assert_agree(tally)
     print(f"{name}: {tally.ticks} ticks, largest difference {tally.largest:.2e} Pa, {counts}, "
@@ -185,7 +192,7 @@ def test_the_faulted_runs_exercise_every_decision(faulted: dict[str, tuple[Tally
         counts.update(c)
     for name in ("gated", "forced", "frozen or fallback", "recovering", "settling", "source model"):
         assert decisions[name] > 0, name
-    for name in ("nis_rejections", "nis_alarms", "reinits", "kiss_points"):
+    for name in _COUNTS:
         assert counts[name] > 0, name
 
 
@@ -214,10 +221,12 @@ def test_the_compiled_backend_imports_neither_filterpy_nor_scipy_stats() -> None
 def test_the_compiled_state_is_readable_and_writable_as_filterpys() -> None:
     est = UkfEstimator("A", 1000.0, EstimatorContext())
     ref = UkfEstimator("A", 1000.0, EstimatorContext(options=MappingProxyType({"backend": "filterpy"})))
-    np.testing.assert_array_equal(est.filter.x, ref.filter.x)  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(est.filter.P, ref.filter.P)  # type: ignore[attr-defined]
-    assert est.monitor.window == ref.monitor.window  # type: ignore[attr-defined]
-    assert est.monitor.bound == ref.monitor.bound  # type: ignore[attr-defined]
-    assert est.monitor.clip == ref.monitor.clip  # type: ignore[attr-defined]
-    est.filter.P = np.eye(7)  # type: ignore[attr-defined]
-    np.testing.assert_array_equal(est.kernel_state.P, np.eye(7))  # type: ignore[union-attr]
+    np.testing.assert_array_equal(est.filter.x, ref.filter.x)
+    np.testing.assert_array_equal(est.filter.P, ref.filter.P)
+    assert est.monitor.window == ref.monitor.window
+    assert est.monitor.bound == ref.monitor.bound
+    assert est.monitor.clip == ref.monitor.clip
+    state = est.kernel_state
+    assert state is not None and ref.kernel_state is None
+    est.filter.P = np.eye(7)
+    np.testing.assert_array_equal(state.P, np.eye(7))
