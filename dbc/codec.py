@@ -12,7 +12,7 @@ frames of up to 8 bytes. Anything else is refused when the codec is built.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -82,6 +82,15 @@ class MessageCodec:
         self.signal_names = tuple(f.name for f in fields if f.name not in (CRC_SIGNAL, COUNTER_SIGNAL))
         self._data_fields = tuple(self._fields[n] for n in self.signal_names)
         self._data_names = frozenset(self.signal_names)
+        #: The precompiled layout of the data signals, in :attr:`signal_names` order: first
+        #: bit, bit mask, scale and offset of each, so that a frame is one integer and a
+        #: shift, a mask and a multiply-add per signal (no dictionary, no per-signal object).
+        self.layout: tuple[tuple[int, int, float, float], ...] = tuple(
+            (f.start, f.mask, f.scale, f.offset) for f in self._data_fields
+        )
+        self._limits = tuple(
+            (f.name, f.start, f.scale, f.offset, f.minimum, f.maximum) for f in self._data_fields
+        )
         #: First bit of the E2E counter in the payload (little-endian bit numbering).
         self.counter_start: int = self._fields[COUNTER_SIGNAL].start
 
@@ -136,27 +145,46 @@ class MessageCodec:
     def encode_one(self, values: Mapping[str, float], counter: int) -> bytes:
         """Encode and seal one frame, strictly as :meth:`encode` does for a block.
 
-        The same arithmetic on one Python integer: about 3 µs a frame with its CRC,
-        against some 60 µs for a one-row block (numpy's per-call overhead).
+        The same arithmetic on one Python integer: a few µs a frame with its CRC, against
+        some 60 µs for a one-row block (numpy's per-call overhead).
         """
         if values.keys() != self._data_names:
             raise ValueError(
                 f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}"
             )
+        return self.encode_values([values[n] for n in self.signal_names], counter)
+
+    def encode_values(self, values: Sequence[float], counter: int) -> bytes:
+        """:meth:`encode_one` of the data signals' values given in :attr:`signal_names` order.
+
+        What a sender that fills the same message every tick calls: no mapping to build
+        and check, the same strict range check and the same bytes.
+
+        Raises
+        ------
+        ValueError
+            If there is not one value per data signal, or a value is outside its DBC
+            range or not finite.
+        """
+        if len(values) != len(self._limits):
+            raise ValueError(
+                f"{self.name}: expected {len(self._limits)} values ({', '.join(self.signal_names)}), "
+                f"got {len(values)}"
+            )
         word = (counter % COUNTER_MODULO) << self.counter_start
-        for f in self._data_fields:
-            v = values[f.name]
-            if not f.minimum <= v <= f.maximum:
-                raise ValueError(f"{self.name}.{f.name}: {float(v)!r} outside [{f.minimum:g}, {f.maximum:g}]")
-            word |= round((v - f.offset) / f.scale) << f.start
-        payload = bytearray(word.to_bytes(self.length, "little"))
-        payload[0] = profile2_crc(payload, self.data_id)
-        return bytes(payload)
+        for v, (name, start, scale, offset, lo, hi) in zip(values, self._limits, strict=True):
+            if not lo <= v <= hi:
+                raise ValueError(f"{self.name}.{name}: {float(v)!r} outside [{lo:g}, {hi:g}]")
+            word |= round((v - offset) / scale) << start
+        # Byte 0, the CRC's, is still zero: the CRC does not cover it.
+        return (word | profile2_crc(word.to_bytes(self.length, "little"), self.data_id)).to_bytes(
+            self.length, "little"
+        )
 
     def decode_one(self, data: bytes | bytearray) -> list[float]:
         """Physical values of the data signals of one payload, in :attr:`signal_names` order."""
         word = int.from_bytes(data, "little")
-        return [((word >> f.start) & f.mask) * f.scale + f.offset for f in self._data_fields]
+        return [((word >> start) & mask) * scale + offset for start, mask, scale, offset in self.layout]
 
     def decode(self, payloads: np.ndarray) -> dict[str, np.ndarray]:
         """Physical values of every signal of a block of payloads ``(n, length)`` uint8."""

@@ -8,14 +8,15 @@ counted (a transmitter reports its full scale; it does not wrap or refuse to sen
 payload (:mod:`clutch_gateway.dbc.e2e`, the same CRC as
 :func:`cantools.autosar.end_to_end.compute_profile2_crc`).
 The rig frames blocks of ticks (:meth:`Transmitter.pack_block`), the gateway one frame at
-a time (:meth:`Transmitter.pack`); the fault injector re-seals a frame whose counter it
-shifted (:meth:`Transmitter.reseal`).
+a time (:meth:`Transmitter.pack`, or :meth:`Transmitter.pack_values` for the values in
+signal order, what its 1 kHz estimate frames take); the fault injector re-seals a frame
+whose counter it shifted (:meth:`Transmitter.reseal`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 from cantools.database.can import Message
@@ -47,6 +48,9 @@ class Transmitter:
         self.length = self.codec.length
         #: Data signal -> its DBC range [min, max], physical units.
         self.ranges = self.codec.ranges()
+        #: The data signals, in the order :meth:`pack_values` takes their values.
+        self.signal_names = self.codec.signal_names
+        self._bounds = tuple(self.ranges[n] for n in self.signal_names)
         self.counter = 0
         self.clamped = 0
 
@@ -69,9 +73,31 @@ class Transmitter:
         ValueError
             If a signal is missing or unknown, or a value is NaN.
         """
-        # An unknown signal passes through for the encoder to name it.
-        clamped = {n: self.clamp(n, v) if n in self.ranges else v for n, v in values.items()}
-        payload = self.codec.encode_one(clamped, self.counter)
+        if values.keys() != self.ranges.keys():
+            raise ValueError(
+                f"{self.name}: expected signals {sorted(self.signal_names)}, got {sorted(values)}"
+            )
+        return self.pack_values([values[n] for n in self.signal_names])
+
+    def pack_values(self, values: Sequence[float]) -> bytes:
+        """:meth:`pack` of the values of the data signals in :attr:`signal_names` order.
+
+        Raises
+        ------
+        ValueError
+            If there is not one value per data signal, or a value is NaN.
+        """
+        if len(values) != len(self._bounds):
+            raise ValueError(
+                f"{self.name}: expected {len(self._bounds)} values ({', '.join(self.signal_names)}), "
+                f"got {len(values)}"
+            )
+        for v, (lo, hi) in zip(values, self._bounds, strict=True):
+            # A NaN is left for the encoder to refuse: it has no nearest value.
+            if not lo <= v <= hi and not math.isnan(v):
+                values = [self.clamp(n, x) for n, x in zip(self.signal_names, values, strict=True)]
+                break
+        payload = self.codec.encode_values(values, self.counter)
         self.counter = (self.counter + 1) % COUNTER_MODULO
         return payload
 

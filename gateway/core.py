@@ -47,6 +47,8 @@ ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
 STATUS_MESSAGE = "TCU_GatewayStatus"
 #: The messages sent with the status, in ID order, each in the status's slot.
 HEALTH_MESSAGES: tuple[str, ...] = ("TCU_GatewayHealth", "TCU_EstimatorHealth")
+#: The data signals of an estimate message, in the DBC's order (the order its values are packed in).
+ESTIMATE_SIGNALS: tuple[str, ...] = ("ClutchPressure", "ClutchPressureStd", "Source", "Status")
 
 
 class GatewayState(enum.IntEnum):
@@ -57,6 +59,11 @@ class GatewayState(enum.IntEnum):
     DEGRADED = 2
     STOPPING = 3
     FAULT = 4
+
+
+# Enum members named once for the per-tick judgement (a member lookup costs some 0.2 µs).
+_RUNNING, _STARTING, _DEGRADED = GatewayState.RUNNING, GatewayState.STARTING, GatewayState.DEGRADED
+_STATUS_INIT, _STATUS_DEGRADED, _STATUS_INVALID = Status.INIT, Status.DEGRADED, Status.INVALID
 
 
 @dataclass(frozen=True)
@@ -133,7 +140,16 @@ class GatewayCore:
         self._transmitters = {
             c: Transmitter(db.get_message_by_name(ESTIMATE_MESSAGES[c])) for c in self.estimators
         }
+        for tx in self._transmitters.values():
+            if tx.signal_names != ESTIMATE_SIGNALS:
+                raise ValueError(
+                    f"{tx.name}: DBC signals {list(tx.signal_names)} differ from {list(ESTIMATE_SIGNALS)}"
+                )
         self._every = {c: max(1, round(config.rate_hz / e.rate_hz)) for c, e in self.estimators.items()}
+        # Per tick, for each clutch: its estimator, every how many ticks it runs, its transmitter.
+        self._schedule = tuple(
+            (c, e, self._every[c], self._transmitters[c]) for c, e in self.estimators.items()
+        )
         self._ticks = 0
         self._status = Transmitter(db.get_message_by_name(STATUS_MESSAGE))
         self._health = {name: Transmitter(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
@@ -177,13 +193,14 @@ class GatewayCore:
         """
         self.inputs.poll(now)
         out = []
-        for clutch, est in self.estimators.items():
-            if self._ticks % self._every[clutch]:
+        ticks = self._ticks
+        for clutch, est, every, tx in self._schedule:
+            if ticks % every:
                 continue
             estimate = self._estimate(clutch, est, now)
             self.last_estimates[clutch] = estimate
-            out.append(self._estimate_frame(clutch, estimate, now))
-        self._ticks += 1
+            out.append(self._estimate_frame(tx, estimate, now))
+        self._ticks = ticks + 1
         self.state = self._judge()
         if self._status_due(now):
             out.append(self._status_frame(self.state, now))
@@ -226,31 +243,26 @@ class GatewayCore:
             return Estimate.empty(est.source, Status.INVALID)
 
     def _judge(self) -> GatewayState:
-        statuses = [e.status for e in self.last_estimates.values()]
-        if self.faults and len(self.faults) == len(self.estimators):
-            return GatewayState.FAULT
-        if self.faults or any(s in (Status.DEGRADED, Status.INVALID) for s in statuses):
-            return GatewayState.DEGRADED
-        if any(s is Status.INIT for s in statuses):
-            return GatewayState.STARTING
-        return GatewayState.RUNNING
+        if self.faults:
+            return GatewayState.FAULT if len(self.faults) == len(self.estimators) else _DEGRADED
+        starting = False
+        for e in self.last_estimates.values():
+            status = e.status
+            if status is _STATUS_DEGRADED or status is _STATUS_INVALID:
+                return _DEGRADED
+            if status is _STATUS_INIT:
+                starting = True
+        return _STARTING if starting else _RUNNING
 
-    def _estimate_frame(self, clutch: str, e: Estimate, now: float) -> can.Message:
-        tx = self._transmitters[clutch]
+    def _estimate_frame(self, tx: Transmitter, e: Estimate, now: float) -> can.Message:
         if math.isnan(e.pressure):
             # No estimate: zero pressure with the largest std the frame can carry, so a
             # receiver that ignores Status still sees that the value is worthless.
             pressure, std = 0.0, tx.ranges["ClutchPressureStd"][1]
         else:
             pressure, std = e.pressure / PA_PER_MPA, e.std / PA_PER_MPA
-        payload = tx.pack(
-            {
-                "ClutchPressure": pressure,
-                "ClutchPressureStd": std,
-                "Source": int(e.source),
-                "Status": int(e.status),
-            }
-        )
+        # In the order of ESTIMATE_SIGNALS, which __init__ checked against the DBC.
+        payload = tx.pack_values((pressure, std, int(e.source), int(e.status)))
         return self._message(tx.frame_id, payload, now)
 
     def _status_due(self, now: float) -> bool:
@@ -303,14 +315,11 @@ class GatewayCore:
         return out
 
     def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:
+        # Positional, as python-can 4 orders them (timestamp, arbitration_id,
+        # is_extended_id, is_remote_frame, is_error_frame, channel, dlc, data, is_fd,
+        # is_rx): half the cost of the keywords, twice per tick.
         return can.Message(
-            timestamp=now,
-            arbitration_id=frame_id,
-            is_extended_id=False,
-            dlc=len(payload),
-            data=payload,
-            channel=self.channel,
-            is_rx=False,
+            now, frame_id, False, False, False, self.channel, len(payload), payload, False, False
         )
 
 

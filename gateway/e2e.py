@@ -29,7 +29,14 @@ class E2EStatus(enum.Enum):
     @property
     def accepted(self) -> bool:
         """Whether the frame's data may be used."""
-        return self in (E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST)
+        return self in ACCEPTED
+
+
+#: The statuses whose frame's data may be used (:attr:`E2EStatus.accepted`), for a hot
+#: path to test without a property call.
+ACCEPTED = frozenset({E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST})
+_INITIAL, _OK, _OK_SOME_LOST = E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST
+_REPEATED, _WRONG_SEQUENCE, _WRONG_CRC = E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC
 
 
 @dataclass
@@ -52,16 +59,16 @@ class E2EReceiver:
     def check(self, payload: bytes | bytearray) -> E2EStatus:
         """Classify ``payload`` and, if its CRC holds, take its counter as the last one."""
         if not crc_ok(payload, self.data_id):
-            return E2EStatus.WRONG_CRC
+            return _WRONG_CRC
         counter = counter_of(payload)
         last, self.last_counter = self.last_counter, counter
         if last is None:
-            return E2EStatus.INITIAL
+            return _INITIAL
         delta = (counter - last) % COUNTER_MODULO
         if delta == 1:
-            return E2EStatus.OK
+            return _OK
         if delta == 0:
-            return E2EStatus.REPEATED
+            return _REPEATED
         if delta <= self.max_delta_counter:
-            return E2EStatus.OK_SOME_LOST
-        return E2EStatus.WRONG_SEQUENCE
+            return _OK_SOME_LOST
+        return _WRONG_SEQUENCE

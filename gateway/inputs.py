@@ -16,11 +16,17 @@ checks do:
 Values are held in SI units (Pa, A, rad/s): the DBC carries MPa, A and rpm, and this is
 the one place that converts. Every method takes ``now`` (s); nothing here reads a clock.
 
-Decoding is a shift-and-mask of the payload as one little-endian integer, compiled from
-cantools' signal definitions: about 1 µs a frame against 2 µs for cantools'
-``Message.decode`` and 20 µs for a one-row block of :class:`clutch_gateway.dbc.codec.MessageCodec`,
-which matters when a replay runs 3 100 frames per simulated second at many times real
-time. The tests compare it with cantools on every rig message.
+Decoding is a shift-and-mask of the payload as one little-endian integer, through the
+layout :class:`clutch_gateway.dbc.codec.MessageCodec` precompiles from cantools' signal
+definitions, with the unit factor to SI applied after cantools' ``raw * scale + offset``:
+under 1 µs a frame against 2 µs for cantools' ``Message.decode`` and 20 µs for a
+one-row block of the codec, which matters at 3 100 frames per simulated second, live
+at 1 kHz and in a replay at many times real time. The tests compare it, bit for bit,
+with cantools on every rig message.
+
+Per tick, :meth:`InputMonitor.clutch_inputs` judges each message's state once for both
+clutches (the speeds are inputs of both) and builds only the measurements an estimator
+sees.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from cantools.database.can import Database
 
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
-from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
+from clutch_gateway.gateway.e2e import ACCEPTED, E2EReceiver, E2EStatus
 from clutch_gateway.gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
 
 #: The rig's messages the gateway consumes: message -> signal -> factor from the DBC unit to SI.
@@ -80,6 +86,12 @@ class FrameKind(enum.Enum):
     FD = "fd"
 
 
+_OK, _STALE, _INVALID = InputState.OK, InputState.STALE, InputState.INVALID
+_WRONG_CRC = E2EStatus.WRONG_CRC
+_ACCEPTED = FrameKind.ACCEPTED
+_REJECTED = FrameKind.REJECTED
+
+
 class _Unpacker:
     """Physical values (SI) of a message's data signals from one payload."""
 
@@ -87,14 +99,22 @@ class _Unpacker:
         self.names = codec.signal_names
         if set(self.names) != set(factors):
             raise ValueError(f"{codec.name}: DBC signals {sorted(self.names)} differ from {sorted(factors)}")
-        self._codec = codec
-        self._factors = tuple(factors[n] for n in self.names)
+        # cantools' value (raw * scale + offset), then the unit factor: the same two
+        # roundings as decoding with cantools and converting, so the values are its own.
+        self._layout = tuple(
+            (start, mask, scale, offset, factors[n])
+            for n, (start, mask, scale, offset) in zip(self.names, codec.layout, strict=True)
+        )
 
     def unpack(self, data: bytes | bytearray) -> list[float]:
-        return [v * f for v, f in zip(self._codec.decode_one(data), self._factors, strict=True)]
+        word = int.from_bytes(data, "little")
+        return [
+            (((word >> start) & mask) * scale + offset) * factor
+            for start, mask, scale, offset, factor in self._layout
+        ]
 
 
-@dataclass
+@dataclass(slots=True)
 class MessageInput:
     """State of one rig message: E2E receiver, latest accepted values, counts."""
 
@@ -181,10 +201,53 @@ class InputMonitor:
         self._index = {
             (m.name, s): (m, i) for m in self.messages.values() for i, s in enumerate(m.unpacker.names)
         }
-        self._clutch_index = {c: tuple(self._index[src] for src in clutch_sources(c)) for c in CLUTCHES}
+        # What a tick's zero-order hold holds: the inputs of every clutch, each once,
+        # grouped by message (its state is judged once), and where each clutch's are in it.
+        by_message: dict[str, list[str]] = {}
+        for message, signal in dict.fromkeys(src for c in CLUTCHES for src in clutch_sources(c)):
+            by_message.setdefault(message, []).append(signal)
+        self._hold_plan = tuple(
+            (self.messages[m], tuple(self._index[(m, s)][1] for s in signals))
+            for m, signals in by_message.items()
+        )
+        order = [(m, s) for m, signals in by_message.items() for s in signals]
+        self._clutch_slots = {c: tuple(order.index(src) for src in clutch_sources(c)) for c in CLUTCHES}
+        self._held: list[Measurement] = []
+        #: Time of the hold in ``_held``; NaN when a frame may have changed it since.
+        self._held_at = math.nan
 
     def on_frame(self, msg: can.Message, now: float) -> FrameKind:
         """Check one received frame and, if it passes, take its values as the latest."""
+        if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
+            return self._other(msg)
+        st = self._by_id.get(msg.arbitration_id)
+        if st is None:
+            return self._other(msg)
+        self._held_at = math.nan
+        st.frames += 1
+        self._check_timeout(st, now)
+        data = msg.data
+        if len(data) != st.length:
+            st.malformed += 1
+            return _REJECTED
+        status = st.receiver.check(data)
+        if status is _WRONG_CRC:
+            st.crc_errors += 1
+            return _REJECTED
+        if status not in ACCEPTED:
+            st.counter_errors += 1
+            st.counter_score = min(st.counter_score + 1, self.max_bad_counters)
+            return _REJECTED
+        if st.counter_score:
+            st.counter_score -= 1
+        st.values = st.unpacker.unpack(data)
+        st.last_accepted = now
+        st.timed_out = False
+        st.accepted += 1
+        return _ACCEPTED
+
+    def _other(self, msg: can.Message) -> FrameKind:
+        """Count a frame that is not a rig input's data frame, by what it is."""
         if msg.is_error_frame:
             self._others.error_frames += 1
             return FrameKind.ERROR
@@ -197,30 +260,8 @@ class InputMonitor:
         if msg.is_extended_id or msg.arbitration_id not in self._by_id:
             self._others.unknown += 1
             return FrameKind.UNKNOWN
-        st = self._by_id[msg.arbitration_id]
-        if st is None:
-            self._others.ignored += 1
-            return FrameKind.IGNORED
-        st.frames += 1
-        self._check_timeout(st, now)
-        data = msg.data
-        if len(data) != st.length:
-            st.malformed += 1
-            return FrameKind.REJECTED
-        status = st.receiver.check(data)
-        if status is E2EStatus.WRONG_CRC:
-            st.crc_errors += 1
-            return FrameKind.REJECTED
-        if not status.accepted:
-            st.counter_errors += 1
-            st.counter_score = min(st.counter_score + 1, self.max_bad_counters)
-            return FrameKind.REJECTED
-        st.counter_score = max(st.counter_score - 1, 0)
-        st.values = st.unpacker.unpack(data)
-        st.last_accepted = now
-        st.timed_out = False
-        st.accepted += 1
-        return FrameKind.ACCEPTED
+        self._others.ignored += 1
+        return FrameKind.IGNORED
 
     def poll(self, now: float) -> None:
         """Count the messages that have timed out by ``now`` (once per silence)."""
@@ -239,13 +280,13 @@ class InputMonitor:
     def state(self, st: MessageInput, now: float) -> tuple[InputState, float]:
         """State and age of message ``st`` at ``now``."""
         if st.last_accepted is None:
-            return InputState.INVALID, math.inf
+            return _INVALID, math.inf
         age = now - st.last_accepted
         if age < st.timeout - TIME_TOLERANCE and st.counter_score < self.max_bad_counters:
-            return InputState.OK, age
+            return _OK, age
         if age < 2.0 * st.timeout - TIME_TOLERANCE:
-            return InputState.STALE, age
-        return InputState.INVALID, age
+            return _STALE, age
+        return _INVALID, age
 
     def measurement(self, message: str, signal: str, now: float) -> Measurement:
         """Latest accepted value of ``message.signal`` (SI), its state and age at ``now``.
@@ -261,11 +302,22 @@ class InputMonitor:
 
     def clutch_inputs(self, clutch: str, now: float) -> ClutchInputs:
         """The zero-order hold of clutch ``clutch``'s inputs at ``now``."""
-        ms = []
-        for st, i in self._clutch_index[clutch]:
+        if self._held_at != now:
+            self._hold(now)
+        held = self._held
+        a, b, c, d, e = self._clutch_slots[clutch]
+        return ClutchInputs(clutch, held[a], held[b], held[c], held[d], held[e])
+
+    def _hold(self, now: float) -> None:
+        """Judge every input of the clutches at ``now``, each message once."""
+        held: list[Measurement] = []
+        for st, signals in self._hold_plan:
             state, age = self.state(st, now)
-            ms.append(Measurement(st.values[i] if state is not InputState.INVALID else math.nan, state, age))
-        return ClutchInputs(clutch, *ms)
+            values = st.values
+            for i in signals:
+                held.append(Measurement(math.nan if state is _INVALID else values[i], state, age))
+        self._held = held
+        self._held_at = now
 
     def counts(self) -> InputCounts:
         """Totals of the checks so far."""

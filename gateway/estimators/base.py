@@ -116,6 +116,14 @@ class InputState(enum.IntEnum):
     INVALID = 2
 
 
+# Looking up an enum member goes through the enum metaclass's attribute hook, some
+# 0.2 µs each: the per-tick checks name the members they test once, here.
+_OK = InputState.OK
+_STATUS_OK, _STATUS_INVALID = Status.OK, Status.INVALID
+
+
+# Measurement, ClutchInputs and Estimate are named tuples, immutable and built in a
+# fraction of a frozen dataclass's time: the gateway makes seven, two and two per tick.
 class Measurement(NamedTuple):
     """The latest accepted value of one input (SI), how old it is (s), and its state.
 
@@ -127,8 +135,7 @@ class Measurement(NamedTuple):
     age: float
 
 
-@dataclass(frozen=True, slots=True)
-class ClutchInputs:
+class ClutchInputs(NamedTuple):
     """What an estimator of one clutch may see.
 
     PS1-PS3 are not here: they are rig instrumentation, and a production TCU has no
@@ -158,8 +165,7 @@ class ClutchInputs:
         return (self.current, self.ps4, self.engine_speed, self.turbine_speed, self.output_speed)
 
 
-@dataclass(frozen=True, slots=True)
-class Estimate:
+class Estimate(NamedTuple):
     """One clutch-pressure estimate, as ``TCU_EstimateA/B`` carries it (SI units).
 
     ``pressure`` and ``std`` are NaN when ``status`` is ``invalid``, and when it is
@@ -296,6 +302,25 @@ class Estimator(ABC):
         now : float
             Time of the tick, s; strictly increasing from call to call.
         """
+        c, p, e, t, o = (
+            inputs.current,
+            inputs.ps4,
+            inputs.engine_speed,
+            inputs.turbine_speed,
+            inputs.output_speed,
+        )
+        # The common case in one test: every input OK, and their sum finite, which it is
+        # only when each one is (a NaN or an infinity stays in a sum; an overflow of finite
+        # values takes the checks below, which find nothing).
+        if (
+            c.state is _OK
+            and p.state is _OK
+            and e.state is _OK
+            and t.state is _OK
+            and o.state is _OK
+            and math.isfinite(c.value + p.value + e.value + t.value + o.value)
+        ):
+            return self._checked_step(inputs, now, _STATUS_OK)
         degraded = False
         blocked: Status | None = None
         for needed, m in zip(self._required, inputs.measurements(), strict=True):
@@ -321,16 +346,20 @@ class Estimator(ABC):
         self.stats.steps += 1
         out = self._step(inputs, min(dt, MAX_STEP_INTERVAL))
         source = self.source if out.source is None else out.source
-        if Status(out.status) is Status.INVALID:
-            return Estimate.empty(source, Status.INVALID)
+        status = out.status
+        if type(status) is not Status:
+            # A hook may give the plain number of the DBC's value table.
+            status = Status(status)
+        if status is _STATUS_INVALID:
+            return Estimate.empty(source, _STATUS_INVALID)
         pressure, std = float(out.pressure), float(out.std)
         if not (math.isfinite(pressure) and math.isfinite(std) and std >= 0.0):
             self.stats.rejected_outputs += 1
-            return Estimate.empty(source, Status.INVALID)
+            return Estimate.empty(source, _STATUS_INVALID)
         if not 0.0 <= pressure <= self.pressure_max:
             self.stats.clamps += 1
             pressure = min(max(pressure, 0.0), self.pressure_max)
-        return Estimate(pressure, std, source, worst(Status(out.status), floor))
+        return Estimate(pressure, std, source, status if floor is _STATUS_OK else worst(status, floor))
 
     @abstractmethod
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
