@@ -29,12 +29,10 @@ class E2EStatus(enum.Enum):
     @property
     def accepted(self) -> bool:
         """Whether the frame's data may be used."""
-        return self in ACCEPTED
+        return self in (E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST)
 
 
-#: The statuses whose frame's data may be used (:attr:`E2EStatus.accepted`), for a hot
-#: path to test without a property call.
-ACCEPTED = frozenset({E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST})
+# Named once for the per-frame check (an enum member lookup costs some 0.2 µs).
 _INITIAL, _OK, _OK_SOME_LOST = E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST
 _REPEATED, _WRONG_SEQUENCE, _WRONG_CRC = E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC
 

@@ -42,7 +42,7 @@ from cantools.database.can import Database
 
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
-from clutch_gateway.gateway.e2e import ACCEPTED, E2EReceiver, E2EStatus
+from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
 from clutch_gateway.gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
 
 #: The rig's messages the gateway consumes: message -> signal -> factor from the DBC unit to SI.
@@ -88,6 +88,7 @@ class FrameKind(enum.Enum):
 
 _OK, _STALE, _INVALID = InputState.OK, InputState.STALE, InputState.INVALID
 _WRONG_CRC = E2EStatus.WRONG_CRC
+_E2E_OK, _E2E_INITIAL, _E2E_OK_SOME_LOST = E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST
 _ACCEPTED = FrameKind.ACCEPTED
 _REJECTED = FrameKind.REJECTED
 
@@ -231,12 +232,13 @@ class InputMonitor:
             st.malformed += 1
             return _REJECTED
         status = st.receiver.check(data)
-        if status is _WRONG_CRC:
-            st.crc_errors += 1
-            return _REJECTED
-        if status not in ACCEPTED:
-            st.counter_errors += 1
-            st.counter_score = min(st.counter_score + 1, self.max_bad_counters)
+        # Identity tests, the common case first: an enum member hashes in Python.
+        if status is not _E2E_OK and status is not _E2E_INITIAL and status is not _E2E_OK_SOME_LOST:
+            if status is _WRONG_CRC:
+                st.crc_errors += 1
+            else:
+                st.counter_errors += 1
+                st.counter_score = min(st.counter_score + 1, self.max_bad_counters)
             return _REJECTED
         if st.counter_score:
             st.counter_score -= 1

@@ -107,3 +107,45 @@ def test_single_frame_paths_match_the_block_paths(db: cantools.database.can.Data
         one = codec.encode_one({k: float(v[i]) for k, v in values.items()}, i)
         assert one == block[i].tobytes()
         assert codec.decode_one(one) == pytest.approx([decoded[s][i] for s in codec.signal_names], abs=1e-12)
+
+
+def test_decode_one_is_bit_exact_with_cantools_on_every_message(
+    db: cantools.database.can.Database,
+) -> None:
+    # The precompiled layout is cantools' own arithmetic (raw * scale + offset): equal
+    # floats, not close ones, on every message of the contract and any payload.
+    rng = np.random.default_rng(5)
+    randoms = (rng.integers(0, 256, 8, dtype=np.uint8).tobytes() for _ in range(300))
+    payloads = [bytes(8), b"\xff" * 8, *randoms]
+    for msg in db.messages:
+        codec = MessageCodec(msg)
+        for payload in payloads:
+            ref = msg.decode(payload, decode_choices=False, scaling=True)
+            want = [ref[s] for s in codec.signal_names]
+            assert codec.decode_one(payload) == want, (msg.name, payload.hex())
+
+
+def test_encode_values_is_encode_one_in_signal_order(db: cantools.database.can.Database) -> None:
+    rng = np.random.default_rng(9)
+    for msg in db.messages:
+        codec = MessageCodec(msg)
+        values = _random_values(codec, 50, rng)
+        for sig in codec.signal_names:
+            if msg.get_signal_by_name(sig).scale == 1:
+                values[sig] = np.round(values[sig])
+        for i in range(50):
+            row = {k: float(v[i]) for k, v in values.items()}
+            assert codec.encode_values([row[s] for s in codec.signal_names], i) == codec.encode_one(row, i)
+
+
+def test_encode_values_refuses_a_wrong_count_and_values_outside_the_range(
+    db: cantools.database.can.Database,
+) -> None:
+    codec = MessageCodec(db.get_message_by_name("TCU_EstimateA"))
+    with pytest.raises(ValueError, match=r"TCU_EstimateA: expected 4 values \(ClutchPressure, .*got 3"):
+        codec.encode_values([0.1, 0.0, 1], 0)
+    for bad in (np.nan, np.inf, 6.5, -0.2):
+        with pytest.raises(ValueError, match=r"TCU_EstimateA\.ClutchPressure: .* outside \[-0\.1, 6\.4535\]"):
+            codec.encode_values([bad, 0.0, 1, 1], 0)
+    with pytest.raises(ValueError, match=r"TCU_EstimateA\.Status: 4\.0 outside \[0, 3\]"):
+        codec.encode_values([0.5, 0.0, 1, 4], 0)

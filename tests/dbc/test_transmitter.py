@@ -123,3 +123,31 @@ def test_reseal_sets_the_counter_and_a_valid_crc_leaving_the_data(db: cantools.d
     ]
     # Counters are taken modulo 16.
     assert counter_of(tx.reseal(frames[0], 16 + 5)) == 5
+
+
+def test_pack_values_is_pack_in_signal_order(db: cantools.database.can.Database) -> None:
+    # Two transmitters of one message in lockstep, one fed mappings and one the values in
+    # signal order, some outside their range: the same frames, counters and clamp counts.
+    rng = np.random.default_rng(17)
+    for msg in db.messages:
+        by_name, in_order = Transmitter(msg), Transmitter(msg)
+        assert in_order.signal_names == MessageCodec(msg).signal_names
+        for _ in range(40):
+            row = {}
+            for sig, (lo, hi) in by_name.ranges.items():
+                v = float(rng.uniform(lo - 0.2 * (hi - lo), hi + 0.2 * (hi - lo)))
+                row[sig] = float(round(v)) if msg.get_signal_by_name(sig).scale == 1 else v
+            assert in_order.pack_values([row[s] for s in in_order.signal_names]) == by_name.pack(row)
+        assert in_order.clamped == by_name.clamped > 0
+        assert in_order.counter == by_name.counter
+
+
+def test_pack_values_refuses_a_wrong_count_and_nan_without_counting_on(
+    db: cantools.database.can.Database,
+) -> None:
+    tx = Transmitter(db.get_message_by_name(ESTIMATE))
+    with pytest.raises(ValueError, match="expected 4 values"):
+        tx.pack_values([0.5, 0.01, 3])
+    with pytest.raises(ValueError, match="ClutchPressure: nan outside"):
+        tx.pack_values([float("nan"), 0.01, 3, 1])
+    assert (tx.counter, tx.clamped) == (0, 0)

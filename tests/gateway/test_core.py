@@ -9,6 +9,7 @@ import cantools
 import numpy as np
 import pytest
 
+from clutch_gateway.dbc import dbc_path
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.core import GatewayCore, GatewayState, estimator_context
@@ -241,3 +242,36 @@ def test_the_health_frames_carry_every_count(db: cantools.database.can.Database,
     core.estimators["A"].stats.reinits = 10_000
     (last,) = _by_name(db, core.tick(1.2), "TCU_EstimatorHealth")
     assert last["Reinits"] == 4095
+
+
+def test_every_frame_is_a_classic_standard_frame_stamped_at_its_tick(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    cfg = GatewayConfig()
+    ctx = estimator_context(cfg, "test")
+    echoes = {c: EchoPS4(c, 1000.0, ctx) for c in ("A", "B")}
+    core = GatewayCore(db, cfg, estimator_instances=echoes, channel="can1")
+    for k in range(3):
+        for msg in rig.tick(k, 1.0 + (k - 1) * PERIOD):
+            core.on_frame(msg, msg.timestamp)
+        now = 1.0 + k * PERIOD
+        sent = core.tick(now)
+        assert len(sent) == (5 if k == 0 else 2)
+        for m in sent:
+            assert (m.timestamp, m.channel, m.dlc, len(m.data)) == (now, "can1", 8, 8)
+            assert not (m.is_extended_id or m.is_remote_frame or m.is_error_frame or m.is_fd or m.is_rx)
+            assert not (m.bitrate_switch or m.error_state_indicator)
+            assert isinstance(m.data, bytearray)
+            assert m.arbitration_id in {msg.frame_id for msg in db.messages if msg.senders == ["TCU"]}
+
+
+def test_a_contract_whose_estimate_signals_differ_is_refused() -> None:
+    # The estimate frames are packed from values in the order of ESTIMATE_SIGNALS: a DBC
+    # that names or orders them otherwise must stop the gateway at start-up.
+    head, tail = dbc_path().read_text().split("BO_ 513 ", 1)
+    renamed = head.replace(" SG_ Source :", " SG_ Origin :") + "BO_ 513 " + tail
+    text = renamed.replace("512 Source", "512 Origin")
+    other = cantools.database.load_string(text, database_format="dbc", strict=True)
+    assert isinstance(other, cantools.database.can.Database)
+    with pytest.raises(ValueError, match=r"TCU_EstimateA: DBC signals .*'Origin'.* differ from"):
+        _core(other)

@@ -147,3 +147,29 @@ def test_covariance_repair() -> None:
     assert est.stats.covariance_repairs == 2
     with pytest.raises(EstimatorError, match="not finite"):
         est._repair_covariance(np.array([[np.nan]]), floor=1.0)
+
+
+@pytest.mark.parametrize("name", ["current", "ps4", "engine_speed", "turbine_speed", "output_speed"])
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_any_non_finite_input_among_ok_ones_is_invalid(name: str, value: float) -> None:
+    est = Scripted()
+    e = est.step(_inputs(**{name: Measurement(value, OK, 0.0)}), 1.0)
+    assert e.status is Status.INVALID and math.isnan(e.pressure)
+    assert est.calls == [] and est.stats.nonfinite_inputs == 1
+
+
+def test_finite_inputs_whose_sum_overflows_reach_the_hook() -> None:
+    # The checks' common case tests the sum of the values; two huge finite ones overflow
+    # it, and are still finite inputs.
+    est = Scripted()
+    huge = Measurement(1.5e308, OK, 0.0)
+    e = est.step(_inputs(current=huge, engine_speed=huge, turbine_speed=huge), 1.0)
+    assert e.status is Status.OK and est.calls and est.stats.nonfinite_inputs == 0
+
+
+@pytest.mark.parametrize(("raw", "status"), [(0, Status.INIT), (1, Status.OK), (2, Status.DEGRADED)])
+def test_a_hooks_status_given_as_a_number_is_the_dbcs_value(raw: int, status: Status) -> None:
+    est = Scripted(StepOutput(5e5, 1e3, raw))  # type: ignore[arg-type]
+    assert est.step(_inputs(), 1.0).status is status
+    invalid = Scripted(StepOutput(5e5, 1e3, 3))  # type: ignore[arg-type]
+    assert math.isnan(invalid.step(_inputs(), 1.0).pressure)

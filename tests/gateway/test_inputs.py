@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clutch_gateway.gateway.estimators.base import InputState
-from clutch_gateway.gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor
+from clutch_gateway.gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor, clutch_sources
 
 from .conftest import RigFrames, corrupted
 
@@ -20,17 +20,60 @@ def _monitor(db: cantools.database.can.Database, timeout_periods: int = 5, max_b
 
 
 def test_decoder_matches_cantools_on_every_rig_message(db: cantools.database.can.Database) -> None:
+    # Bit for bit: cantools' value times the unit factor, the same two roundings.
     rng = np.random.default_rng(7)
+    randoms = (rng.integers(0, 256, 8, dtype=np.uint8).tobytes() for _ in range(300))
+    payloads = [bytes(8), b"\xff" * 8, *randoms]
     mon = _monitor(db)
     for name, factors in RIG_INPUTS.items():
         msg = db.get_message_by_name(name)
-        st = mon.messages[name]
-        for _ in range(200):
-            payload = rng.integers(0, 256, size=8, dtype=np.uint8).tobytes()
+        unpacker = mon.messages[name].unpacker
+        assert set(unpacker.names) == set(factors)
+        for payload in payloads:
             ref = msg.decode(payload, decode_choices=False)
-            got = st.unpacker.unpack(payload)
-            want = [ref[s] * factors[s] for s in st.unpacker.names]
-            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-9)
+            assert unpacker.unpack(payload) == [ref[s] * factors[s] for s in unpacker.names], payload.hex()
+
+
+def test_a_frame_at_the_time_of_a_hold_is_seen_by_the_next_one(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    # The live loop and the replay can take a frame stamped at the tick's own time after
+    # the tick asked for the inputs: the next ask at that time must see it.
+    mon = _monitor(db, max_bad=1)
+    for msg in rig.tick(0, 1.0):
+        mon.on_frame(msg, msg.timestamp)
+    now = 1.0005
+    assert mon.clutch_inputs("B", now).ps4.value == pytest.approx(0.35e6, abs=1.0)
+    mon.on_frame(rig.frame("RIG_PressuresB", now, {"PS4": 0.9}), now)
+    held = mon.clutch_inputs("B", now)
+    assert held.ps4.value == pytest.approx(0.9e6, abs=1.0) and held.ps4.age == 0.0
+    # A rejected frame changes no value, but this one puts the speeds' counter score at its limit.
+    assert mon.clutch_inputs("A", now).engine_speed.state is InputState.OK
+    assert mon.on_frame(rig.frame("RIG_Speeds", now, counter=0), now) is FrameKind.REJECTED
+    for clutch in ("A", "B"):
+        assert mon.clutch_inputs(clutch, now).engine_speed.state is InputState.STALE
+
+
+@pytest.mark.parametrize("silence", [0, 3, 12, 30])
+def test_the_held_inputs_are_each_sources_measurement(
+    db: cantools.database.can.Database, rig: RigFrames, silence: int
+) -> None:
+    # Frames for 20 ticks, then none for `silence` ticks but the solenoid's: every input of
+    # both clutches, at every tick, is what measurement() says of its own source.
+    mon = _monitor(db, timeout_periods=2)
+    for k in range(20 + silence):
+        t = 1.0 + k * 1e-3
+        frames = rig.tick(k, t) if k < 20 else [rig.frame("RIG_Solenoid", t + 5e-5)]
+        for msg in frames:
+            mon.on_frame(msg, msg.timestamp)
+        now = t + 5e-4
+        mon.poll(now)
+        for clutch in ("A", "B"):
+            held = mon.clutch_inputs(clutch, now).measurements()
+            for m, (message, signal) in zip(held, clutch_sources(clutch), strict=True):
+                want = mon.measurement(message, signal, now)
+                assert (m.state, m.age) == (want.state, want.age), (k, message, signal)
+                assert m.value == want.value or (math.isnan(m.value) and math.isnan(want.value))
 
 
 def test_values_are_held_in_si_units(db: cantools.database.can.Database, rig: RigFrames) -> None:
