@@ -32,6 +32,11 @@ class E2EStatus(enum.Enum):
         return self in (E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST)
 
 
+# Named once for the per-frame check (an enum member lookup costs some 0.2 µs).
+_INITIAL, _OK, _OK_SOME_LOST = E2EStatus.INITIAL, E2EStatus.OK, E2EStatus.OK_SOME_LOST
+_REPEATED, _WRONG_SEQUENCE, _WRONG_CRC = E2EStatus.REPEATED, E2EStatus.WRONG_SEQUENCE, E2EStatus.WRONG_CRC
+
+
 @dataclass
 class E2EReceiver:
     """Counter and CRC state of one received message.
@@ -52,16 +57,16 @@ class E2EReceiver:
     def check(self, payload: bytes | bytearray) -> E2EStatus:
         """Classify ``payload`` and, if its CRC holds, take its counter as the last one."""
         if not crc_ok(payload, self.data_id):
-            return E2EStatus.WRONG_CRC
+            return _WRONG_CRC
         counter = counter_of(payload)
         last, self.last_counter = self.last_counter, counter
         if last is None:
-            return E2EStatus.INITIAL
+            return _INITIAL
         delta = (counter - last) % COUNTER_MODULO
         if delta == 1:
-            return E2EStatus.OK
+            return _OK
         if delta == 0:
-            return E2EStatus.REPEATED
+            return _REPEATED
         if delta <= self.max_delta_counter:
-            return E2EStatus.OK_SOME_LOST
-        return E2EStatus.WRONG_SEQUENCE
+            return _OK_SOME_LOST
+        return _WRONG_SEQUENCE
