@@ -8,8 +8,10 @@ message still queued when it is called is dropped (a 3 s recording kept 1503 or 
 lean on the thread's timing and on private attributes; instead ``.db`` files are written
 here synchronously through the same table python-can creates (``messages``: ``ts``,
 ``arbitration_id``, ``extended``, ``remote``, ``error``, ``dlc``, ``data``), so that
-:class:`can.SqliteReader` and any SQLite client read them back. Every other format is
-python-can's own writer.
+:class:`can.SqliteReader` and any SQLite client read them back. Candump ``.log`` files
+are written in blocks by :class:`clutch_gateway.dbc.candump.CandumpWriter`, byte for
+byte what python-can's writer writes, at a fraction of its cost per frame. Every other
+format is python-can's own writer.
 
 Nothing is taken on trust: :meth:`LogWriter.stop` closes the file and then counts what it
 holds, cheaply for each format (the SQLite row count; the object count and file size a BLF
@@ -32,6 +34,8 @@ from types import TracebackType
 from typing import IO
 
 import can
+
+from clutch_gateway.dbc.candump import CandumpWriter
 
 #: Formats whose completeness :meth:`LogWriter.stop` verifies; text ones also as ``.gz``.
 TEXT_SUFFIXES = (".log", ".asc", ".csv", ".trc", ".txt")
@@ -185,10 +189,12 @@ class LogWriter:
                 f"cannot write {path}: no writer for {suffix or 'files without a suffix'!r} "
                 f"(formats: {' '.join(SUFFIXES)}; text ones also .gz)"
             )
-        self._sink: can.Listener | _SqliteSink
+        self._sink: can.Listener | _SqliteSink | CandumpWriter
         try:
             if suffix == ".db" and not compressed:
                 self._sink = _SqliteSink(path)
+            elif suffix == ".log" and not compressed:
+                self._sink = CandumpWriter(path)
             else:
                 self._sink = can.Logger(str(path))
         except (ValueError, OSError, ImportError, NotImplementedError, sqlite3.Error) as err:

@@ -61,6 +61,7 @@ from can.io.asc import ASC_MESSAGE_REGEX
 from can.io.blf import BLFParseError
 
 from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.log_blocks import CandumpBlocks
 
 #: What python-can's readers raise on a record they cannot read, in any format (TypeError:
 #: a SQLite column holding a value of another type than the frame field it fills).
@@ -110,6 +111,9 @@ _CHANNELS_FROM_ZERO = frozenset({".asc", ".blf"})
 _NO_CHANNELS = frozenset({".csv", ".db"})
 
 _CUT_OFF = "truncated record (no end of line)"
+
+#: Arbitration IDs a CAN controller delivers are below this (29 bits).
+_ID_LIMIT = 1 << 29
 
 
 def _is_number(value: object) -> TypeGuard[float]:
@@ -195,6 +199,24 @@ class LogClock:
         else:
             self._latest_us = us
         return self._latest_us * TIME_RESOLUTION_NS
+
+    def advance(self, t: float) -> int | None:
+        """:meth:`take` of a frame stamped ``t`` (a time: :func:`timestamp_problem` found none),
+        or None, taking nothing, when :meth:`problem` finds one: both in one call, per frame.
+        """
+        origin = self.origin
+        if origin is None:
+            self.origin = t
+            return 0
+        us = round((t - origin) * 1e6)
+        latest = self._latest_us
+        if us < latest:
+            self.out_of_order += 1
+        elif us > latest:
+            if self.max_gap_us is not None and us - latest > self.max_gap_us:
+                return None
+            self._latest_us = latest = us
+        return latest * TIME_RESOLUTION_NS
 
     def timed(self, frames: Iterable[can.Message]) -> Iterator[tuple[int, can.Message]]:
         """``(log time ns, frame)`` of frames whose timestamps are known to be times."""
@@ -366,6 +388,10 @@ class LogFrames:
     rig_ids : collection of int
         Standard IDs of the rig's messages: without ``channel``, frames of one of them
         on more than one channel are an error.
+    blocks : bool
+        Read candump ``.log`` files in blocks (:mod:`clutch_gateway.gateway.log_blocks`);
+        False: line by line through python-can's reader, the reference the block reader
+        is tested against (same frames, same errors).
 
     Raises
     ------
@@ -384,6 +410,7 @@ class LogFrames:
         *,
         channel: str | None = None,
         rig_ids: Collection[int] = frozenset(),
+        blocks: bool = True,
     ) -> None:
         self.path = path
         self.skip_bad = skip_bad
@@ -396,7 +423,8 @@ class LogFrames:
         #: Standard IDs of the rig's messages, which must not come on two channels.
         self.rig_ids = frozenset(rig_ids)
         self._bad_records = 0
-        self._lines: _Lines | None = None
+        self._blocks = blocks
+        self._lines: _Lines | CandumpBlocks | None = None
         self._names: dict[object, str | None] = {}
         self._seen: set[str] = set()
         self._message_channel: dict[int, str | None] = {}
@@ -423,7 +451,7 @@ class LogFrames:
             return f"{self.path}, line {self._lines.lineno + (1 if self._lines.broken else 0)}"
         return f"{self.path}, {'after frame' if after else 'frame'} {index}"
 
-    def _open(self) -> can.io.generic.MessageReader:
+    def _open(self) -> can.io.generic.MessageReader | CandumpBlocks:
         try:
             if self.suffix in _TEXT_READERS:
                 # The reader closes the file when it stops. Undecodable bytes become U+FFFD,
@@ -432,8 +460,11 @@ class LogFrames:
                     raw: IO[str] = gzip.open(self.path, "rt", encoding="utf-8", errors="replace")  # noqa: SIM115
                 else:
                     raw = self.path.open(encoding="utf-8", errors="replace")
-                self._lines = _Lines(raw, self.path, _LINE_CHECKS[self.suffix], self.skip_bad)
-                return _TEXT_READERS[self.suffix](file=cast("TextIO", self._lines))
+                if self.suffix == ".log" and self._blocks:
+                    self._lines = CandumpBlocks(raw, self.path, _check_candump, self.skip_bad)
+                    return self._lines
+                lines = self._lines = _Lines(raw, self.path, _LINE_CHECKS[self.suffix], self.skip_bad)
+                return _TEXT_READERS[self.suffix](file=cast("TextIO", lines))
             if self.suffix == ".blf" and not self._gzip:
                 blf = _BLFReader(self.path)
                 size = self.path.stat().st_size
@@ -463,7 +494,7 @@ class LogFrames:
             return problem
         ident, dlc = msg.arbitration_id, msg.dlc
         if not msg.is_error_frame and not (
-            _is_int(ident) and 0 <= ident < 1 << 29 and _is_int(dlc) and 0 <= dlc <= 64
+            _is_int(ident) and 0 <= ident < _ID_LIMIT and _is_int(dlc) and 0 <= dlc <= 64
         ):
             return f"not a CAN frame: arbitration ID {_hex(ident)}, DLC {dlc!r}"
         return None
@@ -480,7 +511,11 @@ class LogFrames:
         )
 
     def _conflict(
-        self, reader: can.io.generic.MessageReader, ident: int, first: str | None, second: str | None
+        self,
+        reader: can.io.generic.MessageReader | CandumpBlocks,
+        ident: int,
+        first: str | None,
+        second: str | None,
     ) -> LogError:
         """The error of a rig message on two channels, naming every channel that carries rig frames."""
         found = {c for c in (first, second) if c is not None}
@@ -504,32 +539,56 @@ class LogFrames:
         """Each frame with its log time, ns since the first frame (:class:`LogClock`)."""
         index = 0
         taken = 0
+        clock = self.clock
+        names = self._names
+        wanted = self.channel
         reader = self._open()
         try:
             while True:
                 try:
                     for msg in reader:
                         index += 1
-                        problem = self._invalid(msg)
+                        t = msg.timestamp
+                        ident, dlc = msg.arbitration_id, msg.dlc
+                        # _invalid's rules, without its calls, for the frames every reader
+                        # gives: a float timestamp, integer ID and DLC.
+                        if (
+                            type(t) is float
+                            and -MAX_TIMESTAMP <= t <= MAX_TIMESTAMP
+                            and (
+                                msg.is_error_frame
+                                or (
+                                    type(ident) is int
+                                    and 0 <= ident < _ID_LIMIT
+                                    and type(dlc) is int
+                                    and 0 <= dlc <= 64
+                                )
+                            )
+                        ):
+                            problem = None
+                        else:
+                            problem = self._invalid(msg)
                         if problem is None:
-                            name = self._name(msg.channel)
+                            channel = msg.channel
+                            name = names[channel] if channel in names else self._name(channel)
                             if name is not None:
                                 self._seen.add(name)
-                            if self.channel is not None and name != self.channel:
+                            if wanted is not None and name != wanted:
                                 self.other_channels += 1
                                 continue
-                            if self.channel is None and self._is_rig_frame(msg):
-                                first = self._message_channel.setdefault(msg.arbitration_id, name)
+                            if wanted is None and self._is_rig_frame(msg):
+                                first = self._message_channel.setdefault(ident, name)
                                 if first != name:
-                                    raise self._conflict(reader, msg.arbitration_id, first, name)
-                            problem = self.clock.problem(msg.timestamp)
-                        if problem is not None:
-                            if not self.skip_bad:
-                                raise LogError(f"{self._where(index, after=False)}: {problem}")
-                            self._bad_records += 1
-                            continue
-                        taken += 1
-                        yield self.clock.take(msg.timestamp), msg
+                                    raise self._conflict(reader, ident, first, name)
+                            t_ns = clock.advance(t)
+                            if t_ns is not None:
+                                taken += 1
+                                yield t_ns, msg
+                                continue
+                            problem = clock.problem(t)
+                        if not self.skip_bad:
+                            raise LogError(f"{self._where(index, after=False)}: {problem}")
+                        self._bad_records += 1
                     break
                 except LogError:
                     raise
@@ -542,9 +601,11 @@ class LogFrames:
                         self._ended_early("unreadable record")
                         break
                     self._bad_records += 1
-                    # The candump reader holds no state between lines: a new one on the
-                    # same line iterator resumes after the bad line.
-                    reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
+                    # The candump readers hold no state between lines: the block reader
+                    # iterated again, or a new python-can reader on the same line
+                    # iterator, resumes after the bad line.
+                    if not isinstance(reader, CandumpBlocks):
+                        reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
             if isinstance(reader, _BLFReader) and (early := reader.ended_early()) is not None:
                 self._ended_early(early)
         finally:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import threading
 import time
+from array import array
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -149,20 +150,17 @@ class ReplayResult:
 
 
 class _Series:
+    """One clutch's columns as they grow: machine numbers (8 bytes a value, 1 a status), not objects."""
+
     def __init__(self) -> None:
-        self.cols: tuple[list[float], ...] = ([], [], [], [], [], [], [])
+        self.floats: tuple[array[float], ...] = tuple(array("d") for _ in range(5))
+        self.codes: tuple[array[int], ...] = (array("b"), array("b"))
 
     def freeze(self) -> ClutchSeries:
-        t, ps3, ps4, p, s, st, src = self.cols
-        return ClutchSeries(
-            np.asarray(t),
-            np.asarray(ps3),
-            np.asarray(ps4),
-            np.asarray(p),
-            np.asarray(s),
-            np.asarray(st, dtype=np.int8),
-            np.asarray(src, dtype=np.int8),
-        )
+        # Views of the columns' memory, not copies: a long replay's series are its largest output.
+        t, ps3, ps4, p, s = (np.frombuffer(c, dtype=np.float64) for c in self.floats)
+        st, src = (np.frombuffer(c, dtype=np.int8) for c in self.codes)
+        return ClutchSeries(t, ps3, ps4, p, s, st, src)
 
 
 def _open_writer(path: Path) -> LogWriter:
@@ -233,28 +231,35 @@ def replay(
     next_tick_ns = 0
     latest_ns = -1
 
+    measurement = core.inputs.measurement
+    last = core.last_estimates
+    # Per clutch: its columns and the pressure message whose PS3 and PS4 it records.
+    columns = [(c, f"RIG_Pressures{c}", s.floats, s.codes) for c, s in series.items()]
+    on_frame = core.on_frame
+    write = writer.on_message_received if writer is not None else None
+
     def run_ticks_until(t_ns: int, inclusive: bool) -> None:
         nonlocal k, frames_out, next_tick_ns
         while next_tick_ns < t_ns or (inclusive and next_tick_ns == t_ns):
             # The core sees log time, s since the first frame: small floats whose
             # differences are exact whatever the log's epoch.
             now = next_tick_ns * 1e-9
+            stamp = origin + now
             sent = core.tick(now)
             frames_out += len(sent)
-            if writer is not None:
+            if write is not None:
                 for m in sent:
-                    m.timestamp = origin + now
-                    writer.on_message_received(m)
-            for clutch, s in series.items():
-                e = core.last_estimates[clutch]
-                t_, ps3, ps4, p, sd, st, src = s.cols
-                t_.append(origin + now)
-                ps3.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS3", now).value)
-                ps4.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS4", now).value)
+                    m.timestamp = stamp
+                    write(m)
+            for clutch, message, (t_, ps3, ps4, p, sd), (st, src) in columns:
+                e = last[clutch]
+                t_.append(stamp)
+                ps3.append(measurement(message, "PS3", now).value)
+                ps4.append(measurement(message, "PS4", now).value)
                 p.append(e.pressure)
                 sd.append(e.std)
-                st.append(int(e.status))
-                src.append(int(e.source))
+                st.append(e.status)
+                src.append(e.source)
             k += 1
             next_tick_ns = k * tick_num // tick_den
 
@@ -270,10 +275,11 @@ def replay(
             if progress is not None and frames_in % PROGRESS_FRAMES == 0:
                 progress(latest_ns * 1e-9)
             latest_ns = t_ns
-            run_ticks_until(t_ns, inclusive=False)
-            core.on_frame(msg, t_ns * 1e-9)
-            if writer is not None:
-                writer.on_message_received(msg)
+            if next_tick_ns < t_ns:
+                run_ticks_until(t_ns, inclusive=False)
+            on_frame(msg, t_ns * 1e-9)
+            if write is not None:
+                write(msg)
         if frames_in and not interrupted:
             run_ticks_until(latest_ns, inclusive=True)
     finally:

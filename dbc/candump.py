@@ -1,0 +1,125 @@
+"""candump ``-L`` logs written in blocks, byte for byte as python-can writes them.
+
+:class:`can.CanutilsLogWriter` formats and writes each frame on its own; a replay or a
+recording writes hundreds of thousands. :class:`CandumpWriter` formats each frame by
+the same rules (below) into a list and writes :data:`BLOCK_LINES` lines at once; the
+tests hold its files to python-can's, byte for byte, over every kind of frame.
+
+python-can's rules, kept here as they are: the first frame's timestamp (0 if it has
+none) is the floor of every later one (a frame stamped earlier, or not at all, is
+written at that first timestamp; the floor never moves); a frame without a channel is
+on ``vcan0``, a channel of digits is written ``can<N>``; an error frame is ID
+``20000080`` with no direction; a remote frame is ``id#R`` (no DLC); CAN FD is
+``id##<flags>data``; every other line ends with ``R`` (received) or ``T`` (sent).
+"""
+
+from __future__ import annotations
+
+import locale
+from pathlib import Path
+
+import can
+from can.io.canutils import CAN_ERR_BUSERROR, CAN_ERR_FLAG, CANFD_BRS, CANFD_ESI
+
+#: Lines formatted before they are written together (about 200 kB).
+BLOCK_LINES = 4096
+
+#: The ID field of every error frame.
+_ERROR_ID = f"{CAN_ERR_FLAG | CAN_ERR_BUSERROR:08X}"
+
+#: python-can's channel of a frame that has none.
+DEFAULT_CHANNEL = "vcan0"
+
+
+def _channel_field(channel: object) -> str:
+    if channel is None:
+        channel = DEFAULT_CHANNEL
+    if isinstance(channel, int) or (isinstance(channel, str) and channel.isdigit()):
+        return f"can{channel}"
+    return f"{channel}"
+
+
+class CandumpWriter:
+    """A candump ``-L`` log being written in blocks; python-can's ``Listener`` interface.
+
+    Parameters
+    ----------
+    path : Path
+        The log; an existing file is replaced. Written in the locale's preferred
+        encoding, as python-can writes it.
+
+    Raises
+    ------
+    OSError
+        If the file cannot be created.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("w", encoding=locale.getpreferredencoding(False))
+        self._lines: list[str] = []
+        self._floor: float | None = None
+        self._channels: dict[object, str] = {}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        """Format one frame; written with the next block.
+
+        Raises
+        ------
+        OSError
+            If writing a block fails (a full disk).
+        """
+        timestamp = msg.timestamp
+        floor = self._floor
+        if floor is None:
+            floor = self._floor = timestamp or 0.0
+        if timestamp is None or timestamp < floor:
+            timestamp = floor
+        try:
+            channel = self._channels[msg.channel]
+        except KeyError:
+            channel = self._channels[msg.channel] = _channel_field(msg.channel)
+        except TypeError:  # an unhashable channel object, formatted each time
+            channel = _channel_field(msg.channel)
+        if msg.is_error_frame:
+            ident, eol = _ERROR_ID, "\n"
+        else:
+            ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+            eol = " R\n" if msg.is_rx else " T\n"
+        # Remote and FD apply to error frames too, as in python-can.
+        if msg.is_remote_frame:
+            line = f"({timestamp:f}) {channel} {ident}#R{eol}"
+        elif msg.is_fd:
+            flags = (CANFD_BRS if msg.bitrate_switch else 0) | (CANFD_ESI if msg.error_state_indicator else 0)
+            line = f"({timestamp:f}) {channel} {ident}##{flags:X}{msg.data.hex().upper()}{eol}"
+        else:
+            line = f"({timestamp:f}) {channel} {ident}#{msg.data.hex().upper()}{eol}"
+        lines = self._lines
+        lines.append(line)
+        if len(lines) >= BLOCK_LINES:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the lines formatted so far.
+
+        Raises
+        ------
+        OSError
+            If writing fails.
+        """
+        if self._lines:
+            self._file.write("".join(self._lines))
+            self._lines.clear()
+
+    def stop(self) -> None:
+        """Write what is left and close the file (closed even if the write fails).
+
+        Raises
+        ------
+        OSError
+            If writing or closing fails.
+        """
+        try:
+            self.flush()
+        finally:
+            self._lines.clear()
+            self._file.close()
