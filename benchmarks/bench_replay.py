@@ -2,13 +2,23 @@
 
 Usage::
 
-    python benchmarks/bench_replay.py [--seconds 60] [--estimator ukf] [--scenario sine]
+    python benchmarks/bench_replay.py [--seconds 60] [--scenario shift-1-2] [--seed 5]
+                                      [--log FILE] [--formats .log,.asc,.blf] [--repeat 1]
 
-Records ``--seconds`` of a scenario (looping its inputs' last values beyond its end) to a
-candump log, then in the same process times (1) python-can reading the log and cantools
-decoding every frame, the floor any replay stands on, and (2) ``clutch-gateway replay``
-of the same log with both clutches on the estimator given, at 1 kHz. Prints both as
-real-time factors and their ratio. Asserts nothing.
+Records ``--seconds`` of the scenario as ``clutch-plant record --scenario S --duration D
+--seed N --out X.log`` does (or takes ``--log``), then in the same process times:
+
+1. the floor: python-can reading the log and cantools decoding every frame, nothing
+   else (issue 13's reference), and python-can's reading alone;
+2. :class:`~clutch_gateway.gateway.logs.LogFrames` reading it (the replay's input, in
+   blocks for candump logs) with its checks and log time;
+3. ``clutch-gateway replay`` of it, both clutches ``ukf`` and ``--out`` a log of the
+   same format, and the same with both clutches ``model`` (the share that is not the UKF).
+
+Each replay is printed with its ratio to the floor against the target (at most 2x the
+floor, issue 13). ``--formats`` repeats the floor, the reading and the ``model`` replay
+for the log converted to each format (the ``ukf`` replay runs on the ``.log`` only).
+Timings on a shared machine are noisy: compare the ratios of one run. Asserts nothing.
 """
 
 from __future__ import annotations
@@ -16,46 +26,96 @@ from __future__ import annotations
 import argparse
 import tempfile
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import can
 
 from clutch_gateway.dbc import load_database
 from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.logs import LogFrames
 from clutch_gateway.gateway.replay import replay
-from clutch_gateway.plant.frames import RigFramer
-from clutch_gateway.plant.parameters import load_parameter_sets
-from clutch_gateway.plant.recorder import record
-from clutch_gateway.plant.rig import Rig
-from clutch_gateway.plant.scenario import load_scenario
+from clutch_gateway.plant.recorder import record_scenario
+
+#: Issue 13's target: the replay in at most this many times the read + decode floor.
+TARGET = 2.0
+
+
+def _best(repeat: int, run: Callable[[], object]) -> float:
+    times = []
+    for _ in range(repeat):
+        started = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - started)
+    return min(times)
+
+
+def _read(path: Path) -> None:
+    with can.LogReader(str(path)) as reader:
+        for _ in reader:
+            pass
+
+
+def _read_decode(path: Path) -> None:
+    db = load_database()
+    decode = db.decode_message
+    with can.LogReader(str(path)) as reader:
+        for msg in reader:
+            decode(msg.arbitration_id, msg.data, decode_choices=False)
+
+
+def _frames(path: Path) -> None:
+    for _ in LogFrames(path, False):
+        pass
+
+
+def _convert(src: Path, dst: Path) -> None:
+    with can.LogReader(str(src)) as reader, can.Logger(str(dst)) as writer:
+        for msg in reader:
+            writer.on_message_received(msg)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=60.0)
-    parser.add_argument("--estimator", default="ukf")
-    parser.add_argument("--scenario", default="sine")
+    parser.add_argument("--scenario", default="shift-1-2")
+    parser.add_argument("--seed", type=int, default=5)
+    parser.add_argument("--log", type=Path, help="replay this candump log instead of recording one")
+    parser.add_argument("--formats", default=".log", help="comma-separated: .log,.asc,.blf")
+    parser.add_argument("--repeat", type=int, default=1, help="best of N for the floor and reading")
     args = parser.parse_args()
-    db = load_database()
     with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "bench.log"
-        rig = Rig(load_scenario(args.scenario), load_parameter_sets(), seed=1, mismatch=0.05)
-        rec = record(rig, RigFramer(db), log, args.seconds)
-        started = time.perf_counter()
-        n = 0
-        with can.LogReader(str(log)) as reader:
-            for msg in reader:
-                db.decode_message(msg.arbitration_id, msg.data, decode_choices=False)
-                n += 1
-        floor = time.perf_counter() - started
-        config = load_config({"estimator": args.estimator, "rate_hz": 1000.0}, {}, None)
-        result = replay(log, None, config)
-    print(f"log: {args.scenario}, {rec.duration:g} s, {n} frames")
-    print(f"read + decode (python-can + cantools): {floor:7.2f} s  {rec.duration / floor:7.1f}x real time")
-    print(
-        f"replay, both clutches {args.estimator} at 1 kHz: {result.wall_time:7.2f} s  "
-        f"{result.speed_factor:7.1f}x real time  ({result.wall_time / floor:.1f}x the read + decode time)"
-    )
+        log = args.log
+        if log is None:
+            log = Path(tmp) / "bench.log"
+            record_scenario(args.scenario, log, duration=args.seconds, seed=args.seed)
+        n = sum(1 for _ in LogFrames(log, False))
+        what = args.log or f"{args.scenario}, {args.seconds:g} s, seed {args.seed}"
+        print(f"log: {what}, {n} frames; target: replay <= {TARGET:g}x the read + decode floor")
+        for suffix in args.formats.split(","):
+            path = log if suffix == ".log" else Path(tmp) / f"bench{suffix}"
+            if suffix != ".log":
+                _convert(log, path)
+            floor = _best(args.repeat, partial(_read_decode, path))
+            read = _best(args.repeat, partial(_read, path))
+            frames = _best(args.repeat, partial(_frames, path))
+            tag = f"[{suffix}]"
+            print(f"{tag} floor, python-can read + cantools decode: {floor:7.2f} s")
+            print(f"{tag}   python-can read alone:        {read:7.2f} s  ({read / floor:.2f}x floor)")
+            print(f"{tag}   LogFrames (the replay's input): {frames:7.2f} s  ({frames / floor:.2f}x floor)")
+            estimators = ("ukf", "model") if suffix == ".log" else ("model",)
+            for estimator in estimators:
+                config = load_config({"estimator": estimator, "rate_hz": 1000.0}, {}, None)
+                out = Path(tmp) / f"out.{estimator}{suffix}"
+                result = replay(path, out, config)
+                ratio = result.wall_time / floor
+                verdict = "within" if ratio <= TARGET else "above"
+                print(
+                    f"{tag} replay, both clutches {estimator}, --out {suffix}: {result.wall_time:7.2f} s, "
+                    f"{result.speed_factor:.1f}x real time, {ratio:.2f}x floor "
+                    f"({verdict} the {TARGET:g}x target)"
+                )
 
 
 if __name__ == "__main__":

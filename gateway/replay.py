@@ -112,7 +112,7 @@ class ReplayResult:
     counts : GatewayCounts
         The gateway's counts at the end.
     series : mapping
-        Clutch -> :class:`ClutchSeries`.
+        Clutch -> :class:`ClutchSeries`; empty when ``replay`` was asked to keep none.
     interrupted : bool
         The replay was stopped before the end of the input (``end`` is the time reached).
     rig_frames : int
@@ -179,6 +179,7 @@ def replay(
     channel: str | None = None,
     stop: threading.Event | None = None,
     progress: Callable[[float], None] | None = None,
+    series: bool = True,
 ) -> ReplayResult:
     """Run the gateway over the log at ``in_path`` on log time.
 
@@ -205,6 +206,10 @@ def replay(
     progress : callable, optional
         Called every :data:`PROGRESS_FRAMES` input frames with the log time replayed, s
         (since the first frame).
+    series : bool
+        Keep the per-tick :class:`ClutchSeries` (what the report and the plot read,
+        84 bytes a tick for two clutches); False keeps none (``series`` is empty), and
+        the replay's memory is then the same for a log of any length.
 
     Raises
     ------
@@ -221,7 +226,7 @@ def replay(
     core = core or GatewayCore(db or load_database(), config)
     frames.rig_ids = frozenset(st.frame_id for st in core.inputs.messages.values())
     writer = _open_writer(out_path) if out_path is not None else None
-    series = {c: _Series() for c in core.estimators}
+    kept = {c: _Series() for c in core.estimators} if series else {}
     # Tick k is k / rate_hz after the first frame, to the ns below: integers, so that the
     # frames a tick sees do not depend on where the log's clock started.
     tick_num, tick_den = (Fraction(10**9) / Fraction(config.rate_hz)).as_integer_ratio()
@@ -234,7 +239,7 @@ def replay(
     measurement = core.inputs.measurement
     last = core.last_estimates
     # Per clutch: its columns and the pressure message whose PS3 and PS4 it records.
-    columns = [(c, f"RIG_Pressures{c}", s.floats, s.codes) for c, s in series.items()]
+    columns = [(c, f"RIG_Pressures{c}", s.floats, s.codes) for c, s in kept.items()]
     on_frame = core.on_frame
     write = writer.on_message_received if writer is not None else None
 
@@ -299,7 +304,7 @@ def replay(
         truncated=frames.truncated,
         reordered=frames.clock.out_of_order,
         counts=core.counts(),
-        series=MappingProxyType({c: s.freeze() for c, s in series.items()}),
+        series=MappingProxyType({c: s.freeze() for c, s in kept.items()}),
         interrupted=interrupted,
         rig_frames=sum(st.frames for st in core.inputs.messages.values()),
         channel=channel,

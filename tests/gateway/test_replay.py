@@ -193,3 +193,24 @@ def test_cli_replay(tmp_path: Path, rig: RigFrames, echo: str, capsys: pytest.Ca
     assert "bad records skipped 1" in out and "o.asc" in out
     assert main(["replay", str(tmp_path / "absent.log"), "--estimator", "echo"]) == 1
     assert capsys.readouterr().err.strip() == f"error: cannot read {tmp_path / 'absent.log'}: no such file"
+
+
+def test_a_replay_without_series_keeps_none_and_otherwise_runs_the_same(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str
+) -> None:
+    src = tmp_path / "in.log"
+    _rig_log(rig, src)
+    full = replay(src, tmp_path / "full.log", _config(), db=db)
+    lean = replay(src, tmp_path / "lean.log", _config(), db=db, series=False)
+    assert dict(lean.series) == {}
+    assert (lean.frames_in, lean.frames_out, lean.ticks, lean.counts) == (
+        full.frames_in,
+        full.frames_out,
+        full.ticks,
+        full.counts,
+    )
+    assert (tmp_path / "lean.log").read_bytes() == (tmp_path / "full.log").read_bytes()
+    # The kept series are machine numbers, one value per tick.
+    a = full.series["A"]
+    assert a.time.dtype == a.pressure.dtype == np.float64 and a.status.dtype == a.source.dtype == np.int8
+    assert len(a.time) == full.ticks
