@@ -59,7 +59,9 @@ if mode == "io":
     ticks = 0
 else:
     config = load_config({"estimator": estimator}, {}, None)
-    result = replay(Path(log), Path(out), config, series=mode == "series")
+    # The series mode passes no option, so that it also runs on code without it.
+    options = {} if mode == "series" else {"series": False}
+    result = replay(Path(log), Path(out), config, **options)
     n, ticks = result.frames_in, result.ticks
 wall = time.perf_counter() - started
 peak = tracemalloc.get_traced_memory()[1] if trace == "1" else -1

@@ -117,6 +117,28 @@ def _text_records(path: Path, suffix: str, compressed: bool) -> int:
         return sum(1 for _ in lines)
 
 
+#: Bytes read at a time when counting the records of a candump log.
+_COUNT_CHUNK = 1 << 20
+
+
+def _candump_records(path: Path) -> int:
+    """Lines starting with ``(`` in an uncompressed candump log, as :func:`_text_records` counts them.
+
+    Counted on the bytes, a chunk at a time, without decoding: a line begins at the start
+    of the file or after ``\n`` or ``\r`` (text mode's ends of line), and the byte of
+    ``(`` is never part of another character in UTF-8 or any locale's ASCII superset.
+    """
+    records = 0
+    previous = b"\n"
+    with path.open("rb") as file:
+        while chunk := file.read(_COUNT_CHUNK):
+            records += chunk.count(b"\n(") + chunk.count(b"\r(")
+            if chunk[:1] == b"(" and previous in (b"\n", b"\r"):
+                records += 1
+            previous = chunk[-1:]
+    return records
+
+
 def _asc_frame(line: str) -> bool:
     cols = line.split(maxsplit=2)
     return len(cols) >= 2 and (cols[1].isdigit() or cols[1] == "CANFD")
@@ -148,6 +170,8 @@ def count_frames(path: Path) -> int:
             conn.close()
     if suffix == ".blf":
         return _blf_objects(path)
+    if suffix == ".log" and not compressed:
+        return _candump_records(path)
     if suffix in TEXT_SUFFIXES:
         return _text_records(path, suffix, compressed)
     with can.LogReader(str(path)) as reader:

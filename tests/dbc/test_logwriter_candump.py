@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from clutch_gateway.dbc import candump
+from clutch_gateway.dbc import candump, logwriter
 from clutch_gateway.dbc.candump import CandumpWriter
 from clutch_gateway.dbc.logwriter import LogWriter
 
@@ -115,3 +115,25 @@ def test_any_frames_are_written_as_python_can_writes_them(
 ) -> None:
     tmp = tmp_path_factory.mktemp("w")
     assert _blocks(tmp / "b.log", frames) == _python_can(tmp / "p.log", frames)
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 7, 1 << 20])
+@pytest.mark.parametrize("eol", ["\n", "\r\n", "\r"])
+def test_candump_records_are_counted_on_the_bytes_as_the_text_count_does(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, chunk: int, eol: str
+) -> None:
+    monkeypatch.setattr(logwriter, "_COUNT_CHUNK", chunk)
+    lines = [
+        "(1.0) can0 100#00 R",
+        "",
+        "  ",
+        " (2.0) can0 100#00 R",
+        "(3.0) can0 100#(( R",
+        "((",
+        "x(",
+        "(4.0)",
+    ]
+    path = tmp_path / "in.log"
+    path.write_bytes(eol.join(lines).encode())
+    counted = logwriter._candump_records(path)
+    assert counted == logwriter._text_records(path, ".log", compressed=False) == 4
