@@ -1,8 +1,11 @@
 """Reading CAN logs for ``replay`` and ``check``: python-can's readers, with bad records named.
 
 python-can reads every format the gateway takes (candump ``-L`` ``.log``, ``.asc``,
-``.blf``, ``.csv``, ``.trc``, ``.db``; text formats optionally ``.gz``), but on a damaged
-file its readers raise whatever their parser met (``struct.error`` and ``zlib.error``
+``.blf``, ``.csv``, ``.trc``, ``.db``; text formats optionally ``.gz``); candump logs
+are read a block of lines at a time (:mod:`clutch_gateway.gateway.log_blocks`), frame
+for frame and error for error as python-can's reader reads them, which stays the
+reader of every other format and of any candump line outside the plain records. On a
+damaged file its readers raise whatever their parser met (``struct.error`` and ``zlib.error``
 inside a BLF container, ``BLFParseError``, ``sqlite3.DatabaseError``), read a line cut
 off inside its data as a shorter frame, read a BLF cut off inside a container as a
 shorter log, and drop a TRC line they cannot split with no more than a log message.

@@ -9,7 +9,8 @@ that time in seconds, small floats whose differences are exact: the same frames 
 from 0 s or from the Unix epoch give the same estimates, byte for byte. The output log,
 if asked for, holds the input frames and the gateway's own frames at the times it would
 have sent them (the first frame's timestamp plus the tick's time), in any format
-python-can writes (by suffix).
+python-can writes (by suffix; candump ``.log`` files in blocks, byte for byte as
+python-can writes them: :mod:`clutch_gateway.dbc.candump`).
 
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
 through. A record python-can cannot read, a line that is malformed or cut off, a
