@@ -8,8 +8,10 @@ message still queued when it is called is dropped (a 3 s recording kept 1503 or 
 lean on the thread's timing and on private attributes; instead ``.db`` files are written
 here synchronously through the same table python-can creates (``messages``: ``ts``,
 ``arbitration_id``, ``extended``, ``remote``, ``error``, ``dlc``, ``data``), so that
-:class:`can.SqliteReader` and any SQLite client read them back. Every other format is
-python-can's own writer.
+:class:`can.SqliteReader` and any SQLite client read them back. Candump ``.log`` files
+are written in blocks by :class:`clutch_gateway.dbc.candump.CandumpWriter`, byte for
+byte what python-can's writer writes, at a fraction of its cost per frame. Every other
+format is python-can's own writer.
 
 Nothing is taken on trust: :meth:`LogWriter.stop` closes the file and then counts what it
 holds, cheaply for each format (the SQLite row count; the object count and file size a BLF
@@ -32,6 +34,8 @@ from types import TracebackType
 from typing import IO
 
 import can
+
+from clutch_gateway.dbc.candump import CandumpWriter
 
 #: Formats whose completeness :meth:`LogWriter.stop` verifies; text ones also as ``.gz``.
 TEXT_SUFFIXES = (".log", ".asc", ".csv", ".trc", ".txt")
@@ -113,6 +117,28 @@ def _text_records(path: Path, suffix: str, compressed: bool) -> int:
         return sum(1 for _ in lines)
 
 
+#: Bytes read at a time when counting the records of a candump log.
+_COUNT_CHUNK = 1 << 20
+
+
+def _candump_records(path: Path) -> int:
+    """Lines starting with ``(`` in an uncompressed candump log, as :func:`_text_records` counts them.
+
+    Counted on the bytes, a chunk at a time, without decoding: a line begins at the start
+    of the file or after ``\n`` or ``\r`` (text mode's ends of line), and the byte of
+    ``(`` is never part of another character in UTF-8 or any locale's ASCII superset.
+    """
+    records = 0
+    previous = b"\n"
+    with path.open("rb") as file:
+        while chunk := file.read(_COUNT_CHUNK):
+            records += chunk.count(b"\n(") + chunk.count(b"\r(")
+            if chunk[:1] == b"(" and previous in (b"\n", b"\r"):
+                records += 1
+            previous = chunk[-1:]
+    return records
+
+
 def _asc_frame(line: str) -> bool:
     cols = line.split(maxsplit=2)
     return len(cols) >= 2 and (cols[1].isdigit() or cols[1] == "CANFD")
@@ -144,6 +170,8 @@ def count_frames(path: Path) -> int:
             conn.close()
     if suffix == ".blf":
         return _blf_objects(path)
+    if suffix == ".log" and not compressed:
+        return _candump_records(path)
     if suffix in TEXT_SUFFIXES:
         return _text_records(path, suffix, compressed)
     with can.LogReader(str(path)) as reader:
@@ -185,10 +213,12 @@ class LogWriter:
                 f"cannot write {path}: no writer for {suffix or 'files without a suffix'!r} "
                 f"(formats: {' '.join(SUFFIXES)}; text ones also .gz)"
             )
-        self._sink: can.Listener | _SqliteSink
+        self._sink: can.Listener | _SqliteSink | CandumpWriter
         try:
             if suffix == ".db" and not compressed:
                 self._sink = _SqliteSink(path)
+            elif suffix == ".log" and not compressed:
+                self._sink = CandumpWriter(path)
             else:
                 self._sink = can.Logger(str(path))
         except (ValueError, OSError, ImportError, NotImplementedError, sqlite3.Error) as err:

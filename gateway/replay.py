@@ -9,7 +9,8 @@ that time in seconds, small floats whose differences are exact: the same frames 
 from 0 s or from the Unix epoch give the same estimates, byte for byte. The output log,
 if asked for, holds the input frames and the gateway's own frames at the times it would
 have sent them (the first frame's timestamp plus the tick's time), in any format
-python-can writes (by suffix).
+python-can writes (by suffix; candump ``.log`` files in blocks, byte for byte as
+python-can writes them: :mod:`clutch_gateway.dbc.candump`).
 
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
 through. A record python-can cannot read, a line that is malformed or cut off, a
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import threading
 import time
+from array import array
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -111,7 +113,7 @@ class ReplayResult:
     counts : GatewayCounts
         The gateway's counts at the end.
     series : mapping
-        Clutch -> :class:`ClutchSeries`.
+        Clutch -> :class:`ClutchSeries`; empty when ``replay`` was asked to keep none.
     interrupted : bool
         The replay was stopped before the end of the input (``end`` is the time reached).
     rig_frames : int
@@ -149,20 +151,17 @@ class ReplayResult:
 
 
 class _Series:
+    """One clutch's columns as they grow: machine numbers (8 bytes a value, 1 a status), not objects."""
+
     def __init__(self) -> None:
-        self.cols: tuple[list[float], ...] = ([], [], [], [], [], [], [])
+        self.floats: tuple[array[float], ...] = tuple(array("d") for _ in range(5))
+        self.codes: tuple[array[int], ...] = (array("b"), array("b"))
 
     def freeze(self) -> ClutchSeries:
-        t, ps3, ps4, p, s, st, src = self.cols
-        return ClutchSeries(
-            np.asarray(t),
-            np.asarray(ps3),
-            np.asarray(ps4),
-            np.asarray(p),
-            np.asarray(s),
-            np.asarray(st, dtype=np.int8),
-            np.asarray(src, dtype=np.int8),
-        )
+        # Views of the columns' memory, not copies: a long replay's series are its largest output.
+        t, ps3, ps4, p, s = (np.frombuffer(c, dtype=np.float64) for c in self.floats)
+        st, src = (np.frombuffer(c, dtype=np.int8) for c in self.codes)
+        return ClutchSeries(t, ps3, ps4, p, s, st, src)
 
 
 def _open_writer(path: Path) -> LogWriter:
@@ -181,6 +180,7 @@ def replay(
     channel: str | None = None,
     stop: threading.Event | None = None,
     progress: Callable[[float], None] | None = None,
+    series: bool = True,
 ) -> ReplayResult:
     """Run the gateway over the log at ``in_path`` on log time.
 
@@ -207,6 +207,10 @@ def replay(
     progress : callable, optional
         Called every :data:`PROGRESS_FRAMES` input frames with the log time replayed, s
         (since the first frame).
+    series : bool
+        Keep the per-tick :class:`ClutchSeries` (what the report and the plot read,
+        84 bytes a tick for two clutches); False keeps none (``series`` is empty), and
+        the replay's memory is then the same for a log of any length.
 
     Raises
     ------
@@ -223,7 +227,7 @@ def replay(
     core = core or GatewayCore(db or load_database(), config)
     frames.rig_ids = frozenset(st.frame_id for st in core.inputs.messages.values())
     writer = _open_writer(out_path) if out_path is not None else None
-    series = {c: _Series() for c in core.estimators}
+    kept = {c: _Series() for c in core.estimators} if series else {}
     # Tick k is k / rate_hz after the first frame, to the ns below: integers, so that the
     # frames a tick sees do not depend on where the log's clock started.
     tick_num, tick_den = (Fraction(10**9) / Fraction(config.rate_hz)).as_integer_ratio()
@@ -233,28 +237,35 @@ def replay(
     next_tick_ns = 0
     latest_ns = -1
 
+    measurement = core.inputs.measurement
+    last = core.last_estimates
+    # Per clutch: its columns and the pressure message whose PS3 and PS4 it records.
+    columns = [(c, f"RIG_Pressures{c}", s.floats, s.codes) for c, s in kept.items()]
+    on_frame = core.on_frame
+    write = writer.on_message_received if writer is not None else None
+
     def run_ticks_until(t_ns: int, inclusive: bool) -> None:
         nonlocal k, frames_out, next_tick_ns
         while next_tick_ns < t_ns or (inclusive and next_tick_ns == t_ns):
             # The core sees log time, s since the first frame: small floats whose
             # differences are exact whatever the log's epoch.
             now = next_tick_ns * 1e-9
+            stamp = origin + now
             sent = core.tick(now)
             frames_out += len(sent)
-            if writer is not None:
+            if write is not None:
                 for m in sent:
-                    m.timestamp = origin + now
-                    writer.on_message_received(m)
-            for clutch, s in series.items():
-                e = core.last_estimates[clutch]
-                t_, ps3, ps4, p, sd, st, src = s.cols
-                t_.append(origin + now)
-                ps3.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS3", now).value)
-                ps4.append(core.inputs.measurement(f"RIG_Pressures{clutch}", "PS4", now).value)
+                    m.timestamp = stamp
+                    write(m)
+            for clutch, message, (t_, ps3, ps4, p, sd), (st, src) in columns:
+                e = last[clutch]
+                t_.append(stamp)
+                ps3.append(measurement(message, "PS3", now).value)
+                ps4.append(measurement(message, "PS4", now).value)
                 p.append(e.pressure)
                 sd.append(e.std)
-                st.append(int(e.status))
-                src.append(int(e.source))
+                st.append(e.status)
+                src.append(e.source)
             k += 1
             next_tick_ns = k * tick_num // tick_den
 
@@ -270,10 +281,11 @@ def replay(
             if progress is not None and frames_in % PROGRESS_FRAMES == 0:
                 progress(latest_ns * 1e-9)
             latest_ns = t_ns
-            run_ticks_until(t_ns, inclusive=False)
-            core.on_frame(msg, t_ns * 1e-9)
-            if writer is not None:
-                writer.on_message_received(msg)
+            if next_tick_ns < t_ns:
+                run_ticks_until(t_ns, inclusive=False)
+            on_frame(msg, t_ns * 1e-9)
+            if write is not None:
+                write(msg)
         if frames_in and not interrupted:
             run_ticks_until(latest_ns, inclusive=True)
     finally:
@@ -293,7 +305,7 @@ def replay(
         truncated=frames.truncated,
         reordered=frames.clock.out_of_order,
         counts=core.counts(),
-        series=MappingProxyType({c: s.freeze() for c, s in series.items()}),
+        series=MappingProxyType({c: s.freeze() for c, s in kept.items()}),
         interrupted=interrupted,
         rig_frames=sum(st.frames for st in core.inputs.messages.values()),
         channel=channel,
