@@ -15,8 +15,12 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cantools
+# cantools takes a few tenths of a second to import: the command lines import this
+# package to parse their arguments, and only the commands that read the DBC pay for it.
+if TYPE_CHECKING:
+    import cantools
 
 #: File name of the contract inside this package.
 DBC_NAME = "clutch_rig.dbc"
@@ -36,6 +40,8 @@ def load_database(*, strict: bool = True) -> cantools.database.can.Database:
         cantools' strict loading (overlapping or out-of-frame signals are an error).
         Leniency exists only for tools that inspect foreign DBCs; the product keeps it on.
     """
+    import cantools
+
     db = cantools.database.load_file(str(dbc_path()), strict=strict)
     assert isinstance(db, cantools.database.can.Database)
     return db

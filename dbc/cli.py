@@ -25,7 +25,6 @@ import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -103,6 +102,8 @@ def setup_logging(level_name: str, quiet: bool, loggers: Sequence[str]) -> None:
 
 def package_version(distribution: str = "clutch-gateway") -> str:
     """The installed version of ``distribution``, or ``(not installed)``."""
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version(distribution)
     except PackageNotFoundError:
@@ -136,6 +137,68 @@ def add_global_arguments(p: argparse.ArgumentParser, *, suppress: bool) -> None:
     )
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked for.
+
+    :mod:`importlib.metadata` costs a tenth of a second to import, which every command
+    would otherwise pay for an option it is rarely given.
+    """
+
+    def __init__(self, option_strings: Sequence[str], distribution: str, dest: str = argparse.SUPPRESS) -> None:
+        super().__init__(
+            option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show program's version number and exit"
+        )
+        self.distribution = distribution
+
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: str | None = None
+    ) -> None:
+        parser._print_message(f"{parser.prog} {package_version(self.distribution)}\n", sys.stdout)
+        parser.exit()
+
+
+class CommandParser(argparse.ArgumentParser):
+    """A command's parser whose costly arguments are added only when the command is used.
+
+    :meth:`defer` registers a function adding arguments (python-can's bus options import
+    python-can, a third of a second); it runs when this command's arguments are parsed or
+    its help or usage is shown, never for another command or the tool's ``--help``. The
+    arguments it adds take the place they would have had if added at :meth:`defer`, so
+    help and usage read as if they had been there all along.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._deferred: list[tuple[int, int, Callable[[argparse.ArgumentParser], None]]] = []
+
+    def defer(self, add: Callable[[argparse.ArgumentParser], None]) -> None:
+        """Have ``add(self)`` add its arguments when they are first needed."""
+        self._deferred.append((len(self._actions), len(self._action_groups), add))
+
+    def _realise(self) -> None:
+        # Later positions first, so that the earlier indices still hold.
+        deferred, self._deferred = self._deferred, []
+        for at, groups_at, add in reversed(deferred):
+            n, g = len(self._actions), len(self._action_groups)
+            add(self)
+            actions, groups = self._actions[n:], self._action_groups[g:]
+            del self._actions[n:], self._action_groups[g:]
+            self._actions[at:at] = actions
+            self._action_groups[groups_at:groups_at] = groups
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> tuple[argparse.Namespace, list[str]]:
+        self._realise()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self._realise()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self._realise()
+        return super().format_usage()
+
+
 def tool_parser(
     prog: str, description: str, distribution: str = "clutch-gateway"
 ) -> tuple[
@@ -160,11 +223,11 @@ def tool_parser(
         Where the commands go; one is required.
     """
     parser = argparse.ArgumentParser(prog=prog, description=description)
-    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version(distribution)}")
+    parser.add_argument("--version", action=_VersionAction, distribution=distribution)
     add_global_arguments(parser, suppress=False)
     common = argparse.ArgumentParser(add_help=False)
     add_global_arguments(common, suppress=True)
-    return parser, common, parser.add_subparsers(dest="command", required=True)
+    return parser, common, parser.add_subparsers(dest="command", required=True, parser_class=CommandParser)
 
 
 def add_command(
@@ -275,7 +338,7 @@ def run_main(
     argv: Sequence[str] | None,
     build_parser: Callable[[], argparse.ArgumentParser],
     *,
-    errors: tuple[type[Exception], ...],
+    errors: tuple[type[Exception], ...] | Callable[[], tuple[type[Exception], ...]],
     loggers: Sequence[str],
     log: logging.Logger,
 ) -> int:
@@ -287,8 +350,10 @@ def run_main(
         The arguments, None for ``sys.argv[1:]``.
     build_parser : callable
         Returns the tool's parser (:func:`tool_parser`), whose commands set ``func``.
-    errors : tuple of exception classes
+    errors : tuple of exception classes, or a callable returning one
         Errors a user can cause: one ``error: ...`` line and status 1 (the traceback with ``--debug``).
+        A callable is called only when a command raised, so that the modules defining
+        them (and what those import) load only for the commands that need them.
     loggers : Sequence[str]
         The tool's loggers, for :func:`setup_logging`.
     log : logging.Logger
@@ -309,12 +374,16 @@ def run_main(
     return status
 
 
-def _dispatch(args: argparse.Namespace, errors: tuple[type[Exception], ...], log: logging.Logger) -> int:
+def _dispatch(
+    args: argparse.Namespace,
+    errors: tuple[type[Exception], ...] | Callable[[], tuple[type[Exception], ...]],
+    log: logging.Logger,
+) -> int:
     try:
         status: int = args.func(args)
         return status
-    except errors as err:
-        if args.debug:
+    except Exception as err:
+        if args.debug or not isinstance(err, errors if isinstance(errors, tuple) else errors()):
             raise
         log.error("%s", err)
         return 1

@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.cli import (
     EXIT_INTERRUPTED,
+    CommandParser,
     add_command,
     check_output,
     interruptible,
@@ -42,10 +43,10 @@ from clutch_gateway.dbc.cli import (
     tool_parser,
 )
 from clutch_gateway.gateway.errors import GatewayError
-from clutch_gateway.gateway.logcheck import check_log
 
 # The estimators (filterpy, scipy, matplotlib) take a second to import on a PC and far
-# longer on a small target: only the commands that run them import them.
+# longer on a small target, python-can, cantools and numpy a few tenths: only the
+# commands that use them import them, and parsing the arguments imports none.
 if TYPE_CHECKING:
     from clutch_gateway.gateway.config import GatewayConfig
     from clutch_gateway.gateway.core import GatewayCounts
@@ -188,10 +189,10 @@ def build_parser() -> argparse.ArgumentParser:
     # bitrate then take the gateway's precedence (CLI > CLUTCH_GATEWAY_* > --config >
     # python-can's configuration, clutch_gateway.gateway.live.bus_config), which can.cli's
     # create_bus_from_namespace (CLI > python-can's configuration) does not know; the
-    # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given.
-    import can.cli
-
-    can.cli.add_bus_arguments(p_run)
+    # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given. Added when `run`
+    # is parsed or its help shown: they import python-can.
+    assert isinstance(p_run, CommandParser)
+    p_run.defer(_add_bus_arguments)
     p_run.set_defaults(func=_cmd_run)
     p_run.add_argument(
         "--metrics",
@@ -253,6 +254,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    import can.cli
+
+    can.cli.add_bus_arguments(p)
+
+
 def _metrics_address(text: str) -> tuple[str, int]:
     # Parsed without importing the optional client: a malformed address is argparse's
     # error (exit 2), a missing client the command's.
@@ -273,6 +280,8 @@ def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from clutch_gateway.gateway.logcheck import check_log
+
     result = check_log(load_database(), args.log, channel=args.channel)
     print(
         f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}"

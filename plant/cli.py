@@ -24,28 +24,24 @@ import threading
 from collections.abc import Sequence
 from pathlib import Path
 from types import FrameType
+from typing import TYPE_CHECKING
 
-import can
-import can.cli
-
-from clutch_gateway.calib.parameters import SOURCE_MARKS, ParameterError
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.cli import (
     EXIT_INTERRUPTED,
+    CommandParser,
     add_command,
     interruptible,
     progress,
     run_main,
     tool_parser,
 )
-from clutch_gateway.plant.errors import OutputError, PlantError
-from clutch_gateway.plant.fault_grammar import check_within, parse_faults
-from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
-from clutch_gateway.plant.frames import RigFramer
-from clutch_gateway.plant.parameters import load_parameter_sets
-from clutch_gateway.plant.recorder import record
-from clutch_gateway.plant.rig import Rig
-from clutch_gateway.plant.scenario import list_scenarios, load_scenario
+
+# The model (numba, scipy), python-can and numpy take a second or more to import: each
+# command imports what it uses, and parsing the arguments imports none of them.
+if TYPE_CHECKING:
+    from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
+    from clutch_gateway.plant.rig import Rig
 
 #: Progress of a recording: seconds of scenario done out of its duration.
 _BAR = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
@@ -174,8 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario_arguments(p_run)
     # python-can's own bus options (-i/--interface, -c/--channel, -b/--bitrate, --fd,
     # --timing, --bus-kwargs ...); what is not given comes from python-can's configuration
-    # ($CAN_INTERFACE, ~/.canrc ...), as for can.logger and can.viewer.
-    can.cli.add_bus_arguments(p_run)
+    # ($CAN_INTERFACE, ~/.canrc ...), as for can.logger and can.viewer. Added when `run`
+    # is parsed or its help shown: they import python-can.
+    assert isinstance(p_run, CommandParser)
+    p_run.defer(_add_bus_arguments)
     _add_model_arguments(p_run)
     _add_fault_arguments(p_run)
     p_run.set_defaults(func=_cmd_run)
@@ -195,7 +193,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    import can.cli
+
+    can.cli.add_bus_arguments(p)
+
+
 def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
+    from clutch_gateway.plant.errors import PlantError
+    from clutch_gateway.plant.fault_grammar import check_within, parse_faults
+    from clutch_gateway.plant.fault_injector import FaultInjector
+    from clutch_gateway.plant.parameters import load_parameter_sets
+    from clutch_gateway.plant.rig import Rig
+    from clutch_gateway.plant.scenario import load_scenario
+
     scenario = load_scenario(args.scenario)
     duration = scenario.duration if args.duration is None else args.duration
     if not duration > 0:
@@ -216,12 +227,17 @@ def _print_faults(counts: tuple[FaultCount, ...]) -> None:
 
 
 def _cmd_scenarios(args: argparse.Namespace) -> int:
+    from clutch_gateway.plant.scenario import list_scenarios
+
     for sc in list_scenarios():
         print(f"{sc.name:12s} {sc.duration:6.1f} s  {sc.description}")
     return 0
 
 
 def _cmd_params(args: argparse.Namespace) -> int:
+    from clutch_gateway.calib.parameters import SOURCE_MARKS
+    from clutch_gateway.plant.parameters import load_parameter_sets
+
     for model, ps in load_parameter_sets(args.params).items():
         print(f"# {model} {ps.version}: {ps.title} ({ps.origin})")
         for par in ps.parameters.values():
@@ -232,6 +248,10 @@ def _cmd_params(args: argparse.Namespace) -> int:
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
+    from clutch_gateway.plant.errors import OutputError
+    from clutch_gateway.plant.frames import RigFramer
+    from clutch_gateway.plant.recorder import record
+
     with interruptible() as stop:
         rig, duration, faults = _rig(args)
         if args.out.is_dir():
@@ -267,6 +287,11 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    import can
+    import can.cli
+
+    from clutch_gateway.plant.errors import PlantError
+    from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
 
     rig, duration, faults = _rig(args)
@@ -314,6 +339,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_plot_step(args: argparse.Namespace) -> int:
     from matplotlib.backend_bases import FigureCanvasBase
 
+    from clutch_gateway.plant.errors import OutputError
+    from clutch_gateway.plant.parameters import load_parameter_sets
     from clutch_gateway.plant.step_response import plot_step
 
     formats = FigureCanvasBase.get_supported_filetypes()
@@ -335,6 +362,12 @@ def _cmd_plot_step(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``clutch-plant``; returns the exit status."""
-    return run_main(
-        argv, build_parser, errors=(PlantError, ParameterError), loggers=("clutch_gateway.plant",), log=log
-    )
+    return run_main(argv, build_parser, errors=_errors, loggers=("clutch_gateway.plant",), log=log)
+
+
+def _errors() -> tuple[type[Exception], ...]:
+    """The errors a user can cause, imported only once a command has raised (they import numpy)."""
+    from clutch_gateway.calib.parameters import ParameterError
+    from clutch_gateway.plant.errors import PlantError
+
+    return (PlantError, ParameterError)

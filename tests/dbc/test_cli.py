@@ -5,18 +5,25 @@ from __future__ import annotations
 import argparse
 import io
 import logging
-from collections.abc import Iterator
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
 
 import pytest
 
 from clutch_gateway.dbc.cli import (
     EXIT_INTERRUPTED,
+    CommandParser,
     LineFormatter,
     add_command,
     add_global_arguments,
     run_main,
     setup_logging,
+    tool_parser,
 )
+
+#: What a command line must not import merely to parse its arguments or show its help.
+HEAVY = ("numpy", "scipy", "numba", "filterpy", "cantools", "can", "matplotlib", "tqdm", "importlib.metadata")
 
 
 def _record(level: int, message: str = "valve %s", name: str = "clutch_gateway.plant.x") -> logging.LogRecord:
@@ -164,3 +171,104 @@ def test_run_main_lets_other_errors_through_and_reports_ctrl_c(
     )
     assert status == EXIT_INTERRUPTED
     assert capsys.readouterr().err == "warning: interrupted\n"
+
+
+def _bus_like(p: argparse.ArgumentParser) -> None:
+    group = p.add_argument_group("bus arguments")
+    group.add_argument("-c", "--channel", help="the channel")
+    group.add_argument("--fd", action="store_true", help="CAN FD")
+
+
+def _tool(run_arguments: Callable[[argparse.ArgumentParser], None]) -> argparse.ArgumentParser:
+    parser, common, sub = tool_parser("tool", "A tool.")
+    add_command(sub, "other", "do something else", "tool other", common).set_defaults(func=_fails)
+    p_run = add_command(sub, "run", "run it", "tool run -c x", common)
+    p_run.add_argument("--before", help="given before the bus options")
+    run_arguments(p_run)
+    p_run.add_argument("--after", help="given after them")
+    p_run.add_argument_group("more").add_argument("--late", help="in a later group")
+    return parser
+
+
+def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    found: argparse.ArgumentParser = sub.choices[name]
+    return found
+
+
+def test_deferred_arguments_read_in_help_and_usage_as_if_added_in_place() -> None:
+    calls: list[str] = []
+
+    def deferred(p: argparse.ArgumentParser) -> None:
+        assert isinstance(p, CommandParser)
+        calls.append("added")
+        _bus_like(p)
+
+    eager = _subparser(_tool(_bus_like), "run")
+    lazy_tool = _tool(lambda p: p.defer(deferred))  # type: ignore[attr-defined]
+    lazy_tool.format_help()
+    lazy_tool.parse_args(["other"])
+    assert calls == []
+    lazy = _subparser(lazy_tool, "run")
+    assert lazy.format_usage() == eager.format_usage()
+    assert lazy.format_help() == eager.format_help()
+    assert calls == ["added"]
+
+
+def test_deferred_arguments_are_parsed_once_the_command_is_chosen() -> None:
+    tool = _tool(lambda p: p.defer(_bus_like))  # type: ignore[attr-defined]
+    args = tool.parse_args(["run", "--before", "b", "-c", "vcan0", "--fd", "--after", "a"])
+    assert (args.before, args.channel, args.fd, args.after) == ("b", "vcan0", True, "a")
+
+
+def test_run_main_imports_the_tools_errors_only_when_a_command_raised(
+    clean_root: None, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    asked: list[bool] = []
+
+    def errors() -> tuple[type[Exception], ...]:
+        asked.append(True)
+        return (_ToolError,)
+
+    log = logging.getLogger("clutch_gateway.plant.cli")
+    assert run_main(["go"], lambda: _parser(lambda a: 0), errors=errors, loggers=(), log=log) == 0
+    assert asked == []
+    assert run_main(["go"], lambda: _parser(_fails), errors=errors, loggers=(), log=log) == 1
+    assert asked == [True]
+    assert capsys.readouterr().err == "error: no such file x.log\n"
+
+
+#: A command line, and what it needs for itself: run's bus options are python-can's (which reads
+#: its entry points), --version is metadata, the gateway's --estimator help lists the registry
+#: (entry points; its seam types are numpy's).
+HELP_CASES = [
+    ("plant", ["--help"], ()),
+    ("gateway", ["--help"], ()),
+    ("plant", ["--version"], ("importlib.metadata",)),
+    ("gateway", ["--version"], ("importlib.metadata",)),
+    ("plant", ["record", "--help"], ()),
+    ("plant", ["run", "--help"], ("can", "importlib.metadata")),
+    ("gateway", ["replay", "--help"], ("numpy", "importlib.metadata")),
+    ("gateway", ["run", "--help"], ("can", "numpy", "importlib.metadata")),
+]
+
+
+@pytest.mark.parametrize(("tool", "argv", "needed"), HELP_CASES)
+def test_help_and_version_import_none_of_the_heavy_libraries(
+    tool: str, argv: list[str], needed: tuple[str, ...]
+) -> None:
+    heavy = tuple(m for m in HEAVY if m not in needed)
+    code = (
+        "import sys\n"
+        f"from clutch_gateway.{tool}.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as e:\n"
+        "    assert e.code == 0, e.code\n"
+        f"loaded = sorted(m for m in sys.modules if m in {heavy!r} or m.split('.')[0] in {heavy!r})\n"
+        "print('loaded:', loaded, file=sys.stderr)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.startswith(("usage:", f"clutch-{tool} "))
+    assert out.stderr.strip().splitlines()[-1] == "loaded: []", out.stderr
