@@ -144,14 +144,24 @@ class _VersionAction(argparse.Action):
     would otherwise pay for an option it is rarely given.
     """
 
-    def __init__(self, option_strings: Sequence[str], distribution: str, dest: str = argparse.SUPPRESS) -> None:
+    def __init__(
+        self, option_strings: Sequence[str], distribution: str, dest: str = argparse.SUPPRESS
+    ) -> None:
         super().__init__(
-            option_strings, dest, nargs=0, default=argparse.SUPPRESS, help="show program's version number and exit"
+            option_strings,
+            dest,
+            nargs=0,
+            default=argparse.SUPPRESS,
+            help="show program's version number and exit",
         )
         self.distribution = distribution
 
     def __call__(
-        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option: str | None = None
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option: str | None = None,
     ) -> None:
         parser._print_message(f"{parser.prog} {package_version(self.distribution)}\n", sys.stdout)
         parser.exit()
@@ -186,7 +196,7 @@ class CommandParser(argparse.ArgumentParser):
             self._actions[at:at] = actions
             self._action_groups[groups_at:groups_at] = groups
 
-    def parse_known_args(self, args: Any = None, namespace: Any = None) -> tuple[argparse.Namespace, list[str]]:
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
         self._realise()
         return super().parse_known_args(args, namespace)
 

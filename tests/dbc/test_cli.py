@@ -269,6 +269,8 @@ def test_help_and_version_import_none_of_the_heavy_libraries(
         f"loaded = sorted(m for m in sys.modules if m in {heavy!r} or m.split('.')[0] in {heavy!r})\n"
         "print('loaded:', loaded, file=sys.stderr)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
     assert out.stdout.startswith(("usage:", f"clutch-{tool} "))
     assert out.stderr.strip().splitlines()[-1] == "loaded: []", out.stderr
