@@ -14,8 +14,9 @@ A first run compiles for tens of seconds, then later runs load in a second or tw
 inside the block logs one note saying what is compiled and where it will be kept, the end
 of the block one more with the time it took; a run that finds everything cached says
 nothing. :func:`warm_up` runs a package's warm-ups (calls of its compiled code on
-throwaway inputs) inside it, so that a real-time loop neither compiles nor loads code at
-its first deadlines: a package adds its own with :func:`register_warm_up`.
+throwaway inputs) and the caller's set-up inside it, so that a real-time loop neither
+compiles nor loads code at its first deadlines: a package adds its own with
+:func:`register_warm_up`.
 
 It lives in ``dbc`` because this is the one package both sides import, and the two must
 not import each other.
@@ -26,7 +27,7 @@ from __future__ import annotations
 import logging
 import os
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -135,20 +136,20 @@ def compile_notice(
         log.info("... compiled %s in %.1f s", what, watch.seconds)
 
 
-def warm_up(
-    package: str,
-    what: str,
-    log: logging.Logger,
-    *more: Callable[[], object],
-) -> float:
-    """Run ``package``'s registered warm-ups and ``more`` under :func:`compile_notice`.
+@contextmanager
+def warm_up(packages: Sequence[str], what: str, log: logging.Logger) -> Iterator[_CompileWatch]:
+    """Run the registered warm-ups of ``packages``, then the block, under :func:`compile_notice`.
 
-    Returns
-    -------
-    float
-        Seconds spent compiling (0 when all was in the cache).
+    The block builds what the caller will run and exercises its compiled code on
+    throwaway inputs, so that all compilation (or loading from the cache) happens here.
+
+    Yields
+    ------
+    watch
+        As :func:`compile_notice`'s.
     """
     with compile_notice(what, log) as watch:
-        for step in (*_WARM_UPS.get(package, ()), *more):
-            step()
-    return watch.seconds
+        for package in packages:
+            for step in _WARM_UPS.get(package, ()):
+                step()
+        yield watch

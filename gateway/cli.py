@@ -48,6 +48,8 @@ from clutch_gateway.gateway.errors import GatewayError
 # longer on a small target, python-can, cantools and numpy a few tenths: only the
 # commands that use them import them, and parsing the arguments imports none.
 if TYPE_CHECKING:
+    from cantools.database.can import Database
+
     from clutch_gateway.gateway.config import GatewayConfig
     from clutch_gateway.gateway.core import GatewayCounts
     from clutch_gateway.gateway.live import LoopObserver
@@ -378,6 +380,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     extra = _bus_extras(args)
     bus_args = bus_config(config, extra)
     db = load_database()
+    _warm_up(db, [config])
     core = GatewayCore(db, config, channel=str(bus_args["channel"]))
     stop = threading.Event()
 
@@ -426,6 +429,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     config = _config(args, ("skip_bad",))
     phases = _check_replay_outputs(args, config)
+    _warm_up(load_database(), [config, *_compare_configs(config, args.compare or "").values()])
     with interruptible() as stop:
         with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
             result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=update)
@@ -505,6 +509,16 @@ def _check_replay_outputs(
             f"--phases {args.phases}: the phase breakdown goes into the report; add --report FILE"
         )
     return phases
+
+
+def _warm_up(db: Database, configs: Sequence[GatewayConfig]) -> None:
+    """Load the compiled code of every estimator ``configs`` use; on a first run compile it, with a note."""
+    from clutch_gateway.dbc.compiled import warm_up
+    from clutch_gateway.gateway.live import warm_up_core
+
+    with warm_up(("gateway",), "the estimators", log):
+        for config in configs:
+            warm_up_core(db, config)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

@@ -56,6 +56,25 @@ LATENESS_WINDOW = 600_000
 RECEIVE_BUDGET = 0.5
 #: Mask of an 11-bit identifier for the kernel's receive filters.
 STANDARD_ID_MASK = 0x7FF
+#: Ticks of :func:`warm_up_core`: the estimators leave their start-up and run their filter.
+WARM_UP_TICKS = 60
+#: What :func:`warm_up_core` sends, in the DBC's units: a clutch at rest, then one being
+#: filled (its current and pressures up), so that the estimators run prediction and update.
+WARM_UP_INPUTS: Mapping[str, tuple[Mapping[str, float], Mapping[str, float]]] = {
+    "RIG_Solenoid": ({"CurrentA": 0.0, "CurrentB": 0.0}, {"CurrentA": 0.3, "CurrentB": 0.3}),
+    "RIG_PressuresA": (
+        {"PS1": 1.2, "PS2": 0.0, "PS3": 0.0, "PS4": 0.0},
+        {"PS1": 1.2, "PS2": 0.6, "PS3": 0.4, "PS4": 0.4},
+    ),
+    "RIG_PressuresB": (
+        {"PS1": 1.2, "PS2": 0.0, "PS3": 0.0, "PS4": 0.0},
+        {"PS1": 1.2, "PS2": 0.6, "PS3": 0.4, "PS4": 0.4},
+    ),
+    "RIG_Speeds": (
+        {"EngineSpeed": 800.0, "TurbineSpeed": 750.0, "OutputSpeed": 0.0},
+        {"EngineSpeed": 1500.0, "TurbineSpeed": 1200.0, "OutputSpeed": 300.0},
+    ),
+}
 
 
 def rig_filters(db: Database) -> list[can.typechecking.CanFilter]:
@@ -134,6 +153,36 @@ def open_bus(config: GatewayConfig, db: Database, extra: Mapping[str, Any] | Non
         return can.Bus(interface=interface, channel=channel, can_filters=rig_filters(db), **kwargs)
     except (can.CanError, ValueError, OSError, ImportError) as err:
         raise BusError(f"cannot open bus {interface}:{channel}: {err}") from err
+
+
+def warm_up_core(db: Database, config: GatewayConfig, ticks: int = WARM_UP_TICKS) -> None:
+    """Run a throwaway core of ``config`` over ``ticks`` of sealed rig frames, then drop it.
+
+    Every estimator's compiled code is then loaded from numba's cache (or compiled, on a
+    first run), which a loop must not do at its first deadlines (a second or two on a
+    small machine); run it under :func:`clutch_gateway.dbc.compiled.warm_up`. The frames
+    are :data:`WARM_UP_INPUTS` on the DBC's cycle times, on the loop's time from 0.
+    """
+    from clutch_gateway.dbc.transmitter import Transmitter
+
+    core = GatewayCore(db, config, channel="warm-up")
+    period = 1.0 / config.rate_hz
+    senders = []
+    for name, phases in WARM_UP_INPUTS.items():
+        message = db.get_message_by_name(name)
+        # Every input has a cycle time: the input checks refuse a DBC without one.
+        every = max(1, round((message.cycle_time or 1) * 1e-3 / period))
+        senders.append((Transmitter(message), every, phases))
+    for k in range(ticks):
+        now = k * period
+        for tx, every, phases in senders:
+            if k % every == 0:
+                payload = tx.pack(phases[2 * k >= ticks])
+                msg = can.Message(
+                    timestamp=now, arbitration_id=tx.frame_id, is_extended_id=False, data=payload
+                )
+                core.on_frame(msg, now)
+        core.tick(now)
 
 
 @dataclass

@@ -27,6 +27,8 @@ status (``runs``) and the estimates the live gateway sent (``live``).
 
 from __future__ import annotations
 
+import gc
+import logging
 import math
 import os
 import signal
@@ -72,6 +74,10 @@ MAX_DURATION = 86400.0
 #: Fraction of skipped ticks above which the summary warns.
 OVERRUN_WARNING = 0.01
 CAPTURE, REPORT, PLOT = "demo.log", "report.json", "plot.png"
+#: Ticks of the throwaway rig and gateway of :meth:`Demo.warm_up`.
+WARM_UP_TICKS = 60
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -299,6 +305,26 @@ class Demo:
         self.report = settings.out_dir / REPORT
         self.plot = settings.out_dir / PLOT
 
+    def warm_up(self, ticks: int = WARM_UP_TICKS) -> None:
+        """Run a throwaway rig and gateway of these settings for ``ticks`` ticks, off the clock.
+
+        Every compiled function the loop calls is then loaded from numba's cache (or
+        compiled, on a first run), which would otherwise happen at the loop's first
+        deadlines and skip a second or more of them. The run's own rig and faults are
+        left untouched.
+        """
+        s = self.settings
+        rig = Rig(self.scenario, load_parameter_sets(), seed=s.seed, mismatch=s.mismatch)
+        framer = RigFramer(self.db, channel="vcan0")
+        core = GatewayCore(self.db, self.config, channel="vcan0")
+        pending: list[can.Message] = []
+        for k in range(ticks):
+            # In the loop's order: the frames the rig sent before this tick, then the tick.
+            for msg in pending:
+                core.on_frame(msg, msg.timestamp)
+            core.tick(k * TICK)
+            pending = frames_to_send(framer, None, rig.run(1))
+
     def title(self, skipped: float) -> str:
         """The plot's title: what ran, and how much of it the loop skipped (fraction)."""
         s = self.settings
@@ -349,6 +375,11 @@ class Demo:
         if out is not None:
             print(table_header(clutches, self.config.estimators), file=out, flush=True)
         last_now = 0.0
+        # Everything built so far lives to the end of the run: collected once and frozen
+        # out of the collector's view, a full collection during the loop (tens of ms with
+        # the model and the estimators loaded) scans only what the ticks made.
+        gc.collect()
+        gc.freeze()
         try:
             block = rig.run(1)
             pending = frames_to_send(framer, faults, block)
@@ -398,6 +429,7 @@ class Demo:
             gw_bus.send(core.stop(last_now + TICK))
             _drain(tap, writer.on_message_received)
         finally:
+            gc.unfreeze()
             writer.stop()
             for bus in (rig_bus, gw_bus, tap):
                 bus.shutdown()
@@ -497,8 +529,18 @@ def run_demo(
     DemoInterrupted
         When ``stop`` was set, or the report was interrupted; the capture is kept, closed.
     """
-    demo = Demo(settings)
+    demo = _prepared(settings)
     return demo.finish(demo.run_live(out, clock, sleep, stop))
+
+
+def _prepared(settings: DemoSettings) -> Demo:
+    """The demo of ``settings``, warmed up: its compiled code is loaded, or compiled with a note."""
+    from clutch_gateway.dbc.compiled import warm_up
+
+    with warm_up(("plant", "gateway"), "the rig's model and the estimators", log):
+        demo = Demo(settings)
+        demo.warm_up()
+    return demo
 
 
 def _live_estimates(
@@ -613,7 +655,7 @@ def demo_command(
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            demo = Demo(settings)
+            demo = _prepared(settings)
             if stop.is_set():
                 print("interrupted before the live run started; nothing written", file=sys.stderr)
                 return 128 + signals[0]

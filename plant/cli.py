@@ -43,6 +43,9 @@ if TYPE_CHECKING:
     from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
     from clutch_gateway.plant.rig import Rig
 
+#: Ticks a throwaway rig runs before the command's own: every compiled function of a tick is
+#: then loaded (or compiled, with a note), none at the first deadline of ``run``.
+WARM_UP_TICKS = 2
 #: Progress of a recording: seconds of scenario done out of its duration.
 _BAR = "{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s [{elapsed}<{remaining}]"
 
@@ -221,6 +224,17 @@ def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
     return rig, duration, injector
 
 
+def _prepared_rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
+    """:func:`_rig`, its compiled code loaded before it runs: compiled first, with a note, on a first run."""
+    from clutch_gateway.dbc.compiled import warm_up
+
+    with warm_up(("plant",), "the rig's model", log):
+        built = _rig(args)
+        # A throwaway of its own: the command's rig starts at tick 0, its faults unspent.
+        _rig(args)[0].run(WARM_UP_TICKS)
+    return built
+
+
 def _print_faults(counts: tuple[FaultCount, ...]) -> None:
     for c in counts:
         print(f"fault {c}")
@@ -253,7 +267,7 @@ def _cmd_record(args: argparse.Namespace) -> int:
     from clutch_gateway.plant.recorder import record
 
     with interruptible() as stop:
-        rig, duration, faults = _rig(args)
+        rig, duration, faults = _prepared_rig(args)
         if args.out.is_dir():
             raise OutputError(f"cannot write {args.out}: it is a directory")
         framer = RigFramer(load_database(), channel=args.channel)
@@ -294,7 +308,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
 
-    rig, duration, faults = _rig(args)
+    rig, duration, faults = _prepared_rig(args)
     stop = threading.Event()
 
     def _stop(signum: int, _frame: FrameType | None) -> None:

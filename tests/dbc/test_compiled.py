@@ -71,8 +71,11 @@ def test_warm_up_runs_the_packages_registered_steps_then_the_callers(
     calls: list[str] = []
     compiled.register_warm_up("plant", lambda: calls.append("plant's own"))
     compiled.register_warm_up("gateway", lambda: calls.append("not the plant's"))
-    with caplog.at_level(logging.INFO):
-        seconds = compiled.warm_up("plant", "the rig", logging.getLogger("t"), lambda: calls.append("caller"))
+    with (
+        caplog.at_level(logging.INFO),
+        compiled.warm_up(("plant",), "the rig", logging.getLogger("t")) as watch,
+    ):
+        calls.append("caller")
     assert calls == ["plant's own", "caller"]
     # Nothing compiled: nothing said.
-    assert (seconds, caplog.records) == (0.0, [])
+    assert (watch.compiled, watch.seconds, caplog.records) == (0, 0.0, [])
