@@ -2,25 +2,78 @@
 
 Usage::
 
-    python benchmarks/bench_demo.py [--seconds 60] [--estimator ukf] [--scenario shift-1-2]
+    python benchmarks/bench_demo.py [--seconds 60] [--estimator ukf] [--scenario shift-1-2] [--load]
 
-Runs ``clutch_gateway.hil.demo.run_demo`` (the rig's frames out, the gateway's estimates back, every
-tick on an absolute deadline) and prints the lateness of the gateway's ticks against
-their deadlines (p50/p99/max) and the overruns (ticks skipped because the loop was
-late). As a baseline in the same process, the same deadline loop with nothing to do.
-Asserts nothing.
+Runs the demo (``clutch_gateway.hil.demo``: the rig's frames out, the gateway's estimates
+back, every tick on an absolute deadline, its compiled code loaded before the first) and
+prints the ticks skipped because the loop was late, the lateness of the ticks against
+their deadlines (p50/p99/max), the work of each tick (its wall time from its start to
+the next wait: the loop's CPU per tick when nothing preempts it), the garbage
+collections during the live run and their longest pause, and the largest difference
+between the estimates sent live and those of the replayed capture. ``--load`` runs a
+CPU-bound process (``python -c 'while True: pass'``) for the whole run, as a busy
+machine would, and stops it at the end. As a baseline in the same process, the same
+deadline loop with nothing to do. Asserts nothing.
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
+import subprocess
+import sys
 import tempfile
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 from deadline_baseline import describe, idle_lateness
 
+from clutch_gateway.dbc.ticker import LatenessRecord
 from clutch_gateway.hil.demo import SPIN, DemoSettings, run_demo
 from clutch_gateway.plant.rig import TICK
+
+
+@contextmanager
+def cpu_load(on: bool) -> Iterator[None]:
+    """A CPU-bound process for the duration of the block, when ``on``."""
+    if not on:
+        yield
+        return
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        yield
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+class GcPauses:
+    """Collections per generation and the longest pause, from :data:`gc.callbacks`."""
+
+    def __init__(self) -> None:
+        self.count = [0, 0, 0]
+        self.longest = 0.0
+        self._started = 0.0
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._started = time.perf_counter()
+            return
+        self.count[info["generation"]] += 1
+        self.longest = max(self.longest, time.perf_counter() - self._started)
+
+
+def work(busy: LatenessRecord) -> str:
+    """``mean … us  p50 … us  p99 … us  max … us`` of the per-tick work."""
+    p50, p99, worst = busy.percentiles()
+    mean = float(busy.samples().mean()) if busy.count else 0.0
+    return (
+        f"mean {mean * 1e6:5.0f} us  p50 {p50 * 1e6:5.0f} us  p99 {p99 * 1e6:5.0f} us  "
+        f"max {worst * 1e6:7.0f} us"
+    )
 
 
 def main() -> None:
@@ -28,19 +81,34 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--estimator", default=None)
     parser.add_argument("--scenario", default="shift-1-2")
+    parser.add_argument("--load", action="store_true", help="run a CPU-bound process alongside")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
-        result = run_demo(
-            DemoSettings(
-                duration=args.seconds, out_dir=Path(tmp), scenario=args.scenario, estimator=args.estimator
+    pauses = GcPauses()
+    with cpu_load(args.load), tempfile.TemporaryDirectory() as tmp:
+        gc.callbacks.append(pauses)
+        try:
+            result = run_demo(
+                DemoSettings(
+                    duration=args.seconds, out_dir=Path(tmp), scenario=args.scenario, estimator=args.estimator
+                )
             )
-        )
+        finally:
+            gc.callbacks.remove(pauses)
+        base = idle_lateness(args.seconds / 10, TICK, SPIN)
+    load = ", a CPU-bound process alongside" if args.load else ""
+    print(f"demo {args.seconds:g} s ({args.scenario}{load}):")
     print(
-        f"demo {args.seconds:g} s ({args.scenario}): {describe(result.lateness)}  overruns {result.overruns} "
-        f"of {result.ticks} ticks ({100 * result.overrun_fraction:.1f} %)"
+        f"  skipped {result.overruns} of {result.ticks} ticks ({100 * result.overrun_fraction:.2f} %); "
+        f"lateness {describe(result.lateness)}"
     )
-    base = idle_lateness(args.seconds / 10, TICK, SPIN)
-    print(f"baseline idle loop {args.seconds / 10:g} s:   {describe(base)}")
+    print(f"  work per tick: {work(result.busy)}")
+    print(
+        f"  garbage collections (whole run, replay included) gen0/1/2 {'/'.join(map(str, pauses.count))}, "
+        f"longest pause {pauses.longest * 1e3:.1f} ms"
+    )
+    agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())
+    print(f"  live vs replayed estimates, largest difference (MPa): {agree}")
+    print(f"baseline idle loop {args.seconds / 10:g} s{load}: {describe(base)}")
 
 
 if __name__ == "__main__":

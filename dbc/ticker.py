@@ -137,6 +137,9 @@ class Ticker:
         self.stop = stop
         self.run_late = run_late
         self.lateness = LatenessRecord(max(1, capacity))
+        #: How long each tick's body took, s (from its start to the next wait): the loop's
+        #: work per tick, whose distribution says how close it runs to its period.
+        self.busy = LatenessRecord(max(1, capacity))
         #: Ticks passed over because the loop was late.
         self.skipped = 0
         #: Deadlines reached so far, run or skipped (the next tick's index once planned).
@@ -182,7 +185,9 @@ class Ticker:
                 self.sleep(remaining - self.spin)
             while clock() < deadline:
                 pass
-            self.lateness.add(clock() - deadline)
+            started = clock()
+            self.lateness.add(started - deadline)
             self._planned = None
             yield self._k, deadline
+            self.busy.add(clock() - started)
             self._k = self.plan_next()

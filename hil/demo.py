@@ -4,10 +4,11 @@
 gateway package itself never imports the plant). One loop on absolute deadlines drives
 both at the rig's 1 kHz tick: at each deadline the gateway drains its own virtual bus of
 what the rig sent before it, steps its estimators and answers, then the rig's frames of
-that tick go out on another, and a third bus taps everything into a candump log, in time
-order. One loop rather than two threads: two spinning 1 kHz
-threads would hand the GIL to each other only every switch interval (5 ms), which is
-the lateness this demo is meant to show the gateway does not have.
+that tick go out on another; the loop writes every frame it sends into a candump log, in
+time order (a third bus tapping them would copy each frame once more). One loop rather
+than two threads: two spinning 1 kHz threads would hand the GIL to each other only every
+switch interval (5 ms), which is the lateness this demo is meant to show the gateway does
+not have.
 
 All frames carry demo time (0 at the first tick), so the capture replays exactly: at the
 end the capture is replayed through the same gateway configuration to write the report
@@ -141,6 +142,8 @@ class LiveRun:
     capture: Path
     counts: GatewayCounts
     faults: tuple[FaultCount, ...]
+    #: How long each tick that ran took, from its start to the next wait, s.
+    busy: LatenessRecord
 
 
 @dataclass(frozen=True)
@@ -159,6 +162,8 @@ class DemoResult:
     replayed: ReplayResult
     #: Clutch -> status name -> estimates the live gateway sent with it.
     live_statuses: Mapping[str, Mapping[str, int]]
+    #: How long each tick that ran took, from its start to the next wait, s.
+    busy: LatenessRecord
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -365,8 +370,8 @@ class Demo:
         # preserve_timestamps: the frames keep demo time instead of the wall clock's.
         rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        tap = can.Bus(interface="virtual", channel=channel)
         writer = can.Logger(str(self.capture))
+        record = writer.on_message_received
 
         n_total = round(settings.duration / TICK)
         ticker = Ticker(TICK, clock, sleep, spin=SPIN, start_delay=10 * TICK, ticks=n_total, stop=stop)
@@ -393,9 +398,10 @@ class Demo:
                     core.on_frame(received, received.timestamp)
                 for msg in core.tick(now):
                     gw_bus.send(msg)
+                    record(msg)
                 for msg in pending:
                     rig_bus.send(msg)
-                _drain(tap, writer.on_message_received)
+                    record(msg)
                 # The rig does not read the gateway's frames, but its bus queues them: left
                 # there, they would grow its memory by 30 MB a minute.
                 _drain(rig_bus, _discard)
@@ -426,16 +432,18 @@ class Demo:
             # The last status frame says the gateway stopped cleanly (state stopping), and
             # where: at the deadline after the last tick that ran (after the rig's frames
             # of that tick), at the end or before an interruption.
-            gw_bus.send(core.stop(last_now + TICK))
-            _drain(tap, writer.on_message_received)
+            last = core.stop(last_now + TICK)
+            gw_bus.send(last)
+            record(last)
         finally:
             gc.unfreeze()
             writer.stop()
-            for bus in (rig_bus, gw_bus, tap):
+            for bus in (rig_bus, gw_bus):
                 bus.shutdown()
         if interrupted:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
-        return LiveRun(n_total, ticker.skipped, ticker.lateness, self.capture, core.counts(), faults.counts())
+        lateness, busy = ticker.lateness, ticker.busy
+        return LiveRun(n_total, ticker.skipped, lateness, self.capture, core.counts(), faults.counts(), busy)
 
     def finish(self, live: LiveRun) -> DemoResult:
         """Replay the capture, write the report and the plot, compare live with replayed.
@@ -476,6 +484,7 @@ class Demo:
             live.counts,
             result,
             statuses,
+            live.busy,
         )
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:

@@ -152,3 +152,12 @@ def test_the_lateness_record_keeps_the_last_samples_and_the_whole_run_maximum() 
     assert early.percentiles()[2] == 9.0
     with pytest.raises(ValueError, match="at least one"):
         LatenessRecord(0)
+
+
+def test_the_work_of_each_tick_is_recorded_from_its_start_to_the_next_wait() -> None:
+    clock = FakeClock(per_read=0.0)
+    ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=5)
+    _run(ticker, clock, {1: 0.3 * PERIOD, 3: 2.5 * PERIOD})
+    # Tick 3 took 2.5 periods: tick 4, the last, is skipped; each tick that ran is recorded.
+    np.testing.assert_allclose(ticker.busy.samples(), [0.0, 0.3 * PERIOD, 0.0, 2.5 * PERIOD], atol=1e-12)
+    assert ticker.busy.maximum == pytest.approx(2.5 * PERIOD)
