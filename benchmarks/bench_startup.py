@@ -1,0 +1,116 @@
+"""Start-up of both command lines: --help, a replay of a short log once compiled, a first run.
+
+Usage::
+
+    python benchmarks/bench_startup.py [--runs 7] [--cold]
+
+Times, as separate processes, each ``--runs`` times, and prints the median and the
+fastest: ``python -c pass`` (the interpreter's own start, the floor), ``clutch-plant
+--help``, ``clutch-gateway --help``, and ``clutch-gateway -q replay`` of a 0.1 s ``step``
+log recorded first, with numba's cache filled by a first replay. Then what the replay's
+start-up imports cost, from ``python -X importtime`` (cumulative per module: those
+import each other, so they overlap). ``--cold`` also times one ``clutch-plant record``
+and one replay with an empty ``NUMBA_CACHE_DIR``, and shows the notes they printed.
+Asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+#: Modules whose cumulative import time the replay's start-up shows.
+IMPORTS = (
+    "numpy",
+    "scipy.stats",
+    "numba",
+    "filterpy",
+    "cantools",
+    "can",
+    "matplotlib",
+    "clutch_gateway.gateway.replay",
+    "clutch_gateway.gateway.estimators.ukf",
+)
+
+
+def tool(name: str) -> list[str]:
+    """The installed console script next to this interpreter, else ``python -m`` of its package."""
+    script = Path(sys.executable).parent / name
+    if script.exists():
+        return [str(script)]
+    return [sys.executable, "-m", f"clutch_gateway.{name.removeprefix('clutch-')}"]
+
+
+def timed(command: Sequence[str], env: Mapping[str, str]) -> tuple[float, subprocess.CompletedProcess[str]]:
+    """Wall time of one run of ``command``, s, and what it printed; it must exit 0."""
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, env=dict(env), check=True)
+    return time.perf_counter() - start, done
+
+
+def median_of(label: str, command: Sequence[str], env: Mapping[str, str], runs: int) -> None:
+    """Print the median and the fastest of ``runs`` runs of ``command``."""
+    times = [timed(command, env)[0] for _ in range(runs)]
+    print(f"{label:34s} median {statistics.median(times):6.3f} s  fastest {min(times):6.3f} s  ({runs} runs)")
+
+
+def import_times(command: Sequence[str], env: Mapping[str, str]) -> dict[str, float]:
+    """Cumulative import time of each of :data:`IMPORTS` in one run of ``command`` (Python), s."""
+    done = subprocess.run(
+        [sys.executable, "-X", "importtime", *command],
+        capture_output=True,
+        text=True,
+        env=dict(env),
+        check=True,
+    )
+    found = {}
+    for line in done.stderr.splitlines():
+        if not line.startswith("import time:") or "|" not in line:
+            continue
+        _, cumulative, name = (part.strip() for part in line.removeprefix("import time:").split("|"))
+        if name in IMPORTS and cumulative.isdigit():
+            found[name] = int(cumulative) * 1e-6
+    return found
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", type=int, default=7)
+    parser.add_argument("--cold", action="store_true", help="also time a first run with an empty numba cache")
+    args = parser.parse_args()
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        log = Path(tmp) / "t.log"
+        recording = ["record", "--scenario", "step", "--duration", "0.1", "--out", str(log)]
+        record = [*tool("clutch-plant"), "-q", *recording]
+        replay = [*tool("clutch-gateway"), "-q", "replay", str(log)]
+        timed(record, env)
+        timed(replay, env)
+        median_of("python -c pass", [sys.executable, "-c", "pass"], env, args.runs)
+        median_of("clutch-plant --help", [*tool("clutch-plant"), "--help"], env, args.runs)
+        median_of("clutch-gateway --help", [*tool("clutch-gateway"), "--help"], env, args.runs)
+        median_of("clutch-gateway replay (0.1 s log)", replay, env, args.runs)
+        found = import_times(["-m", "clutch_gateway.gateway", "-q", "replay", str(log)], env)
+        print("replay's imports, cumulative: " + ", ".join(f"{m} {s:.2f} s" for m, s in found.items()))
+        if args.cold:
+            cold = {**env, "NUMBA_CACHE_DIR": str(Path(tmp) / "numba-cache")}
+            # Not quiet: the notes are the point.
+            first = (
+                ("clutch-plant record, empty cache", [*tool("clutch-plant"), *recording]),
+                ("clutch-gateway replay, empty cache", [*tool("clutch-gateway"), "replay", str(log)]),
+            )
+            for label, command in first:
+                seconds, done = timed(command, cold)
+                notes = " / ".join(line for line in done.stderr.splitlines() if "compil" in line)
+                print(f"{label:34s} {seconds:6.1f} s: {notes or 'no note'}")
+
+
+if __name__ == "__main__":
+    main()
