@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.cli import (
     EXIT_INTERRUPTED,
+    CommandParser,
     add_command,
     check_output,
     interruptible,
@@ -42,11 +43,13 @@ from clutch_gateway.dbc.cli import (
     tool_parser,
 )
 from clutch_gateway.gateway.errors import GatewayError
-from clutch_gateway.gateway.logcheck import check_log
 
 # The estimators (filterpy, scipy, matplotlib) take a second to import on a PC and far
-# longer on a small target: only the commands that run them import them.
+# longer on a small target, python-can, cantools and numpy a few tenths: only the
+# commands that use them import them, and parsing the arguments imports none.
 if TYPE_CHECKING:
+    from cantools.database.can import Database
+
     from clutch_gateway.gateway.config import GatewayConfig
     from clutch_gateway.gateway.core import GatewayCounts
     from clutch_gateway.gateway.live import LoopObserver
@@ -188,10 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     # bitrate then take the gateway's precedence (CLI > CLUTCH_GATEWAY_* > --config >
     # python-can's configuration, clutch_gateway.gateway.live.bus_config), which can.cli's
     # create_bus_from_namespace (CLI > python-can's configuration) does not know; the
-    # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given.
-    import can.cli
-
-    can.cli.add_bus_arguments(p_run)
+    # rest (--fd, --timing, --bus-kwargs ...) goes to the bus as given. Added when `run`
+    # is parsed or its help shown: they import python-can.
+    assert isinstance(p_run, CommandParser)
+    p_run.defer(_add_bus_arguments)
     p_run.set_defaults(func=_cmd_run)
     p_run.add_argument(
         "--metrics",
@@ -253,6 +256,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
+    import can.cli
+
+    can.cli.add_bus_arguments(p)
+
+
 def _metrics_address(text: str) -> tuple[str, int]:
     # Parsed without importing the optional client: a malformed address is argparse's
     # error (exit 2), a missing client the command's.
@@ -273,6 +282,8 @@ def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
 
 
 def _cmd_check(args: argparse.Namespace) -> int:
+    from clutch_gateway.gateway.logcheck import check_log
+
     result = check_log(load_database(), args.log, channel=args.channel)
     print(
         f"{'message':20s} {'frames':>8s} {'period ms':>10s} {'crc err':>8s} {'cnt err':>8s} {'dec err':>8s}"
@@ -369,6 +380,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     extra = _bus_extras(args)
     bus_args = bus_config(config, extra)
     db = load_database()
+    _warm_up(db, [config])
     core = GatewayCore(db, config, channel=str(bus_args["channel"]))
     stop = threading.Event()
 
@@ -417,6 +429,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     config = _config(args, ("skip_bad",))
     phases = _check_replay_outputs(args, config)
+    _warm_up(load_database(), [config, *_compare_configs(config, args.compare or "").values()])
     with interruptible() as stop:
         with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
             result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=update)
@@ -496,6 +509,16 @@ def _check_replay_outputs(
             f"--phases {args.phases}: the phase breakdown goes into the report; add --report FILE"
         )
     return phases
+
+
+def _warm_up(db: Database, configs: Sequence[GatewayConfig]) -> None:
+    """Load the compiled code of every estimator ``configs`` use; on a first run compile it, with a note."""
+    from clutch_gateway.dbc.compiled import warm_up
+    from clutch_gateway.gateway.live import warm_up_core
+
+    with warm_up(("gateway",), "the estimators", log):
+        for config in configs:
+            warm_up_core(db, config)
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:

@@ -4,10 +4,11 @@
 gateway package itself never imports the plant). One loop on absolute deadlines drives
 both at the rig's 1 kHz tick: at each deadline the gateway drains its own virtual bus of
 what the rig sent before it, steps its estimators and answers, then the rig's frames of
-that tick go out on another, and a third bus taps everything into a candump log, in time
-order. One loop rather than two threads: two spinning 1 kHz
-threads would hand the GIL to each other only every switch interval (5 ms), which is
-the lateness this demo is meant to show the gateway does not have.
+that tick go out on another; the loop writes every frame it sends into a candump log, in
+time order (a third bus tapping them would copy each frame once more). One loop rather
+than two threads: two spinning 1 kHz threads would hand the GIL to each other only every
+switch interval (5 ms), which is the lateness this demo is meant to show the gateway does
+not have.
 
 All frames carry demo time (0 at the first tick), so the capture replays exactly: at the
 end the capture is replayed through the same gateway configuration to write the report
@@ -27,6 +28,8 @@ status (``runs``) and the estimates the live gateway sent (``live``).
 
 from __future__ import annotations
 
+import gc
+import logging
 import math
 import os
 import signal
@@ -72,6 +75,10 @@ MAX_DURATION = 86400.0
 #: Fraction of skipped ticks above which the summary warns.
 OVERRUN_WARNING = 0.01
 CAPTURE, REPORT, PLOT = "demo.log", "report.json", "plot.png"
+#: Ticks of the throwaway rig and gateway of :meth:`Demo.warm_up`.
+WARM_UP_TICKS = 60
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -135,6 +142,8 @@ class LiveRun:
     capture: Path
     counts: GatewayCounts
     faults: tuple[FaultCount, ...]
+    #: How long each tick that ran took, from its start to the next wait, s.
+    busy: LatenessRecord
 
 
 @dataclass(frozen=True)
@@ -153,6 +162,8 @@ class DemoResult:
     replayed: ReplayResult
     #: Clutch -> status name -> estimates the live gateway sent with it.
     live_statuses: Mapping[str, Mapping[str, int]]
+    #: How long each tick that ran took, from its start to the next wait, s.
+    busy: LatenessRecord
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -299,6 +310,26 @@ class Demo:
         self.report = settings.out_dir / REPORT
         self.plot = settings.out_dir / PLOT
 
+    def warm_up(self, ticks: int = WARM_UP_TICKS) -> None:
+        """Run a throwaway rig and gateway of these settings for ``ticks`` ticks, off the clock.
+
+        Every compiled function the loop calls is then loaded from numba's cache (or
+        compiled, on a first run), which would otherwise happen at the loop's first
+        deadlines and skip a second or more of them. The run's own rig and faults are
+        left untouched.
+        """
+        s = self.settings
+        rig = Rig(self.scenario, load_parameter_sets(), seed=s.seed, mismatch=s.mismatch)
+        framer = RigFramer(self.db, channel="vcan0")
+        core = GatewayCore(self.db, self.config, channel="vcan0")
+        pending: list[can.Message] = []
+        for k in range(ticks):
+            # In the loop's order: the frames the rig sent before this tick, then the tick.
+            for msg in pending:
+                core.on_frame(msg, msg.timestamp)
+            core.tick(k * TICK)
+            pending = frames_to_send(framer, None, rig.run(1))
+
     def title(self, skipped: float) -> str:
         """The plot's title: what ran, and how much of it the loop skipped (fraction)."""
         s = self.settings
@@ -339,8 +370,8 @@ class Demo:
         # preserve_timestamps: the frames keep demo time instead of the wall clock's.
         rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        tap = can.Bus(interface="virtual", channel=channel)
         writer = can.Logger(str(self.capture))
+        record = writer.on_message_received
 
         n_total = round(settings.duration / TICK)
         ticker = Ticker(TICK, clock, sleep, spin=SPIN, start_delay=10 * TICK, ticks=n_total, stop=stop)
@@ -349,6 +380,11 @@ class Demo:
         if out is not None:
             print(table_header(clutches, self.config.estimators), file=out, flush=True)
         last_now = 0.0
+        # Everything built so far lives to the end of the run: collected once and frozen
+        # out of the collector's view, a full collection during the loop (tens of ms with
+        # the model and the estimators loaded) scans only what the ticks made.
+        gc.collect()
+        gc.freeze()
         try:
             block = rig.run(1)
             pending = frames_to_send(framer, faults, block)
@@ -362,9 +398,10 @@ class Demo:
                     core.on_frame(received, received.timestamp)
                 for msg in core.tick(now):
                     gw_bus.send(msg)
+                    record(msg)
                 for msg in pending:
                     rig_bus.send(msg)
-                _drain(tap, writer.on_message_received)
+                    record(msg)
                 # The rig does not read the gateway's frames, but its bus queues them: left
                 # there, they would grow its memory by 30 MB a minute.
                 _drain(rig_bus, _discard)
@@ -395,15 +432,18 @@ class Demo:
             # The last status frame says the gateway stopped cleanly (state stopping), and
             # where: at the deadline after the last tick that ran (after the rig's frames
             # of that tick), at the end or before an interruption.
-            gw_bus.send(core.stop(last_now + TICK))
-            _drain(tap, writer.on_message_received)
+            last = core.stop(last_now + TICK)
+            gw_bus.send(last)
+            record(last)
         finally:
+            gc.unfreeze()
             writer.stop()
-            for bus in (rig_bus, gw_bus, tap):
+            for bus in (rig_bus, gw_bus):
                 bus.shutdown()
         if interrupted:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
-        return LiveRun(n_total, ticker.skipped, ticker.lateness, self.capture, core.counts(), faults.counts())
+        lateness, busy = ticker.lateness, ticker.busy
+        return LiveRun(n_total, ticker.skipped, lateness, self.capture, core.counts(), faults.counts(), busy)
 
     def finish(self, live: LiveRun) -> DemoResult:
         """Replay the capture, write the report and the plot, compare live with replayed.
@@ -444,6 +484,7 @@ class Demo:
             live.counts,
             result,
             statuses,
+            live.busy,
         )
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
@@ -497,8 +538,18 @@ def run_demo(
     DemoInterrupted
         When ``stop`` was set, or the report was interrupted; the capture is kept, closed.
     """
-    demo = Demo(settings)
+    demo = _prepared(settings)
     return demo.finish(demo.run_live(out, clock, sleep, stop))
+
+
+def _prepared(settings: DemoSettings) -> Demo:
+    """The demo of ``settings``, warmed up: its compiled code is loaded, or compiled with a note."""
+    from clutch_gateway.dbc.compiled import warm_up
+
+    with warm_up(("plant", "gateway"), "the rig's model and the estimators", log):
+        demo = Demo(settings)
+        demo.warm_up()
+    return demo
 
 
 def _live_estimates(
@@ -613,7 +664,7 @@ def demo_command(
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            demo = Demo(settings)
+            demo = _prepared(settings)
             if stop.is_set():
                 print("interrupted before the live run started; nothing written", file=sys.stderr)
                 return 128 + signals[0]
