@@ -204,14 +204,81 @@ def _positive_definite_above(P: NDArray[np.float64], floor: float) -> bool:
 
 
 @njit(cache=True)
-def _healthy_or_repaired(P: NDArray[np.float64], floor: float, ib: NDArray[np.int64]) -> bool:
-    """``UkfEstimator._healthy_or_repaired`` in place: False if ``P`` is not finite.
+def symmetric_eigen(A: NDArray[np.float64], w: NDArray[np.float64], V: NDArray[np.float64]) -> None:
+    """Eigenvalues (ascending, into ``w``) and eigenvectors (columns of ``V``) of symmetric ``A``.
+
+    The cyclic Jacobi method (Golub & Van Loan, *Matrix Computations*, 4th ed., Algorithm
+    8.5.3), to an off-diagonal norm below 1e-17 of ``A``'s: at n = 7 as accurate as LAPACK's
+    ``dsyevd`` in absolute terms (what the eigenvalue floor needs), and numba compiles it in
+    a fraction of the time its ``np.linalg.eigh`` takes. ``A`` is overwritten.
+    """
+    n = A.shape[0]
+    V[:, :] = 0.0
+    norm2 = 0.0
+    for i in range(n):
+        V[i, i] = 1.0
+        for j in range(n):
+            norm2 += A[i, j] * A[i, j]
+    for _ in range(64):
+        off = 0.0
+        for i in range(n):
+            for j in range(i + 1, n):
+                off += A[i, j] * A[i, j]
+        if not off > 1e-34 * norm2:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                tau = (A[q, q] - A[p, p]) / (2.0 * apq)
+                root = math.sqrt(1.0 + tau * tau)
+                t = 1.0 / (tau + root) if tau >= 0.0 else -1.0 / (root - tau)
+                c = 1.0 / math.sqrt(1.0 + t * t)
+                s = t * c
+                for k in range(n):
+                    akp, akq = A[k, p], A[k, q]
+                    A[k, p] = c * akp - s * akq
+                    A[k, q] = s * akp + c * akq
+                for k in range(n):
+                    apk, aqk = A[p, k], A[q, k]
+                    A[p, k] = c * apk - s * aqk
+                    A[q, k] = s * apk + c * aqk
+                for k in range(n):
+                    vkp, vkq = V[k, p], V[k, q]
+                    V[k, p] = c * vkp - s * vkq
+                    V[k, q] = s * vkp + c * vkq
+    for i in range(n):
+        w[i] = A[i, i]
+    # Insertion sort, the eigenvectors with their eigenvalues.
+    for i in range(1, n):
+        j = i
+        while j > 0 and w[j - 1] > w[j]:
+            w[j - 1], w[j] = w[j], w[j - 1]
+            for k in range(n):
+                V[k, j - 1], V[k, j] = V[k, j], V[k, j - 1]
+            j -= 1
+
+
+@njit(cache=True)
+def _constrain(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> bool:
+    """Clip x to its bounds, check P or repair it (``_healthy_or_repaired``); False if P is not finite.
 
     ``P`` is left as it is when it is symmetric to rounding and ``P - floor I`` has a
     Cholesky factor; otherwise the base's repair: symmetrised, eigenvalues below ``floor``
-    raised to it, counted when it changed more than rounding.
+    raised to it (:func:`symmetric_eigen`), counted when it changed more than rounding.
+    One function, not two: numba re-optimises every callee inlined into a caller, and each
+    level of calls costs the first compile seconds.
     """
-    n = P.shape[0]
+    for i in range(N):
+        v = fb[F_X + i]
+        if v < fb[F_LOWER + i]:
+            fb[F_X + i] = fb[F_LOWER + i]
+        elif v > fb[F_UPPER + i]:
+            fb[F_X + i] = fb[F_UPPER + i]
+    P = _mat(fb, F_P, N, N)
+    floor = fb[F_FLOOR]
+    n = N
     scale = 0.0
     asym = 0.0
     for i in range(n):
@@ -224,20 +291,33 @@ def _healthy_or_repaired(P: NDArray[np.float64], floor: float, ib: NDArray[np.in
         scale = 1.0
     if asym <= ASYMMETRY_TOLERANCE * scale and _positive_definite_above(P, floor):
         return True
-    sym = 0.5 * (P + P.T)
-    sym_scale = np.max(np.abs(sym))
+    sym = np.empty((n, n))
+    sym_scale = 0.0
+    for i in range(n):
+        for j in range(n):
+            sym[i, j] = 0.5 * (P[i, j] + P[j, i])
+            sym_scale = max(sym_scale, abs(sym[i, j]))
     if sym_scale == 0.0:
         sym_scale = 1.0
     asymmetric = asym > ASYMMETRY_TOLERANCE * sym_scale
-    eigval, eigvec = np.linalg.eigh(sym)
+    eigval = np.empty(n)
+    eigvec = np.empty((n, n))
+    symmetric_eigen(sym.copy(), eigval, eigvec)
     if eigval[0] >= floor:
         if asymmetric:
             ib[I_REPAIRS] += 1
             P[:, :] = sym
         return True
     ib[I_REPAIRS] += 1
-    repaired = (eigvec * np.maximum(eigval, floor)) @ eigvec.T
-    P[:, :] = 0.5 * (repaired + repaired.T)
+    for m in range(n):
+        eigval[m] = max(eigval[m], floor)
+    for i in range(n):
+        for j in range(i, n):
+            c = 0.0
+            for m in range(n):
+                c += (eigvec[i, m] * eigval[m]) * eigvec[j, m]
+            P[i, j] = c
+            P[j, i] = c
     return True
 
 
@@ -370,16 +450,29 @@ def _detector_add(fb: NDArray[np.float64], ib: NDArray[np.int64], z: float) -> b
     for k in range(n):
         window[k] = ring[(head + k) % n]
     row = fb[ib[I_O_HROW]:ib[I_O_HROW] + n]
-    height = np.dot(row, window)
+    height = 0.0
+    for j in range(n):
+        height += row[j] * window[j]
     fb[F_HEIGHT] = height
     t = fb[F_THRESHOLD]
     if height <= t:
+        # The checks against a spike only matter for a step: most ticks skip them.
         fb[F_RISE] = fb[F_MISFIT] = math.nan
         return False
     extrapolate = _mat(fb, ib[I_O_EXTRAP], step, fit)
-    rise = np.min(window[fit:] - extrapolate @ window[:fit])
+    rise = math.inf
+    for i in range(step):
+        ramp = 0.0
+        for j in range(fit):
+            ramp += extrapolate[i, j] * window[j]
+        rise = min(rise, window[fit + i] - ramp)
     residual = _mat(fb, ib[I_O_RESIDUAL], n, n)
-    misfit = np.max(np.abs(residual @ window))
+    misfit = 0.0
+    for i in range(n):
+        r = 0.0
+        for j in range(n):
+            r += residual[i, j] * window[j]
+        misfit = max(misfit, abs(r))
     fb[F_RISE] = rise
     fb[F_MISFIT] = misfit
     return bool(rise > 0.5 * t and misfit < 1.5 * t)
@@ -519,18 +612,6 @@ def _correct(fb: NDArray[np.float64], ib: NDArray[np.int64], z: float) -> None:
 
 
 @njit(cache=True)
-def _constrain(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> bool:
-    """Clip x to its bounds, check or repair P; False if P is not finite."""
-    for i in range(N):
-        v = fb[F_X + i]
-        if v < fb[F_LOWER + i]:
-            fb[F_X + i] = fb[F_LOWER + i]
-        elif v > fb[F_UPPER + i]:
-            fb[F_X + i] = fb[F_UPPER + i]
-    return _healthy_or_repaired(_mat(fb, F_P, N, N), fb[F_FLOOR], ib)
-
-
-@njit(cache=True)
 def _place_kiss(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> bool:
     """``KissWatch.onset`` and ``UkfEstimator._place_kiss``: the kiss taken in at the step's onset,
     the ticks since run again. False if the filter failed on the way."""
@@ -543,15 +624,43 @@ def _place_kiss(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> bool:
     P[_KISS, :] = 0.0
     P[:, _KISS] = 0.0
     P[_KISS, _KISS] = fb[F_PRIOR_VAR]
-    h = np.zeros(N)
+    # The linear measurement xi - x_c / stroke = 0, a Kalman update in Joseph form.
+    h = fb[F_PXZ:F_PXZ + N]
+    h[:] = 0.0
     h[_KISS] = 1.0
     h[_PISTON] = -1.0 / fb[F_STROKE]
-    ph = P @ h
+    gain = fb[F_GAIN:F_GAIN + N]
+    hph = 0.0
+    hx = 0.0
+    for i in range(N):
+        c = 0.0
+        for j in range(N):
+            c += P[i, j] * h[j]
+        gain[i] = c
+        hph += h[i] * c
+        hx += h[i] * x[i]
     variance = fb[F_DETECTION_VAR]
-    gain = ph / (np.dot(h, ph) + variance)
-    keep = np.eye(N) - np.outer(gain, h)
-    x[:] = x - gain * np.dot(h, x)
-    P[:, :] = keep @ P @ keep.T + variance * np.outer(gain, gain)
+    for i in range(N):
+        gain[i] = gain[i] / (hph + variance)
+    for i in range(N):
+        x[i] = x[i] - gain[i] * hx
+    keep = np.empty((N, N))
+    for i in range(N):
+        for j in range(N):
+            keep[i, j] = (1.0 if i == j else 0.0) - gain[i] * h[j]
+    kp = np.empty((N, N))
+    for i in range(N):
+        for j in range(N):
+            c = 0.0
+            for m in range(N):
+                c += keep[i, m] * P[m, j]
+            kp[i, j] = c
+    for i in range(N):
+        for j in range(N):
+            c = 0.0
+            for m in range(N):
+                c += kp[i, m] * keep[j, m]
+            P[i, j] = c + variance * (gain[i] * gain[j])
     if not _constrain(fb, ib):
         return False
     for j in range(count):
@@ -608,9 +717,9 @@ def _filter_step(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt
 
 
 @njit(cache=True)
-def _reset_watch(fb: NDArray[np.float64], ib: NDArray[np.int64], mode: int) -> None:
-    """The filter restarts in ``mode`` from its x: a fresh window and rollback point, no kiss seen."""
-    ib[I_MODE] = mode
+def _reset_watch(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> None:
+    """The filter restarts from its x (in the mode just set): a fresh window and rollback point, no kiss
+    seen. The mode is not an argument: numba would compile this once per constant passed."""
     _nis_reset(fb, ib)
     fb[F_TRUSTED:F_TRUSTED + N] = fb[F_X:F_X + N]
     ib[I_PEND_COUNT] = 0
@@ -648,7 +757,8 @@ def _fallback_step(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, 
         if ib[I_NIS_SAMPLES] >= ib[I_NIS_WINDOW] and not inconsistent and not frozen:
             fb[F_X:F_X + N] = fb[F_MODEL:F_MODEL + N]
             fb[F_P:F_P + N * N] = fb[F_P0:F_P0 + N * N]
-            _reset_watch(fb, ib, RECOVERING)
+            ib[I_MODE] = RECOVERING
+            _reset_watch(fb, ib)
     return _model_output(fb)
 
 
@@ -675,7 +785,8 @@ def _reinitialise(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> tuple[float
     ib[I_REINITS] += 1
     fb[F_X:F_X + N] = fb[F_X0:F_X0 + N]
     fb[F_P:F_P + N * N] = fb[F_P0:F_P0 + N * N]
-    _reset_watch(fb, ib, SETTLING)
+    ib[I_MODE] = SETTLING
+    _reset_watch(fb, ib)
     fb[F_INNOVATION] = fb[F_INNOVATION_VAR] = math.nan
     return math.nan, math.nan, _INVALID, False
 
@@ -684,6 +795,8 @@ def _reinitialise(fb: NDArray[np.float64], ib: NDArray[np.int64]) -> tuple[float
 def ukf_step(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: float, sampled: bool,
              dt: float) -> tuple[float, float, int, bool, bool]:
     """One tick of ``UkfEstimator._step``: predict with the held current, update with PS4.
+
+    Called from Python once per tick; everything below it is compiled into it.
 
     Parameters
     ----------
@@ -711,23 +824,26 @@ def ukf_step(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: 
         Whether a counter (:data:`COUNTERS`) changed: the caller copies them only then.
     """
     before = ib[I_REPAIRS] + ib[I_REJECTIONS] + ib[I_ALARMS] + ib[I_REINITS] + ib[I_KISSES]
-    pressure, std, status, model = _tick(fb, ib, current, z, sampled, dt)
-    after = ib[I_REPAIRS] + ib[I_REJECTIONS] + ib[I_ALARMS] + ib[I_REINITS] + ib[I_KISSES]
-    return pressure, std, status, model, after != before
-
-
-@njit(cache=True)
-def _tick(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: float, sampled: bool,
-          dt: float) -> tuple[float, float, int, bool]:
     held = fb[F_PREV_CURRENT] if ib[I_HAVE_PREV] else current
     fb[F_PREV_CURRENT] = current
     ib[I_HAVE_PREV] = 1
     frozen = sampled and _frozen(fb, ib, z)
     if ib[I_MODE] == FALLBACK:
-        return _fallback_step(fb, ib, held, dt, z, sampled, frozen)
-    flagged = _filter_step(fb, ib, held, dt, z, sampled)
-    if flagged < 0:
-        return _reinitialise(fb, ib)
+        out = _fallback_step(fb, ib, held, dt, z, sampled, frozen)
+    else:
+        flagged = _filter_step(fb, ib, held, dt, z, sampled)
+        if flagged < 0:
+            out = _reinitialise(fb, ib)
+        else:
+            out = _judge(fb, ib, held, dt, sampled, frozen, flagged != 0)
+    after = ib[I_REPAIRS] + ib[I_REJECTIONS] + ib[I_ALARMS] + ib[I_REINITS] + ib[I_KISSES]
+    return out[0], out[1], out[2], out[3], after != before
+
+
+@njit(cache=True)
+def _judge(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt: float, sampled: bool,
+           frozen: bool, flagged: bool) -> tuple[float, float, int, bool]:
+    """The end of a filter tick: divergence, convergence, the supervisor's watch, status, estimate."""
     x = fb[F_X:F_X + N]
     trace = 0.0
     for i in range(N):

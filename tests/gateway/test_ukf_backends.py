@@ -97,8 +97,10 @@ class Twin(Estimator):
         hold = abs(self.compiled.kiss_watch.hold - self.reference.kiss_watch.hold)
         if hold > HOLD_TOLERANCE and len(t.mismatches) < 5:
             t.mismatches.append(f"clutch {self.clutch} tick {t.ticks}: hold differs by {hold}")
-        t.decisions["gated"] += int(self.compiled.gated)
-        t.decisions["forced"] += int(self.compiled.forced)
+        # The flags stand still while the model runs: counted on the filter's ticks only.
+        filtering = a.source is not Source.MODEL
+        t.decisions["gated"] += int(self.compiled.gated and filtering)
+        t.decisions["forced"] += int(self.compiled.forced and filtering)
         t.decisions["frozen or fallback"] += int(self.compiled.mode is Mode.FALLBACK)
         t.decisions["recovering"] += int(self.compiled.mode is Mode.RECOVERING)
         t.decisions["settling"] += int(self.compiled.mode is Mode.SETTLING)
