@@ -414,6 +414,8 @@ class CompiledBackend:
         self.filter = _FilterView(st)
         self.monitor = _MonitorView(st)
         self.kiss_watch = _KissWatchView(st)
+        # Held here as well as in the state: two attribute lookups less per tick.
+        self._fb, self._ib = fb, ib
         self._counters = ib[k.I_REPAIRS:k.I_KISSES + 1]
         self._counted = self._counters.copy()
 
@@ -445,9 +447,8 @@ class CompiledBackend:
     def step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         """``UkfEstimator._step`` on this backend: one kernel call."""
         ps4 = inputs.ps4
-        st = self.state
         pressure, std, status, model, counted = k.ukf_step(
-            st.fb, st.ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is InputState.OK, dt)
+            self._fb, self._ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is InputState.OK, dt)
         if counted:
             self._count()
         return StepOutput(pressure, std, _STATUSES[status], Source.MODEL if model else None)
