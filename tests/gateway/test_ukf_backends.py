@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from clutch_gateway.dbc import load_database
-from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.config import GatewayConfig, load_config
 from clutch_gateway.gateway.core import GatewayCore, estimator_context
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import (
@@ -206,6 +206,21 @@ def test_the_backend_is_an_option_checked_at_start_up() -> None:
         UkfEstimator("A", 1000.0, EstimatorContext(options=MappingProxyType({"backend": "numba"})))
     with pytest.raises(ConfigError, match=r"unknown option 'backnd' \(known: backend, alpha"):
         UkfEstimator("A", 1000.0, EstimatorContext(options=MappingProxyType({"backnd": "compiled"})))
+
+
+@pytest.mark.parametrize(("table", "message"), [
+    ('backend = "numba"', r"options\.ukf\.backend: 'numba' is not one of compiled, filterpy"),
+    ('backend = 1', r"options\.ukf\.backend: expected a str, got 1"),
+    ('backnd = "filterpy"', r"options\.ukf: unknown option 'backnd'"),
+])
+def test_a_wrong_backend_in_the_config_file_is_a_start_up_error_naming_key_and_file(
+        tmp_path: Path, table: str, message: str) -> None:
+    path = tmp_path / "gateway.toml"
+    path.write_text(f'estimator = "A=ukf,B=model"\n[options.ukf]\n{table}\n', encoding="utf-8")
+    with pytest.raises(ConfigError, match=rf"{message}.*gateway\.toml"):
+        load_config({}, {}, path)
+    path.write_text('[options.ukf]\nbackend = "filterpy"\n', encoding="utf-8")
+    assert load_config({}, {}, path).options["ukf"]["backend"] == "filterpy"
 
 
 def test_the_compiled_backend_imports_neither_filterpy_nor_scipy_stats() -> None:
