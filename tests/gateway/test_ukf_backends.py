@@ -6,8 +6,9 @@ gateway's core with both clutches on a twin estimator: one ``ukf`` of each backe
 the very inputs and interval the core hands the twin. Every tick, both must take the same
 decisions (status, source, gated, forced, mode, and the counts of repairs, rejections,
 alarms, re-initialisations and kiss points) and give estimates within 1e-6 MPa (pressure
-and std). The faulted runs are chosen to exercise every decision, and the test checks
-that they did, so that it cannot pass on runs in which nothing happens.
+and std). The faulted runs (clutch A's PS4; clutch B on the open-loop model there) are chosen to
+exercise every decision, and the test checks that they did, so that it cannot pass on runs
+in which nothing happens.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from clutch_gateway.gateway.estimators.base import (
     Source,
     StepOutput,
 )
+from clutch_gateway.gateway.estimators.model import ModelEstimator
 from clutch_gateway.gateway.estimators.supervisor import Mode
 from clutch_gateway.gateway.estimators.ukf import UkfEstimator
 from clutch_gateway.gateway.replay import replay
@@ -114,15 +116,18 @@ class Twin(Estimator):
 
 def _twin_run(tmp_path: Path, scenario: str, *, duration: float | None = None, mismatch: float = 0.05,
               seed: int = 0, faults: tuple[str, ...] = (), options: dict[str, float] | None = None,
-              ) -> tuple[Tally, dict[str, int]]:
-    """Record ``scenario`` with ``faults``, replay it with a twin on each clutch; the tally and counts."""
+              clutches: tuple[str, ...] = ("A", "B")) -> tuple[Tally, dict[str, int]]:
+    """Record ``scenario`` with ``faults``, replay it with a twin on ``clutches`` (the open-loop
+    model on the other, which keeps the replay quick); the tally and the counts."""
     log = tmp_path / f"{scenario}.log"
     record_scenario(scenario, log, duration=duration, seed=seed, mismatch=mismatch, faults=faults)
     db = load_database()
     cfg = GatewayConfig(options=MappingProxyType({"ukf": MappingProxyType(options or {})}))
     tally = Tally()
-    twins = {c: Twin(c, 1000.0, estimator_context(cfg, "ukf"), tally) for c in ("A", "B")}
-    core = GatewayCore(db, cfg, estimator_instances=twins)
+    twins = {c: Twin(c, 1000.0, estimator_context(cfg, "ukf"), tally) for c in clutches}
+    others = {c: ModelEstimator(c, 1000.0, estimator_context(cfg, "model")) for c in ("A", "B")
+              if c not in clutches}
+    core = GatewayCore(db, cfg, estimator_instances={**twins, **others})
     replay(log, None, cfg, db=db, core=core)
     assert not core.faults, core.faults
     counts: Counter[str] = Counter()
@@ -137,9 +142,20 @@ def _assert_agree(tally: Tally) -> None:
     assert tally.largest <= TOLERANCE
 
 
-@pytest.mark.parametrize("scenario", ["step", "step-b", "sine", "shift-1-2"])
+#: Every shipped scenario with the clutches it moves (a clutch held vented would only repeat
+#: its first ticks).
+_SHIPPED = {"step": ("A",), "step-b": ("B",), "sine": ("A",), "shift-1-2": ("A", "B")}
+
+
+def test_every_shipped_scenario_is_compared() -> None:
+    from clutch_gateway.plant.scenario import list_scenarios
+
+    assert {sc.name for sc in list_scenarios()} == set(_SHIPPED)
+
+
+@pytest.mark.parametrize("scenario", list(_SHIPPED))
 def test_the_backends_agree_on_every_shipped_scenario(tmp_path: Path, scenario: str) -> None:
-    tally, counts = _twin_run(tmp_path, scenario)
+    tally, counts = _twin_run(tmp_path, scenario, clutches=_SHIPPED[scenario])
     _assert_agree(tally)
     print(f"{scenario}: {tally.ticks} ticks, largest difference {tally.largest:.2e} Pa, {counts}")
 
@@ -172,8 +188,9 @@ _FAULTED = {
 def faulted(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[Tally, dict[str, int]]]:
     out = {}
     for name, (scenario, duration, faults, options) in _FAULTED.items():
+        # The faults are on clutch A's PS4; clutch B would only repeat the clean logs.
         out[name] = _twin_run(tmp_path_factory.mktemp("faulted"), scenario, duration=duration, faults=faults,
-                              options=options)
+                              options=options, clutches=("A",))
     return out
 
 
