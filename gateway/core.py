@@ -21,7 +21,7 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from types import MappingProxyType
 
 import can
@@ -60,6 +60,8 @@ class GatewayState(enum.IntEnum):
     STOPPING = 3
     FAULT = 4
 
+
+_STATS_FIELDS = tuple(f.name for f in fields(EstimatorStats))
 
 # Enum members named once for the per-tick judgement (a member lookup costs some 0.2 µs).
 _RUNNING, _STARTING, _DEGRADED = GatewayState.RUNNING, GatewayState.STARTING, GatewayState.DEGRADED
@@ -153,6 +155,9 @@ class GatewayCore:
         self._ticks = 0
         self._status = Transmitter(db.get_message_by_name(STATUS_MESSAGE))
         self._health = {name: Transmitter(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
+        self._health_caps = {
+            name: {k: int(hi) for k, (_, hi) in tx.ranges.items()} for name, tx in self._health.items()
+        }
         status_msg = db.get_message_by_name(STATUS_MESSAGE)
         if config.status_period is not None:
             self.status_period = config.status_period
@@ -203,31 +208,42 @@ class GatewayCore:
         self._ticks = ticks + 1
         self.state = self._judge()
         if self._status_due(now):
-            out.append(self._status_frame(self.state, now))
-            out.extend(self._health_frames(now))
+            # One reading of the counts for the three frames: the status tick is one in a
+            # hundred, the slowest, and so the one that sets the 99th percentile.
+            inputs = self.inputs.counts()
+            out.append(self._status_frame(self.state, inputs, now))
+            out.extend(self._health_frames(inputs, now))
         return out
 
     def stop(self, now: float) -> can.Message:
         """The last status frame, state ``stopping``, for a clean shutdown at ``now``."""
         self.state = GatewayState.STOPPING
-        return self._status_frame(GatewayState.STOPPING, now)
+        return self._status_frame(GatewayState.STOPPING, self.inputs.counts(), now)
 
     def counts(self) -> GatewayCounts:
         """Every count so far."""
-        stats = [e.stats for e in self.estimators.values()]
+        total = self._stats_total()
         return GatewayCounts(
             self.inputs.counts(),
             self.overruns,
             self.range_clamps,
             self.estimator_errors,
-            sum(s.clamps for s in stats),
-            sum(s.rejected_outputs for s in stats),
-            sum(s.covariance_repairs for s in stats),
-            sum(s.nis_rejections for s in stats),
-            sum(s.nis_alarms for s in stats),
-            sum(s.reinits for s in stats),
+            total.clamps,
+            total.rejected_outputs,
+            total.covariance_repairs,
+            total.nis_rejections,
+            total.nis_alarms,
+            total.reinits,
             {c: replace(e.stats) for c, e in self.estimators.items()},
         )
+
+    def _stats_total(self) -> EstimatorStats:
+        """The estimators' stats summed over the clutches."""
+        total = EstimatorStats()
+        for e in self.estimators.values():
+            for name in _STATS_FIELDS:
+                setattr(total, name, getattr(total, name) + getattr(e.stats, name))
+        return total
 
     def _estimate(self, clutch: str, est: Estimator, now: float) -> Estimate:
         if clutch in self.faults:
@@ -276,8 +292,7 @@ class GatewayCore:
         self._status_slot = math.floor((now - self._first_status) / self.status_period + TIME_TOLERANCE) + 1
         return True
 
-    def _status_frame(self, state: GatewayState, now: float) -> can.Message:
-        c = self.inputs.counts()
+    def _status_frame(self, state: GatewayState, c: InputCounts, now: float) -> can.Message:
         cap = self.count_max
         payload = self._status.pack(
             {
@@ -290,27 +305,28 @@ class GatewayCore:
         )
         return self._message(self._status.frame_id, payload, now)
 
-    def _health_frames(self, now: float) -> list[can.Message]:
-        c = self.counts()
+    def _health_frames(self, inputs: InputCounts, now: float) -> list[can.Message]:
+        total = self._stats_total()
         values = {
             "TCU_GatewayHealth": {
-                "Malformed": c.inputs.malformed,
-                "RangeClamps": c.range_clamps,
-                "PhysicalClamps": c.physical_clamps,
+                "Malformed": inputs.malformed,
+                "RangeClamps": self.range_clamps,
+                "PhysicalClamps": total.clamps,
                 # An estimator that returned garbage failed as surely as one that raised.
-                "EstimatorErrors": c.estimator_errors + c.rejected_outputs,
+                "EstimatorErrors": self.estimator_errors + total.rejected_outputs,
             },
             "TCU_EstimatorHealth": {
-                "CovarianceRepairs": c.covariance_repairs,
-                "NisRejections": c.nis_rejections,
-                "NisAlarms": c.nis_alarms,
-                "Reinits": c.reinits,
+                "CovarianceRepairs": total.covariance_repairs,
+                "NisRejections": total.nis_rejections,
+                "NisAlarms": total.nis_alarms,
+                "Reinits": total.reinits,
             },
         }
         out = []
         for name, tx in self._health.items():
             # Counts saturate at the signal's maximum (a saturation, not a clamp to count).
-            capped = {k: min(v, int(tx.ranges[k][1])) for k, v in values[name].items()}
+            caps = self._health_caps[name]
+            capped = {k: min(v, caps[k]) for k, v in values[name].items()}
             out.append(self._message(tx.frame_id, tx.pack(capped), now))
         return out
 

@@ -323,13 +323,18 @@ class InputMonitor:
 
     def counts(self) -> InputCounts:
         """Totals of the checks so far."""
-        ms = self.messages.values()
+        crc = counter = timeouts = malformed = 0
+        for m in self.messages.values():
+            crc += m.crc_errors
+            counter += m.counter_errors
+            timeouts += m.timeouts
+            malformed += m.malformed
         o = self._others
         return InputCounts(
-            crc_errors=sum(m.crc_errors for m in ms),
-            counter_errors=sum(m.counter_errors for m in ms),
-            timeouts=sum(m.timeouts for m in ms),
-            malformed=sum(m.malformed for m in ms),
+            crc_errors=crc,
+            counter_errors=counter,
+            timeouts=timeouts,
+            malformed=malformed,
             unknown=o.unknown,
             ignored=o.ignored,
             error_frames=o.error_frames,
