@@ -22,7 +22,9 @@ calls (numba's cache load, imports) are not in the figures.
 
 Prints mean, p50, p90, p99, p99.9 and max in µs, the share of the ticks' time spent in
 ``on_frame``, the thread CPU time per tick (a wall time well above it means the machine
-was busy with something else), and what the garbage collector did during the run: how
+was busy with something else), the ticks that send ``TCU_GatewayStatus`` and the health
+frames (one in a hundred, so they sit at the 99th percentile) against the others, and
+what the garbage collector did during the run: how
 many collections of each generation, how long they took and how many of the slowest
 1 % of the ticks held one. The UKF rows show the issue's targets beside them (mean <=
 60 µs, p99 <= 150 µs). Asserts nothing. Timings are noisy on a shared machine; compare
@@ -68,6 +70,7 @@ class Run:
     label: str
     ticks: np.ndarray
     frames: np.ndarray
+    status: np.ndarray
     cpu_ns: int
     gc_ticks: np.ndarray
     gc_pauses: dict[int, list[int]]
@@ -127,6 +130,8 @@ def run_core(
     n = len(ticks)
     tick_ns = np.zeros(n, dtype=np.int64)
     frame_ns = np.zeros(n, dtype=np.int64)
+    status = np.zeros(n, dtype=bool)
+    estimates = len(core.estimators)
     collections: list[int] = []
     pauses: dict[int, list[int]] = {0: [], 1: [], 2: []}
     started = [0]
@@ -155,16 +160,17 @@ def run_core(
             for t, msg in frames:
                 on_frame(msg, t)
             t1 = clock()
-            tick(now)
+            sent = tick(now)
             t2 = clock()
             tick_ns[i] = t2 - t0
             frame_ns[i] = t1 - t0
+            status[i] = len(sent) > estimates
     finally:
         cpu = time.thread_time_ns() - cpu0
         gc.callbacks.remove(on_gc)
         gc.enable()
         gc.unfreeze()
-    return Run(label, tick_ns, frame_ns, cpu, np.asarray(collections, dtype=np.int64), pauses)
+    return Run(label, tick_ns, frame_ns, status, cpu, np.asarray(collections, dtype=np.int64), pauses)
 
 
 def report(run: Run, *, targets: bool) -> None:
@@ -180,6 +186,11 @@ def report(run: Run, *, targets: bool) -> None:
     print(
         f"{'':<34} on_frame {100 * share:4.1f} % of it; thread CPU {run.cpu_ns / len(us) / 1e3:6.1f} µs "
         f"per tick (wall includes the timer and any time the machine gave to others)"
+    )
+    print(
+        f"{'':<34} the {int(run.status.sum())} ticks that send the status frames: median "
+        f"{np.median(us[run.status]):.1f} µs; the others: median {np.median(us[~run.status]):.1f}, "
+        f"p99 {np.percentile(us[~run.status], 99):.1f} µs"
     )
     if targets:
         verdict = "meets" if mean <= TARGET_MEAN_US and q[2] <= TARGET_P99_US else "misses"
