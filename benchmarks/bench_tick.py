@@ -2,7 +2,8 @@
 
 Usage::
 
-    python benchmarks/bench_tick.py [--seconds 60] [--log LOG] [--backend filterpy] [--gc MODE]
+    python benchmarks/bench_tick.py [--seconds 60] [--log LOG] [--backend filterpy]
+                                    [--gc {on,freeze,off}] [--only {ukf,model}]
 
 Records ``--seconds`` of ``shift-1-2`` (seed 5, as ``clutch-plant record --scenario
 shift-1-2 --seed 5`` writes it) to a candump log, or takes ``--log``, reads every frame
@@ -20,15 +21,14 @@ reference; a line says so when this tree's UKF has no such option), and both clu
 runs once over the first second of the log on a throw-away core first, so that first
 calls (numba's cache load, imports) are not in the figures.
 
-Prints mean, p50, p90, p99, p99.9 and max in µs, the share of the ticks' time spent in
-``on_frame``, the thread CPU time per tick (a wall time well above it means the machine
-was busy with something else), the ticks that send ``TCU_GatewayStatus`` and the health
-frames (one in a hundred, so they sit at the 99th percentile) against the others, and
-what the garbage collector did during the run: how
-many collections of each generation, how long they took and how many of the slowest
-1 % of the ticks held one. The UKF rows show the issue's targets beside them (mean <=
-60 µs, p99 <= 150 µs). Asserts nothing. Timings are noisy on a shared machine; compare
-rows of one run.
+Prints mean, p50, p90, p99, p99.9 and max in µs, of the wall time and of the thread CPU
+time of each tick (a wall time well above the CPU time means the machine was busy with
+other processes), the share of the wall time spent in ``on_frame``, the ticks that send
+``TCU_GatewayStatus`` and the health frames (one in a hundred, so they sit at the 99th
+percentile) against the others, and what the garbage collector did during the run: how many collections of each
+generation, how long they took and how many of the slowest 1 % of the ticks held one.
+The UKF rows show the issue's targets beside them (mean <= 60 µs, p99 <= 150 µs).
+Asserts nothing. Timings are noisy on a shared machine; compare rows of one run.
 """
 
 from __future__ import annotations
@@ -65,13 +65,18 @@ Tick = tuple[float, list[tuple[float, can.Message]]]
 
 @dataclass(frozen=True)
 class Run:
-    """Per-tick times of one configuration, ns, and what the collector did meanwhile."""
+    """Per-tick times of one configuration, ns, and what the collector did meanwhile.
+
+    ``ticks`` is each tick's wall time, ``cpu`` its thread CPU time (the time the machine
+    gave to other processes left out), ``frames`` the wall time of its ``on_frame``
+    calls, ``status`` whether it sent the status frames.
+    """
 
     label: str
     ticks: np.ndarray
+    cpu: np.ndarray
     frames: np.ndarray
     status: np.ndarray
-    cpu_ns: int
     gc_ticks: np.ndarray
     gc_pauses: dict[int, list[int]]
 
@@ -130,6 +135,7 @@ def run_core(
     n = len(ticks)
     tick_ns = np.zeros(n, dtype=np.int64)
     frame_ns = np.zeros(n, dtype=np.int64)
+    cpu_ns = np.zeros(n, dtype=np.int64)
     status = np.zeros(n, dtype=bool)
     estimates = len(core.estimators)
     collections: list[int] = []
@@ -144,7 +150,7 @@ def run_core(
             pauses[info["generation"]].append(time.perf_counter_ns() - started[0])
             collections.append(index[0])
 
-    clock = time.perf_counter_ns
+    clock, cpu_clock = time.perf_counter_ns, time.thread_time_ns
     on_frame, tick = core.on_frame, core.tick
     if gc_mode == "freeze":
         gc.collect()
@@ -152,40 +158,46 @@ def run_core(
     elif gc_mode == "off":
         gc.disable()
     gc.callbacks.append(on_gc)
-    cpu0 = time.thread_time_ns()
     try:
         for i, (now, frames) in enumerate(ticks):
             index[0] = i
+            c0 = cpu_clock()
             t0 = clock()
             for t, msg in frames:
                 on_frame(msg, t)
             t1 = clock()
             sent = tick(now)
             t2 = clock()
+            cpu_ns[i] = cpu_clock() - c0
             tick_ns[i] = t2 - t0
             frame_ns[i] = t1 - t0
             status[i] = len(sent) > estimates
     finally:
-        cpu = time.thread_time_ns() - cpu0
         gc.callbacks.remove(on_gc)
         gc.enable()
         gc.unfreeze()
-    return Run(label, tick_ns, frame_ns, status, cpu, np.asarray(collections, dtype=np.int64), pauses)
+    return Run(label, tick_ns, cpu_ns, frame_ns, status, np.asarray(collections, dtype=np.int64), pauses)
+
+
+def distribution(us: np.ndarray) -> str:
+    """Mean, p50, p90, p99, p99.9 and max of ``us``, µs."""
+    q = np.percentile(us, [50, 90, 99, 99.9])
+    return (
+        f"mean {us.mean():6.1f}  p50 {q[0]:6.1f}  p90 {q[1]:6.1f}  p99 {q[2]:6.1f}  "
+        f"p99.9 {q[3]:7.1f}  max {us.max():8.1f} µs"
+    )
 
 
 def report(run: Run, *, targets: bool) -> None:
     """One block of figures for ``run``."""
     us = run.ticks / 1e3
-    q = np.percentile(us, [50, 90, 99, 99.9])
-    mean = float(us.mean())
-    print(
-        f"{run.label:<34} mean {mean:6.1f}  p50 {q[0]:6.1f}  p90 {q[1]:6.1f}  p99 {q[2]:6.1f}  "
-        f"p99.9 {q[3]:7.1f}  max {us.max():8.1f} µs"
-    )
+    cpu = run.cpu / 1e3
+    print(f"{run.label:<34} wall {distribution(us)}")
+    print(f"{'':<34} CPU  {distribution(cpu)}")
     share = float(run.frames.sum()) / max(float(run.ticks.sum()), 1.0)
     print(
-        f"{'':<34} on_frame {100 * share:4.1f} % of it; thread CPU {run.cpu_ns / len(us) / 1e3:6.1f} µs "
-        f"per tick (wall includes the timer and any time the machine gave to others)"
+        f"{'':<34} on_frame {100 * share:4.1f} % of the wall time (which includes any time the "
+        f"machine gave to other processes; the thread CPU time does not)"
     )
     print(
         f"{'':<34} the {int(run.status.sum())} ticks that send the status frames: median "
@@ -193,9 +205,13 @@ def report(run: Run, *, targets: bool) -> None:
         f"p99 {np.percentile(us[~run.status], 99):.1f} µs"
     )
     if targets:
-        verdict = "meets" if mean <= TARGET_MEAN_US and q[2] <= TARGET_P99_US else "misses"
-        print(f"{'':<34} target mean <= {TARGET_MEAN_US:g} µs, p99 <= {TARGET_P99_US:g} µs: {verdict} it")
-    slow = us >= q[2]
+        verdicts = []
+        for what, t in (("wall", us), ("CPU", cpu)):
+            met = t.mean() <= TARGET_MEAN_US and np.percentile(t, 99) <= TARGET_P99_US
+            verdicts.append(f"{what} {'meets' if met else 'misses'} it")
+        target = f"target mean <= {TARGET_MEAN_US:g} µs, p99 <= {TARGET_P99_US:g} µs"
+        print(f"{'':<34} {target}: {', '.join(verdicts)}")
+    slow = us >= np.percentile(us, 99)
     with_gc = np.zeros(len(us), dtype=bool)
     with_gc[run.gc_ticks] = True
     counts = ", ".join(
