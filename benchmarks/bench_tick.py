@@ -25,8 +25,9 @@ Prints mean, p50, p90, p99, p99.9 and max in µs, of the wall time and of the th
 time of each tick (a wall time well above the CPU time means the machine was busy with
 other processes), the share of the wall time spent in ``on_frame``, the ticks that send
 ``TCU_GatewayStatus`` and the health frames (one in a hundred, so they sit at the 99th
-percentile) against the others, and what the garbage collector did during the run: how many collections of each
-generation, how long they took and how many of the slowest 1 % of the ticks held one.
+percentile) against the others, and what the garbage collector did during the run: how
+many collections of each generation, how long they took and how many of the slowest
+1 % of the ticks held one.
 The UKF rows show the issue's targets beside them (mean <= 60 µs, p99 <= 150 µs).
 Asserts nothing. Timings are noisy on a shared machine; compare rows of one run.
 """
