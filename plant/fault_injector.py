@@ -222,6 +222,10 @@ class FaultInjector:
         self._last_row: np.ndarray | None = None
         self._held: list[tuple[float, int, can.Message]] = []
         self._sequence = itertools.count()
+        #: Whether :meth:`on_commands` / :meth:`on_measured` can change anything at all:
+        #: without such faults the rig skips the calls (and the views they take).
+        self.has_command_faults = any(f.kind.layer is Layer.COMMAND for f in self.faults)
+        self.has_sensor_faults = any(f.kind.layer is Layer.SENSOR for f in self.faults)
 
     def _rows(self, tf: _TickFault, times: np.ndarray) -> np.ndarray:
         start = tf.fault.window.start

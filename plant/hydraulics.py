@@ -58,7 +58,15 @@ from scipy.optimize import brentq
 
 from clutch_gateway.calib.parameters import ParameterSet
 from clutch_gateway.plant.errors import ParameterError
-from clutch_gateway.plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
+from clutch_gateway.plant.integrator import (
+    Workspace,
+    fd_steps_into,
+    ros2_first_stage_into,
+    ros2_second_stage_into,
+    ros2_stage_point_into,
+    scratch,
+    workspace,
+)
 
 #: Names of the states, in state-vector order.
 STATE_NAMES: tuple[str, ...] = (
@@ -241,13 +249,13 @@ def pack(params: ParameterSet) -> np.ndarray:
     return np.concatenate((head, current, pressure))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _orifice(g: float, dp: float, dp_tr2: float) -> float:
     """Regularised orifice flow in m^3/s for conductance ``g = C_d A sqrt(2/rho)`` (docs/models.md §2.3)."""
     return g * dp / math.sqrt(math.sqrt(dp * dp + dp_tr2))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _softplus(z: float) -> float:
     """``log(1 + exp(z))`` without overflow."""
     if z > 0.0:
@@ -255,7 +263,7 @@ def _softplus(z: float) -> float:
     return math.log1p(math.exp(z))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _contact(depth: float, rate: float, k: float, b: float, eps: float) -> float:
     """Penalty contact force (N) for penetration ``depth`` (m) growing at ``rate`` (m/s).
 
@@ -309,7 +317,7 @@ def initial_state(p: np.ndarray) -> np.ndarray:
     return x
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pilot_target(current: float, p: np.ndarray) -> float:
     """Static solenoid map f(i) in Pa, linear between breakpoints and held at the ends."""
     n = int(p[_NMAP])
@@ -323,7 +331,7 @@ def pilot_target(current: float, p: np.ndarray) -> float:
     return float(p[first + 2 * n - 1])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Time derivative of the 8-state actuator model (equations in the module docstring).
 
@@ -341,18 +349,23 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     ndarray, shape (8,)
         dx/dt in SI units.
     """
-    pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    beta = p[_BETA]
-    dp_tr2 = p[_DPTR2]
+    dx = np.empty(8)
+    _rhs_into(x, pilot_target(u[0], p), p, dx)
+    return dx
+
+
+@njit(cache=True, error_model="numpy")
+def _openings(xv: float, p: np.ndarray) -> tuple[float, float]:
+    """Open lengths (m) of the inlet and exhaust metering edges at spool position ``xv``."""
+    return max(xv - p[_XOL], 0.0), max(-xv - p[_XOL], 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def _spool_acceleration(
+    pp: float, xv: float, vv: float, po: float, pf: float, a_in: float, a_ex: float, p: np.ndarray
+) -> float:
+    """dv_v/dt in m/s^2, for the edge openings ``a_in, a_ex`` of :func:`_openings` at ``xv``."""
     ps = p[_LINE]
-
-    a_in = max(xv - p[_XOL], 0.0)
-    a_ex = max(-xv - p[_XOL], 0.0)
-    q_in = _orifice(p[_GW] * a_in, ps - po, dp_tr2)
-    q_ex = _orifice(p[_GW] * a_ex, po, dp_tr2)
-    q_1 = _orifice(p[_G1], po - pf, dp_tr2)
-    q_2 = _orifice(p[_G2], po - pc, dp_tr2)
-
     # Flow forces push each open metering edge towards closing.
     f_flow = p[_KJET] * (a_ex * po - a_in * (ps - po))
     f_spool = (
@@ -364,6 +377,12 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         + _contact(-p[_XVMAX] - xv, -vv, p[_KSV], p[_BSV], p[_ESV])
         - _contact(xv - p[_XVMAX], vv, p[_KSV], p[_BSV], p[_ESV])
     )
+    return f_spool / p[_MV]
+
+
+@njit(cache=True, error_model="numpy")
+def _piston_acceleration(xc: float, vc: float, pc: float, p: np.ndarray) -> float:
+    """dv_c/dt in m/s^2."""
     f_piston = (
         pc * p[_AC]
         - (p[_FR0] + p[_KR] * xc)
@@ -372,32 +391,133 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
         + _contact(-xc, -vc, p[_KSC], p[_BSC], p[_ESC])
         - _contact(xc - p[_XCMAX], vc, p[_KSC], p[_BSC], p[_ESC])
     )
+    return f_piston / p[_MC]
 
-    dx = np.empty(8)
-    dx[0] = (pilot_target(u[0], p) - pp) / p[_TAU]
+
+@njit(cache=True, error_model="numpy")
+def _inlet_flow(a_in: float, po: float, p: np.ndarray) -> float:
+    return _orifice(p[_GW] * a_in, p[_LINE] - po, p[_DPTR2])
+
+
+@njit(cache=True, error_model="numpy")
+def _exhaust_flow(a_ex: float, po: float, p: np.ndarray) -> float:
+    return _orifice(p[_GW] * a_ex, po, p[_DPTR2])
+
+
+@njit(cache=True, error_model="numpy")
+def _orifice_1_flow(po: float, pf: float, p: np.ndarray) -> float:
+    return _orifice(p[_G1], po - pf, p[_DPTR2])
+
+
+@njit(cache=True, error_model="numpy")
+def _orifice_2_flow(po: float, pc: float, p: np.ndarray) -> float:
+    return _orifice(p[_G2], po - pc, p[_DPTR2])
+
+
+@njit(cache=True, error_model="numpy")
+def _output_rate(q_in: float, q_ex: float, q_1: float, q_2: float, p: np.ndarray) -> float:
+    """dp_o/dt in Pa/s."""
+    return float(p[_BETA] / p[_VO] * (q_in - q_ex - q_1 - q_2))
+
+
+@njit(cache=True, error_model="numpy")
+def _feedback_rate(xv: float, vv: float, q_1: float, p: np.ndarray) -> float:
+    """dp_f/dt in Pa/s."""
+    return float(p[_BETA] / (p[_VF] - p[_AF] * xv) * (q_1 + p[_AF] * vv))
+
+
+@njit(cache=True, error_model="numpy")
+def _clutch_rate(xc: float, vc: float, q_2: float, p: np.ndarray) -> float:
+    """dp_c/dt in Pa/s."""
+    return float(p[_BETA] / (p[_VC0] + p[_AC] * xc) * (q_2 - p[_AC] * vc))
+
+
+@njit(cache=True, error_model="numpy")
+def _rhs_into(
+    x: np.ndarray, target: float, p: np.ndarray, dx: np.ndarray
+) -> tuple[float, float, float, float, float, float]:
+    """:func:`rhs` into ``dx``, for the pilot target ``f(i)`` in Pa (the map read once per step).
+
+    Returns the edge openings and the four flows (``a_in, a_ex, q_in, q_ex, q_1, q_2``),
+    which :func:`_perturbed_rows` reuses where a perturbation leaves them unchanged.
+    """
+    pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    a_in, a_ex = _openings(xv, p)
+    q_in = _inlet_flow(a_in, po, p)
+    q_ex = _exhaust_flow(a_ex, po, p)
+    q_1 = _orifice_1_flow(po, pf, p)
+    q_2 = _orifice_2_flow(po, pc, p)
+    dx[0] = (target - pp) / p[_TAU]
     dx[1] = vv
-    dx[2] = f_spool / p[_MV]
-    dx[3] = beta / p[_VO] * (q_in - q_ex - q_1 - q_2)
-    dx[4] = beta / (p[_VF] - p[_AF] * xv) * (q_1 + p[_AF] * vv)
+    dx[2] = _spool_acceleration(pp, xv, vv, po, pf, a_in, a_ex, p)
+    dx[3] = _output_rate(q_in, q_ex, q_1, q_2, p)
+    dx[4] = _feedback_rate(xv, vv, q_1, p)
     dx[5] = vc
-    dx[6] = f_piston / p[_MC]
-    dx[7] = beta / (p[_VC0] + p[_AC] * xc) * (q_2 - p[_AC] * vc)
-    return dx
+    dx[6] = _piston_acceleration(xc, vc, pc, p)
+    dx[7] = _clutch_rate(xc, vc, q_2, p)
+    return a_in, a_ex, q_in, q_ex, q_1, q_2
 
 
-@njit(cache=True)
-def _ros2(x: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """One ROS2 step of :func:`rhs` (see :mod:`clutch_gateway.plant.integrator` for why it is spelt out)."""
-    f0 = rhs(x, u, p)
-    xs, dx = fd_points(x, _SCALE)
-    fs = np.empty_like(xs)
-    for j in range(x.shape[0]):
-        fs[j] = rhs(xs[j], u, p)
-    lu, piv, k1 = ros2_first_stage(f0, fs, dx, h)
-    return ros2_second_stage(lu, piv, x, k1, rhs(x + h * k1, u, p), h)
+@njit(cache=True, error_model="numpy")
+def _perturbed_rows(
+    x: np.ndarray,
+    target: float,
+    p: np.ndarray,
+    f0: np.ndarray,
+    parts: tuple[float, float, float, float, float, float],
+    dx: np.ndarray,
+    fs: np.ndarray,
+) -> None:
+    """Row ``j`` of ``fs``: :func:`rhs` at ``x`` with state ``j`` moved by ``dx[j]`` (:func:`fd_points`).
+
+    Each perturbation recomputes only the derivatives that depend on the moved state,
+    from the same functions :func:`_rhs_into` calls; every other entry is the one of
+    ``f0``, which the full evaluation would reproduce bit for bit. That is about a third
+    of eight full evaluations (``tests/plant/test_hydraulics.py`` compares the two).
+    """
+    pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
+    a_in, a_ex, q_in, q_ex, q_1, q_2 = parts
+    for j in range(8):
+        for i in range(8):
+            fs[j, i] = f0[i]
+    v = pp + dx[0]
+    fs[0, 0] = (target - v) / p[_TAU]
+    fs[0, 2] = _spool_acceleration(v, xv, vv, po, pf, a_in, a_ex, p)
+    v = xv + dx[1]
+    ai, ae = _openings(v, p)
+    fs[1, 2] = _spool_acceleration(pp, v, vv, po, pf, ai, ae, p)
+    fs[1, 3] = _output_rate(_inlet_flow(ai, po, p), _exhaust_flow(ae, po, p), q_1, q_2, p)
+    fs[1, 4] = _feedback_rate(v, vv, q_1, p)
+    v = vv + dx[2]
+    fs[2, 1] = v
+    fs[2, 2] = _spool_acceleration(pp, xv, v, po, pf, a_in, a_ex, p)
+    fs[2, 4] = _feedback_rate(xv, v, q_1, p)
+    v = po + dx[3]
+    q1 = _orifice_1_flow(v, pf, p)
+    q2 = _orifice_2_flow(v, pc, p)
+    fs[3, 2] = _spool_acceleration(pp, xv, vv, v, pf, a_in, a_ex, p)
+    fs[3, 3] = _output_rate(_inlet_flow(a_in, v, p), _exhaust_flow(a_ex, v, p), q1, q2, p)
+    fs[3, 4] = _feedback_rate(xv, vv, q1, p)
+    fs[3, 7] = _clutch_rate(xc, vc, q2, p)
+    v = pf + dx[4]
+    q1 = _orifice_1_flow(po, v, p)
+    fs[4, 2] = _spool_acceleration(pp, xv, vv, po, v, a_in, a_ex, p)
+    fs[4, 3] = _output_rate(q_in, q_ex, q1, q_2, p)
+    fs[4, 4] = _feedback_rate(xv, vv, q1, p)
+    v = xc + dx[5]
+    fs[5, 6] = _piston_acceleration(v, vc, pc, p)
+    fs[5, 7] = _clutch_rate(v, vc, q_2, p)
+    v = vc + dx[6]
+    fs[6, 5] = v
+    fs[6, 6] = _piston_acceleration(xc, v, pc, p)
+    fs[6, 7] = _clutch_rate(xc, v, q_2, p)
+    v = pc + dx[7]
+    q2 = _orifice_2_flow(po, v, p)
+    fs[7, 3] = _output_rate(q_in, q_ex, q_1, q2, p)
+    fs[7, 6] = _piston_acceleration(xc, vc, v, p)
+    fs[7, 7] = _clutch_rate(xc, vc, q2, p)
 
 
-@njit(cache=True)
 def advance(x: np.ndarray, current: float, p: np.ndarray, h: float, n: int) -> np.ndarray:
     """Advance the state by ``n`` ROS2 steps of length ``h`` with the current held.
 
@@ -419,13 +539,35 @@ def advance(x: np.ndarray, current: float, p: np.ndarray, h: float, n: int) -> n
     ndarray, shape (8,)
         State at the end of the interval.
     """
-    u = np.array([current])
+    out = np.array(x, dtype=np.float64)
+    advance_into(out, current, p, h, n, *workspace(8))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def advance_into(
+    x: np.ndarray, current: float, p: np.ndarray, h: float, n: int, rows: np.ndarray, piv: np.ndarray
+) -> None:
+    """:func:`advance` in place in ``x``, with the scratch arrays of ``integrator.workspace(8)``."""
+    target = pilot_target(current, p)
+    ws = scratch(rows, piv)
     for _ in range(n):
-        x = _ros2(x, u, p, h)
-    return x
+        _ros2_into(x, target, p, h, ws)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _ros2_into(x: np.ndarray, target: float, p: np.ndarray, h: float, ws: Workspace) -> None:
+    """One ROS2 step of :func:`rhs` in place (spelt out as :mod:`clutch_gateway.plant.integrator` says)."""
+    parts = _rhs_into(x, target, p, ws.f0)
+    fd_steps_into(x, _SCALE, ws.dx)
+    _perturbed_rows(x, target, p, ws.f0, parts, ws.dx, ws.fs)
+    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1)
+    ros2_stage_point_into(x, ws.k1, h, ws.point)
+    _rhs_into(ws.point, target, p, ws.f1)
+    ros2_second_stage_into(ws.w, ws.piv, x, ws.k1, ws.f1, h, ws.k2, x)
+
+
+@njit(cache=True, error_model="numpy")
 def sensor_pressures(x: np.ndarray) -> tuple[float, float, float, float]:
     """Return the rig's four pressure readings (PS1 pilot, PS2 feedback, PS3 clutch, PS4 output) in Pa.
 
@@ -434,7 +576,7 @@ def sensor_pressures(x: np.ndarray) -> tuple[float, float, float, float]:
     return x[0], x[4], x[7], x[3]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def pack_force(x: np.ndarray, p: np.ndarray) -> float:
     """Normal force on the plate pack in N: ``k_pack (x_c - x_kiss)`` past the kiss point, else 0."""
     return float(p[_KPACK] * max(x[5] - p[_XKISS], 0.0))

@@ -30,12 +30,20 @@ closures is worse, since closures made by one factory share a cache entry and on
 would silently run the other's compiled code. Written this way, every model's step and
 the whole rig load from numba's disk cache in a fresh process.
 
+The rig's own steps use the ``*_into`` forms of the same stages, which write into
+scratch arrays made once (:func:`workspace`): a ROS2 step of the 8-state actuator is some 60 flops per
+right-hand side, and the two dozen small arrays the allocating form creates per step cost
+about as much again. The arithmetic is the same, operation for operation, so both forms
+give the same bits (``tests/plant/test_integrator.py`` checks it).
+
 Inputs are held constant over each step (zero-order hold). Callers align steps with the
 1 ms command grid so that every input step falls on a step boundary, which is the
 breakpoint handling an adaptive solver would otherwise need.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -47,7 +55,7 @@ GAMMA = 1.0 + 1.0 / np.sqrt(2.0)
 FD_RELATIVE_STEP = 1.5e-8
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lu_factor(a: np.ndarray, piv: np.ndarray) -> None:
     """Factorise the small dense matrix ``a`` in place (Doolittle, partial pivoting)."""
     n = a.shape[0]
@@ -75,7 +83,7 @@ def lu_factor(a: np.ndarray, piv: np.ndarray) -> None:
                     a[i, j] -= f * a[k, j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def lu_solve(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
     """Solve ``A x = b`` in place in ``b`` with the factors from :func:`lu_factor`."""
     n = lu.shape[0]
@@ -97,7 +105,7 @@ def lu_solve(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
         b[i] = s / lu[i, i]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def fd_points(x: np.ndarray, scale: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """States perturbed one component at a time, for a forward-difference Jacobian.
 
@@ -112,14 +120,21 @@ def fd_points(x: np.ndarray, scale: tuple[float, ...]) -> tuple[np.ndarray, np.n
     n = x.shape[0]
     xs = np.empty((n, n))
     dx = np.empty(n)
+    fd_steps_into(x, scale, dx)
     for j in range(n):
-        dx[j] = FD_RELATIVE_STEP * max(abs(x[j]), scale[j])
         xs[j, :] = x
         xs[j, j] = x[j] + dx[j]
     return xs, dx
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def fd_steps_into(x: np.ndarray, scale: tuple[float, ...], dx: np.ndarray) -> None:
+    """The perturbations of :func:`fd_points`, written into ``dx``."""
+    for j in range(x.shape[0]):
+        dx[j] = FD_RELATIVE_STEP * max(abs(x[j]), scale[j])
+
+
+@njit(cache=True, error_model="numpy")
 def ros2_first_stage(
     f0: np.ndarray, fs: np.ndarray, dx: np.ndarray, h: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -144,18 +159,36 @@ def ros2_first_stage(
     """
     n = f0.shape[0]
     w = np.empty((n, n))
-    for j in range(n):
-        for i in range(n):
-            w[i, j] = -GAMMA * h * (fs[j, i] - f0[i]) / dx[j]
-        w[j, j] += 1.0
     piv = np.empty(n, dtype=np.int64)
-    lu_factor(w, piv)
-    k1 = f0.copy()
-    lu_solve(w, piv, k1)
+    k1 = np.empty(n)
+    ros2_first_stage_into(f0, fs, dx, h, w, piv, k1)
     return w, piv, k1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def ros2_first_stage_into(
+    f0: np.ndarray, fs: np.ndarray, dx: np.ndarray, h: float, w: np.ndarray, piv: np.ndarray, k1: np.ndarray
+) -> None:
+    """:func:`ros2_first_stage` into ``w`` (the LU factors of W), ``piv`` and ``k1``.
+
+    The perturbations ``dx`` must be positive, as :func:`fd_points` makes them for
+    positive scales: a difference of exactly zero (a state an entry does not depend on)
+    then gives the same signed zero without its division.
+    """
+    n = f0.shape[0]
+    c = -GAMMA * h
+    for j in range(n):
+        for i in range(n):
+            d = fs[j, i] - f0[i]
+            w[i, j] = c * d / dx[j] if d != 0.0 else c * d
+        w[j, j] += 1.0
+    lu_factor(w, piv)
+    for i in range(n):
+        k1[i] = f0[i]
+    lu_solve(w, piv, k1)
+
+
+@njit(cache=True, error_model="numpy")
 def ros2_second_stage(
     lu: np.ndarray, piv: np.ndarray, x: np.ndarray, k1: np.ndarray, f1: np.ndarray, h: float
 ) -> np.ndarray:
@@ -163,7 +196,78 @@ def ros2_second_stage(
 
     ``f1`` is ``rhs(x + h k1)``; ``W k2 = f1 - 2 k1``; ``x_new = x + h (3/2 k1 + 1/2 k2)``.
     """
-    k2 = f1 - 2.0 * k1
-    lu_solve(lu, piv, k2)
-    x_new: np.ndarray = x + h * (1.5 * k1 + 0.5 * k2)
+    x_new = np.empty_like(x)
+    ros2_second_stage_into(lu, piv, x, k1, f1, h, np.empty_like(x), x_new)
     return x_new
+
+
+@njit(cache=True, error_model="numpy")
+def ros2_second_stage_into(
+    lu: np.ndarray,
+    piv: np.ndarray,
+    x: np.ndarray,
+    k1: np.ndarray,
+    f1: np.ndarray,
+    h: float,
+    k2: np.ndarray,
+    x_new: np.ndarray,
+) -> None:
+    """:func:`ros2_second_stage` into ``x_new`` (which may be ``x`` itself), ``k2`` as scratch."""
+    n = x.shape[0]
+    for i in range(n):
+        k2[i] = f1[i] - 2.0 * k1[i]
+    lu_solve(lu, piv, k2)
+    for i in range(n):
+        x_new[i] = x[i] + h * (1.5 * k1[i] + 0.5 * k2[i])
+
+
+@njit(cache=True, error_model="numpy")
+def ros2_stage_point_into(x: np.ndarray, k1: np.ndarray, h: float, out: np.ndarray) -> None:
+    """The point ``x + h k1`` where the second stage evaluates the right-hand side."""
+    for i in range(x.shape[0]):
+        out[i] = x[i] + h * k1[i]
+
+
+class Workspace(NamedTuple):
+    """Scratch arrays of a ROS2 step of an ``n``-state model: views of :func:`workspace`'s arrays.
+
+    ``fs`` row ``j`` is the right-hand side at the ``j``-th perturbed point; ``w`` and
+    ``piv`` hold the LU factors of W.
+    """
+
+    fs: np.ndarray
+    f0: np.ndarray
+    f1: np.ndarray
+    point: np.ndarray
+    dx: np.ndarray
+    k1: np.ndarray
+    k2: np.ndarray
+    w: np.ndarray
+    piv: np.ndarray
+
+
+def workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Scratch arrays for the ``*_into`` stages of an ``n``-state model: rows of floats, pivots.
+
+    Two plain arrays rather than a :class:`Workspace`: numba checks the type of an array
+    argument in well under a microsecond, of a tuple of nine in tens of microseconds,
+    which a call per 1 ms tick cannot afford. :func:`scratch` takes the views apart.
+    """
+    return np.zeros((2 * n + 6, n)), np.zeros(n, dtype=np.int64)
+
+
+@njit(cache=True, error_model="numpy")
+def scratch(rows: np.ndarray, piv: np.ndarray) -> Workspace:
+    """The :class:`Workspace` views of :func:`workspace`'s arrays."""
+    n = rows.shape[1]
+    return Workspace(
+        rows[:n],
+        rows[2 * n],
+        rows[2 * n + 1],
+        rows[2 * n + 2],
+        rows[2 * n + 3],
+        rows[2 * n + 4],
+        rows[2 * n + 5],
+        rows[n : 2 * n],
+        piv,
+    )

@@ -73,7 +73,15 @@ from numba import njit
 
 from clutch_gateway.calib.parameters import ParameterSet
 from clutch_gateway.plant.errors import ParameterError
-from clutch_gateway.plant.integrator import fd_points, ros2_first_stage, ros2_second_stage
+from clutch_gateway.plant.integrator import (
+    Workspace,
+    fd_steps_into,
+    ros2_first_stage_into,
+    ros2_second_stage_into,
+    ros2_stage_point_into,
+    scratch,
+    workspace,
+)
 
 #: Names of the states, in state-vector order (rad/s, rad, m/s).
 STATE_NAMES: tuple[str, ...] = (
@@ -306,7 +314,7 @@ def pack(params: ParameterSet) -> np.ndarray:
     return np.concatenate((head, *(part for _, _, parts in tables for part in parts)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _bracket(p: np.ndarray, off: int, n: int, x: float) -> tuple[int, float]:
     """Interval index and fraction of ``x`` on the axis ``p[off:off+n]``, held at the ends."""
     if x <= p[off]:
@@ -324,7 +332,7 @@ def _bracket(p: np.ndarray, off: int, n: int, x: float) -> tuple[int, float]:
     return lo, (x - p[off + lo]) / (p[off + lo + 1] - p[off + lo])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _lookup(p: np.ndarray, off: int, n: int, x: float) -> float:
     """Linear interpolation in the table at ``off`` (``n`` breakpoints, then ``n`` values)."""
     k, f = _bracket(p, off, n, x)
@@ -332,7 +340,7 @@ def _lookup(p: np.ndarray, off: int, n: int, x: float) -> float:
     return float(p[v] + f * (p[v + 1] - p[v]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def engine_torque(throttle: float, w_e: float, p: np.ndarray) -> float:
     """Engine torque T_e in N m from the 2-D map, with idle governor and rev limiter.
 
@@ -356,7 +364,7 @@ def engine_torque(throttle: float, w_e: float, p: np.ndarray) -> float:
     return float(t0 + fi * (t1 - t0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def converter_torques(w_e: float, w_t: float, p: np.ndarray) -> tuple[float, float]:
     """Pump and turbine torque (T_p, T_t) in N m of the torque converter.
 
@@ -368,19 +376,25 @@ def converter_torques(w_e: float, w_t: float, p: np.ndarray) -> tuple[float, flo
     return t_p, _lookup(p, int(p[_TRQ]), int(p[_NTRQ]), e) * t_p
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _sun(w_r: float, w_c: float, rho: float) -> float:
+    """Sun speed in rad/s from ring and carrier (the planetary's kinematics)."""
+    return float(((1.0 + rho) * w_c - w_r) / rho)
+
+
+@njit(cache=True, error_model="numpy")
 def _sun_speed(y: np.ndarray, rho: float) -> float:
-    return float(((1.0 + rho) * y[2] - y[1]) / rho)
+    return _sun(y[1], y[2], rho)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _friction(slip: float, lever: float, force: float, p: np.ndarray) -> float:
     """Regularised friction torque mu(|slip|) z R F tanh(slip/eps) in N m."""
     mu = _lookup(p, int(p[_MU]), int(p[_NMU]), abs(slip))
     return mu * lever * max(force, 0.0) * math.tanh(slip / p[_EPS])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tire_force(w_w: float, v: float, normal_load: float, p: np.ndarray) -> float:
     """Longitudinal force F_x in N of the driven tires (magic formula in the slip ratio)."""
     rw = p[_RW] * w_w
@@ -389,13 +403,19 @@ def tire_force(w_w: float, v: float, normal_load: float, p: np.ndarray) -> float
     return float(normal_load * p[_TD] * math.sin(p[_TC] * math.atan(bk - p[_TE] * (bk - math.atan(bk)))))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def shaft_torque(y: np.ndarray, p: np.ndarray) -> float:
     """Torque T_s = k_s theta + c_s (w_c/i_f - w_w) in the drive shafts at the wheels (N m)."""
-    return float(p[_KS] * y[3] + p[_CS] * (y[2] / p[_IF] - y[4]))
+    return _shaft(y[3], y[2], y[4], p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _shaft(theta: float, w_c: float, w_w: float, p: np.ndarray) -> float:
+    """:func:`shaft_torque` of the twist ``theta`` (rad), carrier and wheel speeds (rad/s)."""
+    return float(p[_KS] * theta + p[_CS] * (w_c / p[_IF] - w_w))
+
+
+@njit(cache=True, error_model="numpy")
 def rhs(y: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     """Time derivative of the powertrain state (equations in the module docstring).
 
@@ -414,50 +434,128 @@ def rhs(y: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     ndarray, shape (6,)
         dy/dt in SI units.
     """
-    w_e, w_r, w_c, w_w, v = y[0], y[1], y[2], y[4], y[5]
-    rho = p[_RHO]
-    i_f = p[_IF]
-    t_p, t_t = converter_torques(w_e, w_r, p)
-    t_a = _friction(_sun_speed(y, rho), p[_CAPA], u[0], p)
-    t_b = _friction(w_r - w_c, p[_CAPB], u[1], p)
-    rel = w_c / i_f - w_w
-    t_s = shaft_torque(y, p)
-    q_r = t_t - t_b + t_a / rho
-    q_c = t_b - t_s / i_f - t_a * (1.0 + rho) / rho
+    dy = np.empty(6)
+    _rhs_into(y, u, p, dy)
+    return dy
 
-    grade = u[4]
+
+@njit(cache=True, error_model="numpy")
+def _road_load(v: float, grade: float, p: np.ndarray) -> float:
+    """Aerodynamic drag, rolling resistance and grade force on the vehicle in N."""
     mg = p[_M] * GRAVITY
-    f_x = tire_force(w_w, v, p[_FZ] * math.cos(grade), p)
     w0 = p[_W0]
-    road = (
+    return float(
         p[_DRAG] * v * abs(v)
         + p[_FR] * mg * math.cos(grade) * math.tanh(v / (p[_RW] * w0))
         + mg * math.sin(grade)
     )
 
-    dy = np.empty(6)
-    dy[0] = (engine_torque(u[2], w_e, p) - t_p) / p[_IE]
-    dy[1] = p[_MI11] * q_r + p[_MI12] * q_c
-    dy[2] = p[_MI12] * q_r + p[_MI22] * q_c
-    dy[3] = rel
-    dy[4] = (t_s - p[_RW] * f_x - u[3] * math.tanh(w_w / w0)) / p[_IW]
+
+@njit(cache=True, error_model="numpy")
+def _generalized_forces(t_t: float, t_a: float, t_b: float, t_s: float, p: np.ndarray) -> tuple[float, float]:
+    """dw_r/dt and dw_c/dt in rad/s^2 from turbine, clutch and shaft torques (the mass matrix inverted)."""
+    rho = p[_RHO]
+    q_r = t_t - t_b + t_a / rho
+    q_c = t_b - t_s / p[_IF] - t_a * (1.0 + rho) / rho
+    return p[_MI11] * q_r + p[_MI12] * q_c, p[_MI12] * q_r + p[_MI22] * q_c
+
+
+@njit(cache=True, error_model="numpy")
+def _wheel_acceleration(t_s: float, f_x: float, brake: float, p: np.ndarray) -> float:
+    """dw_w/dt in rad/s^2 for the brake torque ``brake`` (N m, already signed by the wheel speed)."""
+    return float((t_s - p[_RW] * f_x - brake) / p[_IW])
+
+
+@njit(cache=True, error_model="numpy")
+def _brake(w_w: float, u: np.ndarray, p: np.ndarray) -> float:
+    return float(u[3] * math.tanh(w_w / p[_W0]))
+
+
+@njit(cache=True, error_model="numpy")
+def _rhs_into(
+    y: np.ndarray, u: np.ndarray, p: np.ndarray, dy: np.ndarray
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """:func:`rhs` into ``dy``.
+
+    Returns the intermediate torques and forces (``T_e, T_p, T_t, T_A, T_B, T_s, F_x,
+    road load, brake, normal load``), which :func:`_perturbed_rows` reuses where a
+    perturbation leaves them unchanged.
+    """
+    w_e, w_r, w_c, theta, w_w, v = y[0], y[1], y[2], y[3], y[4], y[5]
+    rho = p[_RHO]
+    t_e = engine_torque(u[2], w_e, p)
+    t_p, t_t = converter_torques(w_e, w_r, p)
+    t_a = _friction(_sun(w_r, w_c, rho), p[_CAPA], u[0], p)
+    t_b = _friction(w_r - w_c, p[_CAPB], u[1], p)
+    t_s = _shaft(theta, w_c, w_w, p)
+    normal = p[_FZ] * math.cos(u[4])
+    f_x = tire_force(w_w, v, normal, p)
+    road = _road_load(v, u[4], p)
+    brake = _brake(w_w, u, p)
+    dy[0] = (t_e - t_p) / p[_IE]
+    dy[1], dy[2] = _generalized_forces(t_t, t_a, t_b, t_s, p)
+    dy[3] = w_c / p[_IF] - w_w
+    dy[4] = _wheel_acceleration(t_s, f_x, brake, p)
     dy[5] = (f_x - road) / p[_M]
-    return dy
+    return t_e, t_p, t_t, t_a, t_b, t_s, f_x, road, brake, normal
 
 
-@njit(cache=True)
-def _ros2(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
-    """One ROS2 step of :func:`rhs` (see :mod:`clutch_gateway.plant.integrator` for why it is spelt out)."""
-    f0 = rhs(y, u, p)
-    ys, dy = fd_points(y, _SCALE)
-    fs = np.empty_like(ys)
-    for j in range(y.shape[0]):
-        fs[j] = rhs(ys[j], u, p)
-    lu, piv, k1 = ros2_first_stage(f0, fs, dy, h)
-    return ros2_second_stage(lu, piv, y, k1, rhs(y + h * k1, u, p), h)
+@njit(cache=True, error_model="numpy")
+def _perturbed_rows(
+    y: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    f0: np.ndarray,
+    parts: tuple[float, float, float, float, float, float, float, float, float, float],
+    dy: np.ndarray,
+    fs: np.ndarray,
+) -> None:
+    """Row ``j`` of ``fs``: :func:`rhs` at ``y`` with state ``j`` moved by ``dy[j]`` (:func:`fd_points`).
+
+    As in the hydraulics, each perturbation recomputes only what depends on the moved
+    state, with the functions :func:`_rhs_into` calls; the other entries are ``f0``'s,
+    bit for bit what a full evaluation gives (``tests/plant/test_powertrain.py``).
+    """
+    w_e, w_r, w_c, theta, w_w, v = y[0], y[1], y[2], y[3], y[4], y[5]
+    t_e, t_p, t_t, t_a, t_b, t_s, f_x, road, brake, normal = parts
+    rho = p[_RHO]
+    for j in range(6):
+        for i in range(6):
+            fs[j, i] = f0[i]
+    x = w_e + dy[0]
+    tp, tt = converter_torques(x, w_r, p)
+    fs[0, 0] = (engine_torque(u[2], x, p) - tp) / p[_IE]
+    fs[0, 1], fs[0, 2] = _generalized_forces(tt, t_a, t_b, t_s, p)
+    x = w_r + dy[1]
+    tp, tt = converter_torques(w_e, x, p)
+    ta = _friction(_sun(x, w_c, rho), p[_CAPA], u[0], p)
+    tb = _friction(x - w_c, p[_CAPB], u[1], p)
+    fs[1, 0] = (t_e - tp) / p[_IE]
+    fs[1, 1], fs[1, 2] = _generalized_forces(tt, ta, tb, t_s, p)
+    x = w_c + dy[2]
+    ta = _friction(_sun(w_r, x, rho), p[_CAPA], u[0], p)
+    tb = _friction(w_r - x, p[_CAPB], u[1], p)
+    ts = _shaft(theta, x, w_w, p)
+    fs[2, 1], fs[2, 2] = _generalized_forces(t_t, ta, tb, ts, p)
+    fs[2, 3] = x / p[_IF] - w_w
+    fs[2, 4] = _wheel_acceleration(ts, f_x, brake, p)
+    x = theta + dy[3]
+    ts = _shaft(x, w_c, w_w, p)
+    fs[3, 1], fs[3, 2] = _generalized_forces(t_t, t_a, t_b, ts, p)
+    fs[3, 4] = _wheel_acceleration(ts, f_x, brake, p)
+    x = w_w + dy[4]
+    ts = _shaft(theta, w_c, x, p)
+    fx = tire_force(x, v, normal, p)
+    fs[4, 1], fs[4, 2] = _generalized_forces(t_t, t_a, t_b, ts, p)
+    fs[4, 3] = w_c / p[_IF] - x
+    fs[4, 4] = _wheel_acceleration(ts, fx, _brake(x, u, p), p)
+    fs[4, 5] = (fx - road) / p[_M]
+    x = v + dy[5]
+    fx = tire_force(w_w, x, normal, p)
+    fs[5, 4] = _wheel_acceleration(t_s, fx, brake, p)
+    fs[5, 5] = (fx - _road_load(x, u[4], p)) / p[_M]
 
 
-@njit(cache=True)
 def advance(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int) -> np.ndarray:
     """Advance the state by ``n`` ROS2 steps of length ``h`` with the inputs held.
 
@@ -479,24 +577,46 @@ def advance(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int) -> np
     ndarray, shape (6,)
         State at the end of the interval.
     """
+    out = np.array(y, dtype=np.float64)
+    advance_into(out, np.asarray(u, dtype=np.float64), p, h, n, *workspace(6))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def advance_into(
+    y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int, rows: np.ndarray, piv: np.ndarray
+) -> None:
+    """:func:`advance` in place in ``y``, with the scratch arrays of ``integrator.workspace(6)``."""
+    ws = scratch(rows, piv)
     for _ in range(n):
-        y = _ros2(y, u, p, h)
-    return y
+        _ros2_into(y, u, p, h, ws)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _ros2_into(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, ws: Workspace) -> None:
+    """One ROS2 step of :func:`rhs` in place (spelt out as :mod:`clutch_gateway.plant.integrator` says)."""
+    parts = _rhs_into(y, u, p, ws.f0)
+    fd_steps_into(y, _SCALE, ws.dx)
+    _perturbed_rows(y, u, p, ws.f0, parts, ws.dx, ws.fs)
+    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1)
+    ros2_stage_point_into(y, ws.k1, h, ws.point)
+    _rhs_into(ws.point, u, p, ws.f1)
+    ros2_second_stage_into(ws.w, ws.piv, y, ws.k1, ws.f1, h, ws.k2, y)
+
+
+@njit(cache=True, error_model="numpy")
 def sensor_speeds(y: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:
     """True (engine, turbine, output) speeds in rad/s, as the rig's speed sensors see them."""
     return y[0], y[1], y[2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_slips(y: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """Slip speeds (s_A, s_B) in rad/s: sun against housing, ring against carrier."""
     return _sun_speed(y, p[_RHO]), y[1] - y[2]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_torques(y: np.ndarray, u: np.ndarray, p: np.ndarray) -> tuple[float, float]:
     """Friction torques (T_A, T_B) in N m the clutches transmit, signed like their slips."""
     return (

@@ -21,8 +21,9 @@ from numba import njit
 from clutch_gateway.calib.parameters import ParameterSet, check_mismatch
 from clutch_gateway.plant import hydraulics, powertrain
 from clutch_gateway.plant.fault_injector import FaultInjector
+from clutch_gateway.plant.integrator import workspace
 from clutch_gateway.plant.scenario import INPUT_NAMES, Scenario
-from clutch_gateway.plant.sensors import CHANNELS, SensorModel
+from clutch_gateway.plant.sensors import CHANNELS, SensorModel, measure_into
 
 #: The rig's tick: command and pressure-frame period, s.
 TICK = 1e-3
@@ -38,10 +39,17 @@ _H_PER_P = _H_SUB // _P_SUB
 
 _N_TRUTH = len(CHANNELS)
 
+#: Ticks of commands and sensor noise made at a time (:meth:`Rig.run` slices them).
+AHEAD_TICKS = 1000
 
-@njit(cache=True)
-def _simulate(xa, xb, y, commands, pa, pb, pp, truth):  # type: ignore[no-untyped-def]
-    """Run ``len(commands)`` ticks; fill ``truth`` (SI, :data:`CHANNELS` order)."""
+
+@njit(cache=True, error_model="numpy")
+def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv):  # type: ignore[no-untyped-def]
+    """Run ``len(commands)`` ticks on the states in place; fill ``truth`` (SI, :data:`CHANNELS` order).
+
+    ``wh, wh_piv`` and ``wp, wp_piv`` are the scratch arrays
+    (:func:`clutch_gateway.plant.integrator.workspace`) of the hydraulic and powertrain steps.
+    """
     u = np.zeros(5)
     for k in range(commands.shape[0]):
         ps_a = hydraulics.sensor_pressures(xa)
@@ -58,12 +66,36 @@ def _simulate(xa, xb, y, commands, pa, pb, pp, truth):  # type: ignore[no-untype
         u[3] = commands[k, 3]
         u[4] = commands[k, 4]
         for _ in range(_P_SUB):
-            xa = hydraulics.advance(xa, commands[k, 0], pa, hydraulics.DEFAULT_STEP, _H_PER_P)
-            xb = hydraulics.advance(xb, commands[k, 1], pb, hydraulics.DEFAULT_STEP, _H_PER_P)
+            hydraulics.advance_into(xa, commands[k, 0], pa, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
+            hydraulics.advance_into(xb, commands[k, 1], pb, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
-            y = powertrain.advance(y, u, pp, powertrain.DEFAULT_STEP, 1)
-    return xa, xb, y
+            powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
+
+
+@njit(cache=True, error_model="numpy")
+def _simulate_and_measure(  # type: ignore[no-untyped-def]
+    xa,
+    xb,
+    y,
+    commands,
+    pa,
+    pb,
+    pp,
+    truth,
+    wh,
+    wh_piv,
+    wp,
+    wp_piv,
+    normals,
+    noise,
+    offset,
+    resolution,
+    measured,
+):
+    """:func:`_simulate`, then the sensors' readings of ``truth`` into ``measured``, in one call."""
+    _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv)
+    measure_into(truth, normals, noise, offset, resolution, measured)
 
 
 @dataclass(frozen=True)
@@ -128,7 +160,17 @@ class Rig:
             hydraulics.initial_state(self._pb), first[1], self._pb, hydraulics.DEFAULT_STEP, n_settle
         )
         self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
+        self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
+        self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         self.tick = 0
+        # Ticks, times, commands and noise made ahead; row self._next is tick self.tick.
+        self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
+            np.empty(0, dtype=np.int64),
+            np.empty(0),
+            np.empty((0, len(INPUT_NAMES))),
+            np.empty((0, _N_TRUTH)),
+        )
+        self._next = 0
 
     @property
     def time(self) -> float:
@@ -137,17 +179,58 @@ class Rig:
 
     def run(self, n_ticks: int) -> RigBlock:
         """Advance ``n_ticks`` ticks and return what they reported."""
-        commands = self.scenario.commands(n_ticks, self.tick)
-        ticks = self.tick + np.arange(n_ticks)
-        times = ticks * TICK
-        if self.faults is not None:
-            self.faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
+        ticks, times, commands, normals = self._take(n_ticks)
+        faults = self.faults
+        if faults is not None and faults.has_command_faults:
+            faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
         truth = np.empty((n_ticks, _N_TRUTH))
-        self._xa, self._xb, self._y = _simulate(
-            self._xa, self._xb, self._y, commands, self._pa, self._pb, self._pp, truth
+        measured = np.empty((n_ticks, _N_TRUTH))
+        sensors = self.sensors
+        _simulate_and_measure(
+            self._xa,
+            self._xb,
+            self._y,
+            commands,
+            self._pa,
+            self._pb,
+            self._pp,
+            truth,
+            self._wh,
+            self._wh_piv,
+            self._wp,
+            self._wp_piv,
+            normals,
+            sensors.noise,
+            sensors.offset,
+            sensors.resolution,
+            measured,
         )
         self.tick += n_ticks
-        measured = self.sensors.measure(truth, self._noise_rng)
-        if self.faults is not None:
-            self.faults.on_measured(times, measured)
+        if faults is not None and faults.has_sensor_faults:
+            faults.on_measured(times, measured)
         return RigBlock(ticks, times, commands, truth, measured)
+
+    def _take(self, n_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Tick indices, times, commands and standard normals of the next ``n_ticks`` ticks.
+
+        They are made :data:`AHEAD_TICKS` (or ``n_ticks``) at a time, so that the live loop's
+        one-tick blocks do not pay numpy's per-call overhead for each; all are elementwise
+        in the tick (the noise one stream drawn in tick order), so the values do not
+        depend on how the ticks are grouped.
+        """
+        ticks, times, commands, normals = self._ahead
+        start = self._next
+        if start + n_ticks > len(ticks):
+            first = self.tick + len(ticks) - start
+            more = max(AHEAD_TICKS, n_ticks - (len(ticks) - start))
+            new_ticks = first + np.arange(more)
+            self._ahead = ticks, times, commands, normals = (
+                np.concatenate((ticks[start:], new_ticks)),
+                np.concatenate((times[start:], new_ticks * TICK)),
+                np.concatenate((commands[start:], self.scenario.commands(more, first))),
+                np.concatenate((normals[start:], self._noise_rng.standard_normal((more, _N_TRUTH)))),
+            )
+            start = 0
+        end = start + n_ticks
+        self._next = end
+        return ticks[start:end], times[start:end], commands[start:end], normals[start:end]

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from clutch_gateway.calib.parameters import ParameterSet
 
@@ -66,6 +67,30 @@ class SensorModel:
 
     def measure(self, truth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Measured values of ``truth`` (shape ``(n, len(CHANNELS))``, SI units)."""
-        noisy = truth + self.offset + self.noise * rng.standard_normal(truth.shape)
-        measured: np.ndarray = np.round(noisy / self.resolution) * self.resolution
+        truth = np.asarray(truth, dtype=np.float64)
+        measured = np.empty_like(truth)
+        measure_into(
+            truth, rng.standard_normal(truth.shape), self.noise, self.offset, self.resolution, measured
+        )
         return measured
+
+
+@njit(cache=True, error_model="numpy")
+def measure_into(
+    truth: np.ndarray,
+    normals: np.ndarray,
+    noise: np.ndarray,
+    offset: np.ndarray,
+    resolution: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``quantise(truth + offset + noise * normals)`` into ``out``, all of shape ``(n, len(CHANNELS))``.
+
+    ``normals`` are standard normal draws; rounding is to the nearest multiple of the
+    resolution, halves to even (``np.round``). Compiled, so that the rig's 1 ms tick
+    measures its 13 channels inside the call that simulates it.
+    """
+    for k in range(truth.shape[0]):
+        for c in range(truth.shape[1]):
+            noisy = truth[k, c] + offset[c] + noise[c] * normals[k, c]
+            out[k, c] = np.rint(noisy / resolution[c]) * resolution[c]

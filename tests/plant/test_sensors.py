@@ -48,3 +48,16 @@ def test_same_seed_same_noise(model: SensorModel) -> None:
     a = model.measure(truth, np.random.default_rng(11))
     b = model.measure(truth, np.random.default_rng(11))
     assert np.array_equal(a, b)
+
+
+def test_compiled_measurement_is_numpys_formula_bit_for_bit(model: SensorModel) -> None:
+    # Halfway cases included: rounding is to even, as np.round.
+    rng = np.random.default_rng(12)
+    truth = rng.uniform(-1e3, 2e6, (500, len(CHANNELS)))
+    truth[:50] = np.round(truth[:50] / model.resolution) * model.resolution + 0.5 * model.resolution
+    noiseless = SensorModel(np.zeros_like(model.noise), model.offset, model.resolution)
+    for m in (model, noiseless):
+        normals = np.random.default_rng(13).standard_normal(truth.shape)
+        expected = np.round((truth + m.offset + m.noise * normals) / m.resolution) * m.resolution
+        got = m.measure(truth, np.random.default_rng(13))
+        assert np.array_equal(got.view(np.int64), expected.view(np.int64))

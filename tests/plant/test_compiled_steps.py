@@ -1,0 +1,163 @@
+"""The rig's compiled steps give the bits of the textbook ROS2 step they replace.
+
+The rig steps its models in place (:mod:`clutch_gateway.plant.integrator`'s ``*_into``
+stages) and evaluates the finite-difference Jacobian sparsely (each perturbation
+recomputes only the derivatives that depend on the moved state). Neither may change a
+single bit: the reference here is the step written as the integrator's docstring spells
+it, from the models' public right-hand sides, ``fd_points`` and the allocating stages.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from numba import njit
+
+from clutch_gateway.plant import hydraulics, powertrain
+from clutch_gateway.plant.integrator import (
+    GAMMA,
+    fd_points,
+    fd_steps_into,
+    lu_factor,
+    lu_solve,
+    ros2_first_stage,
+    ros2_second_stage,
+    ros2_second_stage_into,
+    scratch,
+    workspace,
+)
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    """The bit patterns of a float array: equal ones are equal to the sign of a zero."""
+    return np.ascontiguousarray(a, dtype=np.float64).view(np.int64)
+
+
+@njit
+def _hydraulic_step(x: np.ndarray, current: float, p: np.ndarray, h: float) -> np.ndarray:
+    u = np.array([current])
+    f0 = hydraulics.rhs(x, u, p)
+    xs, dx = fd_points(x, hydraulics._SCALE)
+    fs = np.empty_like(xs)
+    for j in range(x.shape[0]):
+        fs[j] = hydraulics.rhs(xs[j], u, p)
+    lu, piv, k1 = ros2_first_stage(f0, fs, dx, h)
+    return ros2_second_stage(lu, piv, x, k1, hydraulics.rhs(x + h * k1, u, p), h)
+
+
+@njit
+def _powertrain_step(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
+    f0 = powertrain.rhs(y, u, p)
+    ys, dy = fd_points(y, powertrain._SCALE)
+    fs = np.empty_like(ys)
+    for j in range(y.shape[0]):
+        fs[j] = powertrain.rhs(ys[j], u, p)
+    lu, piv, k1 = ros2_first_stage(f0, fs, dy, h)
+    return ros2_second_stage(lu, piv, y, k1, powertrain.rhs(y + h * k1, u, p), h)
+
+
+@njit
+def _hydraulic_rows(x: np.ndarray, target: float, p: np.ndarray, rows: np.ndarray, piv: np.ndarray) -> None:
+    ws = scratch(rows, piv)
+    parts = hydraulics._rhs_into(x, target, p, ws.f0)
+    fd_steps_into(x, hydraulics._SCALE, ws.dx)
+    hydraulics._perturbed_rows(x, target, p, ws.f0, parts, ws.dx, ws.fs)
+
+
+@njit
+def _powertrain_rows(y: np.ndarray, u: np.ndarray, p: np.ndarray, rows: np.ndarray, piv: np.ndarray) -> None:
+    ws = scratch(rows, piv)
+    parts = powertrain._rhs_into(y, u, p, ws.f0)
+    fd_steps_into(y, powertrain._SCALE, ws.dx)
+    powertrain._perturbed_rows(y, u, p, ws.f0, parts, ws.dx, ws.fs)
+
+
+@pytest.fixture(scope="module")
+def trajectory() -> tuple[Rig, list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]]:
+    """Rig states and commands along the 1-2 upshift (launch, fill, torque and inertia phases,
+    both clutches moving), with model error so that A and B differ: one tick in 40."""
+    rig = Rig(load_scenario("shift-1-2"), load_parameter_sets(), seed=3, mismatch=0.05)
+    out = []
+    for _ in range(250):
+        block = rig.run(40)
+        out.append((rig._xa.copy(), rig._xb.copy(), rig._y.copy(), block.commands[-1].copy()))
+    return rig, out
+
+
+def test_first_stage_skips_only_divisions_of_zero_by_positive_steps() -> None:
+    # Half the entries do not depend on the perturbed state: an exactly zero difference,
+    # whose signed zero the stage writes without dividing. The factors must be those of
+    # the formula's matrix to the sign of every zero.
+    rng = np.random.default_rng(4)
+    n, h = 6, 1e-4
+    f0 = rng.standard_normal(n)
+    fs = f0 + rng.standard_normal((n, n)) * (rng.random((n, n)) < 0.5)
+    dx = rng.uniform(1e-8, 1e-6, n)
+    w, piv, k1 = ros2_first_stage(f0, fs, dx, h)
+    expected = np.ascontiguousarray((-GAMMA * h * (fs - f0) / dx[:, None]).T)
+    expected[np.diag_indices(n)] += 1.0
+    expected_piv = np.empty(n, dtype=np.int64)
+    lu_factor(expected, expected_piv)
+    expected_k1 = f0.copy()
+    lu_solve(expected, expected_piv, expected_k1)
+    assert np.array_equal(_bits(w), _bits(expected))
+    assert np.array_equal(piv, expected_piv)
+    assert np.array_equal(_bits(k1), _bits(expected_k1))
+    x, f1 = rng.standard_normal(n), rng.standard_normal(n)
+    in_place = x.copy()
+    ros2_second_stage_into(w, piv, in_place, k1, f1, h, np.empty(n), in_place)
+    k2 = f1 - 2.0 * k1
+    lu_solve(w, piv, k2)
+    assert np.array_equal(_bits(in_place), _bits(x + h * (1.5 * k1 + 0.5 * k2)))
+
+
+def test_sparse_jacobian_rows_are_the_full_evaluations(trajectory) -> None:  # type: ignore[no-untyped-def]
+    rig, states = trajectory
+    rows, piv = workspace(8)
+    prows, ppiv = workspace(6)
+    rng = np.random.default_rng(8)
+    for xa, xb, y, cmd in states:
+        for x, current, p in ((xa, cmd[0], rig._pa), (xb, cmd[1], rig._pb)):
+            # Also off the trajectory: spool and piston against their stops, odd pressures.
+            for state in (x, x * rng.uniform(0.5, 1.5, 8)):
+                target = hydraulics.pilot_target(current, p)
+                _hydraulic_rows(state, target, p, rows, piv)
+                xs, _ = fd_points(state, hydraulics._SCALE)
+                full = np.array([hydraulics.rhs(xs[j], np.array([current]), p) for j in range(8)])
+                assert np.array_equal(_bits(rows[:8]), _bits(full))
+        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
+        for state in (y, y * rng.uniform(0.5, 1.5, 6)):
+            _powertrain_rows(state, u, rig._pp, prows, ppiv)
+            ys, _ = fd_points(state, powertrain._SCALE)
+            full = np.array([powertrain.rhs(ys[j], u, rig._pp) for j in range(6)])
+            assert np.array_equal(_bits(prows[:6]), _bits(full))
+
+
+def test_in_place_steps_follow_the_textbook_step_bit_for_bit(trajectory) -> None:  # type: ignore[no-untyped-def]
+    rig, states = trajectory
+    h_h, h_p = hydraulics.DEFAULT_STEP, powertrain.DEFAULT_STEP
+    for xa, xb, y, cmd in states[::10]:
+        for x, current, p in ((xa, cmd[0], rig._pa), (xb, cmd[1], rig._pb)):
+            ref = x.copy()
+            for _ in range(40):
+                ref = _hydraulic_step(ref, current, p, h_h)
+            assert np.array_equal(_bits(hydraulics.advance(x, current, p, h_h, 40)), _bits(ref))
+        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
+        ref = y.copy()
+        for _ in range(20):
+            ref = _powertrain_step(ref, u, rig._pp, h_p)
+        assert np.array_equal(_bits(powertrain.advance(y, u, rig._pp, h_p, 20)), _bits(ref))
+
+
+def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
+    params = load_parameter_sets()
+    whole = Rig(load_scenario("sine"), params, seed=9, mismatch=0.02).run(2600)
+    rig = Rig(load_scenario("sine"), params, seed=9, mismatch=0.02)
+    sizes = [1, 1, 7, 999, 1, 1000, 3, 588]
+    parts = [rig.run(n) for n in sizes]
+    for name in ("ticks", "times", "commands", "truth", "measured"):
+        joined = np.concatenate([getattr(b, name) for b in parts])
+        assert np.array_equal(joined.view(np.int64), getattr(whole, name).view(np.int64)), name
