@@ -377,7 +377,7 @@ def _spool_acceleration(
         + _contact(-p[_XVMAX] - xv, -vv, p[_KSV], p[_BSV], p[_ESV])
         - _contact(xv - p[_XVMAX], vv, p[_KSV], p[_BSV], p[_ESV])
     )
-    return f_spool / p[_MV]
+    return float(f_spool / p[_MV])
 
 
 @njit(cache=True, error_model="numpy")
@@ -391,7 +391,7 @@ def _piston_acceleration(xc: float, vc: float, pc: float, p: np.ndarray) -> floa
         + _contact(-xc, -vc, p[_KSC], p[_BSC], p[_ESC])
         - _contact(xc - p[_XCMAX], vc, p[_KSC], p[_BSC], p[_ESC])
     )
-    return f_piston / p[_MC]
+    return float(f_piston / p[_MC])
 
 
 @njit(cache=True, error_model="numpy")

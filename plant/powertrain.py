@@ -474,11 +474,11 @@ def _brake(w_w: float, u: np.ndarray, p: np.ndarray) -> float:
 @njit(cache=True, error_model="numpy")
 def _rhs_into(
     y: np.ndarray, u: np.ndarray, p: np.ndarray, dy: np.ndarray
-) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+) -> tuple[float, float, float, float, float, float, float, float, float]:
     """:func:`rhs` into ``dy``.
 
-    Returns the intermediate torques and forces (``T_e, T_p, T_t, T_A, T_B, T_s, F_x,
-    road load, brake, normal load``), which :func:`_perturbed_rows` reuses where a
+    Returns the intermediate torques and forces (``T_e, T_t, T_A, T_B, T_s, F_x, road
+    load, brake, normal load``), which :func:`_perturbed_rows` reuses where a
     perturbation leaves them unchanged.
     """
     w_e, w_r, w_c, theta, w_w, v = y[0], y[1], y[2], y[3], y[4], y[5]
@@ -497,7 +497,7 @@ def _rhs_into(
     dy[3] = w_c / p[_IF] - w_w
     dy[4] = _wheel_acceleration(t_s, f_x, brake, p)
     dy[5] = (f_x - road) / p[_M]
-    return t_e, t_p, t_t, t_a, t_b, t_s, f_x, road, brake, normal
+    return t_e, t_t, t_a, t_b, t_s, f_x, road, brake, normal
 
 
 @njit(cache=True, error_model="numpy")
@@ -506,7 +506,7 @@ def _perturbed_rows(
     u: np.ndarray,
     p: np.ndarray,
     f0: np.ndarray,
-    parts: tuple[float, float, float, float, float, float, float, float, float, float],
+    parts: tuple[float, float, float, float, float, float, float, float, float],
     dy: np.ndarray,
     fs: np.ndarray,
 ) -> None:
@@ -517,7 +517,7 @@ def _perturbed_rows(
     bit for bit what a full evaluation gives (``tests/plant/test_powertrain.py``).
     """
     w_e, w_r, w_c, theta, w_w, v = y[0], y[1], y[2], y[3], y[4], y[5]
-    t_e, t_p, t_t, t_a, t_b, t_s, f_x, road, brake, normal = parts
+    t_e, t_t, t_a, t_b, t_s, f_x, road, brake, normal = parts
     rho = p[_RHO]
     for j in range(6):
         for i in range(6):
