@@ -12,6 +12,7 @@ A tick ``k`` reports the state at ``t_k = k * TICK`` and then applies command ``
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -44,11 +45,39 @@ AHEAD_TICKS = 1000
 
 
 @njit(cache=True, error_model="numpy")
-def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv):  # type: ignore[no-untyped-def]
+def _same(a: float, b: float) -> bool:
+    """``a`` and ``b`` are the same float, to the sign of a zero (NaN is never the same)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
+@njit(cache=True, error_model="numpy")
+def _advance_actuator(x, current, p, wh, wh_piv, still, i):  # type: ignore[no-untyped-def]
+    """One powertrain step's worth of hydraulic steps of actuator ``i``, in place.
+
+    The step is a deterministic map of state and current: once it returns the state it
+    was given, bit for bit, it returns it for as long as the current stays the same, so
+    ``still[i]`` remembers that current (NaN: none) and the steps are skipped. An
+    actuator held at line pressure (clutch A for the 7.5 s before the upshift) is such a
+    fixed point within a few hundred milliseconds; one that is still settling is not.
+    """
+    if _same(current, still[i]):
+        return
+    before = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7])
+    hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
+    fixed = True
+    for j in range(8):
+        if not _same(x[j], before[j]):
+            fixed = False
+    still[i] = current if fixed else np.nan
+
+
+@njit(cache=True, error_model="numpy")
+def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still):  # type: ignore[no-untyped-def]
     """Run ``len(commands)`` ticks on the states in place; fill ``truth`` (SI, :data:`CHANNELS` order).
 
     ``wh, wh_piv`` and ``wp, wp_piv`` are the scratch arrays
-    (:func:`clutch_gateway.plant.integrator.workspace`) of the hydraulic and powertrain steps.
+    (:func:`clutch_gateway.plant.integrator.workspace`) of the hydraulic and powertrain steps;
+    ``still`` the currents at which actuators A and B rest (:func:`_advance_actuator`).
     """
     u = np.zeros(5)
     for k in range(commands.shape[0]):
@@ -66,8 +95,8 @@ def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv):  
         u[3] = commands[k, 3]
         u[4] = commands[k, 4]
         for _ in range(_P_SUB):
-            hydraulics.advance_into(xa, commands[k, 0], pa, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
-            hydraulics.advance_into(xb, commands[k, 1], pb, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
+            _advance_actuator(xa, commands[k, 0], pa, wh, wh_piv, still, 0)
+            _advance_actuator(xb, commands[k, 1], pb, wh, wh_piv, still, 1)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
             powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
@@ -87,6 +116,7 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     wh_piv,
     wp,
     wp_piv,
+    still,
     normals,
     noise,
     offset,
@@ -94,7 +124,7 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     measured,
 ):
     """:func:`_simulate`, then the sensors' readings of ``truth`` into ``measured``, in one call."""
-    _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv)
+    _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still)
     measure_into(truth, normals, noise, offset, resolution, measured)
 
 
@@ -162,6 +192,7 @@ class Rig:
         self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
         self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
+        self._still = np.full(2, np.nan)
         self.tick = 0
         # Ticks, times, commands and noise made ahead; row self._next is tick self.tick.
         self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
@@ -199,6 +230,7 @@ class Rig:
             self._wh_piv,
             self._wp,
             self._wp_piv,
+            self._still,
             normals,
             sensors.noise,
             sensors.offset,

@@ -161,3 +161,24 @@ def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
     for name in ("ticks", "times", "commands", "truth", "measured"):
         joined = np.concatenate([getattr(b, name) for b in parts])
         assert np.array_equal(joined.view(np.int64), getattr(whole, name).view(np.int64)), name
+
+
+def test_an_actuator_at_rest_is_skipped_without_changing_a_bit() -> None:
+    # Clutch A is held at line pressure until the upshift at 7.5 s: its state becomes a fixed
+    # point of the step, which the rig then stops computing. The truth must be what stepping
+    # every actuator every time gives.
+    params = load_parameter_sets()
+    rig = Rig(load_scenario("shift-1-2"), params, seed=2)
+    xa, xb, y = rig._xa.copy(), rig._xb.copy(), rig._y.copy()
+    block = rig.run(1200)
+    assert rig._still[0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
+    u = np.zeros(5)
+    for k, cmd in enumerate(block.commands):
+        truth = [*cmd[:2], *hydraulics.sensor_pressures(xa), *hydraulics.sensor_pressures(xb), *y[:3]]
+        assert np.array_equal(_bits(np.array(truth)), _bits(block.truth[k])), k
+        u[2:] = cmd[2:]
+        for _ in range(4):
+            xa = hydraulics.advance(xa, cmd[0], rig._pa, hydraulics.DEFAULT_STEP, 2)
+            xb = hydraulics.advance(xb, cmd[1], rig._pb, hydraulics.DEFAULT_STEP, 2)
+            u[0], u[1] = hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb)
+            y = powertrain.advance(y, u, rig._pp, powertrain.DEFAULT_STEP, 1)
