@@ -84,6 +84,8 @@ STATE_NAMES: tuple[str, ...] = (
 # A tuple inside the compiled code: numba does not cache functions that read global arrays.
 _SCALE = (1.0e6, 1.0e-3, 0.1, 1.0e6, 1.0e6, 1.0e-3, 0.01, 1.0e6)
 STATE_SCALE: np.ndarray = np.array(_SCALE)
+# The number of states, a constant of the compiled steps (their LU loops unroll).
+_N = len(_SCALE)
 
 #: Integration step in s: 8 ROS2 steps per 1 ms frame, 2 per powertrain step (0.25 ms).
 #: Within 0.7 kPa (PS3, PS4) and 2.1 kPa (PS2) of LSODA on the Fig. 11 step, about as
@@ -561,10 +563,10 @@ def _ros2_into(x: np.ndarray, target: float, p: np.ndarray, h: float, ws: Worksp
     parts = _rhs_into(x, target, p, ws.f0)
     fd_steps_into(x, _SCALE, ws.dx)
     _perturbed_rows(x, target, p, ws.f0, parts, ws.dx, ws.fs)
-    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1)
-    ros2_stage_point_into(x, ws.k1, h, ws.point)
+    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1, _N)
+    ros2_stage_point_into(x, ws.k1, h, ws.point, _N)
     _rhs_into(ws.point, target, p, ws.f1)
-    ros2_second_stage_into(ws.w, ws.piv, x, ws.k1, ws.f1, h, ws.k2, x)
+    ros2_second_stage_into(ws.w, ws.piv, x, ws.k1, ws.f1, h, ws.k2, x, _N)
 
 
 @njit(cache=True, error_model="numpy")

@@ -96,6 +96,8 @@ STATE_NAMES: tuple[str, ...] = (
 #: Typical magnitude of each state, for the finite-difference Jacobian of ROS2.
 _SCALE = (100.0, 100.0, 100.0, 0.01, 30.0, 10.0)
 STATE_SCALE: np.ndarray = np.array(_SCALE)
+# The number of states, a constant of the compiled steps (their LU loops unroll).
+_N = len(_SCALE)
 
 #: Inputs of :func:`rhs`, in order: pack forces of A and B (N), throttle (0..1),
 #: brake torque at the wheels (N m), road grade (rad).
@@ -598,10 +600,10 @@ def _ros2_into(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, ws: Worksp
     parts = _rhs_into(y, u, p, ws.f0)
     fd_steps_into(y, _SCALE, ws.dx)
     _perturbed_rows(y, u, p, ws.f0, parts, ws.dx, ws.fs)
-    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1)
-    ros2_stage_point_into(y, ws.k1, h, ws.point)
+    ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1, _N)
+    ros2_stage_point_into(y, ws.k1, h, ws.point, _N)
     _rhs_into(ws.point, u, p, ws.f1)
-    ros2_second_stage_into(ws.w, ws.piv, y, ws.k1, ws.f1, h, ws.k2, y)
+    ros2_second_stage_into(ws.w, ws.piv, y, ws.k1, ws.f1, h, ws.k2, y, _N)
 
 
 @njit(cache=True, error_model="numpy")

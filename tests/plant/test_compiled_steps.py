@@ -108,7 +108,7 @@ def test_first_stage_skips_only_divisions_of_zero_by_positive_steps() -> None:
     assert np.array_equal(_bits(k1), _bits(expected_k1))
     x, f1 = rng.standard_normal(n), rng.standard_normal(n)
     in_place = x.copy()
-    ros2_second_stage_into(w, piv, in_place, k1, f1, h, np.empty(n), in_place)
+    ros2_second_stage_into(w, piv, in_place, k1, f1, h, np.empty(n), in_place, n)
     k2 = f1 - 2.0 * k1
     lu_solve(w, piv, k2)
     assert np.array_equal(_bits(in_place), _bits(x + h * (1.5 * k1 + 0.5 * k2)))
