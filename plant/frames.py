@@ -200,19 +200,43 @@ class RigFramer:
             self._tick[0] = ticks[0]
             n = self._frame(self._tick, measured, self._tick_data, self._tick_meta)
             time = float(times[0])
-            return [
-                self._message(
-                    time + int(self._tick_meta[i, 2]) * self._slot, i, self._tick_data, self._tick_meta
-                )
-                for i in range(n)
-            ]
+            positions = self._tick_meta[:n, 2].tolist()
+            return self._messages_of(
+                [time + p * self._slot for p in positions], self._tick_data[:n], self._tick_meta[:n, 1]
+            )
         ticks = np.ascontiguousarray(ticks, dtype=np.int64)
         cap = len(ticks) * len(self._names)
         data = np.zeros((cap, 8), dtype=np.uint8)
         meta = np.zeros((cap, 3), dtype=np.int64)
         n = self._frame(ticks, measured, data, meta)
         stamps = (np.asarray(times)[meta[:n, 0]] + meta[:n, 2] * self._slot).tolist()
-        return [self._message(stamps[i], i, data, meta) for i in range(n)]
+        return self._messages_of(stamps, data[:n], meta[:n, 1])
+
+    def _messages_of(self, stamps: list[float], data: np.ndarray, message: np.ndarray) -> list[can.Message]:
+        """``can.Message`` objects of frames ``data`` (rows of 8 bytes) of the messages ``message``."""
+        blob = data.tobytes()
+        index = message.tolist()
+        ids = [self._frame_ids[m] for m in index]
+        lengths = [self._lengths[m] for m in index]
+        channel = self.channel
+        # Positional, in python-can 4's order (timestamp, arbitration_id, is_extended_id,
+        # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third more,
+        # a microsecond a frame. tests/plant/test_frames.py checks every field.
+        return [
+            can.Message(
+                stamp,
+                frame_id,
+                False,
+                False,
+                False,
+                channel,
+                length,
+                bytearray(blob[offset : offset + length]),
+            )
+            for stamp, frame_id, length, offset in zip(
+                stamps, ids, lengths, range(0, 8 * len(index), 8), strict=True
+            )
+        ]
 
     def _frame(self, ticks: np.ndarray, measured: np.ndarray, data: np.ndarray, meta: np.ndarray) -> int:
         n = int(
@@ -233,15 +257,3 @@ class RigFramer:
             signal = signals[int(meta[0, 1]) - int(self._messages[int(meta[0, 0]), _FIRST_SIGNAL])]
             raise ValueError(f"{name}.{signal}: nan is not a number it can encode")
         return n
-
-    def _message(self, stamp: float, i: int, data: np.ndarray, meta: np.ndarray) -> can.Message:
-        m = int(meta[i, 1])
-        length = self._lengths[m]
-        return can.Message(
-            timestamp=stamp,
-            arbitration_id=self._frame_ids[m],
-            is_extended_id=False,
-            dlc=length,
-            data=bytearray(data[i, :length].tobytes()),
-            channel=self.channel,
-        )

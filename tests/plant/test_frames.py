@@ -66,7 +66,12 @@ def test_frames_are_the_transmitters_bit_for_bit(db: cantools.database.can.Datab
         for m in framer.frames(ticks[s : s + block], measured[s : s + block], times[s : s + block])
     ]
     assert [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in got] == expected
-    assert all(m.dlc == 8 and not m.is_extended_id and m.channel == "can7" for m in got)
+    assert all(
+        m.dlc == 8
+        and m.channel == "can7"
+        and not (m.is_extended_id or m.is_remote_frame or m.is_error_frame or m.is_fd)
+        for m in got
+    )
     assert framer.clamped == clamped > 0
 
 
