@@ -10,10 +10,10 @@ Tick: per shipped scenario, the cost of the plant's 1 ms tick as the live loop r
 framing; no bus, no writing), timed tick by tick with ``perf_counter_ns`` (mean, p50,
 p99, max) and as CPU time per tick (what a loaded machine's preemption does not inflate),
 against the target mean <= 50 us. Then the same ticks as ``record`` runs them, in blocks
-of 1000, without writing.
+of 1000, without writing (wall and CPU time per tick).
 
 Recording: ``record`` to a candump log (block ticks + writing), the real-time factor
-against the target >= 20x, and as a baseline in the same process the time python-can
+against the target >= 20x (also in CPU time), and as a baseline in the same process the time python-can
 alone needs to write the same frames to the same format. ``--cli`` also times the
 command line itself (``clutch-plant -q record``, start-up included) in a subprocess.
 
@@ -72,7 +72,7 @@ def bench_ticks(names: list[str], seconds: float, faults: Sequence[str]) -> None
     print(f"plant tick, {seconds:g} s of each scenario (seed {SEED}), live path: Rig.run(1) + frames_to_send")
     print(
         f"{'scenario':10s} {'mean us':>8s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'cpu us':>7s} "
-        f"{'/target':>8s} {'block us':>9s}"
+        f"{'/target':>8s} {'block us':>9s} {'cpu us':>7s}"
     )
     for name in names:
         rig, injector = _rig(name, faults)
@@ -90,15 +90,17 @@ def bench_ticks(names: list[str], seconds: float, faults: Sequence[str]) -> None
         rig, injector = _rig(name, faults)
         framer = RigFramer(db)
         started = time.perf_counter()
+        cpu = time.process_time()
         for done in range(0, n, BLOCK_TICKS):
             block = rig.run(min(BLOCK_TICKS, n - done))
             msgs = framer.frames(block.ticks, block.measured, block.times)
             injector.on_frames(msgs, origin=0.0, horizon=float(block.times[-1]) + TICK)
         block_us = (time.perf_counter() - started) / n * 1e6
+        block_cpu_us = (time.process_time() - cpu) / n * 1e6
         mean = float(cost.mean())
         print(
             f"{name:10s} {mean:8.1f} {np.median(cost):7.1f} {np.percentile(cost, 99):7.1f} {cost.max():8.0f} "
-            f"{cpu_us:7.1f} {mean / TICK_TARGET_US:7.2f}x {block_us:9.1f}"
+            f"{cpu_us:7.1f} {mean / TICK_TARGET_US:7.2f}x {block_us:9.1f} {block_cpu_us:7.1f}"
         )
     print(f"(target: mean <= {TICK_TARGET_US:g} us; /target = mean / target, <= 1 meets it)")
 
@@ -107,13 +109,15 @@ def bench_record(names: list[str], seconds: float, faults: Sequence[str], out_di
     db = load_database()
     print(f"\nrecord, {seconds:g} s of each scenario to a candump log (start-up excluded)")
     print(
-        f"{'scenario':10s} {'frames':>7s} {'wall s':>7s} {'factor':>7s} {'/target':>8s} "
-        f"{'write-only s':>12s} {'share':>6s}"
+        f"{'scenario':10s} {'frames':>7s} {'wall s':>7s} {'factor':>7s} {'/target':>8s} {'cpu s':>6s} "
+        f"{'cpu factor':>10s} {'write-only s':>12s} {'share':>6s}"
     )
     for name in names:
         path = out_dir / f"{name}.log"
         rig, injector = _rig(name, faults)
+        cpu = time.process_time()
         summary = record(rig, RigFramer(db), path, seconds, faults=injector)
+        cpu = time.process_time() - cpu
         with can.LogReader(str(path)) as reader:
             frames = list(reader)
         started = time.perf_counter()
@@ -123,7 +127,7 @@ def bench_record(names: list[str], seconds: float, faults: Sequence[str], out_di
         baseline = time.perf_counter() - started
         print(
             f"{name:10s} {summary.frames:7d} {summary.wall_time:7.3f} {summary.speed_factor:6.1f}x "
-            f"{summary.speed_factor / RECORD_TARGET:7.2f}x {baseline:12.3f} "
+            f"{summary.speed_factor / RECORD_TARGET:7.2f}x {cpu:6.3f} {seconds / cpu:9.1f}x {baseline:12.3f} "
             f"{baseline / summary.wall_time:6.1%}"
         )
     print(f"(target: >= {RECORD_TARGET:g}x real time; /target = factor / target, >= 1 meets it)")
