@@ -12,6 +12,8 @@ import can
 import cantools
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from clutch_gateway.gateway.cli import main
 from clutch_gateway.gateway.config import GatewayConfig
@@ -150,3 +152,31 @@ def test_check_counts_frames_out_of_order_and_never_a_negative_period(
     assert speeds.mean_period == 0.0
     replayed = replay(src, None, GatewayConfig(estimators={"A": "echo", "B": "echo"}), db=db)
     assert replayed.reordered == result.out_of_order
+
+
+@settings(max_examples=200)
+@given(
+    start=st.sampled_from([0.0, 1.0, 1.7e9]),
+    steps=st.lists(
+        st.sampled_from([0.0, 1e-6, 1e-3, -1e-3, -5.0, 59.999999, 60.0, 60.000001, 61.0]), max_size=40
+    ),
+    max_gap=st.sampled_from([None, MAX_GAP, 0.5]),
+)
+def test_advance_is_problem_then_take_in_one_call(
+    start: float, steps: list[float], max_gap: float | None
+) -> None:
+    # What the replay's per-frame path uses must keep the two-step rule's every outcome.
+    one, two = LogClock(max_gap), LogClock(max_gap)
+    t = start
+    for step in [0.0, *steps]:
+        t += step
+        got = one.advance(t)
+        if two.problem(t) is None:
+            assert got == two.take(t)
+        else:
+            assert got is None
+        assert (one.origin, one.out_of_order, one._latest_us) == (
+            two.origin,
+            two.out_of_order,
+            two._latest_us,
+        )
