@@ -30,6 +30,7 @@ own slower rates.
 
 from __future__ import annotations
 
+import gc
 import math
 import threading
 import time
@@ -349,6 +350,11 @@ def run_gateway(
 
     deadline: float | None = None
     now = 0.0
+    # What start-up built (the estimators, the DBC, python-can) lives as long as the loop:
+    # collected once and frozen out of the collector's view, a full collection during the
+    # run scans only what the ticks made instead of pausing a tick for tens of ms.
+    gc.collect()
+    gc.freeze()
     for k, deadline in ticker:
         # The core runs on loop time, s since the first deadline: the monotonic clock
         # counts from boot, and at 2**22 s (48 days) a float of it no longer resolves the
@@ -381,6 +387,9 @@ def run_gateway(
             update(k + 1)
             for observer in observers:
                 observer.on_tick(progress, deadline)
+    # Given back for a caller that runs on (a test, an embedding tool); an exception
+    # leaving the loop only keeps them out of collection.
+    gc.unfreeze()
     count_overruns()
     if deadline is None:
         # Stopped before the first tick: the stop frame carries the first deadline.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import os
 import signal
 import threading
@@ -92,6 +93,31 @@ def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> N
     assert p50 < 1e-6
     final = db.get_message_by_name("TCU_GatewayStatus").decode(bus.sent[-1].data)
     assert final["State"] == "stopping" and final["Overruns"] == 2
+
+
+class FreezeWatch:
+    """An observer noting how many objects the collector had frozen at each tick."""
+
+    def __init__(self) -> None:
+        self.frozen: list[int] = []
+
+    def on_tick(self, progress: object, now: float) -> None:
+        self.frozen.append(gc.get_freeze_count())
+
+    def on_stop(self, progress: object, now: float) -> None:
+        """Nothing to publish."""
+
+
+def test_the_loop_runs_with_start_up_frozen_out_of_the_collector(db: cantools.database.can.Database) -> None:
+    clock, stop = FakeClock(), threading.Event()
+    bus, watch = FakeBus(clock, stop, ticks=3), FreezeWatch()
+    core = _core(db)
+    bus_abc = cast(can.BusABC, bus)
+    run_gateway(core, bus_abc, stop=stop, clock=clock, sleep=clock.sleep, spin=0.0, observers=[watch])
+    # Everything start-up built (the core among it) is frozen: a full collection during
+    # the run does not scan it; afterwards it is given back.
+    assert len(watch.frozen) == 3 and min(watch.frozen) > 1000
+    assert gc.get_freeze_count() == 0
 
 
 @pytest.mark.parametrize("uptime", [50.0, 4.2e6, 3.0e7])

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import can
@@ -59,3 +61,47 @@ def test_demo_rejects_a_bad_fault_with_one_error_line(tmp_path: Path, capsys) ->
     late = ["demo", "--duration", "0.3", "--out", str(tmp_path), "--fault", "drop:RIG_Speeds@1"]
     assert main(late) == 1
     assert "starts at or after the end of the run (0.3 s)" in capsys.readouterr().err
+
+
+LOOP_PROBE = '''
+import gc, sys
+from pathlib import Path
+from numba.core.registry import CPUDispatcher
+from clutch_gateway.hil.demo import Demo, DemoSettings
+
+def loaded():
+    """Compiled functions loaded (or compiled) so far, over every module of the project."""
+    return sum(len(d.overloads) for name, m in list(sys.modules.items()) if name.startswith("clutch_gateway.")
+               for d in vars(m).values() if isinstance(d, CPUDispatcher))
+
+class Clock:
+    def __init__(self):
+        self.t, self.frozen = 0.0, []
+    def __call__(self):
+        self.t += 1e-6
+        self.frozen.append(gc.get_freeze_count())
+        return self.t
+    def sleep(self, s):
+        self.t += s
+
+demo = Demo(DemoSettings(duration=0.05, out_dir=Path(sys.argv[1]), scenario="step"))
+demo.warm_up()
+before, clock = loaded(), Clock()
+demo.run_live(None, clock, clock.sleep)
+print(before, loaded(), min(clock.frozen[1:]), gc.get_freeze_count())
+'''
+
+
+def test_the_loop_starts_with_its_compiled_code_loaded_and_start_up_frozen(tmp_path: Path) -> None:
+    # A process of its own: in this one, earlier tests have loaded the compiled code already.
+    out = subprocess.run(
+        [sys.executable, "-c", LOOP_PROBE, str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=600,
+    )
+    before, after, frozen_in_loop, frozen_after = map(int, out.stdout.split())
+    # The warm-up loaded every compiled function the loop calls: none at its first deadlines.
+    assert before > 0 and after == before
+    assert frozen_in_loop > 1000 and frozen_after == 0
