@@ -75,20 +75,21 @@ def loaded():
                for d in vars(m).values() if isinstance(d, CPUDispatcher))
 
 class Clock:
+    # The freeze count walks the frozen objects: read once a tick, in its wait.
     def __init__(self):
         self.t, self.frozen = 0.0, []
     def __call__(self):
         self.t += 1e-6
-        self.frozen.append(gc.get_freeze_count())
         return self.t
     def sleep(self, s):
+        self.frozen.append(gc.get_freeze_count())
         self.t += s
 
 demo = Demo(DemoSettings(duration=0.05, out_dir=Path(sys.argv[1]), scenario="step"))
 demo.warm_up()
 before, clock = loaded(), Clock()
 demo.run_live(None, clock, clock.sleep)
-print(before, loaded(), min(clock.frozen[1:]), gc.get_freeze_count())
+print(before, loaded(), min(clock.frozen), gc.get_freeze_count())
 '''
 
 
