@@ -94,10 +94,12 @@ def test_ctrl_c_stops_the_demo_with_130_and_keeps_the_capture_closed(tmp_path: P
     reached = float(line.split("demo time ")[1].split(" s of")[0])
     with can.LogReader(str(capture)) as reader:
         frames = list(reader)
-    # The capture ends with the gateway's last status frame, stopping, at the time named.
+    # The capture ends with the gateway's last status frame, stopping, at the deadline after
+    # the last tick that ran, the one named (exactly one tick later: a tolerance of one tick
+    # failed on float rounding).
     assert frames[-1].arbitration_id == _STATUS.frame_id
     assert _STATUS.decode(frames[-1].data)["State"] == "stopping"
-    assert frames[-1].timestamp == pytest.approx(reached, abs=1e-3)
+    assert frames[-1].timestamp == pytest.approx(reached + 1e-3, abs=1e-6)
     assert "gateway loop:" not in rest
     assert not (tmp_path / "report.json").exists()
 
