@@ -9,7 +9,7 @@ back, every tick on an absolute deadline, its compiled code loaded before the fi
 prints the ticks skipped because the loop was late, the lateness of the ticks against
 their deadlines (p50/p99/max), the work of each tick (its wall time from its start to
 the next wait: the loop's CPU per tick when nothing preempts it), the garbage
-collections during the live run and their longest pause, and the largest difference
+collections during the live loop and their longest pause, and the largest difference
 between the estimates sent live and those of the replayed capture. ``--load`` runs a
 CPU-bound process (``python -c 'while True: pass'``) for the whole run, as a busy
 machine would, and stops it at the end. As a baseline in the same process, the same
@@ -32,7 +32,7 @@ from typing import Any
 from deadline_baseline import describe, idle_lateness
 
 from clutch_gateway.dbc.ticker import LatenessRecord
-from clutch_gateway.hil.demo import SPIN, DemoSettings, run_demo
+from clutch_gateway.hil.demo import SPIN, DemoSettings, prepare
 from clutch_gateway.plant.rig import TICK
 
 
@@ -51,7 +51,11 @@ def cpu_load(on: bool) -> Iterator[None]:
 
 
 class GcPauses:
-    """Collections per generation and the longest pause, from :data:`gc.callbacks`."""
+    """Collections per generation and the longest pause during the live loop, from :data:`gc.callbacks`.
+
+    The loop runs with start-up frozen out of the collector: collections while nothing is
+    frozen (the one the demo makes before its first deadline) are not the loop's.
+    """
 
     def __init__(self) -> None:
         self.count = [0, 0, 0]
@@ -62,8 +66,10 @@ class GcPauses:
         if phase == "start":
             self._started = time.perf_counter()
             return
-        self.count[info["generation"]] += 1
-        self.longest = max(self.longest, time.perf_counter() - self._started)
+        took = time.perf_counter() - self._started
+        if gc.get_freeze_count():
+            self.count[info["generation"]] += 1
+            self.longest = max(self.longest, took)
 
 
 def work(busy: LatenessRecord) -> str:
@@ -85,15 +91,16 @@ def main() -> None:
     args = parser.parse_args()
     pauses = GcPauses()
     with cpu_load(args.load), tempfile.TemporaryDirectory() as tmp:
+        settings = DemoSettings(
+            duration=args.seconds, out_dir=Path(tmp), scenario=args.scenario, estimator=args.estimator
+        )
+        demo = prepare(settings)
         gc.callbacks.append(pauses)
         try:
-            result = run_demo(
-                DemoSettings(
-                    duration=args.seconds, out_dir=Path(tmp), scenario=args.scenario, estimator=args.estimator
-                )
-            )
+            live = demo.run_live()
         finally:
             gc.callbacks.remove(pauses)
+        result = demo.finish(live)
         base = idle_lateness(args.seconds / 10, TICK, SPIN)
     load = ", a CPU-bound process alongside" if args.load else ""
     print(f"demo {args.seconds:g} s ({args.scenario}{load}):")
@@ -103,7 +110,7 @@ def main() -> None:
     )
     print(f"  work per tick: {work(result.busy)}")
     print(
-        f"  garbage collections (whole run, replay included) gen0/1/2 {'/'.join(map(str, pauses.count))}, "
+        f"  garbage collections in the loop gen0/1/2 {'/'.join(map(str, pauses.count))}, "
         f"longest pause {pauses.longest * 1e3:.1f} ms"
     )
     agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())

@@ -538,12 +538,18 @@ def run_demo(
     DemoInterrupted
         When ``stop`` was set, or the report was interrupted; the capture is kept, closed.
     """
-    demo = _prepared(settings)
+    demo = prepare(settings)
     return demo.finish(demo.run_live(out, clock, sleep, stop))
 
 
-def _prepared(settings: DemoSettings) -> Demo:
-    """The demo of ``settings``, warmed up: its compiled code is loaded, or compiled with a note."""
+def prepare(settings: DemoSettings) -> Demo:
+    """The demo of ``settings``, warmed up: its compiled code is loaded, or compiled with a note.
+
+    Raises
+    ------
+    ConfigError
+        For settings that cannot be used (:class:`Demo`).
+    """
     from clutch_gateway.dbc.compiled import warm_up
 
     with warm_up(("plant", "gateway"), "the rig's model and the estimators", log):
@@ -664,7 +670,7 @@ def demo_command(
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
-            demo = _prepared(settings)
+            demo = prepare(settings)
             if stop.is_set():
                 print("interrupted before the live run started; nothing written", file=sys.stderr)
                 return 128 + signals[0]
