@@ -40,6 +40,33 @@ def db() -> cantools.database.can.Database:
     return load_database()
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_code() -> None:
+    """Load the package's compiled code once, before any test; compile it on a fresh install.
+
+    numba compiles each function at its first call and keeps it in its on-disk cache.
+    Without this, whichever test came first after an installation would pay the
+    compilation (20-50 s on a 2-vCPU VM) and its command would print the first-run notes
+    that the tests of its output do not expect. The notes themselves are tested with an
+    empty cache of their own (``tests/dbc/test_compiled.py``).
+    """
+    from clutch_gateway.gateway.config import load_config
+    from clutch_gateway.gateway.estimators.registry import default_registry
+    from clutch_gateway.gateway.live import warm_up_core
+    from clutch_gateway.plant.parameters import load_parameter_sets
+    from clutch_gateway.plant.rig import Rig
+    from clutch_gateway.plant.scenario import load_scenario
+
+    Rig(load_scenario("shift-1-2"), load_parameter_sets(), seed=0).run(5)
+    db = load_database()
+    registry = default_registry()
+    for name in registry.names():
+        spec = registry.lookup(name)
+        assert spec is not None
+        estimators = ",".join(f"{clutch}={name}" for clutch in sorted(spec.clutches))
+        warm_up_core(db, load_config({"estimator": estimators}, {}, None))
+
+
 @pytest.fixture(autouse=True)
 def no_leaks() -> Iterator[None]:
     """Fail a test that leaves a virtual bus open or a thread running."""
