@@ -432,7 +432,16 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     _warm_up(load_database(), [config, *_compare_configs(config, args.compare or "").values()])
     with interruptible() as stop:
         with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
-            result = replay(args.log, args.out, config, channel=args.channel, stop=stop, progress=update)
+            # The series (some 84 bytes a tick) are kept only for what reads them.
+            result = replay(
+                args.log,
+                args.out,
+                config,
+                channel=args.channel,
+                stop=stop,
+                progress=update,
+                series=bool(args.report or args.compare or args.plot),
+            )
         if result.interrupted:
             kept = f"partial output kept in {args.out} ({result.frames_in + result.frames_out} frames)"
             log.warning(

@@ -210,3 +210,26 @@ def test_replay_and_compare_show_progress_on_a_terminal(
     assert f"replay {rig_log.name}:" in shown and "s of log" in shown
     assert "compare valve:" in shown
     assert f"replaying {rig_log} with valve for --compare" in shown
+
+
+@pytest.mark.parametrize(
+    ("extra", "kept"),
+    [([], False), (["--report", "r.json"], True), (["--plot", "p.png"], True), (["--compare", "valve"], True)],
+)
+def test_replay_keeps_the_series_only_for_what_reads_them(
+    rig_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, extra: list[str], kept: bool
+) -> None:
+    real = clutch_gateway.gateway.replay.replay
+    asked: list[bool] = []
+
+    def spy(*args: Any, **kwargs: Any) -> Any:
+        if args[1] is not None:  # the main replay; --compare's write no output
+            asked.append(kwargs.get("series", True))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(clutch_gateway.gateway.replay, "replay", spy)
+    monkeypatch.chdir(tmp_path)
+    if "--plot" in extra:
+        pytest.importorskip("matplotlib")
+    assert main(["replay", str(rig_log), "--estimator", "model", "--out", "o.log", *extra]) == 0
+    assert asked == [kept]
