@@ -214,7 +214,12 @@ def test_replay_and_compare_show_progress_on_a_terminal(
 
 @pytest.mark.parametrize(
     ("extra", "kept"),
-    [([], False), (["--report", "r.json"], True), (["--plot", "p.png"], True), (["--compare", "valve"], True)],
+    [
+        ([], False),
+        (["--report", "r.json"], True),
+        (["--plot", "p.png"], True),
+        (["--compare", "valve"], True),
+    ],
 )
 def test_replay_keeps_the_series_only_for_what_reads_them(
     rig_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, extra: list[str], kept: bool
