@@ -51,6 +51,12 @@ class Transmitter:
         #: The data signals, in the order :meth:`pack_values` takes their values.
         self.signal_names = self.codec.signal_names
         self._bounds = tuple(self.ranges[n] for n in self.signal_names)
+        # Range, offset, scale and first bit of each data signal, in signal order: what one
+        # in-range frame needs, in one tuple per signal (the 1 kHz estimate frames).
+        self._plan = tuple(
+            (lo, hi, offset, scale, start)
+            for (lo, hi), (start, _, scale, offset) in zip(self._bounds, self.codec.layout, strict=True)
+        )
         self.counter = 0
         self.clamped = 0
 
@@ -87,11 +93,27 @@ class Transmitter:
         ValueError
             If there is not one value per data signal, or a value is NaN.
         """
-        if len(values) != len(self._bounds):
+        if len(values) != len(self._plan):
             raise ValueError(
-                f"{self.name}: expected {len(self._bounds)} values ({', '.join(self.signal_names)}), "
+                f"{self.name}: expected {len(self._plan)} values ({', '.join(self.signal_names)}), "
                 f"got {len(values)}"
             )
+        # The common case, every value in range, in one pass: the arithmetic of
+        # MessageCodec.encode_values, so the same bytes.
+        codec = self.codec
+        word = (self.counter % COUNTER_MODULO) << codec.counter_start
+        for v, (lo, hi, offset, scale, start) in zip(values, self._plan, strict=True):
+            if not lo <= v <= hi:
+                return self._pack_clamped(values)
+            word |= round((v - offset) / scale) << start
+        self.counter = (self.counter + 1) % COUNTER_MODULO
+        length = codec.length
+        # Byte 0, the CRC's, is still zero: the CRC does not cover it.
+        crc = profile2_crc(word.to_bytes(length, "little"), codec.data_id)
+        return (word | crc).to_bytes(length, "little")
+
+    def _pack_clamped(self, values: Sequence[float]) -> bytes:
+        """:meth:`pack_values` of values of which one at least is out of range or NaN."""
         for v, (lo, hi) in zip(values, self._bounds, strict=True):
             # A NaN is left for the encoder to refuse: it has no nearest value.
             if not lo <= v <= hi and not math.isnan(v):
