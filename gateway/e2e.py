@@ -10,7 +10,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from clutch_gateway.dbc.e2e import COUNTER_MODULO, counter_of, crc_ok
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, profile2_crc
 
 #: Largest counter step still accepted as "some frames lost" (AUTOSAR MaxDeltaCounter).
 DEFAULT_MAX_DELTA_COUNTER = 1
@@ -56,9 +56,10 @@ class E2EReceiver:
 
     def check(self, payload: bytes | bytearray) -> E2EStatus:
         """Classify ``payload`` and, if its CRC holds, take its counter as the last one."""
-        if not crc_ok(payload, self.data_id):
+        # crc_ok and counter_of, inlined: this runs on every received frame.
+        if len(payload) < 2 or profile2_crc(payload, self.data_id) != payload[0]:
             return _WRONG_CRC
-        counter = counter_of(payload)
+        counter = payload[1] & 0x0F
         last, self.last_counter = self.last_counter, counter
         if last is None:
             return _INITIAL

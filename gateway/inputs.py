@@ -90,11 +90,12 @@ _OK, _STALE, _INVALID = InputState.OK, InputState.STALE, InputState.INVALID
 _WRONG_CRC = E2EStatus.WRONG_CRC
 _E2E_OK, _E2E_INITIAL, _E2E_OK_SOME_LOST = E2EStatus.OK, E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST
 _ACCEPTED = FrameKind.ACCEPTED
+_NAN = math.nan
 _REJECTED = FrameKind.REJECTED
 
 
 class _Unpacker:
-    """Physical values (SI) of a message's data signals from one payload."""
+    """How to get the physical values (SI) of a message's data signals from one payload."""
 
     def __init__(self, codec: MessageCodec, factors: Mapping[str, float]) -> None:
         self.names = codec.signal_names
@@ -102,17 +103,12 @@ class _Unpacker:
             raise ValueError(f"{codec.name}: DBC signals {sorted(self.names)} differ from {sorted(factors)}")
         # cantools' value (raw * scale + offset), then the unit factor: the same two
         # roundings as decoding with cantools and converting, so the values are its own.
-        self._layout = tuple(
+        #: First bit, mask, scale, offset and unit factor of each signal (what
+        #: :meth:`InputMonitor.on_frame` applies, inlined, to every accepted frame).
+        self.layout = tuple(
             (start, mask, scale, offset, factors[n])
             for n, (start, mask, scale, offset) in zip(self.names, codec.layout, strict=True)
         )
-
-    def unpack(self, data: bytes | bytearray) -> list[float]:
-        word = int.from_bytes(data, "little")
-        return [
-            (((word >> start) & mask) * scale + offset) * factor
-            for start, mask, scale, offset, factor in self._layout
-        ]
 
 
 @dataclass(slots=True)
@@ -199,6 +195,7 @@ class InputMonitor:
             )
             self.messages[name] = state
             self._by_id[codec.frame_id] = state
+        self._polled = tuple(self.messages.values())
         self._index = {
             (m.name, s): (m, i) for m in self.messages.values() for i, s in enumerate(m.unpacker.names)
         }
@@ -224,9 +221,13 @@ class InputMonitor:
         st = self._by_id.get(msg.arbitration_id)
         if st is None:
             return self._other(msg)
-        self._held_at = math.nan
+        self._held_at = _NAN
         st.frames += 1
-        self._check_timeout(st, now)
+        # _check_timeout, inlined: this runs on every received frame.
+        last = st.last_accepted
+        if not st.timed_out and last is not None and now - last >= st.timeout - TIME_TOLERANCE:
+            st.timed_out = True
+            st.timeouts += 1
         data = msg.data
         if len(data) != st.length:
             st.malformed += 1
@@ -242,7 +243,11 @@ class InputMonitor:
             return _REJECTED
         if st.counter_score:
             st.counter_score -= 1
-        st.values = st.unpacker.unpack(data)
+        word = int.from_bytes(data, "little")
+        st.values = [
+            (((word >> start) & mask) * scale + offset) * factor
+            for start, mask, scale, offset, factor in st.unpacker.layout
+        ]
         st.last_accepted = now
         st.timed_out = False
         st.accepted += 1
@@ -267,17 +272,12 @@ class InputMonitor:
 
     def poll(self, now: float) -> None:
         """Count the messages that have timed out by ``now`` (once per silence)."""
-        for st in self.messages.values():
-            self._check_timeout(st, now)
-
-    def _check_timeout(self, st: MessageInput, now: float) -> None:
-        if (
-            not st.timed_out
-            and st.last_accepted is not None
-            and now - st.last_accepted >= st.timeout - TIME_TOLERANCE
-        ):
-            st.timed_out = True
-            st.timeouts += 1
+        # _check_timeout, inlined: four messages every tick.
+        for st in self._polled:
+            last = st.last_accepted
+            if not st.timed_out and last is not None and now - last >= st.timeout - TIME_TOLERANCE:
+                st.timed_out = True
+                st.timeouts += 1
 
     def state(self, st: MessageInput, now: float) -> tuple[InputState, float]:
         """State and age of message ``st`` at ``now``."""

@@ -9,6 +9,7 @@ import cantools
 import numpy as np
 import pytest
 
+from clutch_gateway.dbc.e2e import data_id, profile2_crc
 from clutch_gateway.gateway.estimators.base import InputState
 from clutch_gateway.gateway.inputs import RIG_INPUTS, FrameKind, InputMonitor, clutch_sources
 
@@ -20,18 +21,24 @@ def _monitor(db: cantools.database.can.Database, timeout_periods: int = 5, max_b
 
 
 def test_decoder_matches_cantools_on_every_rig_message(db: cantools.database.can.Database) -> None:
-    # Bit for bit: cantools' value times the unit factor, the same two roundings.
+    # Bit for bit: cantools' value times the unit factor, the same two roundings, of what
+    # on_frame takes in from a sealed frame of random data.
     rng = np.random.default_rng(7)
     randoms = (rng.integers(0, 256, 8, dtype=np.uint8).tobytes() for _ in range(300))
     payloads = [bytes(8), b"\xff" * 8, *randoms]
     mon = _monitor(db)
     for name, factors in RIG_INPUTS.items():
         msg = db.get_message_by_name(name)
-        unpacker = mon.messages[name].unpacker
-        assert set(unpacker.names) == set(factors)
-        for payload in payloads:
-            ref = msg.decode(payload, decode_choices=False)
-            assert unpacker.unpack(payload) == [ref[s] * factors[s] for s in unpacker.names], payload.hex()
+        st = mon.messages[name]
+        assert set(st.unpacker.names) == set(factors)
+        for raw in payloads:
+            payload = bytearray(raw)
+            payload[0] = profile2_crc(payload, data_id(msg))
+            st.receiver.last_counter = None  # each frame the first: accepted whatever its counter
+            frame = can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=payload)
+            assert mon.on_frame(frame, 0.0) is FrameKind.ACCEPTED
+            ref = msg.decode(bytes(payload), decode_choices=False)
+            assert st.values == [ref[s] * factors[s] for s in st.unpacker.names], payload.hex()
 
 
 def test_a_frame_at_the_time_of_a_hold_is_seen_by_the_next_one(
