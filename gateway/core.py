@@ -278,7 +278,8 @@ class GatewayCore:
         else:
             pressure, std = e.pressure / PA_PER_MPA, e.std / PA_PER_MPA
         # In the order of ESTIMATE_SIGNALS, which __init__ checked against the DBC.
-        payload = tx.pack_values((pressure, std, int(e.source), int(e.status)))
+        # Source and Status are IntEnums: their members encode as the numbers they are.
+        payload = tx.pack_values((pressure, std, e.source, e.status))
         return self._message(tx.frame_id, payload, now)
 
     def _status_due(self, now: float) -> bool:

@@ -313,11 +313,26 @@ class InputMonitor:
     def _hold(self, now: float) -> None:
         """Judge every input of the clutches at ``now``, each message once."""
         held: list[Measurement] = []
+        max_bad = self.max_bad_counters
         for st, signals in self._hold_plan:
-            state, age = self.state(st, now)
-            values = st.values
-            for i in signals:
-                held.append(Measurement(math.nan if state is _INVALID else values[i], state, age))
+            # self.state(st, now), inlined: four messages every tick.
+            last = st.last_accepted
+            if last is None:
+                state, age = _INVALID, math.inf
+            else:
+                age = now - last
+                timeout = st.timeout
+                if age < timeout - TIME_TOLERANCE and st.counter_score < max_bad:
+                    state = _OK
+                elif age < 2.0 * timeout - TIME_TOLERANCE:
+                    state = _STALE
+                else:
+                    state = _INVALID
+            if state is _INVALID:
+                held.extend([Measurement(_NAN, state, age)] * len(signals))
+            else:
+                values = st.values
+                held.extend([Measurement(values[i], state, age) for i in signals])
         self._held = held
         self._held_at = now
 

@@ -96,6 +96,8 @@ _PISTON, _KISS = (FILTER_STATE_NAMES.index(n) for n in ("piston_position", "kiss
 #: The kernel's mode codes, as the supervisor's modes.
 _MODES: tuple[Mode, ...] = (Mode.STARTING, Mode.FILTER, Mode.FALLBACK, Mode.RECOVERING, Mode.SETTLING)
 _STATUSES: tuple[Status, ...] = tuple(Status(code) for code in range(len(Status)))
+# Enum members named once for the per-tick wrapper (a member lookup costs some 0.2 µs).
+_INPUT_OK, _SOURCE_MODEL = InputState.OK, Source.MODEL
 
 
 def measure(z: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -448,10 +450,10 @@ class CompiledBackend:
         """``UkfEstimator._step`` on this backend: one kernel call."""
         ps4 = inputs.ps4
         pressure, std, status, model, counted = k.ukf_step(
-            self._fb, self._ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is InputState.OK, dt)
+            self._fb, self._ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is _INPUT_OK, dt)
         if counted:
             self._count()
-        return StepOutput(pressure, std, _STATUSES[status], Source.MODEL if model else None)
+        return StepOutput(pressure, std, _STATUSES[status], _SOURCE_MODEL if model else None)
 
     def _count(self) -> None:
         """Add what the kernel counted since the last call to the estimator's stats."""
