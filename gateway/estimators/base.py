@@ -24,7 +24,7 @@ from __future__ import annotations
 import enum
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import TYPE_CHECKING, ClassVar, NamedTuple
@@ -291,6 +291,9 @@ class Estimator(ABC):
         self.stats = EstimatorStats()
         self._last_step: float | None = None
         self._required = tuple(name in self.requires for name in INPUT_NAMES)
+        #: What the checked step calls: :meth:`_step`, or a callable that does exactly what
+        #: it does, set by a subclass to save a Python call per tick (the UKF its backend's).
+        self._hook: Callable[[ClutchInputs, float], StepOutput] = self._step
 
     def step(self, inputs: ClutchInputs, now: float) -> Estimate:
         """Check ``inputs``, run :meth:`_step` on them, check and clamp its output.
@@ -344,7 +347,7 @@ class Estimator(ABC):
             raise ValueError(f"clutch {self.clutch}: tick at {now!r} s is not after the previous one")
         self._last_step = now
         self.stats.steps += 1
-        out = self._step(inputs, min(dt, MAX_STEP_INTERVAL))
+        out = self._hook(inputs, min(dt, MAX_STEP_INTERVAL))
         source = self.source if out.source is None else out.source
         status = out.status
         if type(status) is not Status:

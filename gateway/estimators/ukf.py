@@ -545,8 +545,9 @@ class UkfEstimator(Estimator):
             self._impl = FilterpyBackend(self, self.setup)
         else:
             self._impl = CompiledBackend(self, self.setup)
-        # The tick goes straight to the backend: one Python call less per tick.
-        self._backend_step = self._impl.step
+        if type(self)._step is UkfEstimator._step:
+            # The tick goes straight to the backend: one Python call less per tick.
+            self._hook = self._impl.step
 
     @property
     def kernel_state(self) -> k.KernelState | None:
@@ -606,4 +607,4 @@ class UkfEstimator(Estimator):
         return point
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
-        return self._backend_step(inputs, dt)
+        return self._impl.step(inputs, dt)
