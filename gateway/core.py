@@ -47,6 +47,13 @@ ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
 STATUS_MESSAGE = "TCU_GatewayStatus"
 #: The messages sent with the status, in ID order, each in the status's slot.
 HEALTH_MESSAGES: tuple[str, ...] = ("TCU_GatewayHealth", "TCU_EstimatorHealth")
+#: The data signals of each health message (any order; the DBC's is the packing order).
+HEALTH_SIGNALS: Mapping[str, frozenset[str]] = MappingProxyType(
+    {
+        "TCU_GatewayHealth": frozenset({"Malformed", "RangeClamps", "PhysicalClamps", "EstimatorErrors"}),
+        "TCU_EstimatorHealth": frozenset({"CovarianceRepairs", "NisRejections", "NisAlarms", "Reinits"}),
+    }
+)
 #: The data signals of an estimate message, in the DBC's order (the order its values are packed in).
 ESTIMATE_SIGNALS: tuple[str, ...] = ("ClutchPressure", "ClutchPressureStd", "Source", "Status")
 
@@ -155,9 +162,18 @@ class GatewayCore:
         self._ticks = 0
         self._status = Transmitter(db.get_message_by_name(STATUS_MESSAGE))
         self._health = {name: Transmitter(db.get_message_by_name(name)) for name in HEALTH_MESSAGES}
-        self._health_caps = {
-            name: {k: int(hi) for k, (_, hi) in tx.ranges.items()} for name, tx in self._health.items()
-        }
+        for name, tx in self._health.items():
+            expected = HEALTH_SIGNALS[name]
+            if set(tx.signal_names) != expected:
+                raise ValueError(
+                    f"{name}: DBC signals {sorted(tx.signal_names)} differ from {sorted(expected)}"
+                )
+        # Per health message, its transmitter, its signals in the DBC's order and the
+        # maximum of each: the status tick is the slowest, and so the one that sets the p99.
+        self._health_plan = tuple(
+            (tx, tx.signal_names, tuple(int(tx.ranges[n][1]) for n in tx.signal_names))
+            for tx in self._health.values()
+        )
         status_msg = db.get_message_by_name(STATUS_MESSAGE)
         if config.status_period is not None:
             self.status_period = config.status_period
@@ -239,11 +255,8 @@ class GatewayCore:
 
     def _stats_total(self) -> EstimatorStats:
         """The estimators' stats summed over the clutches."""
-        total = EstimatorStats()
-        for e in self.estimators.values():
-            for name in _STATS_FIELDS:
-                setattr(total, name, getattr(total, name) + getattr(e.stats, name))
-        return total
+        rows = [[getattr(e.stats, name) for name in _STATS_FIELDS] for e in self.estimators.values()]
+        return EstimatorStats(*map(sum, zip(*rows, strict=True))) if rows else EstimatorStats()
 
     def _estimate(self, clutch: str, est: Estimator, now: float) -> Estimate:
         if clutch in self.faults:
@@ -324,11 +337,11 @@ class GatewayCore:
             },
         }
         out = []
-        for name, tx in self._health.items():
+        for tx, names, caps in self._health_plan:
             # Counts saturate at the signal's maximum (a saturation, not a clamp to count).
-            caps = self._health_caps[name]
-            capped = {k: min(v, caps[k]) for k, v in values[name].items()}
-            out.append(self._message(tx.frame_id, tx.pack(capped), now))
+            counts = values[tx.name]
+            capped = [min(counts[n], cap) for n, cap in zip(names, caps, strict=True)]
+            out.append(self._message(tx.frame_id, tx.pack_values(capped), now))
         return out
 
     def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:

@@ -275,3 +275,14 @@ def test_a_contract_whose_estimate_signals_differ_is_refused() -> None:
     assert isinstance(other, cantools.database.can.Database)
     with pytest.raises(ValueError, match=r"TCU_EstimateA: DBC signals .*'Origin'.* differ from"):
         _core(other)
+
+
+def test_a_contract_whose_health_signals_differ_is_refused() -> None:
+    # The health frames are packed from the counts by signal name: a DBC that names one
+    # otherwise must stop the gateway at start-up, not on the first status tick.
+    text = dbc_path().read_text().replace(" SG_ Reinits :", " SG_ Restarts :")
+    text = text.replace("530 Reinits", "530 Restarts")
+    other = cantools.database.load_string(text, database_format="dbc", strict=True)
+    assert isinstance(other, cantools.database.can.Database)
+    with pytest.raises(ValueError, match=r"TCU_EstimatorHealth: DBC signals .*'Restarts'.* differ from"):
+        _core(other)
