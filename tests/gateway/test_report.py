@@ -137,10 +137,11 @@ def test_a_log_without_rig_frames_is_a_warning_not_bare_nans(
 def test_a_clutch_without_error_samples_is_named(
     tmp_path: Path, rig: RigFrames, echo: str, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # 30 ms of rig traffic: nothing is left after the 0.2 s settling window.
+    # 30 ms of rig traffic: nothing is left after the 0.2 s settling window. The errors
+    # are the report's: a replay without --report, --compare or --plot keeps no series.
     log = tmp_path / "in.log"
     _rig_log(rig, log)
-    assert main(["replay", str(log), "--estimator", "echo"]) == 0
+    assert main(["replay", str(log), "--estimator", "echo", "--report", str(tmp_path / "r.json")]) == 0
     err = capsys.readouterr().err
     for clutch in "AB":
         assert f"warning: clutch {clutch}: no tick after the 0.2 s settling window has both" in err
