@@ -25,6 +25,12 @@ from numpy.typing import NDArray
 
 #: Margin before a deadline below which a loop spins instead of sleeping, s.
 DEFAULT_SPIN = 2e-4
+#: Most ticks of one stall that a gateway loop still runs late, its frames unsent
+#: (:class:`LateTicks`): 0.1 s at 1 kHz, a few ms of catching up at the gateway's tens of
+#: microseconds a tick.
+MAX_LATE_TICKS = 100
+#: Share of a period that a late tick may take for a loop to go on running them.
+LATE_TICK_BUDGET = 0.5
 
 
 class LatenessRecord:
@@ -191,3 +197,61 @@ class Ticker:
             yield self._k, deadline
             self.busy.add(clock() - started)
             self._k = self.plan_next()
+
+
+class LateTicks:
+    """Runs the ticks a stall made a loop miss, late and unsent, while that stays cheap.
+
+    A gateway's estimators then step once a period whatever the machine did, as a replay
+    of the loop's inputs does, and give the same estimates; the frames of those ticks are
+    not sent (a late estimate is worth nothing on the bus) and the ticks stay counted as
+    skipped. A stall longer than ``max_ticks``, or any stall once late ticks have cost
+    more than ``budget`` of a period each (a loop that cannot keep up: catching up would
+    only make its next stall longer), is passed over without running, as a plain
+    :class:`Ticker` does.
+
+    Parameters
+    ----------
+    period : float
+        The loop's period, s.
+    clock : callable
+        Monotonic clock, s: the cost of the late ticks.
+    max_ticks : int
+        Longest stall run, ticks.
+    budget : float
+        Share of ``period`` one late tick may cost, measured over the last stall run.
+    """
+
+    def __init__(
+        self,
+        period: float,
+        clock: Callable[[], float],
+        *,
+        max_ticks: int = MAX_LATE_TICKS,
+        budget: float = LATE_TICK_BUDGET,
+    ) -> None:
+        self.period = period
+        self.clock = clock
+        self.max_ticks = max_ticks
+        self.budget = budget
+        #: Late ticks run so far.
+        self.ran = 0
+        #: Late ticks passed over without running.
+        self.passed = 0
+        #: Cost of one late tick in the last stall run, s.
+        self.cost = 0.0
+
+    def run(self, ticks: range, step: Callable[[int], object]) -> bool:
+        """Call ``step(j)`` for each tick ``j`` of ``ticks`` in order, or for none; say which."""
+        n = len(ticks)
+        if n == 0:
+            return True
+        if n > self.max_ticks or self.cost > self.budget * self.period:
+            self.passed += n
+            return False
+        started = self.clock()
+        for j in ticks:
+            step(j)
+        self.cost = (self.clock() - started) / n
+        self.ran += n
+        return True

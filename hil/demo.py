@@ -20,10 +20,17 @@ nor faulted, so the counts the rig reports are the faults the gateway was sent.
 
 The live table keeps its schedule whatever the loop does: one row per print period of
 demo time, for the first tick that ran in it, with the status and source that tick's
-``TCU_EstimateA/B`` carried; a row whose whole period was skipped says so. A skipped
-tick sends nothing live, while the replay of the capture ticks through the gap and finds
-the inputs timed out: ``report.json`` therefore gives both, the replay's counts per
-status (``runs``) and the estimates the live gateway sent (``live``).
+``TCU_EstimateA/B`` carried; a row whose whole period was skipped says so.
+
+A tick whose deadline the loop missed is skipped as the plant skips its own: the rig
+simulates it without sending its frames, and the gateway runs it late, at its own time
+on the frames sent before its deadline, without sending its frames either
+(:class:`~clutch_gateway.dbc.ticker.LateTicks`; a stall longer than
+:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or a gateway whose late ticks
+cost over half a period, is passed over without running). The replay of the capture,
+which ticks every period, then runs the same core on the same inputs and gives the live
+estimates again. ``report.json`` gives both, the replay's counts per status (``runs``)
+and the estimates the live gateway sent (``live``).
 """
 
 from __future__ import annotations
@@ -50,7 +57,7 @@ from cantools.database.can import Database
 from clutch_gateway.calib.parameters import ParameterError, check_mismatch
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.codec import MessageCodec
-from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.config import GatewayConfig, load_config
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
@@ -144,6 +151,8 @@ class LiveRun:
     faults: tuple[FaultCount, ...]
     #: How long each tick that ran took, from its start to the next wait, s.
     busy: LatenessRecord
+    #: Skipped ticks the gateway still ran late, sending nothing (:class:`LateTicks`).
+    ran_late: int = 0
 
 
 @dataclass(frozen=True)
@@ -164,6 +173,8 @@ class DemoResult:
     live_statuses: Mapping[str, Mapping[str, int]]
     #: How long each tick that ran took, from its start to the next wait, s.
     busy: LatenessRecord
+    #: Skipped ticks the gateway still ran late, sending nothing (:class:`LateTicks`).
+    ran_late: int = 0
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -338,7 +349,7 @@ class Demo:
         return (
             f"demo: scenario {self.scenario.name}, seed {s.seed}, mismatch {s.mismatch:g}, "
             f"estimators {chosen}{faults}\nlive loop skipped {100 * skipped:.1f} % of its ticks "
-            "(no frames sent then; the replay counts those inputs as timed out)"
+            "(no frames sent then, by the rig or the gateway)"
         )
 
     def run_live(
@@ -380,6 +391,17 @@ class Demo:
         if out is not None:
             print(table_header(clutches, self.config.estimators), file=out, flush=True)
         last_now = 0.0
+        late_ticks = LateTicks(TICK, clock)
+
+        def run_late(j: int) -> None:
+            # A tick whose deadline the loop missed, at its own time, its frames unsent. It
+            # sees what was sent before its deadline, as it would have on time: the rig
+            # sends nothing in a stall, the first of them gets the rig's frames of the tick
+            # before. The estimators thus step once a tick, as the replay of the capture does.
+            while (received := gw_bus.recv(timeout=0)) is not None:
+                core.on_frame(received, received.timestamp)
+            core.tick(j * TICK)
+
         # Everything built so far lives to the end of the run: collected once and frozen
         # out of the collector's view, a full collection during the loop (tens of ms with
         # the model and the estimators loaded) scans only what the ticks made.
@@ -415,13 +437,17 @@ class Demo:
                     else:
                         line = format_skipped_row(start * TICK)
                     print(line, file=out, flush=True)
-                # Ticks whose deadline has passed are simulated but neither sent nor estimated.
+                # Ticks whose deadline has passed are simulated by the rig but not sent,
+                # and run late by the gateway, its frames not sent either (overruns).
                 skipped_before = ticker.skipped
                 next_k = ticker.plan_next()
-                if ticker.skipped > skipped_before:
-                    rig.run(ticker.skipped - skipped_before)
-                    core.count_overruns(ticker.skipped - skipped_before)
-                    skipped_since_row += ticker.skipped - skipped_before
+                late = ticker.skipped - skipped_before
+                if late:
+                    rig.run(late)
+                    core.count_overruns(late)
+                    skipped_since_row += late
+                    if next_k < n_total:
+                        late_ticks.run(range(k + 1, next_k), run_late)
                 if next_k < n_total:
                     block = rig.run(1)
                     pending = frames_to_send(framer, faults, block)
@@ -442,8 +468,10 @@ class Demo:
                 bus.shutdown()
         if interrupted:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
-        lateness, busy = ticker.lateness, ticker.busy
-        return LiveRun(n_total, ticker.skipped, lateness, self.capture, core.counts(), faults.counts(), busy)
+        lateness, busy, counts = ticker.lateness, ticker.busy, core.counts()
+        return LiveRun(
+            n_total, ticker.skipped, lateness, self.capture, counts, faults.counts(), busy, late_ticks.ran
+        )
 
     def finish(self, live: LiveRun) -> DemoResult:
         """Replay the capture, write the report and the plot, compare live with replayed.
@@ -485,6 +513,7 @@ class Demo:
             result,
             statuses,
             live.busy,
+            live.ran_late,
         )
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
@@ -498,12 +527,13 @@ class Demo:
             "ticks": live.ticks,
             "ticks_run": live.ticks - live.overruns,
             "ticks_skipped": live.overruns,
+            "ticks_skipped_run_late": live.ran_late,
             "skipped_percent": 100.0 * live.overruns / live.ticks,
             "lateness_us": {"p50": p50 * 1e6, "p99": p99 * 1e6, "max": worst * 1e6},
             "estimates_sent_by_status": statuses,
             "note": (
-                "the live gateway sends nothing on a tick it skipped; the replay of the capture "
-                "(runs) ticks every period and counts the inputs of those ticks as timed out"
+                "the live gateway sends nothing on a tick it skipped; it runs it late unless the "
+                "stall was too long (ticks_skipped_run_late), as the replay of the capture (runs) does"
             ),
         }
 
@@ -585,9 +615,10 @@ def _live_vs_replay(
     capture's first frame, the gateway's answer at the first deadline, so both grids are
     the same and each tick sees the same frames: where no tick was skipped the two are the
     same code on the same inputs, and differ by at most half the frame's resolution of
-    0.1 kPa (the live value is decoded from the capture, the replayed one is not). After a
-    skipped stretch they part for a while, as the replay steps through the gap tick by
-    tick and the live gateway took it as one step.
+    0.1 kPa (the live value is decoded from the capture, the replayed one is not). The
+    gateway runs the ticks it skipped late, so this holds across them; only after a
+    stall it passed over without running do they part for a while, as the replay steps
+    through the gap tick by tick and the live gateway took it as one step.
     """
     out = {}
     valued = (Status.OK, Status.DEGRADED)
@@ -606,7 +637,8 @@ def _summary(result: DemoResult) -> list[str]:
     p50, p99, worst = result.percentiles()
     lines = [
         f"gateway loop: {result.ticks} ticks, ran {result.ticks - result.overruns}, skipped "
-        f"{result.overruns} ({100 * result.overrun_fraction:.1f} %, overruns); lateness p50 "
+        f"{result.overruns} ({100 * result.overrun_fraction:.1f} %, overruns; {result.ran_late} of them "
+        f"run late, unsent); lateness p50 "
         f"{p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
     ]
     sent = "; ".join(
@@ -628,7 +660,7 @@ def overrun_warning(result: DemoResult) -> str | None:
     return (
         f"warning: the loop skipped {100 * result.overrun_fraction:.1f} % of its {TICK * 1e3:g} ms ticks "
         f"(above {100 * OVERRUN_WARNING:g} %): this machine did not keep the schedule; nothing was sent "
-        "on those ticks, and the replay in the report counts their inputs as timed out"
+        "on those ticks"
     )
 
 

@@ -11,7 +11,7 @@ import threading
 import numpy as np
 import pytest
 
-from clutch_gateway.dbc.ticker import LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import LATE_TICK_BUDGET, LatenessRecord, LateTicks, Ticker
 
 PERIOD = 1e-3
 
@@ -161,3 +161,48 @@ def test_the_work_of_each_tick_is_recorded_from_its_start_to_the_next_wait() -> 
     # Tick 3 took 2.5 periods: tick 4, the last, is skipped; each tick that ran is recorded.
     np.testing.assert_allclose(ticker.busy.samples(), [0.0, 0.3 * PERIOD, 0.0, 2.5 * PERIOD], atol=1e-12)
     assert ticker.busy.maximum == pytest.approx(2.5 * PERIOD)
+
+
+class _Clock:
+    """Advances by ``cost`` s each tick stepped, 1 us per reading."""
+
+    def __init__(self, cost: float) -> None:
+        self.t, self.cost = 0.0, cost
+
+    def __call__(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+
+def test_late_ticks_run_in_order_while_they_are_cheap_and_the_stall_short() -> None:
+    clock = _Clock(1e-4)
+    late = LateTicks(1e-3, clock, max_ticks=5)
+    stepped: list[int] = []
+
+    def step(j: int) -> None:
+        stepped.append(j)
+        clock.t += clock.cost
+
+    assert late.run(range(3, 3), step) and stepped == []
+    assert late.run(range(10, 13), step) and stepped == [10, 11, 12]
+    # Longer than max_ticks: passed over, none run.
+    assert not late.run(range(20, 26), step) and stepped == [10, 11, 12]
+    assert late.run(range(30, 35), step) and stepped[-5:] == [30, 31, 32, 33, 34]
+    assert (late.ran, late.passed) == (8, 6)
+
+
+def test_late_ticks_stop_running_once_they_cost_more_than_their_budget() -> None:
+    # A loop whose ticks take 0.6 of a period: the first stall is run, and shows it;
+    # catching up again would only make the next stall longer.
+    clock = _Clock(6e-4)
+    late = LateTicks(1e-3, clock)
+    stepped: list[int] = []
+
+    def step(j: int) -> None:
+        stepped.append(j)
+        clock.t += clock.cost
+
+    assert late.run(range(1, 3), step)
+    assert late.cost > LATE_TICK_BUDGET * 1e-3
+    assert not late.run(range(5, 6), step)
+    assert stepped == [1, 2] and (late.ran, late.passed) == (2, 1)

@@ -17,6 +17,7 @@ import can
 import pytest
 
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.ticker import MAX_LATE_TICKS
 from clutch_gateway.gateway.estimators.base import Estimate, Source, Status
 from clutch_gateway.gateway.logcheck import check_log
 from clutch_gateway.hil import demo as demo_module
@@ -205,3 +206,68 @@ def test_ctrl_c_while_the_plot_is_written_keeps_the_capture_and_report_only(
     assert caught.value.line().startswith("interrupted while writing the report and plot, after the whole")
     assert json.loads((tmp_path / "report.json").read_text())["live"]["ticks"] == 300
     assert not (tmp_path / "plot.png").exists()
+
+
+def test_ticks_skipped_in_a_short_stall_run_late_unsent_and_replay_to_the_live_estimates(
+    tmp_path: Path,
+) -> None:
+    # Sleeps 301 and 901 lose 20 ms each: about 20 ticks after each are skipped. They used
+    # to be neither sent nor run, so the next tick stepped the estimators over 21 ms where
+    # the replay of the capture steps every 1 ms, and the two parted by up to 0.01 MPa.
+    # Now the gateway runs them late, each at its own time, and sends nothing for them.
+    fake = FakeTime(stalls={301: 0.02, 901: 0.02})
+    result = run_demo(
+        DemoSettings(duration=1.2, out_dir=tmp_path, scenario="step", seed=1),
+        clock=fake.clock,
+        sleep=fake.sleep,
+    )
+    assert 30 <= result.overruns <= 40 and result.ran_late == result.overruns
+    assert check_log(_DB, result.capture).out_of_order == 0
+    sent_ticks = set()
+    with can.LogReader(str(result.capture)) as reader:
+        for msg in reader:
+            if msg.arbitration_id == _ESTIMATE["A"].frame_id:
+                sent_ticks.add(round(msg.timestamp * 1000))
+    assert len(sent_ticks) == 1200 - result.overruns and 310 not in sent_ticks
+    # Every tick stepped live as in the replay, which ticks once more, at the stop frame.
+    for c in "AB":
+        assert result.counts.clutches[c].steps + 1 == result.replayed.counts.clutches[c].steps
+    assert all(diff <= 0.5e-4 + 1e-12 for diff in result.live_vs_replay.values()), result.live_vs_replay
+
+
+def test_a_stall_longer_than_the_late_ticks_run_is_skipped_without_running(tmp_path: Path) -> None:
+    # 0.25 s (249 ticks, above MAX_LATE_TICKS): the gateway does not run them, so a loop
+    # whose ticks all take longer than its period cannot spend ever longer catching up.
+    assert MAX_LATE_TICKS < 249
+    fake = FakeTime(stalls={151: 0.25})
+    result = run_demo(
+        DemoSettings(duration=0.6, out_dir=tmp_path, scenario="step"), clock=fake.clock, sleep=fake.sleep
+    )
+    assert result.overruns == 249 and result.ran_late == 0
+    # The replay steps its estimators through the stall while their inputs last; live did not.
+    for c in "AB":
+        assert result.counts.clutches[c].steps + 1 < result.replayed.counts.clutches[c].steps
+
+
+def test_a_gateway_slower_than_its_period_still_sends(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Every gateway tick takes 1.5 periods of the fake clock. Were late ticks always run,
+    # each catch-up would make the next stall longer, up to MAX_LATE_TICKS, and one tick
+    # in thirty would be sent (65 of 2000); after the first catch-up costs more than half
+    # a period a tick, stalls are skipped without running, as before: every other tick.
+    fake = FakeTime()
+    tick = demo_module.GatewayCore.tick
+
+    def slow_tick(self: demo_module.GatewayCore, now: float) -> list[can.Message]:
+        fake.t += 1.5e-3
+        return tick(self, now)
+
+    monkeypatch.setattr(demo_module.GatewayCore, "tick", slow_tick)
+    result = run_demo(
+        DemoSettings(duration=2.0, out_dir=tmp_path, scenario="step"), clock=fake.clock, sleep=fake.sleep
+    )
+    ran = result.ticks - result.overruns
+    assert sum(result.live_statuses["A"].values()) == ran
+    assert ran >= result.ticks // 3
+    assert 1 <= result.ran_late <= 2
