@@ -10,6 +10,11 @@ and what the kernel then cannot hold it drops and counts), runs
 When a tick ends after the next deadline has passed, the loop runs the newest tick
 that is due and skips the ones in between, counting them as overruns: estimates of
 instants already past are worth nothing, and a burst of them would only load the bus.
+It still runs the skipped ticks first, late, each at its own time and on what it drains,
+sending none of their frames (:class:`~clutch_gateway.dbc.ticker.LateTicks`), so that
+the estimators step once a period as in a replay; a stall longer than
+:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or any once late ticks cost
+more than half a period (a loop that cannot keep up), is passed over without running.
 The core runs on loop time, ``k / rate_hz`` s since the first deadline, as a replay runs
 on log time since the first frame: frames received are given to it at the time of the
 tick that drains them, and its periodic frames are due on the same grid whatever the
@@ -41,7 +46,7 @@ from typing import Any, Protocol
 import can
 from cantools.database.can import Database
 
-from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
 from clutch_gateway.gateway.bus_errors import BusErrorCounts, BusErrorTracker
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
@@ -253,6 +258,8 @@ class GatewayRunSummary:
     lateness: LatenessRecord
     counts: GatewayCounts
     bus_errors: BusErrorCounts = field(default_factory=BusErrorCounts)
+    #: Of the overruns, the ticks run late with their frames unsent (:class:`LateTicks`).
+    ran_late: int = 0
 
     @property
     def max_lateness(self) -> float:
@@ -348,20 +355,8 @@ def run_gateway(
         core.count_overruns(ticker.skipped - overruns_told)
         overruns_told = ticker.skipped
 
-    deadline: float | None = None
-    now = 0.0
-    # What start-up built (the estimators, the DBC, python-can) lives as long as the loop:
-    # collected once and frozen out of the collector's view, a full collection during the
-    # run scans only what the ticks made instead of pausing a tick for tens of ms.
-    gc.collect()
-    gc.freeze()
-    for k, deadline in ticker:
-        # The core runs on loop time, s since the first deadline: the monotonic clock
-        # counts from boot, and at 2**22 s (48 days) a float of it no longer resolves the
-        # microseconds by which the core's periodic frames are scheduled.
-        now = k / core.config.rate_hz
-        count_overruns()
-        receive_until = deadline + RECEIVE_BUDGET * period
+    def receive(now: float, deadline: float, until: float) -> None:
+        nonlocal received
         while True:
             try:
                 msg = bus.recv(timeout=0)
@@ -374,8 +369,36 @@ def run_gateway(
             if msg.is_error_frame:
                 progress.bus_errors.on_error_frame(msg, deadline)
             core.on_frame(msg, now)
-            if clock() >= receive_until:
+            if clock() >= until:
                 break
+
+    late_ticks = LateTicks(period, clock)
+
+    def run_late(j: int) -> None:
+        # A skipped tick, at its own loop time and on what it drains (within the same
+        # budget from its start), its frames unsent.
+        late = j / core.config.rate_hz
+        started = clock()
+        receive(late, started, started + RECEIVE_BUDGET * period)
+        core.tick(late)
+
+    deadline: float | None = None
+    now = 0.0
+    previous = -1
+    # What start-up built (the estimators, the DBC, python-can) lives as long as the loop:
+    # collected once and frozen out of the collector's view, a full collection during the
+    # run scans only what the ticks made instead of pausing a tick for tens of ms.
+    gc.collect()
+    gc.freeze()
+    for k, deadline in ticker:
+        # The core runs on loop time, s since the first deadline: the monotonic clock
+        # counts from boot, and at 2**22 s (48 days) a float of it no longer resolves the
+        # microseconds by which the core's periodic frames are scheduled.
+        now = k / core.config.rate_hz
+        count_overruns()
+        late_ticks.run(range(previous + 1, k), run_late)
+        previous = k
+        receive(now, deadline, deadline + RECEIVE_BUDGET * period)
         drops = getattr(bus, "kernel_drops", 0)
         if drops > drops_told:
             told = dropped.tell(f"receive queue full: the kernel dropped {drops - drops_told} frames "
@@ -409,4 +432,5 @@ def run_gateway(
         ticker.lateness,
         core.counts(),
         progress.bus_errors.counts(),
+        late_ticks.ran,
     )

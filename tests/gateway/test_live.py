@@ -13,6 +13,7 @@ import can
 import cantools
 import pytest
 
+from clutch_gateway.dbc.ticker import MAX_LATE_TICKS
 from clutch_gateway.gateway.cli import main
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.core import GatewayCore, GatewayState
@@ -77,11 +78,12 @@ def _core(db: cantools.database.can.Database, **kw: Any) -> GatewayCore:
 
 def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> None:
     clock, stop = FakeClock(), threading.Event()
-    bus = FakeBus(clock, stop, ticks=8, stall_at=4, stall=3.5 * PERIOD)
+    # Ten drains: eight ticks sent, and the two skipped ones run late (each drains too).
+    bus = FakeBus(clock, stop, ticks=10, stall_at=4, stall=3.5 * PERIOD)
     core = _core(db)
     summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
     # Tick 3 ends 3.5 periods late: tick 6 is the newest due, so it runs at once and
-    # ticks 4 and 5 are skipped.
+    # ticks 4 and 5 are skipped (run late, nothing sent).
     t0 = bus.sent[0].timestamp
     est_a = db.get_message_by_name("TCU_EstimateA").frame_id
     ran = [round((m.timestamp - t0) / PERIOD) for m in bus.sent if m.arbitration_id == est_a]
@@ -93,6 +95,47 @@ def test_overruns_are_skipped_not_burst(db: cantools.database.can.Database) -> N
     assert p50 < 1e-6
     final = db.get_message_by_name("TCU_GatewayStatus").decode(bus.sent[-1].data)
     assert final["State"] == "stopping" and final["Overruns"] == 2
+
+
+class RecordingCore(GatewayCore):
+    """A core noting the loop time of every tick it runs."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.times: list[float] = []
+
+    def tick(self, now: float) -> list[can.Message]:
+        self.times.append(now)
+        return super().tick(now)
+
+
+def test_skipped_ticks_run_late_in_order_their_frames_unsent(db: cantools.database.can.Database) -> None:
+    # As above, ticks 4 and 5 are skipped; they used to be not run at all, so the
+    # estimators stepped 3 periods at tick 6 where a replay steps one at a time.
+    clock, stop = FakeClock(), threading.Event()
+    bus = FakeBus(clock, stop, ticks=10, stall_at=4, stall=3.5 * PERIOD)
+    cfg = GatewayConfig(rate_hz=RATE)
+    core = RecordingCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
+    summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    assert [round(t / PERIOD) for t in core.times] == list(range(10))
+    est_a = db.get_message_by_name("TCU_EstimateA").frame_id
+    t0 = bus.sent[0].timestamp
+    sent = [round((m.timestamp - t0) / PERIOD) for m in bus.sent if m.arbitration_id == est_a]
+    assert sent == [0, 1, 2, 3, 6, 7, 8, 9]
+    assert summary.overruns == 2 and summary.ran_late == 2
+
+
+def test_a_stall_beyond_the_late_ticks_run_is_skipped_without_running(
+    db: cantools.database.can.Database,
+) -> None:
+    clock, stop = FakeClock(), threading.Event()
+    bus = FakeBus(clock, stop, ticks=8, stall_at=4, stall=(MAX_LATE_TICKS + 2.5) * PERIOD)
+    cfg = GatewayConfig(rate_hz=RATE)
+    core = RecordingCore(db, cfg, estimator_instances={c: EchoPS4(c, RATE, cfg) for c in "AB"})
+    summary = run_gateway(core, cast(can.BusABC, bus), stop=stop, clock=clock, sleep=clock.sleep, spin=0.0)
+    skipped = MAX_LATE_TICKS + 1
+    assert summary.overruns == skipped and summary.ran_late == 0
+    assert [round(t / PERIOD) for t in core.times][:5] == [0, 1, 2, 3, 4 + skipped]
 
 
 class FreezeWatch:
