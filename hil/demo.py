@@ -56,6 +56,7 @@ from cantools.database.can import Database
 
 from clutch_gateway.calib.parameters import ParameterError, check_mismatch
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.candump import CandumpWriter
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
 from clutch_gateway.dbc.units import PA_PER_MPA
@@ -381,7 +382,8 @@ class Demo:
         # preserve_timestamps: the frames keep demo time instead of the wall clock's.
         rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
         gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        writer = can.Logger(str(self.capture))
+        # python-can's candump writer, byte for byte, formatting into blocks written together.
+        writer = CandumpWriter(self.capture)
         record = writer.on_message_received
 
         n_total = round(settings.duration / TICK)
