@@ -10,7 +10,8 @@ prints the ticks skipped because the loop was late, the lateness of the ticks ag
 their deadlines (p50/p99/max), the work of each tick (its wall time from its start to
 the next wait: the loop's CPU per tick when nothing preempts it), the garbage
 collections during the live loop and their longest pause, and the largest difference
-between the estimates sent live and those of the replayed capture. ``--load`` runs a
+between the estimates sent live and those of the replayed capture (the skipped ticks the
+gateway ran late, unsent, step its estimators as the replay does). ``--load`` runs a
 CPU-bound process (``python -c 'while True: pass'``) for the whole run, as a busy
 machine would, and stops it at the end. As a baseline in the same process, the same
 deadline loop with nothing to do. Asserts nothing.
@@ -105,7 +106,8 @@ def main() -> None:
     load = ", a CPU-bound process alongside" if args.load else ""
     print(f"demo {args.seconds:g} s ({args.scenario}{load}):")
     print(
-        f"  skipped {result.overruns} of {result.ticks} ticks ({100 * result.overrun_fraction:.2f} %); "
+        f"  skipped {result.overruns} of {result.ticks} ticks ({100 * result.overrun_fraction:.2f} %; "
+        f"{result.ran_late} of them run late, unsent); "
         f"lateness {describe(result.lateness)}"
     )
     print(f"  work per tick: {work(result.busy)}")
