@@ -130,7 +130,10 @@ def test_every_count_is_exported_and_matches_the_summary(
     }.items():
         assert total(f"clutch_gateway_{name}_total") == value, name
     steps = {k[1]: v for k, v in m.items() if k[0] == "clutch_gateway_estimator_steps_total"}
-    assert steps == {(("clutch", "A"),): summary.ticks, (("clutch", "B"),): summary.ticks}
+    # The two overruns are run late (their frames unsent): the estimators step on them too.
+    stepped = summary.ticks + summary.ran_late
+    assert summary.ran_late == 2
+    assert steps == {(("clutch", "A"),): stepped, (("clutch", "B"),): stepped}
     assert m[("clutch_gateway_other_frames_total", (("kind", "error"),))] == c.inputs.error_frames == 1
     assert m[("clutch_gateway_bus_error_frames_total", (("class", "bus-off"),))] == 1
     assert m[("clutch_gateway_bus_off_total", ())] == 1
