@@ -205,10 +205,11 @@ class LateTicks:
     A gateway's estimators then step once a period whatever the machine did, as a replay
     of the loop's inputs does, and give the same estimates; the frames of those ticks are
     not sent (a late estimate is worth nothing on the bus) and the ticks stay counted as
-    skipped. A stall longer than ``max_ticks``, or any stall once late ticks have cost
-    more than ``budget`` of a period each (a loop that cannot keep up: catching up would
-    only make its next stall longer), is passed over without running, as a plain
-    :class:`Ticker` does.
+    skipped. A stall longer than ``max_ticks`` is passed over without running, as a plain
+    :class:`Ticker` does; so is the stall after one whose late ticks cost more than
+    ``budget`` of a period each (a loop that cannot keep up, whose catching up would only
+    make its next stall longer), and the one after that is tried again (the cost may
+    have been a preemption in the middle of catching up).
 
     Parameters
     ----------
@@ -238,7 +239,7 @@ class LateTicks:
         self.ran = 0
         #: Late ticks passed over without running.
         self.passed = 0
-        #: Cost of one late tick in the last stall run, s.
+        #: Cost of one late tick in the last stall run, s (0 after a stall passed over).
         self.cost = 0.0
 
     def run(self, ticks: range, step: Callable[[int], object]) -> bool:
@@ -248,6 +249,7 @@ class LateTicks:
             return True
         if n > self.max_ticks or self.cost > self.budget * self.period:
             self.passed += n
+            self.cost = 0.0
             return False
         started = self.clock()
         for j in ticks:

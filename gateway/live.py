@@ -13,8 +13,9 @@ instants already past are worth nothing, and a burst of them would only load the
 It still runs the skipped ticks first, late, each at its own time and on what it drains,
 sending none of their frames (:class:`~clutch_gateway.dbc.ticker.LateTicks`), so that
 the estimators step once a period as in a replay; a stall longer than
-:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or any once late ticks cost
-more than half a period (a loop that cannot keep up), is passed over without running.
+:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or the one after a stall whose
+late ticks cost more than half a period each (a loop that cannot keep up), is passed
+over without running.
 The core runs on loop time, ``k / rate_hz`` s since the first deadline, as a replay runs
 on log time since the first frame: frames received are given to it at the time of the
 tick that drains them, and its periodic frames are due on the same grid whatever the

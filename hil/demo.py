@@ -26,8 +26,8 @@ A tick whose deadline the loop missed is skipped as the plant skips its own: the
 simulates it without sending its frames, and the gateway runs it late, at its own time
 on the frames sent before its deadline, without sending its frames either
 (:class:`~clutch_gateway.dbc.ticker.LateTicks`; a stall longer than
-:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or a gateway whose late ticks
-cost over half a period, is passed over without running). The replay of the capture,
+:data:`~clutch_gateway.dbc.ticker.MAX_LATE_TICKS` ticks, or the one after a stall whose
+late ticks cost over half a period each, is passed over without running). The replay of the capture,
 which ticks every period, then runs the same core on the same inputs and gives the live
 estimates again. ``report.json`` gives both, the replay's counts per status (``runs``)
 and the estimates the live gateway sent (``live``).

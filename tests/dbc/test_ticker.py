@@ -193,7 +193,8 @@ def test_late_ticks_run_in_order_while_they_are_cheap_and_the_stall_short() -> N
 
 def test_late_ticks_stop_running_once_they_cost_more_than_their_budget() -> None:
     # A loop whose ticks take 0.6 of a period: the first stall is run, and shows it;
-    # catching up again would only make the next stall longer.
+    # catching up on the next would only make the one after longer. The one after that
+    # is tried again: a preemption while catching up costs one stall, not the run's.
     clock = _Clock(6e-4)
     late = LateTicks(1e-3, clock)
     stepped: list[int] = []
@@ -206,3 +207,6 @@ def test_late_ticks_stop_running_once_they_cost_more_than_their_budget() -> None
     assert late.cost > LATE_TICK_BUDGET * 1e-3
     assert not late.run(range(5, 6), step)
     assert stepped == [1, 2] and (late.ran, late.passed) == (2, 1)
+    clock.cost = 1e-4
+    assert late.run(range(8, 10), step) and stepped == [1, 2, 8, 9]
+    assert late.run(range(12, 13), step) and (late.ran, late.passed) == (5, 1)
