@@ -8,14 +8,14 @@ or a :class:`clutch_gateway.calib.parameters.ParameterError`; the CLI turns it i
 
 from __future__ import annotations
 
-import clutch_gateway.calib.parameters
+from clutch_gateway.calib import parameters as calib_parameters
 
 
 class PlantError(Exception):
     """Base class of every error raised by the rig emulator."""
 
 
-class ParameterError(PlantError, clutch_gateway.calib.parameters.ParameterError):
+class ParameterError(PlantError, calib_parameters.ParameterError):
     """A parameter set is unusable by a model of the rig (file-level errors are
     :class:`clutch_gateway.calib.parameters.ParameterError`, of which this is a kind).
 
