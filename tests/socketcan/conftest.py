@@ -167,6 +167,17 @@ class GuestRun:
         return "\n".join([*kept, *self.stderr.splitlines()[-20:]])
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_code() -> None:
+    """Replaces the suite's up-front load of every compiled function, for these tests only.
+
+    They run the plant, whose compiled code the rig logs' recording loads (for the guest's
+    portable target, :data:`GUEST_NUMBA_ENV`), and the plain-Python ``valve`` estimator. In
+    the emulated guest the suite's fixture compiled the UKF's kernel, which no test here
+    runs, for several minutes.
+    """
+
+
 @pytest.fixture
 def guest_run(request: pytest.FixtureRequest) -> GuestRun:
     if VCAN_MISSING is None:
