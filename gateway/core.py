@@ -206,11 +206,17 @@ class GatewayCore:
         """Record ``n`` ticks the loop skipped because it was late."""
         self.overruns += n
 
-    def tick(self, now: float) -> list[can.Message]:
+    def tick(self, now: float, *, send: bool = True) -> list[can.Message]:
         """Step the estimators due at ``now`` and return the frames to send, in ID order.
 
         An estimator slower than the loop is stepped, and its frame sent, on every n-th
         tick (n = loop rate / estimator rate); :attr:`last_estimates` holds its latest.
+
+        With ``send`` False (a tick a loop runs late, its deadline missed, so that the
+        estimators step once a period as in a replay) the estimators step but nothing is
+        sealed: no frame, no E2E counter advanced (a receiver would count the gap as
+        lost frames), and the status slot left to the next tick sent, which sends one
+        status frame for the slots missed.
         """
         self.inputs.poll(now)
         out = []
@@ -220,10 +226,11 @@ class GatewayCore:
                 continue
             estimate = self._estimate(clutch, est, now)
             self.last_estimates[clutch] = estimate
-            out.append(self._estimate_frame(tx, estimate, now))
+            if send:
+                out.append(self._estimate_frame(tx, estimate, now))
         self._ticks = ticks + 1
         self.state = self._judge()
-        if self._status_due(now):
+        if send and self._status_due(now):
             # One reading of the counts for the three frames: the status tick is one in a
             # hundred, the slowest, and so the one that sets the 99th percentile.
             inputs = self.inputs.counts()

@@ -381,7 +381,7 @@ def run_gateway(
         late = j / core.config.rate_hz
         started = clock()
         receive(late, started, started + RECEIVE_BUDGET * period)
-        core.tick(late)
+        core.tick(late, send=False)
 
     deadline: float | None = None
     now = 0.0

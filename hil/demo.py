@@ -402,7 +402,7 @@ class Demo:
             # before. The estimators thus step once a tick, as the replay of the capture does.
             while (received := gw_bus.recv(timeout=0)) is not None:
                 core.on_frame(received, received.timestamp)
-            core.tick(j * TICK)
+            core.tick(j * TICK, send=False)
 
         # Everything built so far lives to the end of the run: collected once and frozen
         # out of the collector's view, a full collection during the loop (tens of ms with

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import can
@@ -140,6 +141,34 @@ def test_status_every_period_on_an_absolute_schedule(db: cantools.database.can.D
     times = [1.0 + k * PERIOD for k in range(351) if k not in (100, 101)]  # two ticks skipped
     stamps = [m.timestamp for t in times for m in core.tick(t) if m.arbitration_id == status_id]
     assert stamps == pytest.approx([1.0, 1.102, 1.2, 1.3])
+
+
+def test_a_tick_run_late_steps_the_estimators_and_seals_nothing(
+    db: cantools.database.can.Database, rig: RigFrames
+) -> None:
+    # Ticks 100 and 101 are run late, unsent: their estimates are stepped, no frame is
+    # sealed (the E2E counters of the frames sent run on without a gap, which a receiver
+    # would count as lost frames), and the status slot due at tick 100 goes out with the
+    # next tick sent, as after ticks skipped outright.
+    core = _core(db)
+    status_id = db.get_message_by_name("TCU_GatewayStatus").frame_id
+    est_a = db.get_message_by_name("TCU_EstimateA")
+    sent: list[can.Message] = []
+    for k in range(351):
+        t = 1.0 + k * PERIOD
+        for msg in rig.tick(k, t - PERIOD):
+            core.on_frame(msg, msg.timestamp)
+        late = k in (100, 101)
+        out = core.tick(t, send=not late)
+        if late:
+            assert out == []
+            assert core.estimators["A"].stats.steps == k + 1
+        sent.extend(out)
+    stamps = [m.timestamp for m in sent if m.arbitration_id == status_id]
+    assert stamps == pytest.approx([1.0, 1.102, 1.2, 1.3])
+    counters = [est_a.decode(m.data)["Counter"] for m in sent if m.arbitration_id == est_a.frame_id]
+    assert len(counters) == 349
+    assert {(b - a) % 16 for a, b in itertools.pairwise(counters)} == {1}
 
 
 def test_one_estimator_raising_leaves_the_other_running(

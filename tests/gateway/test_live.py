@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import itertools
 import os
 import signal
 import threading
@@ -104,9 +105,9 @@ class RecordingCore(GatewayCore):
         super().__init__(*args, **kwargs)
         self.times: list[float] = []
 
-    def tick(self, now: float) -> list[can.Message]:
+    def tick(self, now: float, *, send: bool = True) -> list[can.Message]:
         self.times.append(now)
-        return super().tick(now)
+        return super().tick(now, send=send)
 
 
 def test_skipped_ticks_run_late_in_order_their_frames_unsent(db: cantools.database.can.Database) -> None:
@@ -123,6 +124,10 @@ def test_skipped_ticks_run_late_in_order_their_frames_unsent(db: cantools.databa
     sent = [round((m.timestamp - t0) / PERIOD) for m in bus.sent if m.arbitration_id == est_a]
     assert sent == [0, 1, 2, 3, 6, 7, 8, 9]
     assert summary.overruns == 2 and summary.ran_late == 2
+    # Nothing of the late ticks was sealed: the counters sent run on without a gap.
+    est_msg = db.get_message_by_name("TCU_EstimateA")
+    counters = [est_msg.decode(m.data)["Counter"] for m in bus.sent if m.arbitration_id == est_a]
+    assert {(b - a) % 16 for a, b in itertools.pairwise(counters)} == {1}
 
 
 def test_a_stall_beyond_the_late_ticks_run_is_skipped_without_running(

@@ -259,9 +259,9 @@ def test_a_gateway_slower_than_its_period_still_sends(
     fake = FakeTime()
     tick = demo_module.GatewayCore.tick
 
-    def slow_tick(self: demo_module.GatewayCore, now: float) -> list[can.Message]:
+    def slow_tick(self: demo_module.GatewayCore, now: float, *, send: bool = True) -> list[can.Message]:
         fake.t += 1.5e-3
-        return tick(self, now)
+        return tick(self, now, send=send)
 
     monkeypatch.setattr(demo_module.GatewayCore, "tick", slow_tick)
     result = run_demo(
