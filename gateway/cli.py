@@ -429,7 +429,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
     config = _config(args, ("skip_bad",))
     phases = _check_replay_outputs(args, config)
-    _warm_up(load_database(), [config, *_compare_configs(config, args.compare or "").values()])
+    # One parse of the contract for the warm-up and every replay of the command.
+    db = load_database()
+    _warm_up(db, [config, *_compare_configs(config, args.compare or "").values()])
     with interruptible() as stop:
         with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
             # The series (some 84 bytes a tick) are kept only for what reads them.
@@ -437,6 +439,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 args.log,
                 args.out,
                 config,
+                db=db,
                 channel=args.channel,
                 stop=stop,
                 progress=update,
@@ -456,7 +459,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
         for warning in replay_warnings(result):
             log.warning("%s", warning)
-        doc = _report(args, config, result, phases, stop) if args.report or args.compare else None
+        doc = _report(args, db, config, result, phases, stop) if args.report or args.compare else None
         if doc is None and (args.report or args.compare):
             return EXIT_INTERRUPTED
     # Files first: a reader that closes stdout early (| head) must not cost them.
@@ -568,6 +571,7 @@ def _compare_configs(config: GatewayConfig, names: str) -> dict[str, GatewayConf
 
 def _report(
     args: argparse.Namespace,
+    db: Database,
     config: GatewayConfig,
     result: ReplayResult,
     phases: dict[str, tuple[float, float]] | None,
@@ -582,7 +586,9 @@ def _report(
     for name, cfg in _compare_configs(config, args.compare or "").items():
         log.info("replaying %s with %s for --compare", args.log, name)
         with progress(args.quiet, f"compare {name}", _BAR) as update:
-            results[name] = replay(args.log, None, cfg, channel=args.channel, stop=stop, progress=update)
+            results[name] = replay(
+                args.log, None, cfg, db=db, channel=args.channel, stop=stop, progress=update
+            )
         if results[name].interrupted:
             log.warning(
                 "interrupted in the --compare replay with %s at log time %.6f s; %sno report or plot written",
