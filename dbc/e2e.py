@@ -24,8 +24,10 @@ CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
 
 _POLY = 0x2F
-_INIT = 0xFF
-_XOR_OUT = 0xFF
+#: Initial value of the CRC.
+CRC_INIT = 0xFF
+#: Final XOR of the CRC.
+CRC_XOR_OUT = 0xFF
 
 
 def _crc8h2f_table() -> np.ndarray:
@@ -38,8 +40,9 @@ def _crc8h2f_table() -> np.ndarray:
     return table
 
 
-_TABLE = _crc8h2f_table()
-_TABLE_LIST = [int(v) for v in _TABLE]
+#: The CRC-8H2F table, one entry per byte value.
+CRC_TABLE = _crc8h2f_table()
+_CRC_LIST = [int(v) for v in CRC_TABLE]
 
 
 def data_id(message: Message) -> int:
@@ -56,18 +59,18 @@ def data_id(message: Message) -> int:
 
 def profile2_crc(payload: bytes | bytearray, data_id_: int) -> int:
     """Profile 2 CRC of one frame (byte 0 is not covered)."""
-    crc = _INIT
+    crc = CRC_INIT
     for b in payload[1:]:
-        crc = _TABLE_LIST[crc ^ b]
-    return _TABLE_LIST[crc ^ data_id_] ^ _XOR_OUT
+        crc = _CRC_LIST[crc ^ b]
+    return _CRC_LIST[crc ^ data_id_] ^ CRC_XOR_OUT
 
 
 def profile2_crc_block(payloads: np.ndarray, data_id_: int) -> np.ndarray:
     """Profile 2 CRCs of a block of frames, ``payloads`` of shape ``(n, length)`` uint8."""
-    crc = np.full(payloads.shape[0], _INIT, dtype=np.uint8)
+    crc = np.full(payloads.shape[0], CRC_INIT, dtype=np.uint8)
     for col in range(1, payloads.shape[1]):
-        crc = _TABLE[crc ^ payloads[:, col]]
-    out: np.ndarray = _TABLE[crc ^ np.uint8(data_id_)] ^ np.uint8(_XOR_OUT)
+        crc = CRC_TABLE[crc ^ payloads[:, col]]
+    out: np.ndarray = CRC_TABLE[crc ^ np.uint8(data_id_)] ^ np.uint8(CRC_XOR_OUT)
     return out
 
 

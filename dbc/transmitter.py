@@ -20,9 +20,35 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 from cantools.database.can import Message
+from numba import njit
 
 from clutch_gateway.dbc.codec import MessageCodec
-from clutch_gateway.dbc.e2e import COUNTER_MODULO, profile2_crc
+from clutch_gateway.dbc.e2e import COUNTER_MODULO, CRC_INIT, CRC_TABLE, CRC_XOR_OUT, profile2_crc
+
+#: Longest payload :func:`_seal_in_range` packs: its word is 64 bits.
+_WORD_BYTES = 8
+
+
+@njit(cache=True, error_model="numpy")
+def _seal_in_range(plan, values, counter_word, length, data_id_):  # type: ignore[no-untyped-def]
+    """``(True, word)``: the sealed payload of ``values`` by ``plan``; ``(False, 0)`` if one is out of range.
+
+    ``plan`` holds one row ``(min, max, offset, scale, start bit)`` per data signal,
+    ``values`` their physical values, ``counter_word`` the counter in place. The
+    arithmetic is :meth:`~clutch_gateway.dbc.codec.MessageCodec.encode_values`' (numba's
+    ``round`` rounds half to even, as Python's does), so the same bytes; a value outside
+    its range, or NaN, leaves the clamping and the refusal to the caller.
+    """
+    word = np.uint64(counter_word)
+    for i in range(len(values)):
+        v = values[i]
+        if not plan[i, 0] <= v <= plan[i, 1]:
+            return False, np.uint64(0)
+        word |= np.uint64(round((v - plan[i, 2]) / plan[i, 3])) << np.uint64(plan[i, 4])
+    crc = np.uint64(CRC_INIT)
+    for j in range(1, length):
+        crc = np.uint64(CRC_TABLE[crc ^ ((word >> np.uint64(8 * j)) & np.uint64(0xFF))])
+    return True, word | np.uint64(CRC_TABLE[crc ^ np.uint64(data_id_)] ^ np.uint64(CRC_XOR_OUT))
 
 
 class Transmitter:
@@ -53,10 +79,16 @@ class Transmitter:
         self._bounds = tuple(self.ranges[n] for n in self.signal_names)
         # Range, offset, scale and first bit of each data signal, in signal order: what one
         # in-range frame needs, in one tuple per signal (the 1 kHz estimate frames).
-        self._plan = tuple(
-            (lo, hi, offset, scale, start)
-            for (lo, hi), (start, _, scale, offset) in zip(self._bounds, self.codec.layout, strict=True)
-        )
+        self._plan = np.array(
+            [
+                (lo, hi, offset, scale, start)
+                for (lo, hi), (start, _, scale, offset) in zip(self._bounds, self.codec.layout, strict=True)
+            ],
+            dtype=np.float64,
+        ).reshape(-1, 5)
+        # A signal whose raw value could be negative (offset above its minimum) or a
+        # payload wider than the word takes the codec's path for every frame.
+        self._compiled = self.length <= _WORD_BYTES and bool(np.all(self._plan[:, 0] >= self._plan[:, 2]))
         self.counter = 0
         self.clamped = 0
 
@@ -98,19 +130,22 @@ class Transmitter:
                 f"{self.name}: expected {len(self._plan)} values ({', '.join(self.signal_names)}), "
                 f"got {len(values)}"
             )
-        # The common case, every value in range, in one pass: the arithmetic of
-        # MessageCodec.encode_values, so the same bytes.
+        if not self._compiled:
+            return self._pack_clamped(values)
+        # The common case, every value in range, in one compiled call (the 1 kHz estimate
+        # frames: a third of the cost of the same in Python).
         codec = self.codec
-        word = (self.counter % COUNTER_MODULO) << codec.counter_start
-        for v, (lo, hi, offset, scale, start) in zip(values, self._plan, strict=True):
-            if not lo <= v <= hi:
-                return self._pack_clamped(values)
-            word |= round((v - offset) / scale) << start
+        sealed, word = _seal_in_range(
+            self._plan,
+            tuple(map(float, values)),
+            (self.counter % COUNTER_MODULO) << codec.counter_start,
+            self.length,
+            codec.data_id,
+        )
+        if not sealed:
+            return self._pack_clamped(values)
         self.counter = (self.counter + 1) % COUNTER_MODULO
-        length = codec.length
-        # Byte 0, the CRC's, is still zero: the CRC does not cover it.
-        crc = profile2_crc(word.to_bytes(length, "little"), codec.data_id)
-        return (word | crc).to_bytes(length, "little")
+        return int(word).to_bytes(self.length, "little")
 
     def _pack_clamped(self, values: Sequence[float]) -> bytes:
         """:meth:`pack_values` of values of which one at least is out of range or NaN."""

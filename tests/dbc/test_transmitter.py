@@ -151,3 +151,25 @@ def test_pack_values_refuses_a_wrong_count_and_nan_without_counting_on(
     with pytest.raises(ValueError, match="ClutchPressure: nan outside"):
         tx.pack_values([float("nan"), 0.01, 3, 1])
     assert (tx.counter, tx.clamped) == (0, 0)
+
+
+def test_pack_values_rounds_half_steps_as_the_codec_does(db: cantools.database.can.Database) -> None:
+    # The compiled in-range path against the codec's Python arithmetic, on every message:
+    # values half way between two raw steps (where a rounding rule shows), then random ones.
+    rng = np.random.default_rng(23)
+    for msg in db.messages:
+        tx, codec = Transmitter(msg), MessageCodec(msg)
+        for i in range(60):
+            values = []
+            for _, _, scale, offset in codec.layout:
+                lo, hi = tx.ranges[codec.signal_names[len(values)]]
+                steps = int((hi - lo) / scale)
+                if i < 20 and steps >= 2:
+                    k = round((lo - offset) / scale) + int(rng.integers(0, steps - 1))
+                    v = offset + (k + 0.5) * scale
+                else:
+                    v = float(rng.uniform(lo, hi))
+                values.append(min(max(v, lo), hi))
+            counter = tx.counter
+            assert tx.pack_values(values) == codec.encode_values(values, counter), (msg.name, values)
+        assert tx.clamped == 0
