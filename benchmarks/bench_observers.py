@@ -57,6 +57,8 @@ RUNS: dict[str, tuple[str, Mapping[str, Mapping[str, str | float | bool]]]] = {
     "valve": ("valve", {}),
     "smo": ("smo", {}),
     "smo_small": ("smo", {"smo": {"gains": "small"}}),
+    "smo_injection": ("smo", {"smo": {"readout": "injection"}}),
+    "smo_small_injection": ("smo", {"smo": {"gains": "small", "readout": "injection"}}),
 }
 #: Estimators of other engineers reported when their modules are importable.
 OPTIONAL = {

@@ -198,6 +198,9 @@ NO_OPTIONS = OptionTable()
 
 #: The gain sets of ``observers.toml`` (the paper's two discrete sliding-mode observers).
 GAIN_SETS: tuple[str, ...] = ("large", "small")
+#: The SMO's pressure read-outs: its pressure state (the paper's full-order observer) or the
+#: filtered equivalent injection divided by g.
+SMO_READOUTS: tuple[str, ...] = ("state", "injection")
 
 #: The UKF's backends (docs/estimators.md, "Backends"): the whole tick as one compiled call,
 #: or filterpy's filter with the state machines in Python (the reference).
@@ -210,6 +213,6 @@ UKF_OPTIONS = CombinedOptions(
 #: ``[options.iss]``: the two phase gains (Pa per rad/s) and whether to carry the offset.
 ISS_OPTIONS = OptionTable(
     MappingProxyType({"carry_offset": bool, "torque_gain": float, "inertia_gain": float}))
-#: ``[options.smo]``: the gain set and whether to carry the offset.
-SMO_OPTIONS = OptionTable(MappingProxyType({"carry_offset": bool, "gains": str}),
-                          MappingProxyType({"gains": GAIN_SETS}))
+#: ``[options.smo]``: the gain set, the pressure read-out and whether to carry the offset.
+SMO_OPTIONS = OptionTable(MappingProxyType({"carry_offset": bool, "gains": str, "readout": str}),
+                          MappingProxyType({"gains": GAIN_SETS, "readout": SMO_READOUTS}))

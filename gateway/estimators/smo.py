@@ -4,21 +4,24 @@ Gao, Chen, Zhao and Sanada (IEEE TCST 18(2) 2010, (26)-(27)) compare their ISS o
 with a full-order sliding-mode observer after Watechagit and Srinivasan, discretised at
 100 Hz with two gain sets (Table III): large gains that track with chatter ("sliding 1")
 and small gains with little chatter and large errors ("sliding 2"). The exact equations
-were not recovered; this is the standard boundary-layer form with filtered equivalent
-injection (``docs/models.md`` §6.7), on the same phase models as the ISS
-observer (:mod:`clutch_gateway.gateway.estimators.driveline_model`):
+were not recovered; this is the standard boundary-layer form (``docs/models.md`` §6.7),
+on the same phase models as the ISS observer
+(:mod:`clutch_gateway.gateway.estimators.driveline_model`):
 
     dy_hat/dt = phi(y, w_e) + g(y) P_hat + k_1 sat((y - y_hat) / Phi),
     dP_hat/dt = (-P_hat + K_v f(u)) / tau_v + sgn(g) k_2 sat((y - y_hat) / Phi),
-    P_est     = P_hat + LPF{ k_1 sat((y - y_hat) / Phi) } / g,
 
 with k_2 = omega_P^2 Phi / |g_nom| (|g_nom| the median of the design polytope's
 vertices), so that inside the boundary layer the error loop has the natural frequency
-omega_P. On the sliding surface the injection equals g (P_B - P_hat) plus the model
-error, hence the read-out through a first-order low-pass (time constant
-``smo_filter_time_constant``). Outside the torque and inertia phases the observer runs the
-valve model (1c) alone, as the ISS observer does; on a phase change y_hat is reset to y
-and P_hat to the current estimate.
+omega_P. The estimate is the observer's own pressure state, P_est = P_hat, as a
+full-order observer's is (the paper's). On the sliding surface the injection equals
+g (P_B - P_hat) plus the model error, so ``readout = "injection"`` reads the pressure
+instead as P_hat + LPF{ k_1 sat((y - y_hat) / Phi) } / g (first-order low-pass, time
+constant ``smo_filter_time_constant``): the equivalent-injection read-out, which divides
+the speed model's error by g as well, 0.8 MPa in the torque phase where |g| is smallest
+(docs/estimators.md, "SMO baseline"). Outside the torque and inertia phases the observer
+runs the valve model (1c) alone, as the ISS observer does; on a phase change y_hat is
+reset to y and P_hat to the current estimate.
 
 The forward-Euler step is the same as the ISS observer's (sub-steps no longer than
 1/rate_hz). With the large set T_s k_1 / Phi = 3 at 100 Hz: inside the layer the
@@ -26,8 +29,8 @@ discrete loop overshoots, the injection limit-cycles between the saturation boun
 the estimate chatters, which is the behaviour the paper reports and the reason it lowered
 its discrete gains. The small set has T_s k_1 / Phi = 0.3.
 
-Options (``[options.smo]``): ``gains = "large"`` (default) or ``"small"``; ``carry_offset``
-as for the ISS observer.
+Options (``[options.smo]``): ``gains = "large"`` (default) or ``"small"``; ``readout =
+"state"`` (default) or ``"injection"``; ``carry_offset`` as for the ISS observer.
 """
 
 from __future__ import annotations
@@ -40,11 +43,11 @@ from clutch_gateway.calib.parameters import ParameterSet
 from clutch_gateway.gateway.estimators.base import EstimatorContext, Source
 from clutch_gateway.gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase, SpeedModel
 from clutch_gateway.gateway.estimators.iss import SpeedObserver
-from clutch_gateway.gateway.estimators.options import GAIN_SETS, SMO_OPTIONS, OptionsSchema
+from clutch_gateway.gateway.estimators.options import GAIN_SETS, SMO_OPTIONS, SMO_READOUTS, OptionsSchema
 
 
 class SmoEstimator(SpeedObserver):
-    """Boundary-layer sliding-mode observer with filtered equivalent injection (module docstring).
+    """Boundary-layer sliding-mode observer of the clutch pressure (module docstring).
 
     Raises
     ------
@@ -62,6 +65,8 @@ class SmoEstimator(SpeedObserver):
         name = str(self.options.get("gains", GAIN_SETS[0]))
         s = self.settings
         self.gain_set = name
+        #: ``"state"``: the estimate is P_hat; ``"injection"``: P_hat + LPF{injection} / g.
+        self.readout = str(self.options.get("readout", SMO_READOUTS[0]))
         self.layer = s.scalar(f"smo_{name}_boundary_layer")
         self.speed_gain = s.scalar(f"smo_{name}_speed_gain")
         omega = s.scalar(f"smo_{name}_pressure_bandwidth")
@@ -90,6 +95,8 @@ class SmoEstimator(SpeedObserver):
         k2 = self.pressure_gains[self._y.phase]
         self._y_hat += h * (phi + g * self._p_hat + self.speed_gain * sat)
         self._p_hat = self._clip(self._p_hat + h * (valve + math.copysign(k2, g) * sat))
+        if self.readout == "state":
+            return self._p_hat
         self._injection += h / max(self.filter_time_constant, h) * (self.speed_gain * sat - self._injection)
         return self._clip(self._p_hat + self._injection / g) if g != 0.0 else self._p_hat
 

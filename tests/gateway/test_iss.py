@@ -122,6 +122,8 @@ def test_options_and_clutches_are_checked(obs: SimpleNamespace) -> None:
         obs.Iss("B", 100.0, EstimatorContext(options={"torque_gain": "high"}))
     with pytest.raises(ConfigError, match="not one of"):
         obs.Smo("B", 100.0, EstimatorContext(options={"gains": "medium"}))
+    with pytest.raises(ConfigError, match="not one of"):
+        obs.Smo("B", 100.0, EstimatorContext(options={"readout": "equivalent"}))
     with pytest.raises(ConfigError, match="clutch B"):
         obs.Iss("A", 100.0, EstimatorContext())
     with pytest.raises(ConfigError, match="too slow"):
@@ -144,6 +146,26 @@ def test_zero_gain_iss_is_the_valve_model(obs: SimpleNamespace) -> None:
         inputs = _inputs(current + rng.normal(0, 1e-3), 250.0, w_t, w_c)
         a, b = iss.step(inputs, k * 0.01), valve.step(inputs, k * 0.01)
         assert a.pressure == pytest.approx(b.pressure, abs=1e-6)
+
+
+def test_smo_reads_out_its_pressure_state_or_the_injection(obs: SimpleNamespace) -> None:
+    # Within a phase the read-out does not feed back: both observers keep the same P_hat
+    # (a phase change restarts P_hat from the estimate, so the shift stays in its torque
+    # phase here). The paper's full-order read-out is P_hat; the injection read-out departs
+    # from it by the filtered injection over g.
+    state = obs.Smo("B", 100.0, EstimatorContext())
+    injection = obs.Smo("B", 100.0, EstimatorContext(options={"readout": "injection"}))
+    assert (state.readout, injection.readout) == ("state", "injection")
+    rng = np.random.default_rng(5)
+    w_c, differed = 100.0, 0
+    for k in range(300):
+        current = 0.3 if 50 <= k < 54 else (0.12 if k >= 54 else 0.0)
+        inputs = _inputs(current, 250.0, w_c * state.model.i_1 + rng.normal(0, 0.5), w_c)
+        a, b = state.step(inputs, k * 0.01), injection.step(inputs, k * 0.01)
+        assert state._p_hat == injection._p_hat
+        assert a.pressure == pytest.approx(min(max(state._p_hat, 0.0), state.pressure_max), abs=1e-9)
+        differed += abs(a.pressure - b.pressure) > 1e3
+    assert state.phase is Phase.TORQUE and differed > 10
 
 
 def test_outputs_stay_finite_on_adversarial_inputs(obs: SimpleNamespace) -> None:
