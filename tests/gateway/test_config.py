@@ -163,7 +163,10 @@ def test_registry_refuses_duplicates_and_unknown_clutches(registry: Registry) ->
 @pytest.mark.parametrize(
     ("table", "expected"),
     [
-        ("[options.smo]\ngain = \"small\"\n", "options.smo: unknown key 'gain' (known: carry_offset, gains, readout)"),
+        (
+            "[options.smo]\ngain = \"small\"\n",
+            "options.smo: unknown key 'gain' (known: carry_offset, gains, readout)",
+        ),
         ("[options.smo]\ngains = \"medium\"\n", "options.smo.gains: 'medium' is not one of large, small"),
         ("[options.iss]\ntorque_gain = \"high\"\n", "options.iss.torque_gain: expected a float, got 'high'"),
         ("[options.iss]\ninertia = 1.0\n", "options.iss: unknown key 'inertia'"),
