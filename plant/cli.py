@@ -193,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p_plot.add_argument("--params", action="append", default=[], metavar="FILE")
     p_plot.set_defaults(func=_cmd_plot_step)
+
+    _add_activity_command(sub, common)
     return parser
 
 
@@ -371,6 +373,80 @@ def _cmd_plot_step(args: argparse.Namespace) -> int:
     params = load_parameter_sets(args.params)
     plot_step(args.out, params["hydraulics"])
     print(f"wrote {args.out}")
+    return 0
+
+
+def _add_activity_command(
+    sub: argparse._SubParsersAction[argparse.ArgumentParser], common: argparse.ArgumentParser
+) -> None:
+    p = add_command(
+        sub,
+        "activity",
+        "rank the full model's elements by their activity index over a scenario",
+        "clutch-plant activity --scenario sine --clutch A --json sine-activity.json",
+        common,
+    )
+    _add_scenario_arguments(p)
+    p.add_argument(
+        "--clutch", type=str.upper, choices=("A", "B"), default="A", help="whose actuator (default A)"
+    )
+    p.add_argument(
+        "--threshold",
+        type=float,
+        default=1.0,
+        metavar="PERCENT",
+        help="index below which the method would drop an element (default 1 %%)",
+    )
+    p.add_argument("--json", type=Path, metavar="FILE", help="also write the report as JSON")
+    p.add_argument("--params", action="append", default=[], metavar="FILE")
+    p.add_argument("--seed", type=int, default=0, help="seed of the model error (default 0)")
+    p.add_argument(
+        "--mismatch",
+        type=float,
+        default=0.0,
+        metavar="FRACTION",
+        help="the rig's parameters perturbed by up to this fraction, as record's (default 0)",
+    )
+    p.set_defaults(func=_cmd_activity)
+
+
+def _cmd_activity(args: argparse.Namespace) -> int:
+    import json
+
+    from clutch_gateway.dbc.cli import check_output
+    from clutch_gateway.dbc.compiled import compile_notice
+    from clutch_gateway.plant import activity
+    from clutch_gateway.plant.errors import OutputError, PlantError
+    from clutch_gateway.plant.parameters import load_parameter_sets
+    from clutch_gateway.plant.rig import Rig
+    from clutch_gateway.plant.scenario import load_scenario
+
+    threshold = activity.check_threshold(args.threshold / 100.0)
+    if args.json is not None:
+        check_output("--json", args.json, OutputError)
+    scenario = load_scenario(args.scenario)
+    duration = scenario.duration if args.duration is None else args.duration
+    if not duration > 0:
+        raise PlantError(f"--duration must be positive, got {duration!r}")
+    with compile_notice("the activity analysis", log):
+        # The rig's own parameters of the clutch, perturbed as a recording's with the same seed.
+        rig = Rig(
+            scenario, load_parameter_sets(args.params), seed=args.seed, mismatch=args.mismatch, noiseless=True
+        )
+        trajectory = activity.simulate(
+            scenario, rig.hydraulics_a if args.clutch == "A" else rig.hydraulics_b, args.clutch, duration
+        )
+        report = activity.activity_report(
+            trajectory, scenario=scenario.name, clutch=args.clutch, threshold=threshold
+        )
+    # The file first: a reader closing stdout early (| head) must not cost it.
+    if args.json is not None:
+        try:
+            args.json.write_text(json.dumps(report.to_json(), indent=2) + "\n", encoding="utf-8")
+        except OSError as err:
+            raise OutputError(f"cannot write {args.json}: {err.strerror or err}") from err
+    for line in activity.format_report(report):
+        print(line)
     return 0
 
 
