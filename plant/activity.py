@@ -58,6 +58,11 @@ KEPT, DROPPED, CONSTRAINT = "kept", "dropped", "constraint"
 #: Default threshold of the index, a fraction of the total activity (1 %).
 DEFAULT_THRESHOLD = 0.01
 
+#: Total activity, J, below which there is nothing to rank. An actuator at rest exchanges
+#: the rounding of its states, about 1e-14 J over seconds; a sweep of its current, tens to
+#: hundreds of J (``docs/activity-index.md``).
+MIN_TOTAL = 1e-9
+
 # Columns of the sampled model quantities (:func:`_quantities_into`): the state
 # derivatives, then the edge openings, the flows and the forces the elements carry.
 _RATE = 0  # dx/dt, 8 columns in the order of hydraulics.STATE_NAMES
@@ -623,7 +628,8 @@ def activity_report(
     Raises
     ------
     PlantError
-        A threshold outside [0, 1), or no element active over the trajectory (a total of 0 J).
+        A threshold outside [0, 1), or no element active over the trajectory (a total
+        activity of at most :data:`MIN_TOTAL`).
     """
     check_threshold(threshold)
     q = quantities(trajectory.state, trajectory.current, trajectory.p)
@@ -632,8 +638,11 @@ def activity_report(
     p_src = [np.asarray(s.power(q), dtype=np.float64) for s in sources]
     a_el = [float(np.trapezoid(np.abs(w), t)) for w in p_el]
     total = float(sum(a_el))
-    if not total > 0.0:
-        raise PlantError(f"no element exchanges power over {scenario} ({t[-1]:g} s): no activity to rank")
+    if not total > MIN_TOTAL:
+        raise PlantError(
+            f"no element exchanges power over {scenario} ({t[-1]:g} s; {total:.1e} J in all, rounding): "
+            f"clutch {clutch}'s current never moves the valve"
+        )
     ranked = sorted(
         (ElementActivity(e, a, a / total) for e, a in zip(elements, a_el, strict=True)),
         key=lambda e: -e.activity,
