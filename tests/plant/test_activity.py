@@ -216,7 +216,9 @@ def test_the_sampling_step_resolves_the_index(trajectories: dict[str, Trajectory
     tr = trajectories[name]
     half = Trajectory(tr.time[::2], tr.current[::2], tr.state[::2], tr.p)
     fine = activity.activity_report(tr, scenario=name, clutch="A")
-    coarse = {e.element.name: e.index for e in activity.activity_report(half, scenario=name, clutch="A").elements}
+    coarse = {
+        e.element.name: e.index for e in activity.activity_report(half, scenario=name, clutch="A").elements
+    }
     for e in fine.elements:
         assert e.index == pytest.approx(coarse[e.element.name], abs=1e-4), e.element.name
 
@@ -257,7 +259,9 @@ def test_a_threshold_above_an_element_it_drops_contradicts_the_reduction(
 
 
 @pytest.mark.parametrize("bad", [-0.01, 1.0, float("nan")])
-def test_a_threshold_outside_0_100_percent_is_refused(trajectories: dict[str, Trajectory], bad: float) -> None:
+def test_a_threshold_outside_0_100_percent_is_refused(
+    trajectories: dict[str, Trajectory], bad: float
+) -> None:
     with pytest.raises(PlantError, match="threshold"):
         activity.activity_report(trajectories["step"], scenario="step", clutch="A", threshold=bad)
 
@@ -315,7 +319,9 @@ def test_the_command_analyses_clutch_b(capsys: pytest.CaptureFixture[str]) -> No
         (["--scenario", "step", "--json", "/nonexistent-dir/x.json"], "no such directory /nonexistent-dir"),
     ],
 )
-def test_bad_input_is_one_error_line(argv: list[str], message: str, capsys: pytest.CaptureFixture[str]) -> None:
+def test_bad_input_is_one_error_line(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["activity", *argv]) == 1
     assert message in _error_line(capsys)
     assert capsys.readouterr().out == ""
@@ -326,3 +332,11 @@ def test_an_unknown_clutch_is_argument_misuse(capsys: pytest.CaptureFixture[str]
         main(["activity", "--scenario", "step", "--clutch", "C"])
     assert exit_.value.code == 2
     assert "argument --clutch: invalid choice: 'C'" in capsys.readouterr().err
+
+
+def test_the_help_has_a_description_and_an_example(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["activity", "--help"])
+    text = capsys.readouterr().out
+    assert "\nexample:\n  clutch-plant activity --scenario sine" in text
+    assert "--threshold PERCENT" in text and "--json FILE" in text
