@@ -340,3 +340,19 @@ def test_the_help_has_a_description_and_an_example(capsys: pytest.CaptureFixture
     text = capsys.readouterr().out
     assert "\nexample:\n  clutch-plant activity --scenario sine" in text
     assert "--threshold PERCENT" in text and "--json FILE" in text
+
+
+def test_a_scenario_file_with_a_small_current_step_is_ranked(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A 1 mA step is far above the rounding floor: the floor refuses only an actuator at rest."""
+    path = tmp_path / "tiny.toml"
+    path.write_text(
+        '[meta]\nname = "tiny"\ndescription = "1 mA step"\nduration = 1.0\n'
+        '[inputs.current_a]\nkind = "hold"\nt = [0.0, 0.5]\nv = [0.1, 0.101]\n'
+    )
+    out = tmp_path / "tiny.json"
+    assert main(["activity", "--scenario", str(path), "--json", str(out)]) == 0
+    assert capsys.readouterr().out.startswith("activity of clutch A's full model over tiny (1 s")
+    doc = json.loads(out.read_text())
+    assert doc["total_activity_J"] > 1e6 * activity.MIN_TOTAL
