@@ -672,7 +672,7 @@ def format_report(report: ActivityReport) -> list[str]:
         f"({report.duration:g} s, sampled every {report.step * 1e3:g} ms); "
         f"threshold {100 * report.threshold:g} %",
         f"{'element':18s} {'kind':10s} {'state':18s} {'activity J':>11s} {'index %':>8s}  "
-        f"{'reduction':10s} index",
+        f"{'reduction':10s} by index",
     ]
     for e in report.elements:
         verdict = "drop" if report.below_threshold(e) else "keep"
@@ -692,7 +692,7 @@ def format_report(report: ActivityReport) -> list[str]:
     )
     against = report.contradicted()
     lines.append(
-        "the index supports every element it drops"
+        "the index supports dropping each of them"
         if not against
         else "the index does not support dropping "
         + ", ".join(f"{e.element.name} ({100 * e.index:.2f} %)" for e in against)

@@ -282,7 +282,7 @@ def test_the_command_prints_the_table_and_writes_its_json(
     shown = [float(r.split()[-3]) for r in rows]
     assert shown == sorted(shown, reverse=True)
     assert sum(e["index_percent"] for e in doc["elements"]) == pytest.approx(100.0)
-    assert lines[-1] == "the index supports every element it drops"
+    assert lines[-1] == "the index supports dropping each of them"
     expected = activity.activity_report(trajectories["sine"], scenario="sine", clutch="A")
     assert doc["total_activity_J"] == expected.total
     assert doc["contradicted"] == [] and doc["threshold_percent"] == 1.0
