@@ -9,7 +9,7 @@ BIN    := $(VENV)/bin
 DEMO   ?= demo-out
 SOURCES := pyproject.toml $(shell find calib dbc plant gateway hil -type f \( -name '*.py' -o -name '*.toml' -o -name '*.dbc' \) 2>/dev/null)
 
-.PHONY: demo test lint bench fuzz plot-step clean venv
+.PHONY: demo test lint bench results fuzz plot-step clean venv
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -54,6 +54,14 @@ lint: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/bench_plant.py
+
+# Every figure and table of the papers and the benchmarks, from the rig and the gateway,
+# into $(RESULTS)/ (PNG and README.md): about 15-20 min on 2 cores; RESULTS_FLAGS=--quick
+# for the tiny setting the test suite runs.
+RESULTS ?= results
+RESULTS_FLAGS ?=
+results: $(VENV)/.installed
+	$(BIN)/python benchmarks/results.py --out $(RESULTS) $(RESULTS_FLAGS)
 
 plot-step: $(VENV)/.installed
 	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png
