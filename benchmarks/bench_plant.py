@@ -3,14 +3,16 @@
 Usage::
 
     python benchmarks/bench_plant.py [--seconds 20] [--scenarios step step-b sine shift-1-2]
-                                     [--fault SPEC ...] [--live-seconds 60] [--cli]
+                                     [--fault SPEC ...] [--live-seconds 60] [--cli] [--ideal]
 
 Tick: per shipped scenario, the cost of the plant's 1 ms tick as the live loop runs it
 (``Rig.run(1)`` and ``frames_to_send``: both actuators, powertrain, sensors, faults,
 framing; no bus, no writing), timed tick by tick with ``perf_counter_ns`` (mean, p50,
 p99, max) and as CPU time per tick (what a loaded machine's preemption does not inflate),
 against the target mean <= 50 us. Then the same ticks as ``record`` runs them, in blocks
-of 1000, without writing (wall and CPU time per tick).
+of 1000, without writing (wall and CPU time per tick). Every rig runs with its default
+effects (``docs/rig-realism.md``); each scenario's row ``(ideal)`` below it, from the
+same process, is the ideal rig's, the cost of the effects; ``--ideal`` times only it.
 
 Recording: ``record`` to a candump log (block ticks + writing), the real-time factor
 against the target >= 20x (also in CPU time), and as a baseline in the same process the time python-can
@@ -44,6 +46,7 @@ from deadline_baseline import describe, idle_lateness
 
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.ticker import DEFAULT_SPIN
+from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
 from clutch_gateway.plant.fault_grammar import parse_faults
 from clutch_gateway.plant.fault_injector import FaultInjector
 from clutch_gateway.plant.frames import RigFramer
@@ -60,22 +63,27 @@ RECORD_TARGET = 20.0
 SEED = 5
 
 
-def _rig(name: str, faults: Sequence[str]) -> tuple[Rig, FaultInjector]:
+def _rig(
+    name: str, faults: Sequence[str], effects: frozenset[str] = ALL_EFFECTS
+) -> tuple[Rig, FaultInjector]:
     db = load_database()
     injector = FaultInjector(load_scenario(name).faults + parse_faults(faults), db, seed=SEED)
-    return Rig(load_scenario(name), load_parameter_sets(), seed=SEED, faults=injector), injector
+    rig = Rig(load_scenario(name), load_parameter_sets(), seed=SEED, faults=injector, effects=effects)
+    return rig, injector
 
 
-def bench_ticks(names: list[str], seconds: float, faults: Sequence[str]) -> None:
+def bench_ticks(
+    names: list[str], seconds: float, faults: Sequence[str], selections: Sequence[frozenset[str]]
+) -> None:
     db = load_database()
     n = round(seconds / TICK)
     print(f"plant tick, {seconds:g} s of each scenario (seed {SEED}), live path: Rig.run(1) + frames_to_send")
     print(
-        f"{'scenario':10s} {'mean us':>8s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'cpu us':>7s} "
+        f"{'scenario':18s} {'mean us':>8s} {'p50 us':>7s} {'p99 us':>7s} {'max us':>8s} {'cpu us':>7s} "
         f"{'/target':>8s} {'block us':>9s} {'cpu us':>7s}"
     )
-    for name in names:
-        rig, injector = _rig(name, faults)
+    for name, effects in ((n, e) for n in names for e in selections):
+        rig, injector = _rig(name, faults, effects)
         framer = RigFramer(db)
         # Compiled code and the first block of commands and noise before timing.
         frames_to_send(framer, injector, rig.run(1))
@@ -87,7 +95,7 @@ def bench_ticks(names: list[str], seconds: float, faults: Sequence[str]) -> None
             cost[k] = time.perf_counter_ns() - t0
         cpu_us = (time.process_time() - cpu) / n * 1e6
         cost /= 1e3
-        rig, injector = _rig(name, faults)
+        rig, injector = _rig(name, faults, effects)
         framer = RigFramer(db)
         started = time.perf_counter()
         cpu = time.process_time()
@@ -99,7 +107,8 @@ def bench_ticks(names: list[str], seconds: float, faults: Sequence[str]) -> None
         block_cpu_us = (time.process_time() - cpu) / n * 1e6
         mean = float(cost.mean())
         print(
-            f"{name:10s} {mean:8.1f} {np.median(cost):7.1f} {np.percentile(cost, 99):7.1f} {cost.max():8.0f} "
+            f"{name if effects else name + ' (ideal)':18s} {mean:8.1f} {np.median(cost):7.1f} "
+            f"{np.percentile(cost, 99):7.1f} {cost.max():8.0f} "
             f"{cpu_us:7.1f} {mean / TICK_TARGET_US:7.2f}x {block_us:9.1f} {block_cpu_us:7.1f}"
         )
     print(f"(target: mean <= {TICK_TARGET_US:g} us; /target = mean / target, <= 1 meets it)")
@@ -192,8 +201,9 @@ def main() -> None:
     )
     parser.add_argument("--live-seconds", type=float, default=60.0)
     parser.add_argument("--cli", action="store_true", help="also time the clutch-plant command line")
+    parser.add_argument("--ideal", action="store_true", help="time the ideal rig only (no effects)")
     args = parser.parse_args()
-    bench_ticks(args.scenarios, args.seconds, args.fault)
+    bench_ticks(args.scenarios, args.seconds, args.fault, (IDEAL,) if args.ideal else (ALL_EFFECTS, IDEAL))
     with tempfile.TemporaryDirectory() as tmp:
         bench_record(args.scenarios, args.seconds, args.fault, Path(tmp))
         if args.cli:

@@ -71,6 +71,36 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noiseless", action="store_true", help="ideal sensors: no noise")
 
 
+def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
+    """The rig's effects and driving condition (docs/rig-realism.md), over CLUTCH_PLANT_* and the scenario."""
+    g = p.add_argument_group(
+        "rig effects and driving condition",
+        "precedence: these options, then CLUTCH_PLANT_IDEAL, CLUTCH_PLANT_WITHOUT, CLUTCH_PLANT_CONDITION, "
+        "CLUTCH_PLANT_VEHICLE_MASS, CLUTCH_PLANT_GRADE, CLUTCH_PLANT_ENGINE_TORQUE_SCALE, then the "
+        "scenario's [condition] table",
+    )
+    which = g.add_mutually_exclusive_group()
+    which.add_argument(
+        "--ideal",
+        action="store_true",
+        default=None,
+        help="the ideal rig: no effects (the rig before them, bit for bit)",
+    )
+    which.add_argument(
+        "--without",
+        metavar="EFFECT[,EFFECT]",
+        help="switch these effects off (line, friction-temperature, drift); default: all on",
+    )
+    g.add_argument(
+        "--condition",
+        metavar="NAME",
+        help="driving condition: nominal or off-nominal (1725 kg, 5 deg grade, engine torque +15 %%)",
+    )
+    g.add_argument("--vehicle-mass", type=float, metavar="KG", help="vehicle mass, kg")
+    g.add_argument("--grade", type=float, metavar="DEG", help="road grade added to the scenario's, degrees")
+    g.add_argument("--engine-torque-scale", type=float, metavar="F", help="factor on the engine map")
+
+
 def _add_scenario_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", required=True, help="shipped scenario name or path of a .toml scenario")
     p.add_argument(
@@ -159,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="timestamp of scenario time 0 in the log (default 0)",
     )
     _add_model_arguments(p_rec)
+    _add_rig_arguments(p_rec)
     _add_fault_arguments(p_rec)
     p_rec.set_defaults(func=_cmd_record)
 
@@ -178,6 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     assert isinstance(p_run, CommandParser)
     p_run.defer(_add_bus_arguments)
     _add_model_arguments(p_run)
+    _add_rig_arguments(p_run)
     _add_fault_arguments(p_run)
     p_run.set_defaults(func=_cmd_run)
 
@@ -203,6 +235,9 @@ def _add_bus_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
+    import os
+
+    from clutch_gateway.plant.effects import resolve_condition, resolve_effects
     from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.fault_grammar import check_within, parse_faults
     from clutch_gateway.plant.fault_injector import FaultInjector
@@ -217,9 +252,25 @@ def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
     faults = scenario.faults + parse_faults(args.fault)
     check_within(faults, duration)
     params = load_parameter_sets(args.params)
+    effects = resolve_effects(os.environ, ideal=bool(args.ideal), without=args.without)
+    condition = resolve_condition(
+        scenario.condition,
+        os.environ,
+        name=args.condition,
+        vehicle_mass=args.vehicle_mass,
+        grade_deg=args.grade,
+        engine_torque_scale=args.engine_torque_scale,
+    )
     injector = FaultInjector(faults, load_database(), seed=args.seed)
     rig = Rig(
-        scenario, params, seed=args.seed, mismatch=args.mismatch, noiseless=args.noiseless, faults=injector
+        scenario,
+        params,
+        seed=args.seed,
+        mismatch=args.mismatch,
+        noiseless=args.noiseless,
+        faults=injector,
+        effects=effects,
+        condition=condition,
     )
     return rig, duration, injector
 
@@ -227,9 +278,11 @@ def _rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
 def _prepared_rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
     """:func:`_rig`, its compiled code loaded before it runs: compiled first, with a note, on a first run."""
     from clutch_gateway.dbc.compiled import warm_up
+    from clutch_gateway.plant.effects import describe_effects
 
     with warm_up(("plant",), "the rig's model", log):
         built = _rig(args)
+        log.info("%s; %s", describe_effects(built[0].effects), built[0].condition.describe())
         # A throwaway of its own: the command's rig starts at tick 0, its faults unspent.
         _rig(args)[0].run(WARM_UP_TICKS)
     return built

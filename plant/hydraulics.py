@@ -251,6 +251,17 @@ def pack(params: ParameterSet) -> np.ndarray:
     return np.concatenate((head, current, pressure))
 
 
+@njit(cache=True)
+def set_operating_point(p: np.ndarray, oil_temperature: float, line_pressure: float) -> None:
+    """Write the supply pressure ``line_pressure`` (Pa) at ``oil_temperature`` (K) into ``p``, in place.
+
+    The rig calls it when its line pressure or oil temperature changes; the entries it
+    writes depend only on these two arguments, so a state that is a fixed point of the
+    step stays one while they are unchanged.
+    """
+    p[_LINE] = line_pressure
+
+
 @njit(cache=True, error_model="numpy")
 def _orifice(g: float, dp: float, dp_tr2: float) -> float:
     """Regularised orifice flow in m^3/s for conductance ``g = C_d A sqrt(2/rho)`` (docs/models.md §2.3)."""

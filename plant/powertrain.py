@@ -32,7 +32,8 @@ Equations::
     I_e dw_e/dt = T_e(theta_eff, w_e) - T_p
     theta_eff   = max(theta_thr, min(k_g (w_idle - w_e), theta_g,max)) * clip((w_max - w_e)/w_band, 0, 1)
     T_p = C(e) w_e^2,  T_t = t(e) T_p,  e = w_t/w_e,  C = 1/K^2 (e < 1), 0 (e = 1), -1/K_c^2 (e > 1)
-    T_X = mu(|s_X|) z_X R_X F_X tanh(s_X/eps),  X in {A, B},  s_A = w_s,  s_B = w_r - w_c
+    T_X = mu(|s_X|, T_oil) z_X R_X F_X tanh(s_X/eps),  X in {A, B},  s_A = w_s,  s_B = w_r - w_c
+    mu(|s|, T_oil) = mu_ref(|s|) (1 - k_T (T_oil - T_ref))
     M [dw_r/dt, dw_c/dt] = [T_t - T_B + T_A/rho,  T_B - T_s/i_f - T_A (1 + rho)/rho]
     M = [[I_r + I_s/rho^2, -I_s (1+rho)/rho^2], [-I_s (1+rho)/rho^2, I_c + I_s (1+rho)^2/rho^2]]
     T_s = k_s theta + c_s (w_c/i_f - w_w),   dtheta/dt = w_c/i_f - w_w
@@ -155,7 +156,12 @@ _TRQ = 33  # offset of the torque-ratio table t(e)
 _NTRQ = 34
 _MU = 35  # offset of the friction table mu(|slip|)
 _NMU = 36
-_HEAD = 37
+_ETS = 37  # engine torque scale (driving condition), 1
+_CCS = 38  # converter capacity scale (driving condition), 1
+_MUF = 39  # friction factor of the oil temperature, 1; written by set_oil_temperature
+_MUK = 40  # friction temperature coefficient, 1/K
+_MUT0 = 41  # reference oil temperature of the friction table, K
+_HEAD = 42
 
 #: Scalar parameters of ``plant/params/powertrain.toml`` read by :func:`pack`.
 SCALAR_PARAMETERS: tuple[str, ...] = (
@@ -193,6 +199,10 @@ SCALAR_PARAMETERS: tuple[str, ...] = (
     "frontal_area",
     "air_density",
     "standstill_regularisation",
+    "engine_torque_scale",
+    "converter_capacity_scale",
+    "friction_temperature_coefficient",
+    "reference_oil_temperature",
 )
 
 
@@ -300,6 +310,12 @@ def pack(params: ParameterSet) -> np.ndarray:
     head[_MI22] = m_inv[1, 1]
     head[_WMAX] = s["engine_speed_limit"]
     head[_WBAND] = s["engine_limiter_band"]
+    head[_ETS] = s["engine_torque_scale"]
+    head[_CCS] = s["converter_capacity_scale"]
+    # At the reference temperature until the rig sets the oil's (set_oil_temperature).
+    head[_MUF] = 1.0
+    head[_MUK] = s["friction_temperature_coefficient"]
+    head[_MUT0] = s["reference_oil_temperature"]
     # Each table: (offset slot, length slot of its first axis, arrays stored in order).
     tables = (
         (_ENG, _NTHR, (thr, spd, torque)),
@@ -350,7 +366,8 @@ def engine_torque(throttle: float, w_e: float, p: np.ndarray) -> float:
     throttle by ``k_g (w_idle - w_e)`` up to its authority, and the larger of driver and
     governor throttle wins, as on an engine whose idle valve bypasses a closed throttle.
     The rev limiter cuts fuel over a band below the speed limit, down to the map's
-    zero-throttle (motoring) torque, so that an unloaded engine cannot run away.
+    zero-throttle (motoring) torque, so that an unloaded engine cannot run away. The
+    driving condition's ``engine_torque_scale`` multiplies the whole map.
     """
     gov = min(p[_KGOV] * (p[_WIDLE] - w_e), p[_GOVMAX])
     cut = min(max((p[_WMAX] - w_e) / p[_WBAND], 0.0), 1.0)
@@ -363,7 +380,7 @@ def engine_torque(throttle: float, w_e: float, p: np.ndarray) -> float:
     base = off + nt + ns + i * ns + j
     t0 = p[base] + fj * (p[base + 1] - p[base])
     t1 = p[base + ns] + fj * (p[base + ns + 1] - p[base + ns])
-    return float(t0 + fi * (t1 - t0))
+    return float((t0 + fi * (t1 - t0)) * p[_ETS])
 
 
 @njit(cache=True, error_model="numpy")
@@ -371,10 +388,11 @@ def converter_torques(w_e: float, w_t: float, p: np.ndarray) -> tuple[float, flo
     """Pump and turbine torque (T_p, T_t) in N m of the torque converter.
 
     ``T_p = C(e) w_e^2`` with the signed capacity of :func:`pack` (negative when the
-    turbine overruns, e > 1) and ``T_t = t(e) T_p``.
+    turbine overruns, e > 1), scaled by the driving condition's
+    ``converter_capacity_scale``, and ``T_t = t(e) T_p``.
     """
     e = w_t / max(w_e, _ENGINE_SPEED_FLOOR)
-    t_p = _lookup(p, int(p[_CAP]), int(p[_NCAP]), e) * w_e * abs(w_e)
+    t_p = _lookup(p, int(p[_CAP]), int(p[_NCAP]), e) * w_e * abs(w_e) * p[_CCS]
     return t_p, _lookup(p, int(p[_TRQ]), int(p[_NTRQ]), e) * t_p
 
 
@@ -391,9 +409,35 @@ def _sun_speed(y: np.ndarray, rho: float) -> float:
 
 @njit(cache=True, error_model="numpy")
 def _friction(slip: float, lever: float, force: float, p: np.ndarray) -> float:
-    """Regularised friction torque mu(|slip|) z R F tanh(slip/eps) in N m."""
-    mu = _lookup(p, int(p[_MU]), int(p[_NMU]), abs(slip))
-    return mu * lever * max(force, 0.0) * math.tanh(slip / p[_EPS])
+    """Regularised friction torque mu(|slip|, T) z R F tanh(slip/eps) in N m."""
+    mu = _lookup(p, int(p[_MU]), int(p[_NMU]), abs(slip)) * p[_MUF]
+    return float(mu * lever * max(force, 0.0) * math.tanh(slip / p[_EPS]))
+
+
+@njit(cache=True, error_model="numpy")
+def friction_coefficient(slip: float, oil_temperature: float, p: np.ndarray) -> float:
+    """Friction coefficient mu(|slip|, T) of the wet clutches at slip ``slip`` (rad/s) and oil ``T`` (K).
+
+    ``mu(|s|, T) = mu_ref(|s|) (1 - k_T (T - T_ref))``: the table's positive slope in the
+    slip (what keeps an engagement free of shudder) at every temperature, the level
+    falling with the oil's temperature. Clipped to [0.5, 1.5] times the table, far
+    outside the scenarios' 30-90 degC.
+    """
+    return float(_lookup(p, int(p[_MU]), int(p[_NMU]), abs(slip)) * _temperature_factor(oil_temperature, p))
+
+
+@njit(cache=True, error_model="numpy")
+def _temperature_factor(oil_temperature: float, p: np.ndarray) -> float:
+    return float(min(max(1.0 - p[_MUK] * (oil_temperature - p[_MUT0]), 0.5), 1.5))
+
+
+@njit(cache=True, error_model="numpy")
+def set_oil_temperature(p: np.ndarray, oil_temperature: float) -> None:
+    """Set the clutches' friction to the oil temperature ``oil_temperature`` (K), in place in ``p``.
+
+    Until it is called the friction is the table's, the reference temperature's.
+    """
+    p[_MUF] = _temperature_factor(oil_temperature, p)
 
 
 @njit(cache=True, error_model="numpy")

@@ -8,6 +8,13 @@ All of a block of ticks runs in one compiled call, so Python costs nothing per s
 
 A tick ``k`` reports the state at ``t_k = k * TICK`` and then applies command ``k`` over
 ``[t_k, t_k + TICK)``.
+
+The rig's non-idealities (:mod:`clutch_gateway.plant.effects`) are on by default: the
+line pressure of :mod:`clutch_gateway.plant.line_pressure` fed to both valves each
+powertrain step, the clutch friction at the scenario's oil temperature, the slow drift
+of :mod:`clutch_gateway.plant.drift`. ``effects=IDEAL`` switches them all off and is the
+rig without them bit for bit: the operating point of the hydraulics is then never
+written.
 """
 
 from __future__ import annotations
@@ -20,10 +27,12 @@ import numpy as np
 from numba import njit
 
 from clutch_gateway.calib.parameters import ParameterSet, check_mismatch
-from clutch_gateway.plant import hydraulics, powertrain
+from clutch_gateway.plant import drift, hydraulics, line_pressure, powertrain
+from clutch_gateway.plant.effects import ALL_EFFECTS, EFFECTS, NOMINAL, DrivingCondition
+from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.fault_injector import FaultInjector
 from clutch_gateway.plant.integrator import workspace
-from clutch_gateway.plant.scenario import INPUT_NAMES, Scenario
+from clutch_gateway.plant.scenario import INPUT_NAMES, INPUT_RANGES, Scenario
 from clutch_gateway.plant.sensors import CHANNELS, SensorModel, measure_into
 
 #: The rig's tick: command and pressure-frame period, s.
@@ -43,6 +52,22 @@ _N_TRUTH = len(CHANNELS)
 #: Ticks of commands and sensor noise made at a time (:meth:`Rig.run` slices them).
 AHEAD_TICKS = 1000
 
+# Entries of the effects' scalars (Rig._effects[0]): switches (1 on, 0 off), then values.
+_E_OPERATING = 0  # the hydraulics' operating point is written (any effect on)
+_E_LINE = 1
+_E_FRICTION = 2
+_E_DRIFT = 3
+_E_SET_A = 4  # set line pressures of the valves, Pa
+_E_SET_B = 5
+_E_AREA_A = 6  # piston areas, m^2
+_E_AREA_B = 7
+_E_OIL_REF = 8  # reference oil temperature, K
+_E_DRIFT_TAU = 9  # drift time constant, s
+_E_SIZE = 10
+
+_GRADE = INPUT_NAMES.index("grade")
+_OIL = INPUT_NAMES.index("oil_temperature")
+
 
 @njit(cache=True, error_model="numpy")
 def _same(a: float, b: float) -> bool:
@@ -51,36 +76,71 @@ def _same(a: float, b: float) -> bool:
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_actuator(x, current, p, wh, wh_piv, still, i):  # type: ignore[no-untyped-def]
+def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i):  # type: ignore[no-untyped-def]
     """One powertrain step's worth of hydraulic steps of actuator ``i``, in place.
 
-    The step is a deterministic map of state and current: once it returns the state it
-    was given, bit for bit, it returns it for as long as the current stays the same, so
-    ``still[i]`` remembers that current (NaN: none) and the steps are skipped. An
-    actuator held at line pressure (clutch A for the 7.5 s before the upshift) is such a
-    fixed point within a few hundred milliseconds; one that is still settling is not.
+    The step is a deterministic map of state, current and operating point (oil
+    temperature ``oil`` in K and line pressure ``line`` in Pa, which
+    :func:`clutch_gateway.plant.hydraulics.set_operating_point` writes into ``p`` when
+    ``operating``): once it returns the state it was given, bit for bit, it returns it
+    for as long as all three stay the same, so row ``still[i]`` remembers them (current
+    NaN: none) and the steps are skipped. An actuator held at a constant line pressure
+    (clutch A for the 7.5 s before the upshift, on the ideal rig) is such a fixed point
+    within a few hundred milliseconds; one that is still settling, or fed a rippling
+    line, is not.
     """
-    if _same(current, still[i]):
+    if _same(current, still[i, 0]) and _same(oil, still[i, 1]) and _same(line, still[i, 2]):
         return
+    if operating:
+        hydraulics.set_operating_point(p, oil, line)
     before = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7])
     hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
     fixed = True
     for j in range(8):
         if not _same(x[j], before[j]):
             fixed = False
-    still[i] = current if fixed else np.nan
+    still[i, 0] = current if fixed else np.nan
+    still[i, 1] = oil
+    still[i, 2] = line
 
 
 @njit(cache=True, error_model="numpy")
-def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still):  # type: ignore[no-untyped-def]
+def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still, effects):  # type: ignore[no-untyped-def]
     """Run ``len(commands)`` ticks on the states in place; fill ``truth`` (SI, :data:`CHANNELS` order).
 
     ``wh, wh_piv`` and ``wp, wp_piv`` are the scratch arrays
     (:func:`clutch_gateway.plant.integrator.workspace`) of the hydraulic and powertrain steps;
-    ``still`` the currents at which actuators A and B rest (:func:`_advance_actuator`).
+    ``still`` the currents and operating points at which actuators A and B rest
+    (:func:`_advance_actuator`). ``effects`` is the tuple ``Rig._effects``:
+    the switches and scalars (:data:`_E_OPERATING` ...), the line's state and parameters
+    and the drift's tables; ``tick0`` is the index of the first tick.
     """
+    scalars, line_state, lp, drift_a, drift_b = effects
+    operating = scalars[_E_OPERATING] != 0.0
+    line_on = scalars[_E_LINE] != 0.0
+    friction_on = scalars[_E_FRICTION] != 0.0
+    drift_on = scalars[_E_DRIFT] != 0.0
+    set_a = scalars[_E_SET_A]
+    set_b = scalars[_E_SET_B]
+    area_a = scalars[_E_AREA_A]
+    area_b = scalars[_E_AREA_B]
+    oil_ref = scalars[_E_OIL_REF]
+    drift_tau = scalars[_E_DRIFT_TAU]
     u = np.zeros(5)
+    h_p = powertrain.DEFAULT_STEP
+    line_a = set_a
+    line_b = set_b
     for k in range(commands.shape[0]):
+        oil = commands[k, _OIL] if operating else oil_ref
+        if drift_on:
+            time = (tick0 + k) * TICK
+            drift.apply(pa, drift_a, drift_tau, time)
+            drift.apply(pb, drift_b, drift_tau, time)
+            # New parameters: neither actuator is at rest on the old ones.
+            still[0, 0] = np.nan
+            still[1, 0] = np.nan
+        if friction_on:
+            powertrain.set_oil_temperature(pp, oil)
         ps_a = hydraulics.sensor_pressures(xa)
         ps_b = hydraulics.sensor_pressures(xb)
         w = powertrain.sensor_speeds(y, pp)
@@ -95,8 +155,13 @@ def _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, st
         u[3] = commands[k, 3]
         u[4] = commands[k, 4]
         for _ in range(_P_SUB):
-            _advance_actuator(xa, commands[k, 0], pa, wh, wh_piv, still, 0)
-            _advance_actuator(xb, commands[k, 1], pb, wh, wh_piv, still, 1)
+            if line_on:
+                demand = line_pressure.flow_demand(xa, area_a) + line_pressure.flow_demand(xb, area_b)
+                line_pressure.advance(line_state, demand, y[0], h_p, lp)
+                line_a = line_pressure.line_pressure(line_state, set_a, lp)
+                line_b = line_pressure.line_pressure(line_state, set_b, lp)
+            _advance_actuator(xa, commands[k, 0], oil, line_a, operating, pa, wh, wh_piv, still, 0)
+            _advance_actuator(xb, commands[k, 1], oil, line_b, operating, pb, wh, wh_piv, still, 1)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
             powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
@@ -108,6 +173,7 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     xb,
     y,
     commands,
+    tick0,
     pa,
     pb,
     pp,
@@ -117,6 +183,7 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     wp,
     wp_piv,
     still,
+    effects,
     normals,
     noise,
     offset,
@@ -124,7 +191,7 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     measured,
 ):
     """:func:`_simulate`, then the sensors' readings of ``truth`` into ``measured``, in one call."""
-    _simulate(xa, xb, y, commands, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still)
+    _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still, effects)
     measure_into(truth, normals, noise, offset, resolution, measured)
 
 
@@ -157,6 +224,20 @@ class Rig:
         Ideal sensors (offset and quantisation kept, no noise).
     faults : FaultInjector, optional
         Applies its command faults before the physics and its sensor faults after it.
+    effects : frozenset of str
+        The non-idealities that run (:data:`clutch_gateway.plant.effects.EFFECTS`); by
+        default all, :data:`clutch_gateway.plant.effects.IDEAL` none.
+    condition : DrivingCondition, optional
+        The vehicle emulated; by default the scenario's (``[condition]``), else nominal.
+        Its mass and factors replace the powertrain's nominal values before ``mismatch``
+        perturbs them; its grade is added to the scenario's.
+
+    Raises
+    ------
+    PlantError
+        For an unknown effect name.
+    ParameterError
+        For a condition outside the powertrain parameters' ranges.
     """
 
     def __init__(
@@ -168,20 +249,60 @@ class Rig:
         mismatch: float = 0.0,
         noiseless: bool = False,
         faults: FaultInjector | None = None,
+        effects: frozenset[str] = ALL_EFFECTS,
+        condition: DrivingCondition | None = None,
     ) -> None:
         check_mismatch(mismatch)
+        unknown = sorted(set(effects) - set(EFFECTS))
+        if unknown:
+            raise PlantError(f"unknown effect(s) {', '.join(unknown)}; effects are {', '.join(EFFECTS)}")
         model_rng, noise_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self.scenario = scenario
+        self.effects = frozenset(effects)
+        self.condition = scenario.condition if condition is None else condition
+        nominal = params["powertrain"]
+        if self.condition != NOMINAL:
+            nominal = nominal.with_values(**self.condition.powertrain_values())
         self.hydraulics_a = params["hydraulics"].perturbed(mismatch, model_rng)
         self.hydraulics_b = params["hydraulics"].perturbed(mismatch, model_rng)
-        self.powertrain = params["powertrain"].perturbed(mismatch, model_rng)
+        self.powertrain = nominal.perturbed(mismatch, model_rng)
         self._pa = hydraulics.pack(self.hydraulics_a)
         self._pb = hydraulics.pack(self.hydraulics_b)
         self._pp = powertrain.pack(self.powertrain)
         self.sensors = SensorModel.from_parameters(params["sensors"], noiseless=noiseless)
         self._noise_rng = noise_rng
         self.faults = faults
-        first = scenario.commands(1)[0]
+        self.drift = (
+            drift.Drift(self.hydraulics_a, self.powertrain),
+            drift.Drift(self.hydraulics_b, self.powertrain),
+        )
+        set_a = self.hydraulics_a.scalar("line_pressure")
+        set_b = self.hydraulics_b.scalar("line_pressure")
+        oil_ref = self.powertrain.scalar("reference_oil_temperature")
+        scalars = np.zeros(_E_SIZE)
+        scalars[_E_OPERATING] = bool(self.effects)
+        scalars[_E_LINE] = "line" in self.effects
+        scalars[_E_FRICTION] = "friction-temperature" in self.effects
+        scalars[_E_DRIFT] = "drift" in self.effects
+        scalars[_E_SET_A] = set_a
+        scalars[_E_SET_B] = set_b
+        scalars[_E_AREA_A] = self.hydraulics_a.scalar("piston_area")
+        scalars[_E_AREA_B] = self.hydraulics_b.scalar("piston_area")
+        scalars[_E_OIL_REF] = oil_ref
+        scalars[_E_DRIFT_TAU] = self.drift[0].time_constant
+        # Arrays only: numba types a tuple of arrays at each call far faster than one with scalars.
+        self._effects = (
+            scalars,
+            line_pressure.initial_state(),
+            line_pressure.pack(self.powertrain),
+            self.drift[0].table(),
+            self.drift[1].table(),
+        )
+        first = self._commands(1, 0)[0]
+        if self.effects:
+            # Settled at the first tick's operating point, the regulator's set pressure.
+            hydraulics.set_operating_point(self._pa, first[_OIL], set_a)
+            hydraulics.set_operating_point(self._pb, first[_OIL], set_b)
         n_settle = round(SETTLE_TIME / hydraulics.DEFAULT_STEP)
         self._xa = hydraulics.advance(
             hydraulics.initial_state(self._pa), first[0], self._pa, hydraulics.DEFAULT_STEP, n_settle
@@ -192,7 +313,7 @@ class Rig:
         self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
         self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
-        self._still = np.full(2, np.nan)
+        self._still = np.full((2, 3), np.nan)
         self.tick = 0
         # Ticks, times, commands and noise made ahead; row self._next is tick self.tick.
         self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
@@ -222,6 +343,7 @@ class Rig:
             self._xb,
             self._y,
             commands,
+            self.tick,
             self._pa,
             self._pb,
             self._pp,
@@ -231,6 +353,7 @@ class Rig:
             self._wp,
             self._wp_piv,
             self._still,
+            self._effects,
             normals,
             sensors.noise,
             sensors.offset,
@@ -241,6 +364,15 @@ class Rig:
         if faults is not None and faults.has_sensor_faults:
             faults.on_measured(times, measured)
         return RigBlock(ticks, times, commands, truth, measured)
+
+    def _commands(self, n_ticks: int, first: int) -> np.ndarray:
+        """The scenario's commands of ticks ``first ..``, with the driving condition's grade added."""
+        commands = self.scenario.commands(n_ticks, first)
+        grade = self.condition.grade
+        if grade != 0.0:
+            lo, hi = INPUT_RANGES["grade"]
+            commands[:, _GRADE] = np.clip(commands[:, _GRADE] + grade, lo, hi)
+        return commands
 
     def _take(self, n_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Tick indices, times, commands and standard normals of the next ``n_ticks`` ticks.
@@ -259,7 +391,7 @@ class Rig:
             self._ahead = ticks, times, commands, normals = (
                 np.concatenate((ticks[start:], new_ticks)),
                 np.concatenate((times[start:], new_ticks * TICK)),
-                np.concatenate((commands[start:], self.scenario.commands(more, first))),
+                np.concatenate((commands[start:], self._commands(more, first))),
                 np.concatenate((normals[start:], self._noise_rng.standard_normal((more, _N_TRUTH)))),
             )
             start = 0

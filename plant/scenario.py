@@ -17,6 +17,11 @@ to their own)::
     t = [0.0, 1.0, 2.0]
     v = [0.0, 0.3, 0.0]
 
+    [inputs.oil_temperature_c]     # degC in the file (kelvin inside); absent: the 40 degC reference
+    kind = "linear"
+    t = [0.0, 60.0]
+    v = [30.0, 90.0]
+
     [inputs.throttle]
     kind = "sine"                  # offset + amplitude * sin(2 pi frequency (t - start) + phase)
     offset = 0.2                   # inside [start, stop]; held at the edge values outside
@@ -25,6 +30,13 @@ to their own)::
     phase = 0.0
     start = 0.0
     stop = 5.0
+
+    [condition]                    # optional driving condition (clutch_gateway.plant.effects)
+    name = "off-nominal"           # 1725 kg, 5 deg, engine torque +15 %; or give the values:
+    vehicle_mass = 1725.0          # kg
+    grade_deg = 5.0                # added to the grade input
+    engine_torque_scale = 1.15
+    converter_capacity_scale = 1.15
 
     [phases]                       # optional named windows [t0, t1] for reports
     fill_b = [7.5, 7.7]
@@ -53,13 +65,14 @@ from types import MappingProxyType
 
 import numpy as np
 
-from clutch_gateway.plant.errors import ScenarioError
+from clutch_gateway.plant.effects import CONDITION_KEYS, NOMINAL, DrivingCondition, condition
+from clutch_gateway.plant.errors import PlantError, ScenarioError
 from clutch_gateway.plant.fault_grammar import Fault, FaultError, fault_from_table
 
 #: Command inputs of the rig, in the column order of :meth:`Scenario.commands`.
-INPUT_NAMES = ("current_a", "current_b", "throttle", "brake_torque", "grade")
+INPUT_NAMES = ("current_a", "current_b", "throttle", "brake_torque", "grade", "oil_temperature")
 
-#: Physical range of each input (SI: A, A, 1, N m, rad).
+#: Physical range of each input (SI: A, A, 1, N m, rad, K).
 INPUT_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType(
     {
         "current_a": (0.0, 2.0),
@@ -67,8 +80,23 @@ INPUT_RANGES: Mapping[str, tuple[float, float]] = MappingProxyType(
         "throttle": (0.0, 1.0),
         "brake_torque": (0.0, 2.0e4),
         "grade": (-0.35, 0.35),
+        "oil_temperature": (233.15, 423.15),
     }
 )
+
+#: Reference oil temperature, K: the seed's rig ran at 40 degC, and the parameter files hold
+#: the values at it. A scenario without an oil-temperature input runs at it.
+REFERENCE_OIL_TEMPERATURE = 313.15
+
+#: Value of an input a scenario does not give (SI).
+INPUT_DEFAULTS: Mapping[str, float] = MappingProxyType({"oil_temperature": REFERENCE_OIL_TEMPERATURE})
+
+#: Inputs whose scenario-file key and unit are not the SI ones: file key -> (input, offset
+#: added to the file's value). The oil temperature is written in degC, as a rig's gauge shows it.
+FILE_INPUTS: Mapping[str, tuple[str, float]] = MappingProxyType(
+    {"oil_temperature_c": ("oil_temperature", 273.15)}
+)
+_FILE_KEYS: Mapping[str, str] = MappingProxyType({v[0]: k for k, v in FILE_INPUTS.items()})
 
 #: The command grid: one command sample per millisecond.
 COMMAND_PERIOD = 1e-3
@@ -113,6 +141,7 @@ class Scenario:
     phases: Mapping[str, tuple[float, float]]
     origin: str
     faults: tuple[Fault, ...] = ()
+    condition: DrivingCondition = NOMINAL
 
     def commands(self, n_ticks: int, start_tick: int = 0) -> np.ndarray:
         """Command samples for ticks ``start_tick .. start_tick + n_ticks - 1``.
@@ -120,7 +149,8 @@ class Scenario:
         Returns
         -------
         ndarray, shape (n_ticks, len(INPUT_NAMES))
-            Column ``j`` is input ``INPUT_NAMES[j]`` in SI units, held over each tick.
+            Column ``j`` is input ``INPUT_NAMES[j]`` in SI units, held over each tick; an
+            input the scenario does not give is its :data:`INPUT_DEFAULTS` value, else 0.
         """
         times = (start_tick + np.arange(n_ticks)) * COMMAND_PERIOD
         out = np.zeros((n_ticks, len(INPUT_NAMES)))
@@ -128,7 +158,11 @@ class Scenario:
             sig = self.inputs.get(name)
             if sig is not None:
                 lo, hi = INPUT_RANGES[name]
-                out[:, j] = np.clip(sig.sample(times), lo, hi)
+                offset = FILE_INPUTS[_FILE_KEYS[name]][1] if name in _FILE_KEYS else 0.0
+                samples = sig.sample(times)
+                out[:, j] = np.clip(samples + offset if offset else samples, lo, hi)
+            elif name in INPUT_DEFAULTS:
+                out[:, j] = INPUT_DEFAULTS[name]
         return out
 
 
@@ -138,12 +172,14 @@ def _float(origin: str, where: str, raw: object) -> float:
     return float(raw)
 
 
-def _parse_signal(origin: str, name: str, raw: object) -> Signal:
-    where = f"[inputs.{name}]"
+def _parse_signal(origin: str, key: str, raw: object) -> Signal:
+    """The signal of the file's ``[inputs.<key>]`` table, in the file's unit of that key."""
+    where = f"[inputs.{key}]"
     if not isinstance(raw, dict):
         raise ScenarioError(f"{origin}: {where} must be a table")
     kind = raw.get("kind")
-    lo, hi = INPUT_RANGES[name]
+    name, offset = FILE_INPUTS.get(key, (key, 0.0))
+    lo, hi = (r - offset for r in INPUT_RANGES[name])
     if kind == "sine":
         unknown = raw.keys() - {"kind", *_SINE_KEYS}
         missing = set(_SINE_KEYS) - raw.keys()
@@ -184,7 +220,7 @@ def parse_scenario(text: str, origin: str) -> Scenario:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(f"{origin}: not valid TOML: {err}") from err
-    unknown = doc.keys() - {"meta", "initial", "inputs", "phases", "faults"}
+    unknown = doc.keys() - {"meta", "initial", "inputs", "phases", "faults", "condition"}
     if unknown:
         raise ScenarioError(f"{origin}: unknown table(s) {', '.join(sorted(unknown))}")
     meta = doc.get("meta", {})
@@ -199,12 +235,16 @@ def parse_scenario(text: str, origin: str) -> Scenario:
     if gear not in (0, 1, 2) or isinstance(gear, bool):
         raise ScenarioError(f"{origin}: [initial] gear must be 0, 1 or 2, got {gear!r}")
     raw_inputs = doc.get("inputs", {})
-    bad = raw_inputs.keys() - set(INPUT_NAMES)
+    keys = [_FILE_KEYS.get(name, name) for name in INPUT_NAMES]
+    bad = raw_inputs.keys() - set(keys)
     if bad:
         raise ScenarioError(
-            f"{origin}: unknown input(s) {', '.join(sorted(bad))}; inputs are {', '.join(INPUT_NAMES)}"
+            f"{origin}: unknown input(s) {', '.join(sorted(bad))}; inputs are {', '.join(keys)}"
         )
-    inputs = {name: _parse_signal(origin, name, raw) for name, raw in raw_inputs.items()}
+    inputs = {
+        FILE_INPUTS.get(key, (key, 0.0))[0]: _parse_signal(origin, key, raw)
+        for key, raw in raw_inputs.items()
+    }
     phases: dict[str, tuple[float, float]] = {}
     for pname, window in doc.get("phases", {}).items():
         if not isinstance(window, list) or len(window) != 2:
@@ -226,6 +266,7 @@ def parse_scenario(text: str, origin: str) -> Scenario:
             raise ScenarioError(f"{origin}: [[faults]] {i}: {fault} starts after the scenario ends")
         faults.append(fault)
     return Scenario(
+        condition=_parse_condition(origin, doc.get("condition", {})),
         name=meta["name"],
         description=meta["description"],
         duration=duration,
@@ -236,6 +277,32 @@ def parse_scenario(text: str, origin: str) -> Scenario:
         origin=origin,
         faults=tuple(faults),
     )
+
+
+def _parse_condition(origin: str, raw: object) -> DrivingCondition:
+    """The ``[condition]`` table: a named condition and/or its values (:func:`.effects.condition`)."""
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{origin}: [condition] must be a table")
+    unknown = raw.keys() - CONDITION_KEYS.keys()
+    if unknown:
+        raise ScenarioError(
+            f"{origin}: [condition] has unknown key(s) {', '.join(sorted(unknown))}; "
+            f"keys are {', '.join(CONDITION_KEYS)}"
+        )
+    name = raw.get("name")
+    if name is not None and not isinstance(name, str):
+        raise ScenarioError(f"{origin}: [condition] name must be a string, got {name!r}")
+    values = {k: _float(origin, f"[condition] {k}", v) for k, v in raw.items() if k != "name"}
+    try:
+        return condition(
+            name,
+            vehicle_mass=values.get("vehicle_mass"),
+            grade_deg=values.get("grade_deg"),
+            engine_torque_scale=values.get("engine_torque_scale"),
+            converter_capacity_scale=values.get("converter_capacity_scale"),
+        )
+    except PlantError as err:
+        raise ScenarioError(f"{origin}: [condition]: {err}") from err
 
 
 def _shipped() -> dict[str, str]:
