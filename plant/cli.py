@@ -282,7 +282,7 @@ def _prepared_rig(args: argparse.Namespace) -> tuple[Rig, float, FaultInjector]:
 
     with warm_up(("plant",), "the rig's model", log):
         built = _rig(args)
-        log.info("%s; %s", describe_effects(built[0].effects), built[0].condition.describe())
+        log.debug("%s; %s", describe_effects(built[0].effects), built[0].condition.describe())
         # A throwaway of its own: the command's rig starts at tick 0, its faults unspent.
         _rig(args)[0].run(WARM_UP_TICKS)
     return built

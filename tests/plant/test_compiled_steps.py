@@ -14,6 +14,7 @@ import pytest
 from numba import njit
 
 from clutch_gateway.plant import hydraulics, powertrain
+from clutch_gateway.plant.effects import IDEAL
 from clutch_gateway.plant.integrator import (
     GAMMA,
     fd_points,
@@ -128,7 +129,7 @@ def test_sparse_jacobian_rows_are_the_full_evaluations(trajectory) -> None:  # t
                 xs, _ = fd_points(state, hydraulics._SCALE)
                 full = np.array([hydraulics.rhs(xs[j], np.array([current]), p) for j in range(8)])
                 assert np.array_equal(_bits(rows[:8]), _bits(full))
-        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
+        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:5]])
         for state in (y, y * rng.uniform(0.5, 1.5, 6)):
             _powertrain_rows(state, u, rig._pp, prows, ppiv)
             ys, _ = fd_points(state, powertrain._SCALE)
@@ -145,7 +146,7 @@ def test_in_place_steps_follow_the_textbook_step_bit_for_bit(trajectory) -> None
             for _ in range(40):
                 ref = _hydraulic_step(ref, current, p, h_h)
             assert np.array_equal(_bits(hydraulics.advance(x, current, p, h_h, 40)), _bits(ref))
-        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
+        u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:5]])
         ref = y.copy()
         for _ in range(20):
             ref = _powertrain_step(ref, u, rig._pp, h_p)
@@ -166,17 +167,18 @@ def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
 def test_an_actuator_at_rest_is_skipped_without_changing_a_bit() -> None:
     # Clutch A is held at line pressure until the upshift at 7.5 s: its state becomes a fixed
     # point of the step, which the rig then stops computing. The truth must be what stepping
-    # every actuator every time gives.
+    # every actuator every time gives. On the ideal rig: the line's ripple leaves no actuator
+    # at rest (test_rig_effects.py has the skip with a changing operating point).
     params = load_parameter_sets()
-    rig = Rig(load_scenario("shift-1-2"), params, seed=2)
+    rig = Rig(load_scenario("shift-1-2"), params, seed=2, effects=IDEAL)
     xa, xb, y = rig._xa.copy(), rig._xb.copy(), rig._y.copy()
     block = rig.run(1200)
-    assert rig._still[0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
+    assert rig._still[0, 0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
     u = np.zeros(5)
     for k, cmd in enumerate(block.commands):
         truth = [*cmd[:2], *hydraulics.sensor_pressures(xa), *hydraulics.sensor_pressures(xb), *y[:3]]
         assert np.array_equal(_bits(np.array(truth)), _bits(block.truth[k])), k
-        u[2:] = cmd[2:]
+        u[2:] = cmd[2:5]
         for _ in range(4):
             xa = hydraulics.advance(xa, cmd[0], rig._pa, hydraulics.DEFAULT_STEP, 2)
             xb = hydraulics.advance(xb, cmd[1], rig._pb, hydraulics.DEFAULT_STEP, 2)

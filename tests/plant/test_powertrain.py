@@ -80,7 +80,7 @@ def _drive(name: str) -> Run:
     ys, us, slips, torques = (np.empty((n, k)) for k in (6, 5, 2, 2))
     u = np.zeros(5)
     for k in range(n):
-        u[2:] = cmd[k, 2:]
+        u[2:] = cmd[k, 2:5]
         for _ in range(STEPS):
             xa = hydraulics.advance(xa, cmd[k, ia], hp, hydraulics.DEFAULT_STEP, HYDRAULIC_STEPS)
             xb = hydraulics.advance(xb, cmd[k, ib], hp, hydraulics.DEFAULT_STEP, HYDRAULIC_STEPS)
