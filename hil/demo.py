@@ -35,6 +35,7 @@ and the estimates the live gateway sent (``live``).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -66,6 +67,14 @@ from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import Estimate, Status
 from clutch_gateway.gateway.replay import ReplayResult, replay
 from clutch_gateway.gateway.report import plot_replay, report_document, write_report
+from clutch_gateway.plant.effects import (
+    ALL_EFFECTS,
+    NOMINAL,
+    DrivingCondition,
+    describe_effects,
+    resolve_condition,
+    resolve_effects,
+)
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.fault_grammar import check_within, parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
@@ -102,6 +111,10 @@ class DemoSettings:
     print_period: float = 0.5
     #: Fault specifications (docs/faults.md), after the scenario's own.
     faults: tuple[str, ...] = ()
+    #: The rig's effects (docs/rig-realism.md): all by default, ``IDEAL`` none.
+    effects: frozenset[str] = ALL_EFFECTS
+    #: The driving condition; None: the scenario's.
+    condition: DrivingCondition | None = None
 
 
 class DemoInterrupted(Exception):  # noqa: N818 (an interruption, not an error)
@@ -315,6 +328,8 @@ class Demo:
                 seed=settings.seed,
                 mismatch=settings.mismatch,
                 faults=self.faults,
+                effects=settings.effects,
+                condition=settings.condition,
             )
         except (ParameterError, PlantError) as err:
             raise ConfigError(str(err)) from err
@@ -331,7 +346,14 @@ class Demo:
         left untouched.
         """
         s = self.settings
-        rig = Rig(self.scenario, load_parameter_sets(), seed=s.seed, mismatch=s.mismatch)
+        rig = Rig(
+            self.scenario,
+            load_parameter_sets(),
+            seed=s.seed,
+            mismatch=s.mismatch,
+            effects=s.effects,
+            condition=s.condition,
+        )
         framer = RigFramer(self.db, channel="vcan0")
         core = GatewayCore(self.db, self.config, channel="vcan0")
         pending: list[can.Message] = []
@@ -347,9 +369,12 @@ class Demo:
         s = self.settings
         chosen = ", ".join(f"{c}={e}" for c, e in self.config.estimators.items())
         faults = f"; faults {', '.join(s.faults)}" if s.faults else ""
+        rig = "" if self.rig.effects == ALL_EFFECTS else f"; {describe_effects(self.rig.effects)}"
+        if self.rig.condition != NOMINAL:
+            rig += f"; {self.rig.condition.describe()}"
         return (
             f"demo: scenario {self.scenario.name}, seed {s.seed}, mismatch {s.mismatch:g}, "
-            f"estimators {chosen}{faults}\nlive loop skipped {100 * skipped:.1f} % of its ticks "
+            f"estimators {chosen}{faults}{rig}\nlive loop skipped {100 * skipped:.1f} % of its ticks "
             "(no frames sent then, by the rig or the gateway)"
         )
 
@@ -526,6 +551,10 @@ class Demo:
             "seed": s.seed,
             "mismatch": s.mismatch,
             "faults": list(s.faults),
+            "rig": {
+                "effects": sorted(self.rig.effects),
+                "condition": dataclasses.asdict(self.rig.condition),
+            },
             "ticks": live.ticks,
             "ticks_run": live.ticks - live.overruns,
             "ticks_skipped": live.overruns,
@@ -675,14 +704,37 @@ def demo_command(
     seed: int,
     mismatch: float,
     faults: Sequence[str] = (),
+    ideal: bool = False,
+    without: str | None = None,
+    condition: str | None = None,
+    vehicle_mass: float | None = None,
+    grade: float | None = None,
+    engine_torque_scale: float | None = None,
 ) -> int:
     """``clutch-gateway demo``: run, print the table and a summary; return the exit status.
+
+    The rig's effects and driving condition are ``clutch-plant record``'s: ``ideal``,
+    ``without`` and the condition's options (``grade`` in degrees) over the
+    ``CLUTCH_PLANT_*`` environment over the scenario's ``[condition]``.
 
     SIGINT or SIGTERM ends the live run after the current tick: the capture is closed and
     kept, one line on stderr says where it stopped, and the status is 128 + the signal
     (130 for Ctrl-C). Settings that cannot be used raise :class:`ConfigError` before
     anything is written.
     """
+    try:
+        base = load_scenario(scenario).condition
+        chosen = resolve_condition(
+            base,
+            os.environ,
+            name=condition,
+            vehicle_mass=vehicle_mass,
+            grade_deg=grade,
+            engine_torque_scale=engine_torque_scale,
+        )
+        effects = resolve_effects(os.environ, ideal=ideal, without=without)
+    except PlantError as err:
+        raise ConfigError(str(err)) from err
     settings = DemoSettings(
         duration=duration,
         out_dir=out_dir,
@@ -691,6 +743,8 @@ def demo_command(
         mismatch=mismatch,
         estimator=estimator,
         faults=tuple(faults),
+        effects=effects,
+        condition=chosen,
     )
     stop = threading.Event()
     signals: list[int] = []

@@ -28,6 +28,7 @@ from clutch_gateway.gateway.estimators.base import ClutchInputs, Estimator, Sour
 from clutch_gateway.gateway.estimators.ukf import UkfEstimator
 from clutch_gateway.gateway.replay import ClutchSeries, ReplayResult, replay
 from clutch_gateway.hil.demo import DemoSettings, run_demo
+from clutch_gateway.plant.effects import IDEAL
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.parameters import load_parameter_sets
 from clutch_gateway.plant.recorder import record, record_scenario
@@ -93,7 +94,11 @@ Replayer = Callable[..., Run]
 
 @pytest.fixture(scope="module")
 def replayed(tmp_path_factory: pytest.TempPathFactory) -> Replayer:
-    """Record a scenario with fault ``specs`` and replay it (cached per arguments)."""
+    """Record a scenario with fault ``specs`` on the ideal rig and replay it (cached per arguments).
+
+    The ideal rig (``--ideal``): the error bounds around each fault are the filter's on a
+    plant of its own model's structure, as in test_ukf.py's accuracy tests.
+    """
     cache: dict[tuple[object, ...], Run] = {}
     db = load_database()
 
@@ -110,7 +115,9 @@ def replayed(tmp_path_factory: pytest.TempPathFactory) -> Replayer:
         if key not in cache:
             work = tmp_path_factory.mktemp("ps4")
             log, out = work / "rig.log", work / "out.log"
-            record_scenario(scenario, log, duration=duration, seed=seed, mismatch=mismatch, faults=specs)
+            record_scenario(
+                scenario, log, duration=duration, seed=seed, mismatch=mismatch, faults=specs, effects=IDEAL
+            )
             config_file = work / "gateway.toml"
             config_file.write_text(f'estimator = "{estimator}"\n{options}', encoding="utf-8")
             result = replay(log, out, load_config({}, {}, config_file), db=db)

@@ -159,7 +159,13 @@ Log = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 @pytest.fixture(scope="module")
 def rig_log(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, float, int], Log]:
-    """Record a scenario as ``clutch-plant record`` does, decode clutch A: (t, current, PS4, PS3)."""
+    """Record a scenario as ``clutch-plant record --ideal`` does, decode clutch A: (t, current, PS4, PS3).
+
+    The ideal rig: these bounds are the filter's on a plant of its own model's structure
+    (the kiss point constant within the run, the line at 1.2 MPa); on the default rig,
+    with its line, friction and drift (docs/rig-realism.md), the figures are benchmarks'.
+    """
+    from clutch_gateway.plant.effects import IDEAL
     from clutch_gateway.plant.recorder import record_scenario
 
     db = load_database()
@@ -167,7 +173,7 @@ def rig_log(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str, float, i
 
     def _log(scenario: str, mismatch: float, seed: int) -> Log:
         path = tmp_path_factory.mktemp("logs") / f"{scenario}.log"
-        record_scenario(scenario, path, seed=seed, mismatch=mismatch)
+        record_scenario(scenario, path, seed=seed, mismatch=mismatch, effects=IDEAL)
         t, cur, ps4, ps3 = [], [], [], []
         for msg in can.LogReader(str(path)):
             if msg.arbitration_id == sol.frame_id:

@@ -144,7 +144,10 @@ def _assert_agree(tally: Tally) -> None:
 
 #: Every shipped scenario with the clutches it moves (a clutch held vented would only repeat
 #: its first ticks).
-_SHIPPED = {"step": ("A",), "step-b": ("B",), "sine": ("A",), "shift-1-2": ("A", "B")}
+_SHIPPED = {"step": ("A",), "step-b": ("B",), "sine": ("A",), "shift-1-2": ("A", "B"), "warm-up": ("A", "B")}
+#: Seconds compared where not the whole scenario: the warm-up's first three engagements of
+#: each clutch (30-42 degC), the rest repeats them at other temperatures.
+_DURATION = {"warm-up": 12.0}
 
 
 def test_every_shipped_scenario_is_compared() -> None:
@@ -155,7 +158,8 @@ def test_every_shipped_scenario_is_compared() -> None:
 
 @pytest.mark.parametrize("scenario", list(_SHIPPED))
 def test_the_backends_agree_on_every_shipped_scenario(tmp_path: Path, scenario: str) -> None:
-    tally, counts = _twin_run(tmp_path, scenario, clutches=_SHIPPED[scenario])
+    clutches, duration = _SHIPPED[scenario], _DURATION.get(scenario)
+    tally, counts = _twin_run(tmp_path, scenario, clutches=clutches, duration=duration)
     _assert_agree(tally)
     print(f"{scenario}: {tally.ticks} ticks, largest difference {tally.largest:.2e} Pa, {counts}")
 
