@@ -722,30 +722,6 @@ def demo_command(
     (130 for Ctrl-C). Settings that cannot be used raise :class:`ConfigError` before
     anything is written.
     """
-    try:
-        base = load_scenario(scenario).condition
-        chosen = resolve_condition(
-            base,
-            os.environ,
-            name=condition,
-            vehicle_mass=vehicle_mass,
-            grade_deg=grade,
-            engine_torque_scale=engine_torque_scale,
-        )
-        effects = resolve_effects(os.environ, ideal=ideal, without=without)
-    except PlantError as err:
-        raise ConfigError(str(err)) from err
-    settings = DemoSettings(
-        duration=duration,
-        out_dir=out_dir,
-        scenario=scenario,
-        seed=seed,
-        mismatch=mismatch,
-        estimator=estimator,
-        faults=tuple(faults),
-        effects=effects,
-        condition=chosen,
-    )
     stop = threading.Event()
     signals: list[int] = []
 
@@ -758,6 +734,30 @@ def demo_command(
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
+            try:
+                base = load_scenario(scenario).condition
+                chosen = resolve_condition(
+                    base,
+                    os.environ,
+                    name=condition,
+                    vehicle_mass=vehicle_mass,
+                    grade_deg=grade,
+                    engine_torque_scale=engine_torque_scale,
+                )
+                effects = resolve_effects(os.environ, ideal=ideal, without=without)
+            except PlantError as err:
+                raise ConfigError(str(err)) from err
+            settings = DemoSettings(
+                duration=duration,
+                out_dir=out_dir,
+                scenario=scenario,
+                seed=seed,
+                mismatch=mismatch,
+                estimator=estimator,
+                faults=tuple(faults),
+                effects=effects,
+                condition=chosen,
+            )
             demo = prepare(settings)
             if stop.is_set():
                 print("interrupted before the live run started; nothing written", file=sys.stderr)
