@@ -31,6 +31,11 @@ EFFECTS: Mapping[str, str] = MappingProxyType(
     }
 )
 
+#: The effects through which the hydraulics depend on the oil temperature: with none of
+#: them on, the rig passes the actuators the reference temperature whatever the
+#: scenario's oil (the valve's temperature effects join this set).
+HYDRAULIC_TEMPERATURE_EFFECTS: frozenset[str] = frozenset()
+
 #: The default selection: every effect on.
 ALL_EFFECTS: frozenset[str] = frozenset(EFFECTS)
 

@@ -28,7 +28,13 @@ from numba import njit
 
 from clutch_gateway.calib.parameters import ParameterSet, check_mismatch
 from clutch_gateway.plant import drift, hydraulics, line_pressure, powertrain
-from clutch_gateway.plant.effects import ALL_EFFECTS, EFFECTS, NOMINAL, DrivingCondition
+from clutch_gateway.plant.effects import (
+    ALL_EFFECTS,
+    EFFECTS,
+    HYDRAULIC_TEMPERATURE_EFFECTS,
+    NOMINAL,
+    DrivingCondition,
+)
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.fault_injector import FaultInjector
 from clutch_gateway.plant.integrator import workspace
@@ -63,7 +69,8 @@ _E_AREA_A = 6  # piston areas, m^2
 _E_AREA_B = 7
 _E_OIL_REF = 8  # reference oil temperature, K
 _E_DRIFT_TAU = 9  # drift time constant, s
-_E_SIZE = 10
+_E_OIL_HYD = 10  # the hydraulics see the scenario's oil temperature (else the reference)
+_E_SIZE = 11
 
 _GRADE = INPUT_NAMES.index("grade")
 _OIL = INPUT_NAMES.index("oil_temperature")
@@ -126,12 +133,14 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
     area_b = scalars[_E_AREA_B]
     oil_ref = scalars[_E_OIL_REF]
     drift_tau = scalars[_E_DRIFT_TAU]
+    oil_hyd = scalars[_E_OIL_HYD] != 0.0
     u = np.zeros(5)
     h_p = powertrain.DEFAULT_STEP
     line_a = set_a
     line_b = set_b
     for k in range(commands.shape[0]):
         oil = commands[k, _OIL] if operating else oil_ref
+        oil_h = oil if oil_hyd else oil_ref
         if drift_on:
             time = (tick0 + k) * TICK
             drift.apply(pa, drift_a, drift_tau, time)
@@ -160,8 +169,8 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
                 line_pressure.advance(line_state, demand, y[0], h_p, lp)
                 line_a = line_pressure.line_pressure(line_state, set_a, lp)
                 line_b = line_pressure.line_pressure(line_state, set_b, lp)
-            _advance_actuator(xa, commands[k, 0], oil, line_a, operating, pa, wh, wh_piv, still, 0)
-            _advance_actuator(xb, commands[k, 1], oil, line_b, operating, pb, wh, wh_piv, still, 1)
+            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0)
+            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
             powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
@@ -290,6 +299,7 @@ class Rig:
         scalars[_E_AREA_B] = self.hydraulics_b.scalar("piston_area")
         scalars[_E_OIL_REF] = oil_ref
         scalars[_E_DRIFT_TAU] = self.drift[0].time_constant
+        scalars[_E_OIL_HYD] = bool(self.effects & HYDRAULIC_TEMPERATURE_EFFECTS)
         # Arrays only: numba types a tuple of arrays at each call far faster than one with scalars.
         self._effects = (
             scalars,
@@ -301,8 +311,9 @@ class Rig:
         first = self._commands(1, 0)[0]
         if self.effects:
             # Settled at the first tick's operating point, the regulator's set pressure.
-            hydraulics.set_operating_point(self._pa, first[_OIL], set_a)
-            hydraulics.set_operating_point(self._pb, first[_OIL], set_b)
+            oil = first[_OIL] if scalars[_E_OIL_HYD] else oil_ref
+            hydraulics.set_operating_point(self._pa, oil, set_a)
+            hydraulics.set_operating_point(self._pb, oil, set_b)
         n_settle = round(SETTLE_TIME / hydraulics.DEFAULT_STEP)
         self._xa = hydraulics.advance(
             hydraulics.initial_state(self._pa), first[0], self._pa, hydraulics.DEFAULT_STEP, n_settle

@@ -222,6 +222,19 @@ def test_an_actuator_at_rest_is_stepped_again_when_its_line_pressure_changes(par
     assert math.isnan(still[0, 0])
 
 
+def test_an_actuator_rests_on_a_warming_oil_the_hydraulics_do_not_see(params) -> None:  # type: ignore[no-untyped-def]
+    # Friction against temperature alone: the valves get the reference oil and a constant
+    # line, so clutch A, held at 0.3 A from 1.0 s, comes to rest while the oil warms.
+    rig = Rig(load_scenario("warm-up"), params, seed=2, effects=frozenset({"friction-temperature"}))
+    block = rig.run(1900)
+    assert (
+        block.commands[-1, INPUT_NAMES.index("oil_temperature")]
+        > block.commands[1000, INPUT_NAMES.index("oil_temperature")]
+    )
+    assert rig._still[0, 0] == 0.3
+    assert rig._still[0, 1] == REFERENCE_OIL_TEMPERATURE
+
+
 # --- the switches -----------------------------------------------------------------------
 
 
