@@ -41,6 +41,7 @@ from clutch_gateway.gateway.estimators.base import (
     Measurement,
 )
 from clutch_gateway.gateway.estimators.driveline_model import SPEED_PHASES, DrivelineModel, Phase
+from clutch_gateway.plant.effects import ALL_EFFECTS, CONDITIONS, IDEAL, DrivingCondition
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.parameters import load_parameter_sets
 from clutch_gateway.plant.recorder import record
@@ -75,10 +76,19 @@ class Trace:
     phase: list[int] = field(default_factory=list)
 
 
-def record_log(path: Path, mismatch: float, seed: int, duration: float | None = None) -> Path:
-    """Record ``shift-1-2`` to ``path`` as ``clutch-plant record`` does (default noise)."""
+def record_log(
+    path: Path,
+    mismatch: float,
+    seed: int,
+    duration: float | None = None,
+    effects: frozenset[str] = ALL_EFFECTS,
+    condition: DrivingCondition | None = None,
+) -> Path:
+    """Record ``shift-1-2`` to ``path`` as ``clutch-plant record`` does (default noise), with ``effects``."""
     scenario = load_scenario(SCENARIO)
-    rig = Rig(scenario, load_parameter_sets(), seed=seed, mismatch=mismatch)
+    rig = Rig(
+        scenario, load_parameter_sets(), seed=seed, mismatch=mismatch, effects=effects, condition=condition
+    )
     record(
         rig,
         RigFramer(load_database(), channel="vcan0"),
@@ -189,15 +199,21 @@ def phase_windows() -> dict[str, tuple[float, float]]:
 
 
 def evaluate(
-    mismatches: Iterable[float], seeds: Sequence[int], work: Path
+    mismatches: Iterable[float],
+    seeds: Sequence[int],
+    work: Path,
+    effects: frozenset[str] = ALL_EFFECTS,
+    condition: DrivingCondition | None = None,
 ) -> dict[tuple[float, int], dict[str, dict[str, Errors]]]:
-    """Errors per (mismatch, seed) -> estimator -> phase window."""
+    """Errors per (mismatch, seed) -> estimator -> phase window, on a rig of ``effects`` and ``condition``."""
     runs = available_runs()
     windows = phase_windows()
     out: dict[tuple[float, int], dict[str, dict[str, Errors]]] = {}
     for m in mismatches:
         for seed in seeds:
-            log = record_log(work / f"shift_m{m:g}_s{seed}.log", m, seed)
+            log = record_log(
+                work / f"shift_m{m:g}_s{seed}.log", m, seed, effects=effects, condition=condition
+            )
             traces = replay_log(log, runs)
             out[(m, seed)] = {
                 label: {w: window_errors(tr, win) for w, win in windows.items()}
@@ -292,13 +308,17 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--mismatch", type=float, nargs="+", default=[0.0, 0.05, 0.10])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     parser.add_argument("--model-errors", action="store_true", help="print the design's model-error bounds")
+    parser.add_argument("--ideal", action="store_true", help="record on the ideal rig (docs/rig-realism.md)")
+    parser.add_argument("--condition", choices=sorted(CONDITIONS), help="driving condition of the recordings")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         if args.model_errors:
             mismatch = 0.05 if args.mismatch == [0.0, 0.05, 0.10] else args.mismatch[0]
             model_errors(mismatch, args.seeds, Path(tmp))
             return
-        print_report(evaluate(args.mismatch, args.seeds, Path(tmp)))
+        effects = IDEAL if args.ideal else ALL_EFFECTS
+        condition = CONDITIONS[args.condition] if args.condition else None
+        print_report(evaluate(args.mismatch, args.seeds, Path(tmp), effects, condition))
 
 
 if __name__ == "__main__":

@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_plant.py [--seconds 20] [--scenarios step step-b sine shift-1-2]
+    python benchmarks/bench_plant.py [--seconds 20] [--scenarios step step-b sine shift-1-2 warm-up]
                                      [--fault SPEC ...] [--live-seconds 60] [--cli] [--ideal]
 
 Tick: per shipped scenario, the cost of the plant's 1 ms tick as the live loop runs it
@@ -195,7 +195,7 @@ def main() -> None:
     parser.add_argument(
         "--seconds", type=float, default=20.0, help="simulated seconds per scenario (default 20)"
     )
-    parser.add_argument("--scenarios", nargs="+", default=["step", "step-b", "sine", "shift-1-2"])
+    parser.add_argument("--scenarios", nargs="+", default=["step", "step-b", "sine", "shift-1-2", "warm-up"])
     parser.add_argument(
         "--fault", action="append", default=[], metavar="SPEC", help="inject a fault (repeatable)"
     )
