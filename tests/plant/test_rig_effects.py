@@ -4,15 +4,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
+import can
 import numpy as np
 import pytest
+from cantools.database.can import Database
 
 from clutch_gateway.plant import drift, hydraulics, line_pressure, powertrain
 from clutch_gateway.plant.effects import ALL_EFFECTS, EFFECTS, IDEAL, effects_without, parse_without
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.integrator import workspace
 from clutch_gateway.plant.parameters import default_parameters, load_parameter_sets
+from clutch_gateway.plant.recorder import record_scenario
 from clutch_gateway.plant.rig import TICK, Rig, _advance_actuator
 from clutch_gateway.plant.scenario import INPUT_NAMES, REFERENCE_OIL_TEMPERATURE, load_scenario
 from clutch_gateway.plant.sensors import CHANNEL_INDEX
@@ -68,22 +72,34 @@ def test_the_fill_draws_the_line_down_and_the_line_recovers_at_rest(params) -> N
     assert ideal._pa[0] == set_a
 
 
-def test_pump_ripple_is_in_ps4_at_elements_times_engine_speed(params) -> None:  # type: ignore[no-untyped-def]
+def test_pump_ripple_is_in_ps4_at_elements_times_engine_speed(tmp_path: Path, db: Database) -> None:
     # Clutch A held at 0.3 A with the output braked: the valve is wide open, PS4 is the line,
-    # the engine idles at a steady speed; 0.8 s of PS4 as the rig sends it (noise, quantisation).
+    # the engine idles at a steady speed. 0.8 s of PS4 and engine speed as recorded in a
+    # candump log and decoded with the DBC (noise, quantisation, the frames' resolution).
     window = slice(1150, 1950)
 
-    def spectrum(effects: frozenset[str]) -> tuple[np.ndarray, np.ndarray, float]:
-        block = Rig(load_scenario("step"), params, seed=3, effects=effects).run(2000)
-        ps4 = block.measured[window, PS4_A]
-        amp = np.abs(np.fft.rfft((ps4 - ps4.mean()) * np.hanning(ps4.size))) / ps4.size
-        return np.fft.rfftfreq(ps4.size, TICK), amp, float(np.mean(block.truth[window, ENGINE]))
+    def spectrum(effects: frozenset[str]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        log = tmp_path / f"step-{len(effects)}.log"
+        record_scenario("step", log, duration=2.0, seed=3, effects=effects)
+        ps4, speed = [], []
+        pressures, speeds = db.get_message_by_name("RIG_PressuresA"), db.get_message_by_name("RIG_Speeds")
+        with can.LogReader(str(log)) as reader:
+            for msg in reader:
+                if msg.arbitration_id == pressures.frame_id:
+                    ps4.append(pressures.decode(msg.data)["PS4"])
+                elif msg.arbitration_id == speeds.frame_id:
+                    speed.append(speeds.decode(msg.data)["EngineSpeed"])
+        p = np.asarray(ps4)[window]
+        amp = np.abs(np.fft.rfft((p - p.mean()) * np.hanning(p.size))) / p.size
+        return np.fft.rfftfreq(p.size, TICK), amp, np.asarray(speed)
 
-    freqs, amp, w_e = spectrum(ALL_EFFECTS)
+    freqs, amp, rpm = spectrum(ALL_EFFECTS)
+    # RIG_Speeds comes every 10 ms: its samples in the window.
+    idle = rpm[window.start // 10 : window.stop // 10]
+    assert np.ptp(idle) < 5.0  # a steady engine speed
     elements = default_parameters("powertrain").scalar("pump_elements")
-    expected = elements * w_e / (2 * math.pi)
-    assert 80.0 < expected < 150.0  # 9 x about 780 rpm
-    assert np.std(Rig(load_scenario("step"), params, seed=3).run(2000).truth[window, ENGINE]) < 0.5
+    expected = elements * float(np.mean(idle)) / 60.0
+    assert 80.0 < expected < 150.0  # 9 x about 770 rpm
     peak = freqs[1:][np.argmax(amp[1:])]
     assert abs(peak - expected) <= freqs[1]  # within one bin (1.25 Hz)
     _, ideal, _ = spectrum(IDEAL)
