@@ -19,8 +19,12 @@ $(VENV)/.deps: $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet '.[dev]'
 	touch $@
 
+# numba keys a function's cached machine code on its own module's file only: a compiled
+# function whose callee in another module changed would load stale code, so a reinstall
+# drops the package's caches (the next run compiles, and says so).
 $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	$(BIN)/python -m pip install --quiet --no-deps --force-reinstall .
+	find $(VENV)/lib -path '*clutch_gateway*' \( -name '*.nbi' -o -name '*.nbc' \) -delete
 	touch $@
 
 venv: $(VENV)/.installed
