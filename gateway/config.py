@@ -20,6 +20,7 @@ Example file::
     channel = "vcan0"
     rate_hz = 1000
     estimator = "ukf"            # or a table:  [estimator]  A = "ukf"  B = "iss"
+    control = "engage-disengage" # optional: track this trajectory (docs/control.md)
 
     [options.ukf]                # handed to the estimator named, checked at start-up
     measurement_noise = 0.01
@@ -80,6 +81,7 @@ CLI_OPTIONS: Mapping[str, str] = MappingProxyType(
         "rate_hz": "--rate",
         "estimator": "--estimator",
         "skip_bad": "--skip-bad",
+        "control": "--control",
     }
 )
 
@@ -122,6 +124,10 @@ class GatewayConfig:
         Confidence of the monitor's chi-square bound, in (0, 1).
     options : mapping
         Estimator name -> its own option table (TOML ``[options.<name>]`` only).
+    control : str or None
+        Trajectory the clutch-pressure controller tracks: a shipped name
+        (``engage-disengage``) or a TOML file (:mod:`clutch_gateway.gateway.control.trajectory`);
+        None runs no controller and sends no ``TCU_SolenoidCommand``.
     origins : mapping
         Key -> where its value came from (``default``, ``file gw.toml``,
         ``environment CLUTCH_GATEWAY_RATE_HZ``, ``option --rate``); per clutch for the
@@ -143,6 +149,7 @@ class GatewayConfig:
     nis_window: float = DEFAULT_NIS_WINDOW
     nis_confidence: float = DEFAULT_NIS_CONFIDENCE
     options: Mapping[str, Mapping[str, Scalar]] = field(default_factory=lambda: MappingProxyType({}))
+    control: str | None = None
     origins: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}), compare=False)
 
 
@@ -163,6 +170,7 @@ _SCALAR_KEYS: Mapping[str, str] = MappingProxyType(
         "pressure_margin": "float",
         "nis_window": "float",
         "nis_confidence": "float",
+        "control": "str",
     }
 )
 
@@ -338,6 +346,16 @@ def _check_estimators(
             raise ConfigError(f"{err}{_where(options_origin)}") from err
 
 
+def _check_control(trajectory: str, origin: str) -> None:
+    """Load the trajectory ``control`` names, so that a bad one fails at start-up."""
+    from clutch_gateway.gateway.control.trajectory import TrajectoryError, load_trajectory
+
+    try:
+        load_trajectory(trajectory)
+    except TrajectoryError as err:
+        raise ConfigError(f"control: {err}{_where(origin)}") from err
+
+
 def load_config(
     options: Mapping[str, object] | None = None,
     environ: Mapping[str, str] | None = None,
@@ -405,6 +423,8 @@ def load_config(
     opts = values.get("options", {})
     _check_estimators(chosen, layers.origins, opts, layers.origins["options"],
                       default_registry() if registry is None else registry)
+    if "control" in values:
+        _check_control(values["control"], layers.origins["control"])
     scalars = {k: values[k] for k in _SCALAR_KEYS if k in values}
     return GatewayConfig(
         **scalars,

@@ -5,7 +5,9 @@ feeds a received frame to the input checks, :meth:`GatewayCore.tick` steps each
 clutch's estimator on the zero-order hold of the inputs and returns the frames to send:
 ``TCU_EstimateA``, ``TCU_EstimateB`` and, once per status period, ``TCU_GatewayStatus``,
 ``TCU_GatewayHealth`` and ``TCU_EstimatorHealth``, which between them carry every count
-of :class:`GatewayCounts` (saturating at the signals' 4095).
+of :class:`GatewayCounts` (saturating at the signals' 4095). With a controller configured
+(``control``, :mod:`clutch_gateway.gateway.control`) each tick also sends
+``TCU_SolenoidCommand``, computed on that tick's estimates; without one nothing of it runs.
 
 What goes out is never better than what came in: an estimator returns ``ok`` only on
 inputs that passed every check (the base class in :mod:`clutch_gateway.gateway.estimators.base`
@@ -30,6 +32,13 @@ from cantools.database.can import Database
 from clutch_gateway.dbc.transmitter import Transmitter
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.config import GatewayConfig
+from clutch_gateway.gateway.control.controller import (
+    COMMAND_MESSAGE,
+    COMMAND_SIGNALS,
+    PressureController,
+    build_controller,
+)
+from clutch_gateway.gateway.control.trajectory import load_trajectory
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import (
     CLUTCHES,
@@ -136,6 +145,7 @@ class GatewayCore:
         estimator_instances: Mapping[str, Estimator] | None = None,
         channel: str | None = None,
         registry: Registry | None = None,
+        controller: PressureController | None = None,
     ) -> None:
         self.config = config
         self.channel = channel
@@ -192,6 +202,18 @@ class GatewayCore:
         self.estimator_errors = 0
         self._first_status: float | None = None
         self._status_slot = 0
+        if controller is None and config.control is not None:
+            controller = build_controller(load_trajectory(config.control), config.rate_hz)
+        #: The clutch-pressure controller, None when none is configured.
+        self.controller = controller
+        self._command: Transmitter | None = None
+        if controller is not None:
+            self._command = Transmitter(db.get_message_by_name(COMMAND_MESSAGE))
+            if self._command.signal_names != COMMAND_SIGNALS:
+                raise ValueError(
+                    f"{COMMAND_MESSAGE}: DBC signals {list(self._command.signal_names)} differ from "
+                    f"{list(COMMAND_SIGNALS)}"
+                )
 
     def on_frame(self, msg: can.Message, now: float) -> FrameKind:
         """Feed one received frame, received at ``now`` (s), to the input checks."""
@@ -229,6 +251,12 @@ class GatewayCore:
             if send:
                 out.append(self._estimate_frame(tx, estimate, now))
         self._ticks = ticks + 1
+        controller = self.controller
+        if controller is not None:
+            # On this tick's estimates; first in ID order. A late tick steps it unsent.
+            values = controller.step(now, self.last_estimates)
+            if send and (tx := self._command) is not None:
+                out.insert(0, self._message(tx.frame_id, tx.pack_values(values), now))
         self.state = self._judge()
         if send and self._status_due(now):
             # One reading of the counts for the three frames: the status tick is one in a

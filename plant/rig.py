@@ -208,9 +208,17 @@ class Rig:
         """Scenario time of the next tick, s."""
         return self.tick * TICK
 
-    def run(self, n_ticks: int) -> RigBlock:
-        """Advance ``n_ticks`` ticks and return what they reported."""
+    def run(self, n_ticks: int, currents: np.ndarray | None = None) -> RigBlock:
+        """Advance ``n_ticks`` ticks and return what they reported.
+
+        ``currents``, shape ``(n_ticks, 2)`` (A), replaces the scenario's solenoid currents
+        of clutches A and B over these ticks (HIL mode: the TCU's commands); the scenario
+        still gives the other inputs.
+        """
         ticks, times, commands, normals = self._take(n_ticks)
+        if currents is not None:
+            commands = commands.copy()
+            commands[:, :2] = currents
         faults = self.faults
         if faults is not None and faults.has_command_faults:
             faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})

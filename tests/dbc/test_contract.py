@@ -18,6 +18,7 @@ EXPECTED = {
     "RIG_PressuresA": ({"PS1", "PS2", "PS3", "PS4"}, 1),
     "RIG_PressuresB": ({"PS1", "PS2", "PS3", "PS4"}, 1),
     "RIG_Speeds": ({"EngineSpeed", "TurbineSpeed", "OutputSpeed"}, 10),
+    "TCU_SolenoidCommand": ({"CurrentCmdA", "CurrentCmdB", "ControlStateA", "ControlStateB"}, 1),
     "TCU_EstimateA": ({"ClutchPressure", "ClutchPressureStd", "Source", "Status"}, None),
     "TCU_EstimateB": ({"ClutchPressure", "ClutchPressureStd", "Source", "Status"}, None),
     "TCU_GatewayStatus": ({"CrcErrors", "CounterErrors", "Timeouts", "Overruns", "State"}, 100),
@@ -29,6 +30,8 @@ COUNT_MESSAGES = ("TCU_GatewayStatus", "TCU_GatewayHealth", "TCU_EstimatorHealth
 UNITS = {
     "CurrentA": "A",
     "CurrentB": "A",
+    "CurrentCmdA": "A",
+    "CurrentCmdB": "A",
     "PS1": "MPa",
     "PS2": "MPa",
     "PS3": "MPa",
@@ -138,11 +141,29 @@ def test_counts_are_12_bit_and_saturate_at_4095(db: cantools.database.can.Databa
 
 
 def test_bus_load_under_70_percent_of_1_mbit(db: cantools.database.can.Database) -> None:
-    load = bus_load(db)
+    # Without a controller the gateway sends no command: the open-loop schedule.
+    load = bus_load(db, periods_ms={"TCU_SolenoidCommand": 0})
     # 3 x 1 kHz rig frames, 100 Hz speeds, 2 x 1 kHz estimates, 3 x 10 Hz status and health.
     assert load.frames_per_second == pytest.approx(5130.0)
     assert load.nominal == pytest.approx(5130 * frame_bits(8, worst_case_stuffing=False) / 1e6)
     assert load.worst_case < 0.70
+
+
+def test_closed_loop_bus_load_fits_1_mbit(db: cantools.database.can.Database) -> None:
+    # The 1 ms command on top: 6130 frames/s, 68 % nominal, 83 % with worst-case stuffing.
+    load = bus_load(db)
+    assert load.frames_per_second == pytest.approx(6130.0)
+    assert load.nominal < 0.70
+    assert load.worst_case == pytest.approx(6130 * frame_bits(8, worst_case_stuffing=True) / 1e6)
+    assert load.worst_case < 0.85
+
+
+def test_command_states(db: cantools.database.can.Database) -> None:
+    msg = db.get_message_by_name("TCU_SolenoidCommand")
+    for name in ("ControlStateA", "ControlStateB"):
+        choices = msg.get_signal_by_name(name).choices
+        assert [str(choices[k]) for k in sorted(choices)] == ["off", "active", "hold"]
+    assert msg.receivers == {"RIG"}
 
 
 def test_frame_bits_match_the_can_standard() -> None:
