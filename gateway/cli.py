@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     from cantools.database.can import Database
 
     from clutch_gateway.gateway.config import GatewayConfig
-    from clutch_gateway.gateway.core import GatewayCounts
+    from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
     from clutch_gateway.gateway.live import LoopObserver
     from clutch_gateway.gateway.replay import ReplayResult
 
@@ -104,6 +104,17 @@ def _add_config_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--rate", type=float, default=None, metavar="HZ", help="estimator loop rate (default 1000)"
+    )
+    _add_control_argument(p)
+
+
+def _add_control_argument(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--control",
+        default=None,
+        metavar="TRAJECTORY",
+        help="track this clutch-pressure trajectory on the estimates and send TCU_SolenoidCommand: "
+        "a shipped one (engage-disengage, shift-1-2) or a TOML file (docs/control.md)",
     )
 
 
@@ -235,7 +246,10 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="where the capture, report and plot go (default ./demo-out)",
     )
-    p_demo.add_argument("--scenario", default="shift-1-2", help="rig scenario (default shift-1-2)")
+    p_demo.add_argument(
+        "--scenario", default=None, help="rig scenario (default shift-1-2; step with --control)"
+    )
+    _add_control_argument(p_demo)
     p_demo.add_argument("--estimator", default=None, metavar="E", help="as for run: ukf, or A=ukf,B=iss")
     p_demo.add_argument("--seed", type=int, default=1, help="rig seed (default 1)")
     p_demo.add_argument(
@@ -275,7 +289,7 @@ def _metrics_address(text: str) -> tuple[str, int]:
 def _config(args: argparse.Namespace, keys: Sequence[str]) -> GatewayConfig:
     from clutch_gateway.gateway.config import load_config
 
-    options = {"rate_hz": args.rate, "estimator": args.estimator}
+    options = {"rate_hz": args.rate, "estimator": args.estimator, "control": args.control}
     # python-can's bus options are absent from ``args`` when not given (can.cli).
     options.update({k: getattr(args, k, None) for k in keys})
     return load_config(options, os.environ, args.config)
@@ -432,6 +446,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     # One parse of the contract for the warm-up and every replay of the command.
     db = load_database()
     _warm_up(db, [config, *_compare_configs(config, args.compare or "").values()])
+    # A closed-loop replay with --report keeps the controller's steps for the tracking figures.
+    core = _control_core(db, config) if config.control is not None and args.report else None
     with interruptible() as stop:
         with progress(args.quiet, f"replay {args.log.name}", _BAR) as update:
             # The series (some 84 bytes a tick) are kept only for what reads them.
@@ -440,6 +456,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                 args.out,
                 config,
                 db=db,
+                core=core,
                 channel=args.channel,
                 stop=stop,
                 progress=update,
@@ -462,6 +479,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         doc = _report(args, db, config, result, phases, stop) if args.report or args.compare else None
         if doc is None and (args.report or args.compare):
             return EXIT_INTERRUPTED
+        if doc is not None and core is not None:
+            doc["control"] = _control_section(core, result)
     # Files first: a reader that closes stdout early (| head) must not cost them.
     if args.report and doc is not None:
         from clutch_gateway.gateway.report import write_report
@@ -487,11 +506,42 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     print(_counts_line(result.counts))
     if doc is not None:
         _print_report(doc)
+        if "control" in doc:
+            from clutch_gateway.gateway.control.metrics import summary_lines
+
+            for line in summary_lines(doc["control"]["clutches"]):
+                print(line)
     if args.report:
         print(f"report -> {args.report}")
     if args.plot:
         print(f"plot -> {args.plot}")
     return 0
+
+
+def _control_core(db: Database, config: GatewayConfig) -> GatewayCore:
+    """A core whose controller keeps its history (the report's tracking figures)."""
+    from clutch_gateway.gateway.control.controller import build_controller
+    from clutch_gateway.gateway.control.trajectory import load_trajectory
+    from clutch_gateway.gateway.core import GatewayCore
+
+    assert config.control is not None
+    controller = build_controller(load_trajectory(config.control), config.rate_hz, keep_history=True)
+    return GatewayCore(db, config, controller=controller)
+
+
+def _control_section(core: GatewayCore, result: ReplayResult) -> dict[str, Any]:
+    """The report's ``control`` section: the tracking figures of a closed-loop replay."""
+    from clutch_gateway.gateway.control.metrics import tracking_metrics
+
+    controller = core.controller
+    assert controller is not None and controller.history is not None
+    metrics = tracking_metrics(
+        controller.trajectory,
+        controller.history,
+        {c: s.ps3 for c, s in result.series.items()},
+        {c: s.pressure for c, s in result.series.items()},
+    )
+    return {"trajectory": result.config.control, "clutches": metrics}
 
 
 def _check_replay_outputs(
@@ -552,6 +602,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         mismatch=args.mismatch,
         faults=tuple(args.fault),
+        **({"control": args.control} if args.control is not None else {}),
     )
     return status
 

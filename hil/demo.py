@@ -18,6 +18,15 @@ Faults (``--fault``, the grammar of docs/faults.md, and the scenario's own) dist
 rig as in ``clutch-plant run``: a tick the loop skips is simulated but neither framed
 nor faulted, so the counts the rig reports are the faults the gateway was sent.
 
+Closed loop (``--control TRAJECTORY``): the gateway's controller tracks the trajectory on
+its estimates and sends ``TCU_SolenoidCommand`` each tick; the rig applies the commanded
+currents (:class:`~clutch_gateway.plant.command_input.CommandInput`: E2E, staleness, safe
+state), draining its bus before each tick it simulates, the scenario giving the other
+inputs (default scenario ``step``: gear 0, output held by the brake). The replay of the
+capture runs the same controller on the same estimates, so it gives the live commands
+again; the report's ``control`` section has the tracking figures
+(:mod:`clutch_gateway.gateway.control.metrics`).
+
 The live table keeps its schedule whatever the loop does: one row per print period of
 demo time, for the first tick that ran in it, with the status and source that tick's
 ``TCU_EstimateA/B`` carried; a row whose whole period was skipped says so.
@@ -35,6 +44,7 @@ and the estimates the live gateway sent (``live``).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import math
@@ -61,11 +71,15 @@ from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.config import GatewayConfig, load_config
+from clutch_gateway.gateway.control.controller import COMMAND_MESSAGE, build_controller
+from clutch_gateway.gateway.control.metrics import summary_lines, tracking_metrics
+from clutch_gateway.gateway.control.trajectory import load_trajectory
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import Estimate, Status
 from clutch_gateway.gateway.replay import ReplayResult, replay
 from clutch_gateway.gateway.report import plot_replay, report_document, write_report
+from clutch_gateway.plant.command_input import CommandCounts, CommandInput
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.fault_grammar import check_within, parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
@@ -102,6 +116,8 @@ class DemoSettings:
     print_period: float = 0.5
     #: Fault specifications (docs/faults.md), after the scenario's own.
     faults: tuple[str, ...] = ()
+    #: Trajectory of the closed loop (``--control``); None: open loop, the scenario's currents.
+    control: str | None = None
 
 
 class DemoInterrupted(Exception):  # noqa: N818 (an interruption, not an error)
@@ -154,6 +170,8 @@ class LiveRun:
     busy: LatenessRecord
     #: Skipped ticks the gateway still ran late, sending nothing (:class:`LateTicks`).
     ran_late: int = 0
+    #: The rig's command receiver's counts (closed loop only).
+    commands: CommandCounts | None = None
 
 
 @dataclass(frozen=True)
@@ -176,6 +194,12 @@ class DemoResult:
     busy: LatenessRecord
     #: Skipped ticks the gateway still ran late, sending nothing (:class:`LateTicks`).
     ran_late: int = 0
+    #: Closed loop: clutch -> tracking figures (:func:`tracking_metrics`); None in open loop.
+    control: Mapping[str, Any] | None = None
+    #: Closed loop: the rig's command receiver's counts.
+    commands: CommandCounts | None = None
+    #: Closed loop: largest |live - replayed| commanded current per clutch, A.
+    live_vs_replay_commands: Mapping[str, float] | None = None
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -302,7 +326,7 @@ class Demo:
         self.settings = settings
         self.db = load_database()
         self.config: GatewayConfig = load_config(
-            {"estimator": settings.estimator, "rate_hz": 1.0 / TICK}, {}, None
+            {"estimator": settings.estimator, "rate_hz": 1.0 / TICK, "control": settings.control}, {}, None
         )
         try:
             self.scenario: Scenario = load_scenario(settings.scenario)
@@ -347,6 +371,8 @@ class Demo:
         s = self.settings
         chosen = ", ".join(f"{c}={e}" for c, e in self.config.estimators.items())
         faults = f"; faults {', '.join(s.faults)}" if s.faults else ""
+        if s.control is not None:
+            faults += f"; closed loop on {s.control}"
         return (
             f"demo: scenario {self.scenario.name}, seed {s.seed}, mismatch {s.mismatch:g}, "
             f"estimators {chosen}{faults}\nlive loop skipped {100 * skipped:.1f} % of its ticks "
@@ -370,6 +396,8 @@ class Demo:
         settings, rig, faults = self.settings, self.rig, self.faults
         framer = RigFramer(self.db, channel="vcan0")
         core = GatewayCore(self.db, self.config, channel="vcan0")
+        # Closed loop: the rig applies the gateway's commands (HIL), otherwise its scenario's.
+        command = CommandInput(self.db) if self.config.control is not None else None
         clutches = list(core.estimators)
         ps3 = {c: CHANNEL_INDEX[f"ps3_{c.lower()}"] for c in clutches}
         try:
@@ -409,8 +437,19 @@ class Demo:
         # the model and the estimators loaded) scans only what the ticks made.
         gc.collect()
         gc.freeze()
+        def rig_run(first: int, n: int) -> Any:
+            # The rig's ticks first .. first + n - 1; in closed loop, the commands it holds then.
+            if command is None:
+                return rig.run(n)
+            return rig.run(n, command.currents_at(np.arange(first, first + n) * TICK))
+
+        def rig_receive(msg: can.Message) -> None:
+            # What the rig drains before simulating tick k + 1 arrived in that tick's time.
+            if command is not None:
+                command.on_frame(msg, rig.time)
+
         try:
-            block = rig.run(1)
+            block = rig_run(0, 1)
             pending = frames_to_send(framer, faults, block)
             for k, _ in ticker:
                 now = last_now = k * TICK
@@ -426,9 +465,9 @@ class Demo:
                 for msg in pending:
                     rig_bus.send(msg)
                     record(msg)
-                # The rig does not read the gateway's frames, but its bus queues them: left
-                # there, they would grow its memory by 30 MB a minute.
-                _drain(rig_bus, _discard)
+                # The rig reads the gateway's command (closed loop) and nothing else, but its
+                # bus queues every frame: left there, they would grow its memory by 30 MB a minute.
+                _drain(rig_bus, rig_receive)
                 for start, shown in rows.due(k):
                     if out is None:
                         continue
@@ -445,13 +484,13 @@ class Demo:
                 next_k = ticker.plan_next()
                 late = ticker.skipped - skipped_before
                 if late:
-                    rig.run(late)
+                    rig_run(k + 1, late)
                     core.count_overruns(late)
                     skipped_since_row += late
                     if next_k < n_total:
                         late_ticks.run(range(k + 1, next_k), run_late)
                 if next_k < n_total:
-                    block = rig.run(1)
+                    block = rig_run(next_k, 1)
                     pending = frames_to_send(framer, faults, block)
             interrupted = ticker.stopped
             if not interrupted and out is not None:
@@ -472,7 +511,15 @@ class Demo:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
         lateness, busy, counts = ticker.lateness, ticker.busy, core.counts()
         return LiveRun(
-            n_total, ticker.skipped, lateness, self.capture, counts, faults.counts(), busy, late_ticks.ran
+            n_total,
+            ticker.skipped,
+            lateness,
+            self.capture,
+            counts,
+            faults.counts(),
+            busy,
+            late_ticks.ran,
+            command.counts() if command is not None else None,
         )
 
     def finish(self, live: LiveRun) -> DemoResult:
@@ -482,8 +529,24 @@ class Demo:
         outputs and removes a half-written one, then raises :class:`DemoInterrupted`.
         """
         done: list[Path] = [live.capture]
+        control: dict[str, Any] | None = None
+        commands: dict[str, float] | None = None
         try:
-            result = replay(live.capture, None, self.config)
+            core = None
+            if self.config.control is not None:
+                trajectory = load_trajectory(self.config.control)
+                controller = build_controller(trajectory, self.config.rate_hz, keep_history=True)
+                core = GatewayCore(self.db, self.config, controller=controller)
+            result = replay(live.capture, None, self.config, db=self.db, core=core)
+            if core is not None and core.controller is not None and core.controller.history is not None:
+                history = core.controller.history
+                control = tracking_metrics(
+                    trajectory,
+                    history,
+                    {c: s.ps3 for c, s in result.series.items()},
+                    {c: s.pressure for c, s in result.series.items()},
+                )
+                commands = _live_vs_replay_commands(self.db, live.capture, history)
             estimates = _live_estimates(self.db, live.capture, list(result.series))
             statuses = {
                 c: {s.name.lower(): n for s, n in sorted(Counter(st for st, _ in e.values()).items())}
@@ -491,6 +554,17 @@ class Demo:
             }
             doc = report_document({"demo": result}, self.scenario.phases)
             doc["live"] = self._live_section(live, statuses)
+            if control is not None:
+                doc["control"] = {
+                    "trajectory": self.config.control,
+                    "clutches": control,
+                    "live_vs_replay_commands_A": commands,
+                    "rig_commands": dataclasses.asdict(live.commands) if live.commands is not None else None,
+                    "note": (
+                        "estimate: estimator vs PS3 while the controller is on; tracking: PS3 vs target, "
+                        "the fast fill not judged; fill_overshoot: max PS3 - target over fill_hold (MPa)"
+                    ),
+                }
             write_report(self.report, doc)
             done.append(self.report)
             title = self.title(live.overruns / live.ticks)
@@ -516,6 +590,9 @@ class Demo:
             statuses,
             live.busy,
             live.ran_late,
+            control,
+            live.commands,
+            commands,
         )
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
@@ -540,8 +617,31 @@ class Demo:
         }
 
 
-def _discard(msg: can.Message) -> None:
-    """What the rig does with the gateway's frames."""
+def _live_vs_replay_commands(db: Database, capture: Path, history: Any) -> dict[str, float]:
+    """Largest |live - replayed| commanded current per clutch, A, over the ticks both have.
+
+    The live commands are decoded from the capture (``TCU_SolenoidCommand``, stamped at
+    their tick), the replayed ones are the replay's controller history; the same code on
+    the same estimates, they differ by at most the frame's 0.05 mA rounding.
+    """
+    codec = MessageCodec(db.get_message_by_name(COMMAND_MESSAGE))
+    names = codec.signal_names
+    live: dict[str, dict[int, float]] = {"A": {}, "B": {}}
+    with can.LogReader(str(capture)) as reader:
+        for msg in reader:
+            if msg.arbitration_id != codec.frame_id:
+                continue
+            values = dict(zip(names, codec.decode_one(msg.data), strict=True))
+            k = round(msg.timestamp / TICK)
+            for c in live:
+                live[c][k] = values[f"CurrentCmd{c}"]
+    ticks = np.round(np.frombuffer(history.time, dtype=np.float64) / TICK).astype(int)
+    out = {}
+    for c, sent in live.items():
+        replayed = np.frombuffer(history.current[c], dtype=np.float64)
+        diffs = [abs(sent[int(k)] - i) for k, i in zip(ticks, replayed, strict=True) if int(k) in sent]
+        out[c] = max(diffs) if diffs else float("nan")
+    return out
 
 
 def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> None:
@@ -651,6 +751,13 @@ def _summary(result: DemoResult) -> list[str]:
     agree = ", ".join(f"{c} {d:.4f}" for c, d in result.live_vs_replay.items())
     lines.append(f"live vs replayed estimates, largest difference (MPa): {agree}")
     lines.extend(f"fault {count}" for count in result.faults)
+    if result.control is not None:
+        lines.extend(summary_lines(result.control))
+    if result.commands is not None:
+        lines.append(f"rig: {result.commands.line()}")
+    if result.live_vs_replay_commands is not None:
+        agree = ", ".join(f"{c} {d:.5f}" for c, d in result.live_vs_replay_commands.items())
+        lines.append(f"live vs replayed commands, largest difference (A): {agree}")
     lines.append(f"capture -> {result.capture}; report -> {result.report}; plot -> {result.plot}")
     return lines
 
@@ -670,11 +777,12 @@ def demo_command(
     *,
     duration: float,
     out_dir: Path,
-    scenario: str,
+    scenario: str | None,
     estimator: str | None,
     seed: int,
     mismatch: float,
     faults: Sequence[str] = (),
+    control: str | None = None,
 ) -> int:
     """``clutch-gateway demo``: run, print the table and a summary; return the exit status.
 
@@ -686,11 +794,12 @@ def demo_command(
     settings = DemoSettings(
         duration=duration,
         out_dir=out_dir,
-        scenario=scenario,
+        scenario=scenario if scenario is not None else ("step" if control is not None else "shift-1-2"),
         seed=seed,
         mismatch=mismatch,
         estimator=estimator,
         faults=tuple(faults),
+        control=control,
     )
     stop = threading.Event()
     signals: list[int] = []
