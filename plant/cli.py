@@ -179,6 +179,13 @@ def build_parser() -> argparse.ArgumentParser:
     p_run.defer(_add_bus_arguments)
     _add_model_arguments(p_run)
     _add_fault_arguments(p_run)
+    p_run.add_argument(
+        "--command",
+        choices=("scenario", "bus"),
+        default="scenario",
+        help="where the solenoid currents come from: the scenario (default), or the bus: HIL mode, "
+        "the TCU's TCU_SolenoidCommand, 0 A when it is missing, stale or fails E2E (docs/control.md)",
+    )
     p_run.set_defaults(func=_cmd_run)
 
     p_plot = add_command(
@@ -305,6 +312,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import can.cli
 
     from clutch_gateway.plant.errors import PlantError
+    from clutch_gateway.plant.command_input import CommandInput
     from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
 
@@ -331,10 +339,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise PlantError(
                 f"cannot open bus {given or '(python-can configuration)'}: {err.__cause__}"
             ) from err
-        framer = RigFramer(load_database(), channel=str(getattr(args, "channel", None) or bus.channel_info))
+        framer_db = load_database()
+        framer = RigFramer(framer_db, channel=str(getattr(args, "channel", None) or bus.channel_info))
         try:
             print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
-            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
+            command = CommandInput(framer_db) if args.command == "bus" else None
+            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults, command=command)
         finally:
             bus.shutdown()
     finally:
@@ -347,6 +357,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us"
     )
     _print_faults(s.faults)
+    if s.commands is not None:
+        print(s.commands.line())
     return 0
 
 

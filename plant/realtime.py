@@ -5,6 +5,14 @@ monotonic clock. When the loop falls behind by whole ticks (a stalled process), 
 physics still advances through the missed ticks, so the rig's time stays locked to wall
 time, but their frames are dropped and counted: a real rig does not burst-send stale
 samples to catch up.
+
+In HIL mode (``command``, ``clutch-plant run --command bus``) the solenoid currents come
+from the TCU's ``TCU_SolenoidCommand`` instead of the scenario: before simulating each
+tick the loop drains the bus into a
+:class:`~clutch_gateway.plant.command_input.CommandInput`, each frame taken as received
+at that tick's time, and applies what it gives (0 A, the safe state, for a command
+missing, stale or failing E2E). Ticks skipped in a stall apply what it gives at their
+own times: the command ages through them and the rig vents, as a valve driver would.
 """
 
 from __future__ import annotations
@@ -19,6 +27,7 @@ import can
 import numpy as np
 
 from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.plant.command_input import CommandCounts, CommandInput
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.rig import TICK, Rig, RigBlock
@@ -59,6 +68,8 @@ class BroadcastSummary:
     lateness: LatenessRecord
     drift: float
     faults: tuple[FaultCount, ...] = ()
+    #: HIL mode: what the command receiver saw and did; None when the scenario gave the currents.
+    commands: CommandCounts | None = None
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
@@ -76,6 +87,7 @@ def broadcast(
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,
     faults: FaultInjector | None = None,
+    command: CommandInput | None = None,
 ) -> BroadcastSummary:
     """Send ``duration`` s of the rig's frames on ``bus`` at their DBC periods.
 
@@ -90,6 +102,9 @@ def broadcast(
     faults : FaultInjector, optional
         The injector the rig was built with: disturbs the sealed frames; a delayed
         frame is held back to the first tick at or after its later time.
+    command : CommandInput, optional
+        HIL mode: the solenoid currents come from ``TCU_SolenoidCommand`` frames read
+        from ``bus`` (module docstring), not from the scenario.
     """
     ticker = Ticker(
         TICK, clock, sleep, spin=spin, start_delay=START_DELAY, ticks=round(duration / TICK), stop=stop
@@ -97,7 +112,16 @@ def broadcast(
     frames_sent = send_errors = 0
     last_error_log = -np.inf
 
-    pending = frames_to_send(framer, faults, rig.run(1))
+    def run(n: int) -> RigBlock:
+        if command is None:
+            return rig.run(n)
+        if n == 1:
+            # What came in since the last tick, taken as received at this tick's time.
+            while (msg := bus.recv(timeout=0)) is not None:
+                command.on_frame(msg, rig.time)
+        return rig.run(n, command.currents_at(rig.time + np.arange(n) * TICK))
+
+    pending = frames_to_send(framer, faults, run(1))
     for _, deadline in ticker:
         for msg in pending:
             try:
@@ -112,9 +136,9 @@ def broadcast(
         skipped_before = ticker.skipped
         next_k = ticker.plan_next()
         if ticker.skipped > skipped_before:
-            rig.run(ticker.skipped - skipped_before)
+            run(ticker.skipped - skipped_before)
         if ticker.ticks is not None and next_k < ticker.ticks:
-            pending = frames_to_send(framer, faults, rig.run(1))
+            pending = frames_to_send(framer, faults, run(1))
     late = ticker.lateness.samples()
     # With absolute deadlines the schedule itself cannot drift; what is measured is
     # whether the send instants moved against it from the first to the last second.
@@ -128,4 +152,5 @@ def broadcast(
         ticker.lateness,
         drift,
         faults.counts() if faults is not None else (),
+        command.counts() if command is not None else None,
     )
