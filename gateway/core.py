@@ -255,8 +255,8 @@ class GatewayCore:
         if controller is not None:
             # On this tick's estimates; first in ID order. A late tick steps it unsent.
             values = controller.step(now, self.last_estimates)
-            if send and (tx := self._command) is not None:
-                out.insert(0, self._message(tx.frame_id, tx.pack_values(values), now))
+            if send and (command := self._command) is not None:
+                out.insert(0, self._message(command.frame_id, command.pack_values(values), now))
         self.state = self._judge()
         if send and self._status_due(now):
             # One reading of the counts for the three frames: the status tick is one in a

@@ -311,8 +311,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import can
     import can.cli
 
-    from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.command_input import CommandInput
+    from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
 

@@ -27,8 +27,8 @@ was received (the rig's loop stamps what it drains with the tick it drains it fo
 
 from __future__ import annotations
 
-import enum
 from dataclasses import dataclass
+from typing import Any
 
 import can
 import numpy as np
@@ -46,13 +46,6 @@ COMMAND_MESSAGE = "TCU_SolenoidCommand"
 DEFAULT_TIMEOUT_CYCLES = 3
 #: Slack on the age comparison, s: frame and tick times are sums of float ticks.
 _TIME_TOLERANCE = 1e-9
-
-
-class CommandSource(enum.Enum):
-    """Where the rig's solenoid currents come from (``clutch-plant run --command``)."""
-
-    SCENARIO = "scenario"
-    BUS = "bus"
 
 
 @dataclass(frozen=True)
@@ -92,7 +85,8 @@ class CommandCounts:
         return (
             f"command frames {self.frames}, applied {self.accepted}; discarded: crc {self.crc_errors}, "
             f"malformed {self.malformed}, repeated counter {self.repeated}; counter jumps "
-            f"{self.counter_jumps}, clamped {self.clamped}; safe state entered {self.timeouts} times, {self.safe_ticks} ticks at 0 A"
+            f"{self.counter_jumps}, clamped {self.clamped}; safe state entered {self.timeouts} times, "
+            f"{self.safe_ticks} ticks at 0 A"
         )
 
 
@@ -154,7 +148,12 @@ class CommandInput:
 
         Frames of other messages, error, remote and extended frames are ignored (False).
         """
-        if msg.arbitration_id != self.frame_id or msg.is_extended_id or msg.is_error_frame or msg.is_remote_frame:
+        if (
+            msg.arbitration_id != self.frame_id
+            or msg.is_extended_id
+            or msg.is_error_frame
+            or msg.is_remote_frame
+        ):
             return False
         n = self._n
         n["frames"] += 1
@@ -190,7 +189,10 @@ class CommandInput:
         return self._received is not None and now - self._received <= self.timeout + _TIME_TOLERANCE
 
     def currents(self, now: float) -> tuple[float, float]:
-        """The currents (A) of clutches A and B to apply over the tick at ``now`` (s); counts the safe state."""
+        """The currents (A) of clutches A and B to apply over the tick at ``now`` (s).
+
+        0 A on both in the safe state, whose entries and ticks it counts.
+        """
         if self.fresh(now):
             self._applying = True
             return self._command
@@ -201,7 +203,7 @@ class CommandInput:
         n["safe_ticks"] += 1
         return (0.0, 0.0)
 
-    def currents_at(self, times: NDArray[np.float64]) -> NDArray[np.float64]:
+    def currents_at(self, times: NDArray[np.floating[Any]]) -> NDArray[np.float64]:
         """:meth:`currents` at each of ``times`` (s), in order: shape ``(len(times), 2)``."""
         out = np.empty((len(times), 2))
         for k, t in enumerate(times):

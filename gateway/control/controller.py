@@ -96,7 +96,8 @@ class StaticMap:
         self.feedback_area = actuator.scalar("feedback_area")
         self.preload = actuator.scalar("spool_spring_preload")
         self.line_pressure = actuator.scalar("line_pressure")
-        # The rising part of f: from the last breakpoint at the lowest pilot pressure to the first at the highest.
+        # The rising part of f: from the last breakpoint at the lowest pilot pressure to the
+        # first at the highest.
         lo = int(np.flatnonzero(pilot == pilot.min())[-1])
         hi = int(np.flatnonzero(pilot == pilot.max())[0])
         if hi <= lo or np.any(np.diff(pilot[lo : hi + 1]) <= 0):
@@ -263,7 +264,10 @@ class PressureController:
         return s.state, s.current, s.last_target
 
     def step(self, now: float, estimates: Mapping[str, Estimate]) -> tuple[float, float, float, float]:
-        """One tick at ``now`` (s) on the latest estimates; the frame's values in :data:`COMMAND_SIGNALS` order."""
+        """One tick at ``now`` (s) on the latest estimates.
+
+        Returns the frame's values in :data:`COMMAND_SIGNALS` order (states, currents in A).
+        """
         if self._t0 is None:
             self._t0 = now
         k = round((now - self._t0) * self.rate_hz)

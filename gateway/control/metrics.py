@@ -31,7 +31,11 @@ def _errors(err: NDArray[np.float64]) -> dict[str, float | int | None]:
     err = err[np.isfinite(err)] / PA_PER_MPA
     if err.size == 0:
         return {"rms": None, "max": None, "samples": 0}
-    return {"rms": float(np.sqrt(np.mean(err**2))), "max": float(np.max(np.abs(err))), "samples": int(err.size)}
+    return {
+        "rms": float(np.sqrt(np.mean(err**2))),
+        "max": float(np.max(np.abs(err))),
+        "samples": int(err.size),
+    }
 
 
 def tracking_metrics(
@@ -63,7 +67,8 @@ def tracking_metrics(
         p3, est = np.asarray(ps3[clutch]), np.asarray(estimate[clutch])
         if not len(t) == len(p3) == len(est):
             raise ValueError(
-                f"clutch {clutch}: {len(t)} controller steps but {len(p3)} PS3 and {len(est)} estimate samples"
+                f"clutch {clutch}: {len(t)} controller steps but {len(p3)} PS3 and "
+                f"{len(est)} estimate samples"
             )
         on = np.isfinite(target)
         fill = profile.phases.get(FAST_FILL)

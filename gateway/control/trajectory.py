@@ -142,7 +142,9 @@ def _profile(origin: str, clutch: str, raw: object) -> Profile:
             raise _fail(origin, f"{where}.t[{k}]", f"{b:g} s comes after {a:g} s: times must not decrease")
     for k in range(2, len(t)):
         if t[k - 2] == t[k - 1] == t[k]:
-            raise _fail(origin, f"{where}.t[{k}]", f"{t[k]:g} s given three times (a step is a time given twice)")
+            raise _fail(
+                origin, f"{where}.t[{k}]", f"{t[k]:g} s given three times (a step is a time given twice)"
+            )
     if t[-1] > MAX_DURATION:
         raise _fail(origin, f"{where}.t", f"ends at {t[-1]:g} s, beyond {MAX_DURATION:g} s")
     for k, x in enumerate(p):
@@ -156,7 +158,9 @@ def _profile(origin: str, clutch: str, raw: object) -> Profile:
         w = _numbers(origin, f"{where}.phases.{name}", window)
         if len(w) != 2 or not 0.0 <= w[0] < w[1] <= t[-1]:
             raise _fail(
-                origin, f"{where}.phases.{name}", f"expected [t0, t1] with 0 <= t0 < t1 <= {t[-1]:g} s, got {list(w)}"
+                origin,
+                f"{where}.phases.{name}",
+                f"expected [t0, t1] with 0 <= t0 < t1 <= {t[-1]:g} s, got {list(w)}",
             )
         phases[str(name)] = (w[0], w[1])
     return Profile(t, p, MappingProxyType(phases))
@@ -178,8 +182,10 @@ def parse_trajectory(text: str, origin: str) -> Trajectory:
     if unknown:
         raise _fail(origin, "top level", f"unknown table(s) {', '.join(sorted(unknown))}")
     meta = doc.get("meta", {})
-    if not isinstance(meta, dict) or not isinstance(meta.get("name"), str) or not isinstance(
-        meta.get("description"), str
+    if (
+        not isinstance(meta, dict)
+        or not isinstance(meta.get("name"), str)
+        or not isinstance(meta.get("description"), str)
     ):
         raise _fail(origin, "meta", "needs the strings name and description")
     extra = meta.keys() - {"name", "description"}
@@ -190,7 +196,11 @@ def parse_trajectory(text: str, origin: str) -> Trajectory:
         raise _fail(origin, "clutch", "needs at least one table [clutch.A] or [clutch.B]")
     bad = clutches.keys() - set(CLUTCHES)
     if bad:
-        raise _fail(origin, "clutch", f"unknown clutch(es) {', '.join(sorted(bad))} (the rig has {', '.join(CLUTCHES)})")
+        raise _fail(
+            origin,
+            "clutch",
+            f"unknown clutch(es) {', '.join(sorted(bad))} (the rig has {', '.join(CLUTCHES)})",
+        )
     profiles = {c: _profile(origin, c, clutches[c]) for c in CLUTCHES if c in clutches}
     return Trajectory(meta["name"], meta["description"], MappingProxyType(profiles), origin)
 

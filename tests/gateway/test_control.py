@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from clutch_gateway.gateway.core import GatewayCore
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.actuator_model import default_parameters
 from clutch_gateway.gateway.estimators.base import Estimate, Source, Status
+
 from .conftest import EchoPS4
 
 RATE = 1000.0
@@ -35,7 +37,8 @@ DT = 1.0 / RATE
 def flat(pressure: float, end: float = 2.0) -> Trajectory:
     """Clutch A at ``pressure`` from 0 to ``end`` s."""
     return parse_trajectory(
-        f'[meta]\nname = "flat"\ndescription = "test"\n[clutch.A]\nt = [0.0, {end}]\npressure = [{pressure}, {pressure}]\n',
+        '[meta]\nname = "flat"\ndescription = "test"\n[clutch.A]\n'
+        f"t = [0.0, {end}]\npressure = [{pressure}, {pressure}]\n",
         "flat.toml",
     )
 
@@ -105,8 +108,7 @@ def test_anti_windup_at_the_current_limit() -> None:
     controller = build_controller(flat(1.2e6), RATE, keep_history=True)
     for k in range(500):
         controller.step(k * DT, {"A": ok(0.0)})
-        state, current, _ = controller.command("A")
-        assert current == controller.gains.current_max
+        assert controller.command("A")[1] == controller.gains.current_max
     h = controller.history
     assert h is not None
     # No integrating into the limit: the integral stayed where it was.
@@ -201,11 +203,16 @@ def test_the_core_sends_the_sealed_command_each_tick(db: cantools.database.can.D
         counters.append(counter_of(bytes(frame.data)))
         decoded = msg.decode(bytes(frame.data), decode_choices=False)
         state, current, _ = core.controller.command("A")
-        assert decoded["ControlStateA"] == state and decoded["CurrentCmdA"] == pytest.approx(current, abs=5e-5)
-    assert all((b - a) % 16 == 1 for a, b in zip(counters, counters[1:], strict=False))
-    # 0.2-0.24 s the fast fill at the current limit; B off until 1.6 s.
-    decoded = msg.decode(bytes(core.tick(0.21 + 0.0)[0].data))
-    assert str(decoded["ControlStateB"]) == "off" and decoded["CurrentCmdB"] == 0.0
+        assert decoded["ControlStateA"] == state and decoded["CurrentCmdA"] == pytest.approx(
+            current, abs=5e-5
+        )
+        if k == 210:
+            # The fast fill of A on estimates that are not ok (no frames): held on the
+            # feedforward of 1.2 MPa; B off until 1.6 s.
+            assert decoded["ControlStateA"] == ControlState.HOLD
+            assert decoded["CurrentCmdA"] == pytest.approx(0.2531, abs=1e-4)
+            assert decoded["ControlStateB"] == ControlState.OFF and decoded["CurrentCmdB"] == 0.0
+    assert all((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
 
 
 def test_control_follows_the_configuration_precedence(tmp_path: Path) -> None:
@@ -223,7 +230,11 @@ def test_control_follows_the_configuration_precedence(tmp_path: Path) -> None:
 
 
 def test_a_bad_trajectory_fails_at_start_up_naming_where_it_came_from(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"^control: trajectory 'engage': no such shipped trajectory .* \(from environment CLUTCH_GATEWAY_CONTROL\)$"):
+    with pytest.raises(
+        ConfigError,
+        match=r"^control: trajectory 'engage': no such shipped trajectory .* "
+        r"\(from environment CLUTCH_GATEWAY_CONTROL\)$",
+    ):
         load_config({}, {"CLUTCH_GATEWAY_CONTROL": "engage"})
 
 

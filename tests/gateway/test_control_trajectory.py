@@ -1,4 +1,4 @@
-"""Trajectory files: the format, and a one-line error naming the key for each way a file is wrong (issue 15)."""
+"""Trajectory files: the format, and a one-line error naming the key for each bad file (issue 15)."""
 
 from __future__ import annotations
 
@@ -39,14 +39,26 @@ def test_shipped_names_and_paths(tmp_path: Path) -> None:
 
 BAD = {
     "not TOML": ("[meta\n", r"not valid TOML"),
-    "unknown table": (HEAD + "[clutches.A]\nt = [0.0]\npressure = [0.0]\n", r"top level: unknown table\(s\) clutches"),
-    "no meta": ('[clutch.A]\nt = [0.0]\npressure = [0.0]\n', r"meta: needs the strings name and description"),
+    "unknown table": (
+        HEAD + "[clutches.A]\nt = [0.0]\npressure = [0.0]\n",
+        r"top level: unknown table\(s\) clutches",
+    ),
+    "no meta": ("[clutch.A]\nt = [0.0]\npressure = [0.0]\n", r"meta: needs the strings name and description"),
     "no clutch": (HEAD, r"clutch: needs at least one table"),
     "unknown clutch": (HEAD + "[clutch.C]\nt = [0.0]\npressure = [0.0]\n", r"clutch: unknown clutch\(es\) C"),
-    "unknown key": (HEAD + "[clutch.A]\nt = [0.0]\npressure = [0.0]\nv = [1]\n", r"clutch\.A: unknown key\(s\) v"),
+    "unknown key": (
+        HEAD + "[clutch.A]\nt = [0.0]\npressure = [0.0]\nv = [1]\n",
+        r"clutch\.A: unknown key\(s\) v",
+    ),
     "missing pressure": (HEAD + "[clutch.A]\nt = [0.0]\n", r"clutch\.A: missing pressure"),
-    "lengths": (HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0]\n", r"clutch\.A: t has 2 values, pressure 1"),
-    "not from 0": (HEAD + "[clutch.A]\nt = [0.5, 1.0]\npressure = [0.0, 1.0]\n", r"clutch\.A\.t\[0\]: must be 0"),
+    "lengths": (
+        HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0]\n",
+        r"clutch\.A: t has 2 values, pressure 1",
+    ),
+    "not from 0": (
+        HEAD + "[clutch.A]\nt = [0.5, 1.0]\npressure = [0.0, 1.0]\n",
+        r"clutch\.A\.t\[0\]: must be 0",
+    ),
     "decreasing": (
         HEAD + "[clutch.A]\nt = [0.0, 0.3, 0.2]\npressure = [0.0, 1.0, 1.0]\n",
         r"clutch\.A\.t\[2\]: 0\.2 s comes after 0\.3 s",
@@ -63,10 +75,17 @@ BAD = {
         HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0, 1.2e7]\n",
         r"clutch\.A\.pressure\[1\]: 1\.2e\+07 Pa outside",
     ),
-    "not a number": (HEAD + '[clutch.A]\nt = [0.0, "1"]\npressure = [0.0, 0.0]\n', r"clutch\.A\.t\[1\]: expected a finite number"),
-    "nan": (HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0, nan]\n", r"clutch\.A\.pressure\[1\]: expected a finite number"),
+    "not a number": (
+        HEAD + '[clutch.A]\nt = [0.0, "1"]\npressure = [0.0, 0.0]\n',
+        r"clutch\.A\.t\[1\]: expected a finite number",
+    ),
+    "nan": (
+        HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0, nan]\n",
+        r"clutch\.A\.pressure\[1\]: expected a finite number",
+    ),
     "phase outside": (
-        HEAD + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0, 0.0]\n[clutch.A.phases]\nfill_hold = [0.5, 2.0]\n",
+        HEAD
+        + "[clutch.A]\nt = [0.0, 1.0]\npressure = [0.0, 0.0]\n[clutch.A.phases]\nfill_hold = [0.5, 2.0]\n",
         r"clutch\.A\.phases\.fill_hold: expected \[t0, t1\] with 0 <= t0 < t1 <= 1 s",
     ),
 }
@@ -104,5 +123,7 @@ def test_the_command_line_refuses_a_bad_trajectory_in_one_line(tmp_path: Path, c
 def test_demo_refuses_a_bad_trajectory_before_writing(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     out = tmp_path / "out"
     assert main(["demo", "--duration", "0.1", "--out", str(out), "--control", "engage"]) == 1
-    assert capsys.readouterr().err.startswith("error: control: trajectory 'engage': no such shipped trajectory")
+    assert capsys.readouterr().err.startswith(
+        "error: control: trajectory 'engage': no such shipped trajectory"
+    )
     assert not out.exists()

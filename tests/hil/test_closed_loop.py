@@ -35,7 +35,7 @@ def _decoded(db: cantools.database.can.Database, capture: Path, name: str) -> di
 
 @pytest.fixture(scope="module")
 def tracked(tmp_path_factory: pytest.TempPathFactory) -> DemoResult:
-    """Clutch A engaged and held along engage-disengage, on time, the estimate PS4 loses 20 frames at 0.9 s."""
+    """Clutch A engaged and held along engage-disengage, on time; PS4 A loses 20 frames at 0.9 s."""
     fake = FakeTime()
     settings = DemoSettings(
         duration=1.2,
@@ -70,12 +70,16 @@ def test_the_rig_applies_the_command(tracked: DemoResult, db: cantools.database.
     solenoid = _decoded(db, tracked.capture, "RIG_Solenoid")
     assert tracked.commands is not None and tracked.commands.accepted == len(commands) == 1200
     # The command of tick k is applied from tick k + 1 on, and RIG_Solenoid measures it.
-    diffs = [abs(solenoid[k + 1]["CurrentA"] - c["CurrentCmdA"]) for k, c in commands.items() if k + 1 in solenoid]
+    diffs = [
+        abs(solenoid[k + 1]["CurrentA"] - c["CurrentCmdA"]) for k, c in commands.items() if k + 1 in solenoid
+    ]
     assert np.median(diffs) < 5e-3
     assert max(c["CurrentCmdA"] for c in commands.values()) == pytest.approx(0.3)
 
 
-def test_an_estimate_not_ok_makes_the_controller_hold(tracked: DemoResult, db: cantools.database.can.Database) -> None:
+def test_an_estimate_not_ok_makes_the_controller_hold(
+    tracked: DemoResult, db: cantools.database.can.Database
+) -> None:
     commands = _decoded(db, tracked.capture, "TCU_SolenoidCommand")
     estimates = _decoded(db, tracked.capture, "TCU_EstimateA")
     held = [k for k, c in commands.items() if c["ControlStateA"] == 2]

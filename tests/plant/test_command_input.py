@@ -148,7 +148,9 @@ def test_the_rig_applies_currents_given_from_outside(db: cantools.database.can.D
     assert same.truth[-1, CHANNEL_INDEX["ps3_a"]] < 1.0e4
 
 
-def test_broadcast_in_hil_mode_applies_the_bus_command(db: cantools.database.can.Database, tx: Transmitter) -> None:
+def test_broadcast_in_hil_mode_applies_the_bus_command(
+    db: cantools.database.can.Database, tx: Transmitter
+) -> None:
     # clutch-plant run --command bus: a TCU on the same virtual bus sends 0.3 A on clutch A
     # for the first 100 ms, then falls silent; the rig's RIG_Solenoid reports what it applied.
     channel = f"hil-{threading.get_ident()}"
