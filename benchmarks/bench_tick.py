@@ -138,7 +138,8 @@ def run_core(
     frame_ns = np.zeros(n, dtype=np.int64)
     cpu_ns = np.zeros(n, dtype=np.int64)
     status = np.zeros(n, dtype=bool)
-    estimates = len(core.estimators)
+    # The frames of a tick without the status: the estimates, and the command with a controller.
+    estimates = len(core.estimators) + (core.controller is not None)
     collections: list[int] = []
     pauses: dict[int, list[int]] = {0: [], 1: [], 2: []}
     started = [0]
@@ -271,6 +272,9 @@ def main() -> int:
             # The option comes with the compiled UKF backend; without it there is no reference run.
             runs.append((f"both ukf (backend {args.backend})", str(err).split(" (known:")[0], True))
         runs.append(("both model", load_config({"estimator": "model", "rate_hz": RATE_HZ}, {}, None), False))
+        # The same ukf ticks with the pressure controller on the shift's trajectory: its added cost.
+        control = {"estimator": "ukf", "rate_hz": RATE_HZ, "control": "shift-1-2"}
+        runs.append(("both ukf, control shift-1-2", load_config(control, {}, None), False))
         print(f"log: {what}; {len(frames)} frames, {len(ticks)} ticks at {RATE_HZ:g} Hz; gc {args.gc}")
         print(f"python {sys.version.split()[0]}; times per tick (on_frame of its frames + tick), µs")
         for label, config, targets in runs:

@@ -172,10 +172,10 @@ def design(static_map: StaticMap, actuator: ParameterSet, control: ParameterSet)
 
 @dataclass
 class _Clutch:
-    """One clutch's tables and state."""
+    """One clutch's tables (Python floats: indexing a list is a third of numpy's cost) and state."""
 
-    target: NDArray[np.float64]
-    feedforward: NDArray[np.float64]
+    target: list[float]
+    feedforward: list[float]
     integral: float = 0.0
     state: ControlState = ControlState.OFF
     current: float = 0.0
@@ -252,7 +252,7 @@ class PressureController:
             # A target of 0 Pa is a vent: off, as no target at all.
             target = np.where(target > 0.0, target, np.nan)
             ff = np.clip(static_map.current(np.nan_to_num(target)), gains.current_min, gains.current_max)
-            self._clutches[c] = _Clutch(target, ff)
+            self._clutches[c] = _Clutch(target.tolist(), ff.tolist())
         self._n = n
         self._t0: float | None = None
         self._ki_dt = gains.kp / gains.ti * self.dt

@@ -129,13 +129,16 @@ def test_the_integral_is_bounded(static_map: StaticMap) -> None:
 
 
 @pytest.mark.parametrize("status", [Status.INIT, Status.DEGRADED, Status.INVALID])
-def test_an_estimate_not_ok_holds_feedforward_and_the_frozen_integral(status: Status) -> None:
-    controller = build_controller(flat(5.0e5), RATE)
+def test_an_estimate_not_ok_holds_feedforward_and_the_frozen_integral(
+    status: Status, static_map: StaticMap
+) -> None:
+    controller = build_controller(flat(5.0e5), RATE, keep_history=True)
     for k in range(300):
         controller.step(k * DT, {"A": ok(4.5e5)})
-    _, _, _ = controller.command("A")
-    integral = controller._clutches["A"].integral
-    ff = controller._clutches["A"].feedforward[300]
+    h = controller.history
+    assert h is not None
+    integral = h.integral["A"][-1]
+    ff = float(static_map.current(np.array(5.0e5)))
     assert integral > 0.0
     bad = Estimate(math.nan if status is not Status.DEGRADED else 1.0e5, math.nan, Source.UKF, status)
     for k in range(300, 400):
@@ -144,7 +147,7 @@ def test_an_estimate_not_ok_holds_feedforward_and_the_frozen_integral(status: St
         # The 0.1 MPa a degraded estimate claims is not acted on.
         assert state is ControlState.HOLD
         assert current == pytest.approx(ff + integral)
-    assert controller._clutches["A"].integral == integral
+    assert h.integral["A"][-1] == integral
     controller.step(400 * DT, {"A": ok(4.5e5)})
     assert controller.command("A")[0] is ControlState.ACTIVE
 
