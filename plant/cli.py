@@ -344,6 +344,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         try:
             print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
             command = CommandInput(framer_db) if args.command == "bus" else None
+            if command is not None:
+                # The rig reads the command and nothing else: the kernel drops the rest.
+                bus.set_filters([{"can_id": command.frame_id, "can_mask": 0x7FF, "extended": False}])
             s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults, command=command)
         finally:
             bus.shutdown()

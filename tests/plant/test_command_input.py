@@ -191,3 +191,13 @@ def test_broadcast_in_hil_mode_applies_the_bus_command(
     last_on = max(i for i, c in enumerate(on) if c)
     assert not any(on[last_on + 1 :]) and max(currents[last_on + 1 :]) < 5e-3
     assert 100 <= last_on <= 100 + DEFAULT_TIMEOUT_CYCLES + 1
+
+
+def test_clutch_plant_run_command_bus_reports_the_safe_state(capsys: pytest.CaptureFixture[str]) -> None:
+    from clutch_gateway.plant.cli import main
+
+    # No TCU on the bus: the rig stays in its safe state for the whole run, and says so.
+    args = ["run", "--interface", "virtual", "--channel", "hil-cli", "--scenario", "step"]
+    assert main([*args, "--duration", "0.05", "--command", "bus"]) == 0
+    out = capsys.readouterr().out
+    assert "command frames 0, applied 0" in out and "safe state entered 0 times, 50 ticks at 0 A" in out
