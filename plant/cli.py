@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_fault_arguments(p_run)
     p_run.add_argument(
         "--command",
+        # Not "command": that is the subcommand's destination.
+        dest="command_source",
         choices=("scenario", "bus"),
         default="scenario",
         help="where the solenoid currents come from: the scenario (default), or the bus: HIL mode, "
@@ -343,7 +345,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         framer = RigFramer(framer_db, channel=str(getattr(args, "channel", None) or bus.channel_info))
         try:
             print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
-            command = CommandInput(framer_db) if args.command == "bus" else None
+            command = CommandInput(framer_db) if args.command_source == "bus" else None
             if command is not None:
                 # The rig reads the command and nothing else: the kernel drops the rest.
                 bus.set_filters([{"can_id": command.frame_id, "can_mask": 0x7FF, "extended": False}])
