@@ -411,7 +411,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     previous = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         where = f"{bus_args['interface']}:{bus_args['channel']}"
-        print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators})", flush=True)
+        control = f"; tracking {config.control}, sending TCU_SolenoidCommand" if config.control else ""
+        print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators}{control})", flush=True)
         s = run_gateway(core, bus, stop=stop, report=log.warning, observers=observers)
     finally:
         for signum, handler in previous.items():
