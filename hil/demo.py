@@ -71,7 +71,7 @@ from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.config import GatewayConfig, load_config
-from clutch_gateway.gateway.control.controller import COMMAND_MESSAGE, build_controller
+from clutch_gateway.gateway.control.controller import COMMAND_MESSAGE, ControlHistory, build_controller
 from clutch_gateway.gateway.control.metrics import summary_lines, tracking_metrics
 from clutch_gateway.gateway.control.trajectory import load_trajectory
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
@@ -86,7 +86,7 @@ from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.parameters import load_parameter_sets
 from clutch_gateway.plant.realtime import frames_to_send
-from clutch_gateway.plant.rig import TICK, Rig
+from clutch_gateway.plant.rig import TICK, Rig, RigBlock
 from clutch_gateway.plant.scenario import Scenario, load_scenario
 from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
@@ -437,7 +437,8 @@ class Demo:
         # the model and the estimators loaded) scans only what the ticks made.
         gc.collect()
         gc.freeze()
-        def rig_run(first: int, n: int) -> Any:
+
+        def rig_run(first: int, n: int) -> RigBlock:
             # The rig's ticks first .. first + n - 1; in closed loop, the commands it holds then.
             if command is None:
                 return rig.run(n)
@@ -532,16 +533,17 @@ class Demo:
         control: dict[str, Any] | None = None
         commands: dict[str, float] | None = None
         try:
-            core = None
+            controller = None
             if self.config.control is not None:
-                trajectory = load_trajectory(self.config.control)
-                controller = build_controller(trajectory, self.config.rate_hz, keep_history=True)
-                core = GatewayCore(self.db, self.config, controller=controller)
+                # The replay's controller keeps its steps: the tracking figures and the commands.
+                controller = build_controller(
+                    load_trajectory(self.config.control), self.config.rate_hz, keep_history=True
+                )
+            core = GatewayCore(self.db, self.config, controller=controller)
             result = replay(live.capture, None, self.config, db=self.db, core=core)
-            if core is not None and core.controller is not None and core.controller.history is not None:
-                history = core.controller.history
+            if controller is not None and (history := controller.history) is not None:
                 control = tracking_metrics(
-                    trajectory,
+                    controller.trajectory,
                     history,
                     {c: s.ps3 for c, s in result.series.items()},
                     {c: s.pressure for c, s in result.series.items()},
@@ -617,7 +619,7 @@ class Demo:
         }
 
 
-def _live_vs_replay_commands(db: Database, capture: Path, history: Any) -> dict[str, float]:
+def _live_vs_replay_commands(db: Database, capture: Path, history: ControlHistory) -> dict[str, float]:
     """Largest |live - replayed| commanded current per clutch, A, over the ticks both have.
 
     The live commands are decoded from the capture (``TCU_SolenoidCommand``, stamped at
