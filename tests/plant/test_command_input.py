@@ -201,3 +201,46 @@ def test_clutch_plant_run_command_bus_reports_the_safe_state(capsys: pytest.Capt
     assert main([*args, "--duration", "0.05", "--command", "bus"]) == 0
     out = capsys.readouterr().out
     assert "command frames 0, applied 0" in out and "safe state entered 0 times, 50 ticks at 0 A" in out
+
+
+def test_broadcast_vents_on_bad_crc_commands_and_returns(
+    db: cantools.database.can.Database, tx: Transmitter
+) -> None:
+    # 50 good commands of 0.25 A, 20 with a bad CRC (asking 0.3 A), then good ones again.
+    channel = f"hil-crc-{threading.get_ident()}"
+    rig_bus = can.Bus(interface="virtual", channel=channel)
+    tcu = can.Bus(interface="virtual", channel=channel)
+    t = [0.0]
+    sent = [0]
+
+    def clock() -> float:
+        t[0] += 1e-6
+        return t[0]
+
+    def sleep(seconds: float) -> None:
+        t[0] += seconds
+        n = sent[0]
+        sent[0] += 1
+        tcu.send(corrupt(frame(tx, 0.3, 0.0)) if 50 <= n < 70 else frame(tx, 0.25, 0.0))
+
+    try:
+        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True)
+        command = CommandInput(db)
+        summary = broadcast(rig, RigFramer(db), rig_bus, 0.12, clock=clock, sleep=sleep, command=command)
+        solenoid = db.get_message_by_name("RIG_Solenoid")
+        currents = []
+        while (msg := tcu.recv(timeout=0)) is not None:
+            if msg.arbitration_id == solenoid.frame_id:
+                currents.append(solenoid.decode(msg.data)["CurrentA"])
+    finally:
+        rig_bus.shutdown()
+        tcu.shutdown()
+    assert summary.commands is not None
+    assert summary.commands.crc_errors == 20 and summary.commands.timeouts == 1
+    # Never the corrupted 0.3 A; 0 A from 4 ticks after the last good frame to the next good one.
+    assert max(currents) < 0.27
+    off = [i for i, c in enumerate(currents) if c < 5e-3 and i > 10]
+    assert off and off == list(range(off[0], off[-1] + 1))
+    assert 50 < off[0] <= 50 + DEFAULT_TIMEOUT_CYCLES + 2
+    assert len(off) == 20 - DEFAULT_TIMEOUT_CYCLES
+    assert currents[off[-1] + 1] == pytest.approx(0.25, abs=5e-3)
