@@ -3,8 +3,9 @@
 From a replay's per-tick series (PS3, the rig's clutch-pressure transducer, and the
 estimate) and the controller's history of the same ticks (target, state):
 
-* ``estimate``: the estimator's error against PS3 while the controller is on (the paper
-  reports it below 0.1 MPa during tracking);
+* ``estimate``: the estimator's error against PS3 while the controller is on, over the
+  ticks whose estimate has a value (``ok`` or ``degraded``; the paper reports it below
+  0.1 MPa during tracking);
 * ``tracking``: PS3 against the target while the controller is on, the ``fast_fill``
   phase left out (a fill command the pressure is not meant to follow);
 * ``fill_overshoot``: the largest ``PS3 - target`` over the ``fill_hold`` phase, the
