@@ -24,13 +24,15 @@ States (``TCU_SolenoidCommand.ControlStateA/B``):
   its last value (the static-map correction it had learned, so that the return to
   ``active`` is bumpless), no proportional action.
 
-Time is the tick's ``now``; the trajectory's 0 is the first tick's. The targets and
-feedforward currents are tabulated per tick at construction, so a tick costs a lookup and
-a few float operations per clutch.
+Time is the tick's ``now``; the trajectory's 0 is the first tick's, and tick ``k`` takes
+the target at ``k / rate``. The target is followed segment by segment (the time only
+moves on), so a tick costs a few float operations per clutch and nothing is tabulated: a
+trajectory of an hour takes no more memory than one of a second.
 """
 
 from __future__ import annotations
 
+import bisect
 import enum
 import math
 from array import array
@@ -105,6 +107,8 @@ class StaticMap:
         self._current = current[lo : hi + 1]
         clutch = (pilot[lo : hi + 1] * self.pilot_area - self.preload) / self.feedback_area
         self._pressure = clutch
+        self._current_list: list[float] = self._current.tolist()
+        self._pressure_list: list[float] = clutch.tolist()
         #: Steepest slope of the map, Pa/A: the static gain the gains are designed on.
         self.gain = float(np.max(np.diff(clutch) / np.diff(self._current)))
 
@@ -117,6 +121,17 @@ class StaticMap:
         """Feedforward current (A) for ``pressure`` (Pa): the inverse map, held at its ends."""
         p = np.clip(pressure, 0.0, self.line_pressure)
         return np.asarray(np.interp(p, self._pressure, self._current))
+
+    def current_of(self, pressure: float) -> float:
+        """:meth:`current` of one pressure (Pa), in plain floats (a tick's feedforward)."""
+        xs, ys = self._pressure_list, self._current_list
+        p = min(max(pressure, 0.0), self.line_pressure)
+        if p <= xs[0]:
+            return ys[0]
+        j = bisect.bisect_left(xs, p)
+        if j >= len(xs):
+            return ys[-1]
+        return ys[j - 1] + (p - xs[j - 1]) * (ys[j] - ys[j - 1]) / (xs[j] - xs[j - 1])
 
 
 @dataclass(frozen=True)
@@ -172,14 +187,29 @@ def design(static_map: StaticMap, actuator: ParameterSet, control: ParameterSet)
 
 @dataclass
 class _Clutch:
-    """One clutch's tables (Python floats: indexing a list is a third of numpy's cost) and state."""
+    """One clutch's target breakpoints (None: not in the trajectory), where it is in them, its state."""
 
-    target: list[float]
-    feedforward: list[float]
+    t: tuple[float, ...] | None
+    p: tuple[float, ...]
+    segment: int = 0
     integral: float = 0.0
     state: ControlState = ControlState.OFF
     current: float = 0.0
     last_target: float = math.nan
+
+    def target(self, tt: float) -> float:
+        """The target at trajectory time ``tt`` (s), Pa; NaN outside it (right-continuous at steps)."""
+        t = self.t
+        if t is None or tt < 0.0 or tt > t[-1]:
+            return math.nan
+        j = self.segment if tt >= t[self.segment] else 0
+        last = len(t) - 1
+        while j < last and t[j + 1] <= tt:
+            j += 1
+        self.segment = j
+        if j == last or t[j + 1] == t[j]:
+            return self.p[j]
+        return self.p[j] + (tt - t[j]) * (self.p[j + 1] - self.p[j]) / (t[j + 1] - t[j])
 
 
 class ControlHistory:
@@ -243,17 +273,13 @@ class PressureController:
         self.rate_hz = rate_hz
         self.gains = gains
         self.dt = 1.0 / rate_hz
-        n = math.floor(trajectory.end * rate_hz + 1e-9) + 1
-        times = np.arange(n) / rate_hz
+        self.static_map = static_map
         self._clutches: dict[str, _Clutch] = {}
         for c in CLUTCHES:
             profile = trajectory.clutches.get(c)
-            target = profile.sample(times) if profile is not None else np.full(n, np.nan)
-            # A target of 0 Pa is a vent: off, as no target at all.
-            target = np.where(target > 0.0, target, np.nan)
-            ff = np.clip(static_map.current(np.nan_to_num(target)), gains.current_min, gains.current_max)
-            self._clutches[c] = _Clutch(target.tolist(), ff.tolist())
-        self._n = n
+            self._clutches[c] = (
+                _Clutch(profile.t, profile.pressure) if profile is not None else _Clutch(None, ())
+            )
         self._t0: float | None = None
         self._ki_dt = gains.kp / gains.ti * self.dt
         self.history = ControlHistory(CLUTCHES) if keep_history else None
@@ -270,16 +296,20 @@ class PressureController:
         """
         if self._t0 is None:
             self._t0 = now
-        k = round((now - self._t0) * self.rate_hz)
+        # The tick's own time on the trajectory, k / rate: the same in a replay of the capture.
+        tt = round((now - self._t0) * self.rate_hz) / self.rate_hz
         g = self.gains
         lo, hi, kp, ki_dt, limit = g.current_min, g.current_max, g.kp, self._ki_dt, g.integral_limit
+        current_of = self.static_map.current_of
         for clutch, s in self._clutches.items():
-            target = s.target[k] if 0 <= k < self._n else math.nan
-            s.last_target = target
-            if target != target:  # NaN: off
+            target = s.target(tt)
+            if not target > 0.0:
+                # No target, or 0 Pa (vent): off.
+                s.last_target = math.nan
                 s.state, s.current, s.integral = _OFF, 0.0, 0.0
                 continue
-            ff = s.feedforward[k]
+            s.last_target = target
+            ff = min(max(current_of(target), lo), hi)
             est = estimates.get(clutch)
             if est is None or est.status is not _OK or not math.isfinite(est.pressure):
                 # Not acting on an estimate that is not ok: feedforward and the frozen integral.

@@ -247,3 +247,21 @@ def test_the_shipped_trajectories_load() -> None:
         assert set(traj.clutches) == {"A", "B"}
         # The on-coming clutch's fill: where the report's overshoot is taken.
         assert {"fast_fill", "fill_hold"} <= set(traj.clutches["B"].phases)
+
+
+def test_the_controller_follows_the_profile_tick_by_tick() -> None:
+    # The segment walker against the profile's own sampling, steps and ramps included.
+    traj = load_trajectory("engage-disengage")
+    controller = build_controller(traj, RATE, keep_history=True)
+    est = {c: ok(4.0e5) for c in "AB"}
+    n = round(traj.end * RATE) + 50
+    for k in range(n):
+        controller.step(12.0 + k * DT, est)
+    h = controller.history
+    assert h is not None
+    for c, profile in traj.clutches.items():
+        expected = profile.sample(np.arange(n) / RATE)
+        expected[~(expected > 0.0)] = np.nan
+        got = h.arrays(c)["target"]
+        assert np.array_equal(np.isnan(got), np.isnan(expected))
+        assert np.allclose(got, expected, rtol=1e-12, atol=0.0, equal_nan=True)
