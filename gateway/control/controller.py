@@ -122,16 +122,23 @@ class StaticMap:
         p = np.clip(pressure, 0.0, self.line_pressure)
         return np.asarray(np.interp(p, self._pressure, self._current))
 
-    def current_of(self, pressure: float) -> float:
-        """:meth:`current` of one pressure (Pa), in plain floats (a tick's feedforward)."""
+    def segment_of(self, pressure: float) -> tuple[float, float, float, float]:
+        """The piece of the inverse map that holds ``pressure`` (Pa): ``(p0, p1, i0, di/dp)``.
+
+        :meth:`current` is ``i0 + (p - p0) di/dp`` for ``p0 <= p < p1`` (A); outside the
+        map's ends the piece is flat.
+        """
         xs, ys = self._pressure_list, self._current_list
-        p = min(max(pressure, 0.0), self.line_pressure)
-        if p <= xs[0]:
-            return ys[0]
-        j = bisect.bisect_left(xs, p)
-        if j >= len(xs):
-            return ys[-1]
-        return ys[j - 1] + (p - xs[j - 1]) * (ys[j] - ys[j - 1]) / (xs[j] - xs[j - 1])
+        # Held at 0 and at the line pressure, as :meth:`current` clamps them.
+        lo, hi = max(xs[0], 0.0), min(xs[-1], self.line_pressure)
+        if pressure < lo:
+            return (-math.inf, lo, float(self.current(np.array(lo))), 0.0)
+        if pressure >= hi:
+            return (hi, math.inf, float(self.current(np.array(hi))), 0.0)
+        j = bisect.bisect_right(xs, pressure)
+        slope = (ys[j] - ys[j - 1]) / (xs[j] - xs[j - 1])
+        p0 = max(xs[j - 1], lo)
+        return (p0, min(xs[j], hi), ys[j - 1] + (p0 - xs[j - 1]) * slope, slope)
 
 
 @dataclass(frozen=True)
@@ -187,29 +194,64 @@ def design(static_map: StaticMap, actuator: ParameterSet, control: ParameterSet)
 
 @dataclass
 class _Clutch:
-    """One clutch's target breakpoints (None: not in the trajectory), where it is in them, its state."""
+    """One clutch's target breakpoints (None: not in the trajectory), the piece it is on, its state.
+
+    ``[start, end)`` is the window of trajectory time where the target is
+    ``p0 + (tt - t0) * slope`` (a segment, or NaN before and after); ``[ff_lo, ff_hi)``
+    the window of pressure where the feedforward is ``i0 + (p - ff_p0) * ff_slope``. A
+    tick inside both, nearly every one, costs a few float operations.
+    """
 
     t: tuple[float, ...] | None
     p: tuple[float, ...]
-    segment: int = 0
     integral: float = 0.0
     state: ControlState = ControlState.OFF
     current: float = 0.0
     last_target: float = math.nan
+    start: float = math.inf
+    end: float = -math.inf
+    t0: float = 0.0
+    p0: float = math.nan
+    slope: float = 0.0
+    ff_lo: float = math.inf
+    ff_hi: float = -math.inf
+    ff_p0: float = 0.0
+    i0: float = 0.0
+    ff_slope: float = 0.0
 
-    def target(self, tt: float) -> float:
-        """The target at trajectory time ``tt`` (s), Pa; NaN outside it (right-continuous at steps)."""
-        t = self.t
-        if t is None or tt < 0.0 or tt > t[-1]:
-            return math.nan
-        j = self.segment if tt >= t[self.segment] else 0
-        last = len(t) - 1
-        while j < last and t[j + 1] <= tt:
-            j += 1
-        self.segment = j
-        if j == last or t[j + 1] == t[j]:
-            return self.p[j]
-        return self.p[j] + (tt - t[j]) * (self.p[j + 1] - self.p[j]) / (t[j + 1] - t[j])
+    def locate(self, tt: float) -> float:
+        """Move to the piece of the target that holds ``tt`` (s) and return the target there, Pa.
+
+        Right-continuous at a step (a time given twice); NaN outside the trajectory.
+        """
+        t, p = self.t, self.p
+        if t is None:
+            self.start, self.end, self.p0, self.slope = -math.inf, math.inf, math.nan, 0.0
+        elif tt < 0.0:
+            self.start, self.end, self.p0, self.slope = -math.inf, 0.0, math.nan, 0.0
+        elif tt > t[-1]:
+            # The last breakpoint itself belongs to the trajectory: the window opens after it.
+            self.start, self.end, self.p0, self.slope = (
+                math.nextafter(t[-1], math.inf),
+                math.inf,
+                math.nan,
+                0.0,
+            )
+        else:
+            j = bisect.bisect_right(t, tt) - 1
+            if j == len(t) - 1:
+                # At the last breakpoint: its value, for this instant only.
+                self.start, self.end, self.t0, self.p0, self.slope = tt, tt, tt, p[j], 0.0
+                return p[j]
+            self.start, self.end, self.t0, self.p0 = t[j], t[j + 1], t[j], p[j]
+            self.slope = (p[j + 1] - p[j]) / (t[j + 1] - t[j])
+        return self.p0 + (tt - self.t0) * self.slope
+
+    def feedforward(self, target: float, static_map: StaticMap) -> float:
+        """Move to the piece of the inverse map that holds ``target`` (Pa); its current, A."""
+        self.ff_lo, self.ff_hi, self.i0, self.ff_slope = static_map.segment_of(target)
+        self.ff_p0 = self.ff_lo if math.isfinite(self.ff_lo) else 0.0
+        return self.i0 + (target - self.ff_p0) * self.ff_slope
 
 
 class ControlHistory:
@@ -300,16 +342,20 @@ class PressureController:
         tt = round((now - self._t0) * self.rate_hz) / self.rate_hz
         g = self.gains
         lo, hi, kp, ki_dt, limit = g.current_min, g.current_max, g.kp, self._ki_dt, g.integral_limit
-        current_of = self.static_map.current_of
+        static_map = self.static_map
         for clutch, s in self._clutches.items():
-            target = s.target(tt)
+            target = s.p0 + (tt - s.t0) * s.slope if s.start <= tt < s.end else s.locate(tt)
             if not target > 0.0:
                 # No target, or 0 Pa (vent): off.
                 s.last_target = math.nan
                 s.state, s.current, s.integral = _OFF, 0.0, 0.0
                 continue
             s.last_target = target
-            ff = min(max(current_of(target), lo), hi)
+            if s.ff_lo <= target < s.ff_hi:
+                ff = s.i0 + (target - s.ff_p0) * s.ff_slope
+            else:
+                ff = s.feedforward(target, static_map)
+            ff = lo if ff < lo else hi if ff > hi else ff
             est = estimates.get(clutch)
             if est is None or est.status is not _OK or not math.isfinite(est.pressure):
                 # Not acting on an estimate that is not ok: feedforward and the frozen integral.

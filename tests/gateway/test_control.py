@@ -265,3 +265,12 @@ def test_the_controller_follows_the_profile_tick_by_tick() -> None:
         got = h.arrays(c)["target"]
         assert np.array_equal(np.isnan(got), np.isnan(expected))
         assert np.allclose(got, expected, rtol=1e-12, atol=0.0, equal_nan=True)
+
+
+def test_the_feedforward_pieces_are_the_inverse_map(static_map: StaticMap) -> None:
+    # The per-tick piece of the map against the map itself, the held ends included.
+    for p in np.concatenate((np.linspace(0.0, 3.0e6, 301), [1.2e6, 1.2e6 - 1.0, 1.2e6 + 1.0])):
+        p0, p1, i0, slope = static_map.segment_of(float(p))
+        assert p0 <= p < p1
+        expected = float(static_map.current(np.array(p)))
+        assert i0 + (p - (p0 if math.isfinite(p0) else 0.0)) * slope == pytest.approx(expected, abs=1e-12)
