@@ -211,6 +211,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_model_arguments(p_run)
     _add_rig_arguments(p_run)
     _add_fault_arguments(p_run)
+    p_run.add_argument(
+        "--command",
+        # Not "command": that is the subcommand's destination.
+        dest="command_source",
+        choices=("scenario", "bus"),
+        default="scenario",
+        help="where the solenoid currents come from: the scenario (default), or the bus: HIL mode, "
+        "the TCU's TCU_SolenoidCommand, 0 A when it is missing, stale or fails E2E (docs/control.md)",
+    )
     p_run.set_defaults(func=_cmd_run)
 
     p_plot = add_command(
@@ -359,6 +368,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import can
     import can.cli
 
+    from clutch_gateway.plant.command_input import CommandInput
     from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
@@ -386,10 +396,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise PlantError(
                 f"cannot open bus {given or '(python-can configuration)'}: {err.__cause__}"
             ) from err
-        framer = RigFramer(load_database(), channel=str(getattr(args, "channel", None) or bus.channel_info))
+        framer_db = load_database()
+        framer = RigFramer(framer_db, channel=str(getattr(args, "channel", None) or bus.channel_info))
         try:
             print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
-            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults)
+            command = CommandInput(framer_db) if args.command_source == "bus" else None
+            if command is not None:
+                # The rig reads the command and nothing else: the kernel drops the rest.
+                bus.set_filters([{"can_id": command.frame_id, "can_mask": 0x7FF, "extended": False}])
+            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults, command=command)
         finally:
             bus.shutdown()
     finally:
@@ -402,6 +417,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us"
     )
     _print_faults(s.faults)
+    if s.commands is not None:
+        print(s.commands.line())
     return 0
 
 
