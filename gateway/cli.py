@@ -266,6 +266,18 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="F",
         help="rig model error against the gateway's nominal model (default 0.05)",
     )
+    rig = p_demo.add_argument_group(
+        "the demo rig's effects and driving condition",
+        "as clutch-plant record's (docs/rig-realism.md); precedence: these options, then the "
+        "CLUTCH_PLANT_* variables, then the scenario's [condition] table",
+    )
+    which = rig.add_mutually_exclusive_group()
+    which.add_argument("--ideal", action="store_true", help="the ideal rig: no effects")
+    which.add_argument("--without", metavar="EFFECT[,EFFECT]", help="switch these effects off")
+    rig.add_argument("--condition", metavar="NAME", help="driving condition: nominal or off-nominal")
+    rig.add_argument("--vehicle-mass", type=float, metavar="KG", help="vehicle mass, kg")
+    rig.add_argument("--grade", type=float, metavar="DEG", help="road grade added to the scenario's, degrees")
+    rig.add_argument("--engine-torque-scale", type=float, metavar="F", help="factor on the engine map")
     p_demo.set_defaults(func=_cmd_demo)
     return parser
 
@@ -603,6 +615,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         seed=args.seed,
         mismatch=args.mismatch,
         faults=tuple(args.fault),
+        ideal=args.ideal,
+        without=args.without,
+        condition=args.condition,
+        vehicle_mass=args.vehicle_mass,
+        grade=args.grade,
+        engine_torque_scale=args.engine_torque_scale,
         **({"control": args.control} if args.control is not None else {}),
     )
     return status

@@ -79,6 +79,7 @@ from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import Estimate, Status
 from clutch_gateway.gateway.replay import ReplayResult, replay
 from clutch_gateway.gateway.report import plot_replay, report_document, write_report
+from clutch_gateway.plant.command_input import CommandCounts, CommandInput
 from clutch_gateway.plant.effects import (
     ALL_EFFECTS,
     NOMINAL,
@@ -87,7 +88,6 @@ from clutch_gateway.plant.effects import (
     resolve_condition,
     resolve_effects,
 )
-from clutch_gateway.plant.command_input import CommandCounts, CommandInput
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.fault_grammar import check_within, parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector

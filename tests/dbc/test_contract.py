@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import cantools
+import cantools.autosar
 import pytest
 
 from clutch_gateway.dbc import dbc_path

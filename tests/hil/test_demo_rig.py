@@ -12,9 +12,9 @@ from clutch_gateway.hil.demo import Demo, DemoSettings
 from clutch_gateway.plant.effects import ALL_EFFECTS, CONDITIONS, IDEAL
 
 
-def _live(tmp_path: Path) -> dict[str, object]:
+def _live(tmp_path: Path, *options: str) -> dict[str, object]:
     out = tmp_path / "out"
-    assert main(["demo", "--duration", "0.3", "--scenario", "step", "--out", str(out)]) == 0
+    assert main(["demo", "--duration", "0.3", "--scenario", "step", "--out", str(out), *options]) == 0
     live: dict[str, object] = json.loads((out / "report.json").read_text())["live"]
     return live
 
@@ -41,6 +41,20 @@ def test_the_ideal_off_nominal_rig_from_the_environment(
     assert isinstance(rig, dict)
     assert rig["effects"] == []
     assert rig["condition"]["vehicle_mass"] == 1725.0 and rig["condition"]["engine_torque_scale"] == 1.15
+
+
+def test_the_command_line_wins_over_the_environment(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CLUTCH_PLANT_IDEAL", "1")
+    rig = _live(tmp_path, "--without", "drift", "--condition", "off-nominal", "--vehicle-mass", "1600")["rig"]
+    assert isinstance(rig, dict)
+    assert rig["effects"] == sorted(ALL_EFFECTS - {"drift"})
+    assert rig["condition"]["vehicle_mass"] == 1600.0 and rig["condition"]["engine_torque_scale"] == 1.15
+
+
+def test_ideal_and_without_exclude_each_other_on_the_demo(tmp_path: Path) -> None:
+    with pytest.raises(SystemExit) as exit_:
+        main(["demo", "--ideal", "--without", "drift", "--out", str(tmp_path / "out")])
+    assert exit_.value.code == 2
 
 
 def test_a_bad_rig_setting_is_one_error_line_before_anything_is_written(
