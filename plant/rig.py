@@ -62,10 +62,10 @@ def _advance_actuator(x, current, p, wh, wh_piv, still, i):  # type: ignore[no-u
     """
     if _same(current, still[i]):
         return
-    before = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7])
+    before = x.copy()
     hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
     fixed = True
-    for j in range(8):
+    for j in range(x.shape[0]):
         if not _same(x[j], before[j]):
             fixed = False
     still[i] = current if fixed else np.nan
