@@ -38,6 +38,9 @@ def _bits(a: np.ndarray) -> np.ndarray:
 
 @njit
 def _hydraulic_step(x: np.ndarray, current: float, p: np.ndarray, h: float) -> np.ndarray:
+    # The integrated states alone, the friction anchored at the spool: the textbook step
+    # of rhs. The solenoid chain and the anchor, stepped outside ROS2, are left out (the
+    # comparison below switches them off in a copy of the parameters).
     u = np.array([current])
     f0 = hydraulics.rhs(x, u, p)
     xs, dx = fd_points(x, hydraulics._SCALE)
@@ -59,12 +62,21 @@ def _powertrain_step(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> n
     return ros2_second_stage(lu, piv, y, k1, powertrain.rhs(y + h * k1, u, p), h)
 
 
+def _with_tail(stiff: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """``state`` with its integrated states replaced by ``stiff`` (the solenoid chain and the anchor kept)."""
+    out = state.copy()
+    out[:8] = stiff
+    return out
+
+
 @njit
 def _hydraulic_rows(x: np.ndarray, target: float, p: np.ndarray, rows: np.ndarray, piv: np.ndarray) -> None:
     ws = scratch(rows, piv)
-    parts = hydraulics._rhs_into(x, target, p, ws.f0)
-    fd_steps_into(x, hydraulics._SCALE, ws.dx)
-    hydraulics._perturbed_rows(x, target, p, ws.f0, parts, ws.dx, ws.fs)
+    anchor = x[hydraulics._ANCHOR]
+    stiff = x[:8]
+    parts = hydraulics._rhs_into(stiff, target, anchor, p, ws.f0)
+    fd_steps_into(stiff, hydraulics._SCALE, ws.dx)
+    hydraulics._perturbed_rows(stiff, target, anchor, p, ws.f0, parts, ws.dx, ws.fs)
 
 
 @njit
@@ -122,11 +134,13 @@ def test_sparse_jacobian_rows_are_the_full_evaluations(trajectory) -> None:  # t
     for xa, xb, y, cmd in states:
         for x, current, p in ((xa, cmd[0], rig._pa), (xb, cmd[1], rig._pb)):
             # Also off the trajectory: spool and piston against their stops, odd pressures.
-            for state in (x, x * rng.uniform(0.5, 1.5, 8)):
+            odd = x.copy()
+            odd[:8] *= rng.uniform(0.5, 1.5, 8)
+            for state in (x, odd):
                 target = hydraulics.pilot_target(current, p)
                 _hydraulic_rows(state, target, p, rows, piv)
-                xs, _ = fd_points(state, hydraulics._SCALE)
-                full = np.array([hydraulics.rhs(xs[j], np.array([current]), p) for j in range(8)])
+                xs, _ = fd_points(state[:8], hydraulics._SCALE)
+                full = np.array([hydraulics.rhs(_with_tail(xs[j], state), np.array([current]), p) for j in range(8)])
                 assert np.array_equal(_bits(rows[:8]), _bits(full))
         u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
         for state in (y, y * rng.uniform(0.5, 1.5, 6)):
@@ -140,11 +154,16 @@ def test_in_place_steps_follow_the_textbook_step_bit_for_bit(trajectory) -> None
     rig, states = trajectory
     h_h, h_p = hydraulics.DEFAULT_STEP, powertrain.DEFAULT_STEP
     for xa, xb, y, cmd in states[::10]:
-        for x, current, p in ((xa, cmd[0], rig._pa), (xb, cmd[1], rig._pb)):
-            ref = x.copy()
+        for x, current, packed in ((xa, cmd[0], rig._pa), (xb, cmd[1], rig._pb)):
+            # The shipped rig's stiff physics (friction, leakage, air, temperature) without
+            # the parts that are stepped outside ROS2: the solenoid chain and the anchor.
+            p = packed.copy()
+            p[hydraulics._ON_CHAIN] = 0.0
+            p[hydraulics._ON_FRICTION] = 0.0
+            ref = x[:8].copy()
             for _ in range(40):
                 ref = _hydraulic_step(ref, current, p, h_h)
-            assert np.array_equal(_bits(hydraulics.advance(x, current, p, h_h, 40)), _bits(ref))
+            assert np.array_equal(_bits(hydraulics.advance(x, current, p, h_h, 40)[:8]), _bits(ref))
         u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
         ref = y.copy()
         for _ in range(20):
@@ -163,15 +182,21 @@ def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
         assert np.array_equal(joined.view(np.int64), getattr(whole, name).view(np.int64)), name
 
 
-def test_an_actuator_at_rest_is_skipped_without_changing_a_bit() -> None:
+@pytest.mark.parametrize("ideal", [True, False], ids=["ideal", "shipped"])
+def test_an_actuator_at_rest_is_skipped_without_changing_a_bit(ideal: bool) -> None:
     # Clutch A is held at line pressure until the upshift at 7.5 s: its state becomes a fixed
     # point of the step, which the rig then stops computing. The truth must be what stepping
-    # every actuator every time gives.
+    # every actuator every time gives. The ideal rig gets there within 1.2 s; the shipped
+    # one (the friction's presliding spring creeps in the last bits) need not, but must
+    # then still give the same truth.
     params = load_parameter_sets()
+    if ideal:
+        params["hydraulics"] = hydraulics.ideal(params["hydraulics"])
     rig = Rig(load_scenario("shift-1-2"), params, seed=2)
     xa, xb, y = rig._xa.copy(), rig._xb.copy(), rig._y.copy()
     block = rig.run(1200)
-    assert rig._still[0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
+    if ideal:
+        assert rig._still[0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
     u = np.zeros(5)
     for k, cmd in enumerate(block.commands):
         truth = [*cmd[:2], *hydraulics.sensor_pressures(xa), *hydraulics.sensor_pressures(xb), *y[:3]]

@@ -5,6 +5,11 @@ pressure rise and fall about 50 ms, PCV output pressure (PS4) response about 0.1
 clutch pressure lagging during the fill before PS2, PS3 and PS4 reach line pressure, and
 release times of about 40 ms (PS2) and 60 ms (PS3). Each must lie within a factor of two.
 The measures are defined in :class:`clutch_gateway.plant.step_response.StepCharacteristics`.
+
+These targets calibrated the ideal rig (``docs/calibration.md``), the 8-state model with
+the seed's first-order solenoid: the step, the LSODA comparison and the rest-state tests
+run it explicitly (``hydraulics.ideal``). The shipped rig's non-idealities and their
+signatures are ``test_valve_realism.py``'s.
 """
 
 from __future__ import annotations
@@ -40,13 +45,18 @@ def params() -> ParameterSet:
 
 
 @pytest.fixture(scope="module")
-def packed(params: ParameterSet) -> np.ndarray:
-    return hy.pack(params)
+def ideal_params(params: ParameterSet) -> ParameterSet:
+    return hy.ideal(params)
 
 
 @pytest.fixture(scope="module")
-def step(params: ParameterSet) -> StepResult:
-    return simulate_step(params)
+def packed(ideal_params: ParameterSet) -> np.ndarray:
+    return hy.pack(ideal_params)
+
+
+@pytest.fixture(scope="module")
+def step(ideal_params: ParameterSet) -> StepResult:
+    return simulate_step(ideal_params)
 
 
 def within_factor_two(value: float, target: float) -> bool:
@@ -115,7 +125,7 @@ def test_step_returns_to_rest(step: StepResult, packed: np.ndarray) -> None:
 
 def test_fixed_step_matches_lsoda(step: StepResult, packed: np.ndarray) -> None:
     """Compare with an adaptive solver at tight tolerances, restarted at each current step."""
-    x = hy.initial_state(packed)
+    x = hy.initial_state(packed)[:8]
     pieces = []
     for start, end, current in ((0.0, STEP_ON, 0.0), (STEP_ON, STEP_OFF, STEP_CURRENT), (STEP_OFF, 3.0, 0.0)):
         u = np.array([current])
@@ -135,7 +145,7 @@ def test_fixed_step_matches_lsoda(step: StepResult, packed: np.ndarray) -> None:
         pieces.append(sol.y.T)
         x = sol.y[:, -1]
     reference = np.vstack(pieces)
-    fixed = step.states[1:]
+    fixed = step.states[1:, :8]
     for column in (3, 7, 4):  # PS4, PS3, PS2
         assert np.abs(fixed[:, column] - reference[:, column]).max() < 0.01e6
 
@@ -146,7 +156,7 @@ def test_fixed_step_matches_lsoda(step: StepResult, packed: np.ndarray) -> None:
 def test_one_hertz_sine_runs_stably_over_the_full_pressure_range(packed: np.ndarray) -> None:
     x = hy.initial_state(packed)
     frames = 3000
-    states = np.empty((frames, 8))
+    states = np.empty((frames, hy.N_STATES))
     for k in range(frames):
         current = 0.15 * (1.0 - np.cos(2.0 * np.pi * k * FRAME))
         x = hy.advance(x, current, packed, hy.DEFAULT_STEP, round(FRAME / hy.DEFAULT_STEP))
@@ -167,7 +177,7 @@ def test_rest_state_is_an_equilibrium(packed: np.ndarray) -> None:
     x0 = hy.initial_state(packed)
     assert np.abs(hy.rhs(x0, np.array([0.0]), packed) / hy.STATE_SCALE).max() < 1e-3
     x = hy.advance(x0, 0.0, packed, hy.DEFAULT_STEP, 5000)
-    assert np.abs((x - x0) / hy.STATE_SCALE).max() < 1e-6
+    assert np.abs((x - x0)[:8] / hy.STATE_SCALE).max() < 1e-6
     assert x0[1] == pytest.approx(-2.0e-3, abs=0.05e-3)  # exhaust side: output vented
     assert -0.05e-3 < x0[5] <= 0.0
 
@@ -187,7 +197,7 @@ def test_sensor_pressures_follow_the_rig_numbering() -> None:
 
 def test_pack_force_is_zero_before_the_kiss_point(params: ParameterSet, packed: np.ndarray) -> None:
     kiss, stiffness = params.scalar("kiss_stroke"), params.scalar("pack_stiffness")
-    x = np.zeros(8)
+    x = np.zeros(hy.N_STATES)
     x[5] = 0.9 * kiss
     assert hy.pack_force(x, packed) == 0.0
     x[5] = kiss + 0.5e-3
@@ -233,13 +243,16 @@ def test_plot_step_writes_a_png(tmp_path: Path) -> None:
 
 
 def test_parameter_file_names_exactly_the_parameters_pack_reads(params: ParameterSet) -> None:
-    assert params.model == "hydraulics" and params.version == "1.0.0"
+    assert params.model == "hydraulics" and params.version == "1.1.0"
     assert set(params.parameters) == set(hy.SCALAR_PARAMETERS) | set(hy.TABLE_PARAMETERS)
 
 
-def test_every_parameter_changes_the_packed_model(params: ParameterSet, packed: np.ndarray) -> None:
+def test_every_parameter_changes_the_packed_model(params: ParameterSet) -> None:
+    packed = hy.pack(params)
     for name, par in params.parameters.items():
-        if isinstance(par.value, tuple):
+        if name.startswith("effect_"):
+            changed = dataclasses.replace(par, value=1.0 - par.value)
+        elif isinstance(par.value, tuple):
             changed = dataclasses.replace(par, value=tuple(v * 1.01 + 1e-3 for v in par.value))
         else:
             new = par.value * 1.01 if par.value * 1.01 <= par.maximum else par.value * 0.99
@@ -265,11 +278,16 @@ def test_pack_rejects_an_inconsistent_solenoid_map(params: ParameterSet) -> None
             hy.pack(dataclasses.replace(params, parameters=MappingProxyType(pars)))
 
 
-def test_numerical_settings_are_exempt_from_mismatch(params: ParameterSet) -> None:
+def test_numerical_settings_and_the_non_idealities_are_exempt_from_mismatch(params: ParameterSet) -> None:
+    # The non-idealities (everything after the 1.0.0 file's last parameter) are unknown to
+    # the TCU, and a mismatched one would draw a number and shift every later draw.
     numerical = {name for name, par in params.parameters.items() if par.note.startswith("numerical")}
     assert numerical >= {"laminar_transition", "spool_stop_stiffness", "piston_stop_stiffness"}
+    names = list(params.parameters)
+    realism = set(names[names.index("piston_stop_width") + 1 :])
+    assert realism >= {f"effect_{name}" for name in hy.EFFECTS}
     for name, par in params.parameters.items():
-        assert par.mismatch == (name not in numerical | {"solenoid_map_current"}), name
+        assert par.mismatch == (name not in numerical | realism | {"solenoid_map_current"}), name
 
 
 def test_calibrated_parameters_point_to_the_calibration_notes(params: ParameterSet) -> None:
