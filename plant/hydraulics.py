@@ -652,7 +652,7 @@ _TANH2 = math.tanh(2.0)
 
 @njit(cache=True, error_model="numpy")
 def _friction_level(vv: float, p: np.ndarray) -> float:
-    """Friction level in N at spool velocity ``vv``: Coulomb plus the Stribeck excess, ``F_c + (F_s - F_c) exp(-(v/v_s)^2)``."""
+    """Friction level in N at spool velocity ``vv``, ``F_c + (F_s - F_c) exp(-(v/v_s)^2)``."""
     r = vv / p[_VS]
     return float(p[_FC] + (p[_FS] - p[_FC]) * math.exp(-r * r))
 
@@ -697,7 +697,7 @@ def _spool_acceleration(
     friction: float,
     p: np.ndarray,
 ) -> float:
-    """dv_v/dt in m/s^2, for the edge openings of :func:`_openings` at ``xv`` and :func:`spool_friction` at ``vv``."""
+    """dv_v/dt in m/s^2, for the edge openings of :func:`_openings` and the :func:`spool_friction`."""
     ps = p[_LINE]
     # Flow forces push each open metering edge towards closing.
     f_flow = p[_KJET] * (a_ex * po - a_in * (ps - po))
@@ -751,7 +751,7 @@ def _orifice_2_flow(po: float, pc: float, p: np.ndarray) -> float:
 
 @njit(cache=True, error_model="numpy")
 def leakage_flows(po: float, p: np.ndarray) -> tuple[float, float]:
-    """Laminar leakage in m^3/s across the inlet land (supply -> output) and the exhaust land (output -> tank).
+    """Laminar leakage in m^3/s across the inlet (supply -> output) and exhaust (output -> tank) lands.
 
     ``Q = pi d c^3 (1 + 1.5 e^2) dp / (12 mu L)`` per land (Merritt 1967: a concentric
     annulus, up to 2.5 times that fully eccentric), ``mu`` the oil's dynamic viscosity at
@@ -763,7 +763,9 @@ def leakage_flows(po: float, p: np.ndarray) -> tuple[float, float]:
 
 
 @njit(cache=True, error_model="numpy")
-def _output_rate(q_in: float, q_ex: float, q_1: float, q_2: float, po: float, beta: float, p: np.ndarray) -> float:
+def _output_rate(
+    q_in: float, q_ex: float, q_1: float, q_2: float, po: float, beta: float, p: np.ndarray
+) -> float:
     """dp_o/dt in Pa/s, ``beta`` the chamber's bulk modulus (:func:`_beta` at ``po``)."""
     q = q_in - q_ex - q_1 - q_2
     if p[_ON_LEAKAGE] != 0.0:
@@ -962,7 +964,8 @@ def _chain_step(
 
     Dead time (the command of ``dead`` steps ago), coil lag (exact for the held input),
     play operator, static map, armature stage (exact, :func:`.solenoid.second_order_zoh`,
-    stopped inelastically at zero as the armature seats); the target is the mean of the armature output at the step's two ends.
+    stopped inelastically at zero as the armature seats); the target is the mean of the
+    armature output at the step's two ends.
     """
     if p[_ON_DRIVER] != 0.0:
         u = solenoid.delay(x, _DELAY, dead, current)
@@ -983,7 +986,7 @@ def _chain_step(
     else:
         after = force
     x[_ARMATURE] = after
-    return 0.5 * (before + after)
+    return float(0.5 * (before + after))
 
 
 @njit(cache=True, error_model="numpy")

@@ -59,7 +59,7 @@ def walther_constants(nu_low: float, nu_high: float) -> tuple[float, float]:
 
 @njit(cache=True, error_model="numpy")
 def kinematic_viscosity(temperature: float, a: float, b: float) -> float:
-    """Kinematic viscosity in m^2/s at ``temperature`` (K), Walther's constants from :func:`walther_constants`."""
+    """Kinematic viscosity in m^2/s at ``temperature`` (K); ``a, b`` from :func:`walther_constants`."""
     return float((10.0 ** (10.0 ** (a - b * math.log10(temperature))) - _WALTHER_SHIFT) * 1e-6)
 
 

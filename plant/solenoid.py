@@ -21,8 +21,6 @@ Sources and values: ``docs/rig-realism.md``, "Valve, solenoid and oil".
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -38,7 +36,7 @@ def coil_time_constant(inductance: float, r20: float, alpha: float, temperature:
 
 @njit(cache=True, error_model="numpy")
 def delay(line: np.ndarray, start: int, n: int, value: float) -> float:
-    """Push ``value`` into the shift register ``line[start:start + n]``, return the one pushed ``n`` calls ago.
+    """Push ``value`` into the register ``line[start:start + n]``; return the one pushed ``n`` calls ago.
 
     ``n = 0`` is no delay. A shift, not a ring index: a register full of one value is left
     bit for bit as it was, so a settled driver is a fixed point of the step (the rig skips

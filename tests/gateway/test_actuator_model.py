@@ -103,7 +103,9 @@ def test_open_loop_close_to_the_full_model_on_the_seed_step(model: ActuatorModel
     from clutch_gateway.plant import hydraulics
     from clutch_gateway.plant.parameters import default_parameters as plant_parameters
 
-    p = hydraulics.pack(plant_parameters("hydraulics"))
+    # The reduction's fidelity to the full model of the same structure: the ideal rig (the
+    # shipped one adds what no reduction of it knows, docs/rig-realism.md).
+    p = hydraulics.pack(hydraulics.ideal(plant_parameters("hydraulics")))
     x = hydraulics.advance(hydraulics.initial_state(p), 0.0, p, hydraulics.DEFAULT_STEP, 800)
     z = rest_state()[np.newaxis, :]
     n = 3000

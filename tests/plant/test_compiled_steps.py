@@ -140,7 +140,8 @@ def test_sparse_jacobian_rows_are_the_full_evaluations(trajectory) -> None:  # t
                 target = hydraulics.pilot_target(current, p)
                 _hydraulic_rows(state, target, p, rows, piv)
                 xs, _ = fd_points(state[:8], hydraulics._SCALE)
-                full = np.array([hydraulics.rhs(_with_tail(xs[j], state), np.array([current]), p) for j in range(8)])
+                u = np.array([current])
+                full = np.array([hydraulics.rhs(_with_tail(xs[j], state), u, p) for j in range(8)])
                 assert np.array_equal(_bits(rows[:8]), _bits(full))
         u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
         for state in (y, y * rng.uniform(0.5, 1.5, 6)):

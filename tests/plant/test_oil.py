@@ -19,11 +19,17 @@ def walther() -> tuple[float, float]:
 
 def test_viscosity_passes_through_the_datasheet_points(walther: tuple[float, float]) -> None:
     ps = default_parameters("hydraulics")
-    assert oil.kinematic_viscosity(313.15, *walther) == pytest.approx(ps.scalar("kinematic_viscosity_40c"), rel=1e-12)
-    assert oil.kinematic_viscosity(373.15, *walther) == pytest.approx(ps.scalar("kinematic_viscosity_100c"), rel=1e-12)
+    assert oil.kinematic_viscosity(313.15, *walther) == pytest.approx(
+        ps.scalar("kinematic_viscosity_40c"), rel=1e-12
+    )
+    assert oil.kinematic_viscosity(373.15, *walther) == pytest.approx(
+        ps.scalar("kinematic_viscosity_100c"), rel=1e-12
+    )
 
 
-def test_viscosity_falls_monotonically_and_follows_walthers_straight_line(walther: tuple[float, float]) -> None:
+def test_viscosity_falls_monotonically_and_follows_walthers_straight_line(
+    walther: tuple[float, float],
+) -> None:
     t = np.linspace(233.15, 423.15, 200)
     nu = np.array([oil.kinematic_viscosity(v, *walther) for v in t])
     assert np.all(np.diff(nu) < 0.0)

@@ -66,7 +66,9 @@ class Run:
 def _drive(name: str) -> Run:
     """Run shipped scenario ``name``: each clutch has its own actuator state fed by its current."""
     sc = load_scenario(name)
-    hp = hydraulics.pack(default_parameters("hydraulics"))
+    # The shift's phases were calibrated on the ideal actuator (docs/calibration.md); the
+    # shipped rig's valve non-idealities move them (tests/plant/test_valve_realism.py).
+    hp = hydraulics.pack(hydraulics.ideal(default_parameters("hydraulics")))
     pp = powertrain.pack(default_parameters("powertrain"))
     n = round(sc.duration / COMMAND_PERIOD)
     cmd = sc.commands(n)

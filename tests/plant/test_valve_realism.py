@@ -87,7 +87,9 @@ def test_new_parameters_leave_the_mismatch_draws_alone(shipped: ParameterSet) ->
 # --- operating point ------------------------------------------------------------------
 
 
-def test_pack_leaves_the_reference_condition_and_the_temperature_switch_ignores_it(shipped: ParameterSet) -> None:
+def test_pack_leaves_the_reference_condition_and_the_temperature_switch_ignores_it(
+    shipped: ParameterSet,
+) -> None:
     p = hy.pack(shipped)
     again = p.copy()
     hy.set_operating_point(again, shipped.scalar("reference_temperature"), shipped.scalar("line_pressure"))
@@ -103,7 +105,7 @@ def test_pack_leaves_the_reference_condition_and_the_temperature_switch_ignores_
 
 def test_a_temperature_in_celsius_is_refused(shipped: ParameterSet) -> None:
     p = hy.pack(shipped)
-    with pytest.raises(ParameterError, match="kelvin|K"):
+    with pytest.raises(ParameterError, match=r"233\.15-423\.15 K"):
         hy.set_operating_point(p, 40.0, 1.2e6)
     with pytest.raises(ParameterError, match="line_pressure"):
         hy.set_operating_point(p, 313.15, 0.0)
@@ -112,7 +114,9 @@ def test_a_temperature_in_celsius_is_refused(shipped: ParameterSet) -> None:
 # --- driver -----------------------------------------------------------------------------
 
 
-def test_the_coil_current_answers_a_step_after_the_dead_time_then_with_the_coil_lag(shipped: ParameterSet) -> None:
+def test_the_coil_current_answers_a_step_after_the_dead_time_then_with_the_coil_lag(
+    shipped: ParameterSet,
+) -> None:
     p = hy.pack(only(shipped, "driver"))
     dead = round(shipped.scalar("driver_dead_time") / H)
     x = hy.initial_state(p)
@@ -145,7 +149,9 @@ def test_the_coil_is_faster_hot_as_its_resistance_rises(shipped: ParameterSet) -
 # --- hysteresis -------------------------------------------------------------------------
 
 
-def test_a_slow_current_triangle_shows_the_hysteresis_band_in_the_pilot_pressure(shipped: ParameterSet) -> None:
+def test_a_slow_current_triangle_shows_the_hysteresis_band_in_the_pilot_pressure(
+    shipped: ParameterSet,
+) -> None:
     currents = triangle(0.08, 0.27, 3.0)
     slope = 0.8e6 / 0.25  # Pa/A of the shipped map
     width = shipped.scalar("solenoid_hysteresis")
@@ -187,7 +193,9 @@ def test_friction_opposes_the_motion_and_is_bounded_by_its_level(shipped: Parame
 # --- leakage ----------------------------------------------------------------------------
 
 
-def test_leakage_at_the_closed_valve_follows_the_annulus_law_and_rises_with_temperature(shipped: ParameterSet) -> None:
+def test_leakage_at_the_closed_valve_follows_the_annulus_law_and_rises_with_temperature(
+    shipped: ParameterSet,
+) -> None:
     p = hy.pack(shipped)
     s = shipped.scalar
     a, b = oil.walther_constants(s("kinematic_viscosity_40c"), s("kinematic_viscosity_100c"))
@@ -195,9 +203,17 @@ def test_leakage_at_the_closed_valve_follows_the_annulus_law_and_rises_with_temp
     flows = []
     for t in (273.15, 313.15, 353.15, 393.15):
         hy.set_operating_point(p, t, 1.2e6)
-        mu = oil.kinematic_viscosity(t, a, b) * oil.density(t, s("oil_density"), 313.15, s("thermal_expansion"))
+        mu = oil.kinematic_viscosity(t, a, b) * oil.density(
+            t, s("oil_density"), 313.15, s("thermal_expansion")
+        )
         e = s("eccentricity")
-        law = math.pi * s("spool_diameter") * s("radial_clearance") ** 3 * (1 + 1.5 * e * e) / (12 * mu * s("leakage_length"))
+        law = (
+            math.pi
+            * s("spool_diameter")
+            * s("radial_clearance") ** 3
+            * (1 + 1.5 * e * e)
+            / (12 * mu * s("leakage_length"))
+        )
         inlet, exhaust = hy.leakage_flows(po, p)
         assert inlet == pytest.approx(law * (1.2e6 - po), rel=1e-12)
         assert exhaust == pytest.approx(law * po, rel=1e-12)
