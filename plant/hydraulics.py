@@ -212,8 +212,9 @@ _VS = 81  # Stribeck velocity, m/s
 _KS = 82  # presliding stiffness of the friction contact, N/m
 _ZETA = 83  # armature damping ratio at the operating temperature
 _TEMPERATURE = 84  # the operating temperature set_operating_point was last given, K
-_NMAP = 85  # number of solenoid map breakpoints
-_MAP = 86  # first breakpoint
+_BS = 85  # damping of the presliding contact, N s/m
+_NMAP = 86  # number of solenoid map breakpoints
+_MAP = 87  # first breakpoint
 
 #: Parameters of ``plant/params/hydraulics.toml`` read by :func:`pack`, scalars then tables.
 SCALAR_PARAMETERS: tuple[str, ...] = (
@@ -277,6 +278,7 @@ SCALAR_PARAMETERS: tuple[str, ...] = (
     "spool_static_friction",
     "stribeck_velocity",
     "presliding_stiffness",
+    "presliding_damping_ratio",
 )
 TABLE_PARAMETERS: tuple[str, ...] = ("solenoid_map_current", "solenoid_map_pressure")
 
@@ -444,6 +446,7 @@ def _pack_realism(origin: str, s: dict[str, float], head: np.ndarray) -> None:
     head[_FS] = s["spool_static_friction"]
     head[_VS] = s["stribeck_velocity"]
     head[_KS] = s["presliding_stiffness"]
+    head[_BS] = 2.0 * s["presliding_damping_ratio"] * math.sqrt(s["presliding_stiffness"] * s["spool_mass"])
 
 
 #: Oil temperatures set_operating_point accepts, K (-40 to 150 degC).
@@ -664,7 +667,9 @@ def spool_friction(xv: float, vv: float, anchor: float, p: np.ndarray) -> float:
     An elasto-plastic (presliding) contact: a spring of stiffness ``k_s`` from the anchor
     ``anchor`` to the spool at ``xv``, saturating smoothly at the friction level ``F(v)``
     of :func:`_friction_level` (Coulomb and Stribeck, Armstrong-Helouvry, Dupont, Canudas de
-    Wit 1994): ``F(v) tanh(k_s (xv - anchor) / F(v)) / tanh(2)``. Between steps the anchor
+    Wit 1994): ``F(v) tanh(z) / tanh(2) + b_s v (1 - tanh(z)^2)``, ``z = k_s (xv - anchor) / F(v)``,
+    the damper ``b_s`` (LuGre's micro-viscous damping) acting while the contact sticks, so
+    that a stuck spool does not ring on the spring. Between steps the anchor
     follows the spool as a play operator of half width ``2 F(v) / k_s``
     (:func:`advance_into`), so a sliding spool feels ``F(v)``, and a spool at rest holds any
     force within ``+-F_s`` with a displacement of micrometres: the stick a smoothed sign
@@ -673,8 +678,14 @@ def spool_friction(xv: float, vv: float, anchor: float, p: np.ndarray) -> float:
     """
     if p[_ON_FRICTION] == 0.0:
         return 0.0
-    level = _friction_level(vv, p)
-    return float(level * math.tanh(p[_KS] * (xv - anchor) / level) / _TANH2)
+    return _presliding(xv, vv, anchor, _friction_level(vv, p), p)
+
+
+@njit(cache=True, error_model="numpy")
+def _presliding(xv: float, vv: float, anchor: float, level: float, p: np.ndarray) -> float:
+    """:func:`spool_friction` for its friction level ``level`` (N) at ``vv``, computed once per velocity."""
+    spring = math.tanh(p[_KS] * (xv - anchor) / level)
+    return float(level * spring / _TANH2 + p[_BS] * vv * (1.0 - spring * spring))
 
 
 @njit(cache=True, error_model="numpy")
@@ -789,12 +800,13 @@ def _clutch_rate(xc: float, vc: float, q_2: float, beta: float, p: np.ndarray) -
 @njit(cache=True, error_model="numpy")
 def _rhs_into(
     x: np.ndarray, target: float, anchor: float, p: np.ndarray, dx: np.ndarray
-) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
     """:func:`rhs` into ``dx``, for the pilot target in Pa (the map or the solenoid chain, read once per step)
     and the friction anchor in m (:func:`spool_friction`), both held over the step.
 
     Returns the edge openings, the four flows, the three chambers' bulk moduli and the
-    spool friction (``a_in, a_ex, q_in, q_ex, q_1, q_2, beta_o, beta_f, beta_c, friction``),
+    spool friction and its level (``a_in, a_ex, q_in, q_ex, q_1, q_2, beta_o, beta_f, beta_c,
+    friction, level``),
     which :func:`_perturbed_rows` reuses where a perturbation leaves them unchanged.
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
@@ -804,7 +816,8 @@ def _rhs_into(
     q_1 = _orifice_1_flow(po, pf, p)
     q_2 = _orifice_2_flow(po, pc, p)
     b_o, b_f, b_c = _beta(po, p), _beta(pf, p), _beta(pc, p)
-    friction = spool_friction(xv, vv, anchor, p)
+    level = _friction_level(vv, p) if p[_ON_FRICTION] != 0.0 else 1.0
+    friction = _presliding(xv, vv, anchor, level, p) if p[_ON_FRICTION] != 0.0 else 0.0
     dx[0] = (target - pp) / p[_TAU]
     dx[1] = vv
     dx[2] = _spool_acceleration(pp, xv, vv, po, pf, a_in, a_ex, friction, p)
@@ -813,7 +826,7 @@ def _rhs_into(
     dx[5] = vc
     dx[6] = _piston_acceleration(xc, vc, pc, p)
     dx[7] = _clutch_rate(xc, vc, q_2, b_c, p)
-    return a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction
+    return a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction, level
 
 
 @njit(cache=True, error_model="numpy")
@@ -823,7 +836,7 @@ def _perturbed_rows(
     anchor: float,
     p: np.ndarray,
     f0: np.ndarray,
-    parts: tuple[float, float, float, float, float, float, float, float, float, float],
+    parts: tuple[float, float, float, float, float, float, float, float, float, float, float],
     dx: np.ndarray,
     fs: np.ndarray,
 ) -> None:
@@ -835,7 +848,8 @@ def _perturbed_rows(
     of eight full evaluations (``tests/plant/test_compiled_steps.py`` compares the two).
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr = parts
+    a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr, level = parts
+    friction = p[_ON_FRICTION] != 0.0
     for j in range(8):
         for i in range(8):
             fs[j, i] = f0[i]
@@ -844,7 +858,8 @@ def _perturbed_rows(
     fs[0, 2] = _spool_acceleration(v, xv, vv, po, pf, a_in, a_ex, fr, p)
     v = xv + dx[1]
     ai, ae = _openings(v, p)
-    fs[1, 2] = _spool_acceleration(pp, v, vv, po, pf, ai, ae, spool_friction(v, vv, anchor, p), p)
+    fr1 = _presliding(v, vv, anchor, level, p) if friction else 0.0
+    fs[1, 2] = _spool_acceleration(pp, v, vv, po, pf, ai, ae, fr1, p)
     fs[1, 3] = _output_rate(_inlet_flow(ai, po, p), _exhaust_flow(ae, po, p), q_1, q_2, po, b_o, p)
     fs[1, 4] = _feedback_rate(v, vv, q_1, b_f, p)
     v = vv + dx[2]

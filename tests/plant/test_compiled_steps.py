@@ -187,9 +187,9 @@ def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
 def test_an_actuator_at_rest_is_skipped_without_changing_a_bit(ideal: bool) -> None:
     # Clutch A is held at line pressure until the upshift at 7.5 s: its state becomes a fixed
     # point of the step, which the rig then stops computing. The truth must be what stepping
-    # every actuator every time gives. The ideal rig gets there within 1.2 s; the shipped
-    # one (the friction's presliding spring creeps in the last bits) need not, but must
-    # then still give the same truth.
+    # every actuator every time gives. The ideal rig gets there within 1.2 s; whether the
+    # shipped one does hangs on the rounding of its friction and air terms, but it must
+    # give the same truth either way.
     params = load_parameter_sets()
     if ideal:
         params["hydraulics"] = hydraulics.ideal(params["hydraulics"])
