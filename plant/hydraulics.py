@@ -46,6 +46,27 @@ The hard stops (spool at +-x_vmax, piston at 0 and x_max) are penalty contacts w
 force and damping rise smoothly over a width of a few um (:func:`_contact`).
 The parameters and their sources are in ``plant/params/hydraulics.toml``; the
 calibration is in ``docs/calibration.md``.
+
+The rig's non-idealities (:data:`EFFECTS`, ``docs/rig-realism.md``, "Valve, solenoid and
+oil"), each switched by a parameter ``effect_<name>``, change these equations where marked:
+
+* ``driver``, ``hysteresis``, ``overshoot``: ``f(i)`` becomes the output of the solenoid
+  chain of :mod:`clutch_gateway.plant.solenoid` (dead time, coil lag, play operator, the
+  map, an underdamped armature stage), stepped exactly ahead of each integration step
+  and held over it; with ``overshoot`` the pilot lag ``tau_s`` is the pilot chamber's.
+  The chain's states follow the eight integrated ones (:data:`STATE_NAMES`):
+  ``coil_current``, ``magnetic_current``, ``armature_pressure``, ``armature_rate``, then
+  the friction's ``friction_anchor`` and the dead-time register.
+* ``friction``: ``- F_fr`` on the spool, an elasto-plastic contact (:func:`spool_friction`).
+* ``leakage``: ``+ G_L (p_s - p_o) - G_L p_o`` in the output chamber's balance
+  (:func:`leakage_flows`).
+* ``air``: ``beta`` is ``beta_e(p)`` of each chamber's own pressure
+  (:func:`clutch_gateway.plant.oil.effective_bulk_modulus`).
+* ``temperature``: :func:`set_operating_point` sets the viscosity-, density- and
+  temperature-dependent entries (conductances, ``b_v``, ``G_L``, ``beta``, the coil and
+  the solenoid's damping).
+
+With all off (:func:`ideal`) the model is the one above, bit for bit.
 """
 
 from __future__ import annotations
@@ -639,7 +660,8 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     """
     dx = np.empty(8)
     anchor = x[_ANCHOR] if x.shape[0] == N_STATES else x[1]
-    _rhs_into(x, pilot_target(u[0], p), anchor, p, dx)
+    level = _friction_level(x[2], p) if p[_ON_FRICTION] != 0.0 else 1.0
+    _rhs_into(x, pilot_target(u[0], p), anchor, level, p, dx)
     return dx
 
 
@@ -649,8 +671,8 @@ def _openings(xv: float, p: np.ndarray) -> tuple[float, float]:
     return max(xv - p[_XOL], 0.0), max(-xv - p[_XOL], 0.0)
 
 
-#: tanh(2): the presliding spring's force at the edge of its band, as a share of its limit.
-_TANH2 = math.tanh(2.0)
+#: The presliding spring's saturation ``z / sqrt(1 + z^2)`` at the edge of its band, z = 2.
+_EDGE = 2.0 / math.sqrt(5.0)
 
 
 @njit(cache=True, error_model="numpy")
@@ -667,14 +689,16 @@ def spool_friction(xv: float, vv: float, anchor: float, p: np.ndarray) -> float:
     An elasto-plastic (presliding) contact: a spring of stiffness ``k_s`` from the anchor
     ``anchor`` to the spool at ``xv``, saturating smoothly at the friction level ``F(v)``
     of :func:`_friction_level` (Coulomb and Stribeck, Armstrong-Helouvry, Dupont, Canudas de
-    Wit 1994): ``F(v) tanh(z) / tanh(2) + b_s v (1 - tanh(z)^2)``, ``z = k_s (xv - anchor) / F(v)``,
+    Wit 1994): ``F(v) s(z) / s(2) + b_s v (1 - s(z)^2)``, ``z = k_s (xv - anchor) / F(v)``,
+    with the smooth sign ``s(z) = z / sqrt(1 + z^2)`` (as a tanh, for a third of its cost),
     the damper ``b_s`` (LuGre's micro-viscous damping) acting while the contact sticks, so
     that a stuck spool does not ring on the spring. Between steps the anchor
     follows the spool as a play operator of half width ``2 F(v) / k_s``
     (:func:`advance_into`), so a sliding spool feels ``F(v)``, and a spool at rest holds any
     force within ``+-F_s`` with a displacement of micrometres: the stick a smoothed sign
     function cannot give without a step the fixed-step integrator cannot take. The
-    viscous part is ``spool_damping``.
+    viscous part is ``spool_damping``. The integration holds the level ``F(v)`` over each
+    step at the step's starting velocity (the Stribeck fall treated explicitly).
     """
     if p[_ON_FRICTION] == 0.0:
         return 0.0
@@ -683,9 +707,10 @@ def spool_friction(xv: float, vv: float, anchor: float, p: np.ndarray) -> float:
 
 @njit(cache=True, error_model="numpy")
 def _presliding(xv: float, vv: float, anchor: float, level: float, p: np.ndarray) -> float:
-    """:func:`spool_friction` for its friction level ``level`` (N) at ``vv``, computed once per velocity."""
-    spring = math.tanh(p[_KS] * (xv - anchor) / level)
-    return float(level * spring / _TANH2 + p[_BS] * vv * (1.0 - spring * spring))
+    """:func:`spool_friction` for the friction level ``level`` in N."""
+    z = p[_KS] * (xv - anchor) / level
+    stuck = 1.0 / (1.0 + z * z)
+    return float(level * (z * math.sqrt(stuck)) / _EDGE + p[_BS] * vv * stuck)
 
 
 @njit(cache=True, error_model="numpy")
@@ -799,14 +824,13 @@ def _clutch_rate(xc: float, vc: float, q_2: float, beta: float, p: np.ndarray) -
 
 @njit(cache=True, error_model="numpy")
 def _rhs_into(
-    x: np.ndarray, target: float, anchor: float, p: np.ndarray, dx: np.ndarray
-) -> tuple[float, float, float, float, float, float, float, float, float, float, float]:
+    x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, dx: np.ndarray
+) -> tuple[float, float, float, float, float, float, float, float, float, float]:
     """:func:`rhs` into ``dx``, for the pilot target in Pa (the map or the solenoid chain, read once per step)
-    and the friction anchor in m (:func:`spool_friction`), both held over the step.
+    and the friction's anchor in m and level in N (:func:`spool_friction`), all held over the step.
 
     Returns the edge openings, the four flows, the three chambers' bulk moduli and the
-    spool friction and its level (``a_in, a_ex, q_in, q_ex, q_1, q_2, beta_o, beta_f, beta_c,
-    friction, level``),
+    spool friction (``a_in, a_ex, q_in, q_ex, q_1, q_2, beta_o, beta_f, beta_c, friction``),
     which :func:`_perturbed_rows` reuses where a perturbation leaves them unchanged.
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
@@ -816,7 +840,6 @@ def _rhs_into(
     q_1 = _orifice_1_flow(po, pf, p)
     q_2 = _orifice_2_flow(po, pc, p)
     b_o, b_f, b_c = _beta(po, p), _beta(pf, p), _beta(pc, p)
-    level = _friction_level(vv, p) if p[_ON_FRICTION] != 0.0 else 1.0
     friction = _presliding(xv, vv, anchor, level, p) if p[_ON_FRICTION] != 0.0 else 0.0
     dx[0] = (target - pp) / p[_TAU]
     dx[1] = vv
@@ -826,7 +849,7 @@ def _rhs_into(
     dx[5] = vc
     dx[6] = _piston_acceleration(xc, vc, pc, p)
     dx[7] = _clutch_rate(xc, vc, q_2, b_c, p)
-    return a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction, level
+    return a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction
 
 
 @njit(cache=True, error_model="numpy")
@@ -834,9 +857,10 @@ def _perturbed_rows(
     x: np.ndarray,
     target: float,
     anchor: float,
+    level: float,
     p: np.ndarray,
     f0: np.ndarray,
-    parts: tuple[float, float, float, float, float, float, float, float, float, float, float],
+    parts: tuple[float, float, float, float, float, float, float, float, float, float],
     dx: np.ndarray,
     fs: np.ndarray,
 ) -> None:
@@ -848,7 +872,7 @@ def _perturbed_rows(
     of eight full evaluations (``tests/plant/test_compiled_steps.py`` compares the two).
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
-    a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr, level = parts
+    a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr = parts
     friction = p[_ON_FRICTION] != 0.0
     for j in range(8):
         for i in range(8):
@@ -864,7 +888,8 @@ def _perturbed_rows(
     fs[1, 4] = _feedback_rate(v, vv, q_1, b_f, p)
     v = vv + dx[2]
     fs[2, 1] = v
-    fs[2, 2] = _spool_acceleration(pp, xv, v, po, pf, a_in, a_ex, spool_friction(xv, v, anchor, p), p)
+    fr2 = _presliding(xv, v, anchor, level, p) if friction else 0.0
+    fs[2, 2] = _spool_acceleration(pp, xv, v, po, pf, a_in, a_ex, fr2, p)
     fs[2, 4] = _feedback_rate(xv, v, q_1, b_f, p)
     v = po + dx[3]
     q1 = _orifice_1_flow(v, pf, p)
@@ -940,12 +965,14 @@ def advance_into(
         phi, decay, dead = _chain_constants(p, h)
     else:
         phi, decay, dead = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0, 0
+    level = _friction_level(x[2], p) if friction else 1.0
     for _ in range(n):
         if chain:
             target = _chain_step(x, current, p, phi, decay, dead)
-        _ros2_into(stiff, target, x[_ANCHOR], p, h, ws)
+        _ros2_into(stiff, target, x[_ANCHOR], level, p, h, ws)
         if friction:
-            x[_ANCHOR] = solenoid.play(x[_ANCHOR], x[1], 2.0 * _friction_level(x[2], p) / p[_KS])
+            level = _friction_level(x[2], p)
+            x[_ANCHOR] = solenoid.play(x[_ANCHOR], x[1], 2.0 * level / p[_KS])
 
 
 @njit(cache=True, error_model="numpy")
@@ -1005,14 +1032,16 @@ def _chain_step(
 
 
 @njit(cache=True, error_model="numpy")
-def _ros2_into(x: np.ndarray, target: float, anchor: float, p: np.ndarray, h: float, ws: Workspace) -> None:
+def _ros2_into(
+    x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, h: float, ws: Workspace
+) -> None:
     """One ROS2 step of :func:`rhs` in place (spelt out as :mod:`clutch_gateway.plant.integrator` says)."""
-    parts = _rhs_into(x, target, anchor, p, ws.f0)
+    parts = _rhs_into(x, target, anchor, level, p, ws.f0)
     fd_steps_into(x, _SCALE, ws.dx)
-    _perturbed_rows(x, target, anchor, p, ws.f0, parts, ws.dx, ws.fs)
+    _perturbed_rows(x, target, anchor, level, p, ws.f0, parts, ws.dx, ws.fs)
     ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1, _N)
     ros2_stage_point_into(x, ws.k1, h, ws.point, _N)
-    _rhs_into(ws.point, target, anchor, p, ws.f1)
+    _rhs_into(ws.point, target, anchor, level, p, ws.f1)
     ros2_second_stage_into(ws.w, ws.piv, x, ws.k1, ws.f1, h, ws.k2, x, _N)
 
 

@@ -62,21 +62,26 @@ def _powertrain_step(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> n
     return ros2_second_stage(lu, piv, y, k1, powertrain.rhs(y + h * k1, u, p), h)
 
 
-def _with_tail(stiff: np.ndarray, state: np.ndarray) -> np.ndarray:
-    """``state`` with its integrated states replaced by ``stiff`` (the solenoid chain and the anchor kept)."""
-    out = state.copy()
-    out[:8] = stiff
-    return out
+@njit
+def _hydraulic_rows(x: np.ndarray, target: float, p: np.ndarray, rows: np.ndarray, piv: np.ndarray) -> None:
+    # The friction's anchor and level held, as over a step (advance_into).
+    ws = scratch(rows, piv)
+    anchor = x[hydraulics._ANCHOR]
+    level = hydraulics._friction_level(x[2], p)
+    stiff = x[:8]
+    parts = hydraulics._rhs_into(stiff, target, anchor, level, p, ws.f0)
+    fd_steps_into(stiff, hydraulics._SCALE, ws.dx)
+    hydraulics._perturbed_rows(stiff, target, anchor, level, p, ws.f0, parts, ws.dx, ws.fs)
 
 
 @njit
-def _hydraulic_rows(x: np.ndarray, target: float, p: np.ndarray, rows: np.ndarray, piv: np.ndarray) -> None:
-    ws = scratch(rows, piv)
-    anchor = x[hydraulics._ANCHOR]
-    stiff = x[:8]
-    parts = hydraulics._rhs_into(stiff, target, anchor, p, ws.f0)
-    fd_steps_into(stiff, hydraulics._SCALE, ws.dx)
-    hydraulics._perturbed_rows(stiff, target, anchor, p, ws.f0, parts, ws.dx, ws.fs)
+def _held_rhs(xs: np.ndarray, state: np.ndarray, target: float, p: np.ndarray) -> np.ndarray:
+    """The full right-hand side at each row of ``xs``, the friction's anchor and level those of ``state``."""
+    out = np.empty((xs.shape[0], 8))
+    level = hydraulics._friction_level(state[2], p)
+    for j in range(xs.shape[0]):
+        hydraulics._rhs_into(xs[j], target, state[hydraulics._ANCHOR], level, p, out[j])
+    return out
 
 
 @njit
@@ -140,8 +145,7 @@ def test_sparse_jacobian_rows_are_the_full_evaluations(trajectory) -> None:  # t
                 target = hydraulics.pilot_target(current, p)
                 _hydraulic_rows(state, target, p, rows, piv)
                 xs, _ = fd_points(state[:8], hydraulics._SCALE)
-                u = np.array([current])
-                full = np.array([hydraulics.rhs(_with_tail(xs[j], state), u, p) for j in range(8)])
+                full = _held_rhs(xs, state, target, p)
                 assert np.array_equal(_bits(rows[:8]), _bits(full))
         u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:]])
         for state in (y, y * rng.uniform(0.5, 1.5, 6)):

@@ -186,7 +186,11 @@ def test_friction_opposes_the_motion_and_is_bounded_by_its_level(shipped: Parame
     level = hy._friction_level
     assert hy.spool_friction(1e-6, 0.0, 0.0, p) > 0.0 > hy.spool_friction(-1e-6, 0.0, 0.0, p)
     far = hy.spool_friction(1e-3, 0.2, 0.0, p)
-    assert level(0.2, p) < far <= level(0.2, p) / math.tanh(2.0)
+    # Far beyond the band (in-step, before the anchor follows) the spring is saturated.
+    assert far == pytest.approx(level(0.2, p) / hy._EDGE, rel=0.01)
+    # The band's edge, where the anchor holds it between steps: the friction level.
+    edge = 2.0 * level(0.0, p) / shipped.scalar("presliding_stiffness")
+    assert hy.spool_friction(edge, 0.0, 0.0, p) == pytest.approx(level(0.0, p), rel=1e-12)
     assert hy.spool_friction(1e-3, 0.2, 0.0, hy.pack(hy.ideal(shipped))) == 0.0
 
 
