@@ -467,6 +467,8 @@ def _pack_realism(origin: str, s: dict[str, float], head: np.ndarray) -> None:
     head[_FS] = s["spool_static_friction"]
     head[_VS] = s["stribeck_velocity"]
     head[_KS] = s["presliding_stiffness"]
+    # No operating temperature yet: set_operating_point's first call sets its entries.
+    head[_TEMPERATURE] = math.nan
     head[_BS] = 2.0 * s["presliding_damping_ratio"] * math.sqrt(s["presliding_stiffness"] * s["spool_mass"])
 
 
@@ -508,10 +510,13 @@ def set_operating_point(p: np.ndarray, oil_temperature: float, line_pressure: fl
     if not line_pressure > 0.0:
         raise ParameterError("set_operating_point: line_pressure must be positive (Pa)")
     p[_LINE] = line_pressure
+    temperature = oil_temperature if p[_ON_TEMPERATURE] != 0.0 else p[_TREF]
+    if temperature == p[_TEMPERATURE]:
+        # The rig calls this whenever its line pressure moves (a rippling supply: every
+        # step); the temperature's entries are set already.
+        return
     ratio = 1.0
-    temperature = p[_TREF]
     if p[_ON_TEMPERATURE] != 0.0:
-        temperature = oil_temperature
         rho = oil.density(temperature, p[_RHO_REF], p[_TREF], p[_EXPANSION])
         mu = oil.kinematic_viscosity(temperature, p[_WALTHER_A], p[_WALTHER_B]) * rho
         ratio = mu / p[_MU_REF]

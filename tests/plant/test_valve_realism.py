@@ -97,6 +97,10 @@ def test_pack_leaves_the_reference_condition_and_the_temperature_switch_ignores_
     hot = p.copy()
     hy.set_operating_point(hot, 363.15, 1.5e6)
     assert hot[hy._LINE] == 1.5e6 and not np.array_equal(hot, p)
+    # Back at the reference: the same entries as pack's, whatever came between.
+    hy.set_operating_point(hot, 300.0, 1.3e6)
+    hy.set_operating_point(hot, shipped.scalar("reference_temperature"), shipped.scalar("line_pressure"))
+    assert np.array_equal(hot, p)
     cold_off = hy.pack(hy.without(shipped, "temperature"))
     hot_off = cold_off.copy()
     hy.set_operating_point(hot_off, 363.15, shipped.scalar("line_pressure"))
