@@ -130,7 +130,7 @@ def test_the_coil_current_answers_a_step_after_the_dead_time_then_with_the_coil_
         coil.append(hy.solenoid_current(x, 0.3, p))
         pilot.append(x[0])
     first = int(np.argmax(np.array(coil) > 0.0))
-    assert first == dead  # zero-based: steps 0 .. dead-1 still carry the old command
+    assert first == dead > 0  # zero-based: steps 0 .. dead-1 still carry the old command
     assert max(pilot[:dead]) == 0.0
     tau = shipped.scalar("coil_inductance") / (
         shipped.scalar("coil_resistance") * (1 + shipped.scalar("coil_temperature_coefficient") * 20.0)
