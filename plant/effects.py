@@ -25,6 +25,16 @@ from clutch_gateway.plant.errors import PlantError
 #: Every effect the rig can switch, with what it does.
 EFFECTS: Mapping[str, str] = MappingProxyType(
     {
+        # The actuator's, switched through their parameters (``effect_<name>`` in
+        # plant/params/hydraulics.toml; clutch_gateway.plant.hydraulics.without).
+        "driver": "solenoid driver: dead time and the coil's electrical lag (measured coil current reported)",
+        "hysteresis": "magnetic hysteresis of the current-to-force map",
+        "overshoot": "underdamped armature stage: the pilot pressure's overshoot in a step",
+        "friction": "spool friction: Coulomb, Stribeck and viscous, with presliding",
+        "leakage": "laminar leakage across the spool lands",
+        "temperature": "the actuator against oil temperature: viscosity, density, bulk modulus, coil",
+        "air": "entrained air: effective bulk modulus falling at low pressure",
+        # The rig's own, outside the actuator.
         "line": "line pressure: regulator droop under the clutches' flow demand, pump ripple at engine order",
         "friction-temperature": "clutch friction coefficient falling with oil temperature",
         "drift": "slow drift within a run: kiss point (plate wear), return-spring relaxation",
@@ -33,8 +43,8 @@ EFFECTS: Mapping[str, str] = MappingProxyType(
 
 #: The effects through which the hydraulics depend on the oil temperature: with none of
 #: them on, the rig passes the actuators the reference temperature whatever the
-#: scenario's oil (the valve's temperature effects join this set).
-HYDRAULIC_TEMPERATURE_EFFECTS: frozenset[str] = frozenset()
+#: scenario's oil.
+HYDRAULIC_TEMPERATURE_EFFECTS: frozenset[str] = frozenset({"temperature"})
 
 #: The default selection: every effect on.
 ALL_EFFECTS: frozenset[str] = frozenset(EFFECTS)

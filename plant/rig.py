@@ -100,10 +100,10 @@ def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i)
         return
     if operating:
         hydraulics.set_operating_point(p, oil, line)
-    before = (x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7])
+    before = x.copy()
     hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
     fixed = True
-    for j in range(8):
+    for j in range(x.shape[0]):
         if not _same(x[j], before[j]):
             fixed = False
     still[i, 0] = current if fixed else np.nan
@@ -153,8 +153,9 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
         ps_a = hydraulics.sensor_pressures(xa)
         ps_b = hydraulics.sensor_pressures(xb)
         w = powertrain.sensor_speeds(y, pp)
-        truth[k, 0] = commands[k, 0]
-        truth[k, 1] = commands[k, 1]
+        # The rig's current sense reads the coil (the command itself without the driver).
+        truth[k, 0] = hydraulics.solenoid_current(xa, commands[k, 0], pa)
+        truth[k, 1] = hydraulics.solenoid_current(xb, commands[k, 1], pb)
         for j in range(4):
             truth[k, 2 + j] = ps_a[j]
             truth[k, 6 + j] = ps_b[j]
@@ -272,8 +273,13 @@ class Rig:
         nominal = params["powertrain"]
         if self.condition != NOMINAL:
             nominal = nominal.with_values(**self.condition.powertrain_values())
-        self.hydraulics_a = params["hydraulics"].perturbed(mismatch, model_rng)
-        self.hydraulics_b = params["hydraulics"].perturbed(mismatch, model_rng)
+        # The actuator's effects are switches of its parameters: those not selected are
+        # switched off (mismatch = false, so the draws do not move).
+        actuator = hydraulics.without(
+            params["hydraulics"], *(e for e in hydraulics.EFFECTS if e not in self.effects)
+        )
+        self.hydraulics_a = actuator.perturbed(mismatch, model_rng)
+        self.hydraulics_b = actuator.perturbed(mismatch, model_rng)
         self.powertrain = nominal.perturbed(mismatch, model_rng)
         self._pa = hydraulics.pack(self.hydraulics_a)
         self._pb = hydraulics.pack(self.hydraulics_b)

@@ -9,7 +9,7 @@ import pytest
 
 from clutch_gateway.gateway.cli import main
 from clutch_gateway.hil.demo import Demo, DemoSettings
-from clutch_gateway.plant.effects import ALL_EFFECTS, CONDITIONS, IDEAL
+from clutch_gateway.plant.effects import ALL_EFFECTS, CONDITIONS, EFFECTS, IDEAL
 
 
 def _live(tmp_path: Path, *options: str) -> dict[str, object]:
@@ -65,7 +65,7 @@ def test_a_bad_rig_setting_is_one_error_line_before_anything_is_written(
     assert main(["demo", "--duration", "0.3", "--scenario", "step", "--out", str(out)]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [
-        "error: CLUTCH_PLANT_WITHOUT: unknown effect(s) ripple; effects are line, friction-temperature, drift"
+        f"error: CLUTCH_PLANT_WITHOUT: unknown effect(s) ripple; effects are {', '.join(EFFECTS)}"
     ]
     assert not out.exists()
 

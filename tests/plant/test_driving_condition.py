@@ -13,6 +13,7 @@ from clutch_gateway.plant.cli import main
 from clutch_gateway.plant.effects import (
     ALL_EFFECTS,
     CONDITIONS,
+    EFFECTS,
     IDEAL,
     NOMINAL,
     condition,
@@ -205,7 +206,7 @@ def test_bad_rig_options_are_one_error_line(tmp_path: Path, capsys: pytest.Captu
     base = ["record", "--scenario", "step", "--duration", "0.01", "--out", str(tmp_path / "x.log")]
     assert main([*base, "--without", "ripple"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["error: unknown effect(s) ripple; effects are line, friction-temperature, drift"]
+    assert err == [f"error: unknown effect(s) ripple; effects are {', '.join(EFFECTS)}"]
     assert main([*base, "--condition", "uphill"]) == 1
     assert "unknown driving condition 'uphill'" in capsys.readouterr().err
     assert main([*base, "--vehicle-mass", "5000"]) == 1

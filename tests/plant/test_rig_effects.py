@@ -279,3 +279,16 @@ def test_unknown_effects_are_refused_by_name(params) -> None:  # type: ignore[no
         Rig(load_scenario("step"), params, effects=frozenset({"ripple"}))
     assert parse_without("line, drift") == frozenset({"friction-temperature"})
     assert parse_without("") == ALL_EFFECTS
+
+
+def test_the_rig_switches_every_effect_of_the_actuator_by_its_name() -> None:
+    # The actuator's effects are its parameters' switches; the rig's selection names each of
+    # them, and an effect left out of the selection is off in both clutches' parameters.
+    assert set(hydraulics.EFFECTS) <= set(EFFECTS)
+    params = load_parameter_sets()
+    sc = load_scenario("step")
+    assert hydraulics.effects_on(Rig(sc, params).hydraulics_a) == hydraulics.EFFECTS
+    rig = Rig(sc, params, effects=ALL_EFFECTS - {"air", "overshoot"})
+    for p in (rig.hydraulics_a, rig.hydraulics_b):
+        assert set(hydraulics.effects_on(p)) == set(hydraulics.EFFECTS) - {"air", "overshoot"}
+    assert hydraulics.effects_on(Rig(sc, params, effects=IDEAL).hydraulics_b) == ()
