@@ -43,6 +43,9 @@ _N = 2  # pump elements
 _A = 3  # ripple amplitude, fraction of the set pressure
 _SIZE = 4
 
+#: Lowest line pressure, a fraction of the set pressure: the linear droop's floor.
+MIN_LINE_FRACTION = 0.1
+
 #: Index of the piston velocity in the hydraulic state.
 _VC = STATE_NAMES.index("piston_velocity")
 
@@ -95,7 +98,10 @@ def advance(state: np.ndarray, demand: float, engine_speed: float, h: float, lp:
 @njit(cache=True, error_model="numpy")
 def line_pressure(state: np.ndarray, set_pressure: float, lp: np.ndarray) -> float:
     """Line pressure in Pa at the valve inlet for the regulator's ``set_pressure`` (Pa)."""
-    return float(set_pressure - lp[_R] * state[0] + lp[_A] * set_pressure * math.sin(state[1]))
+    line = set_pressure - lp[_R] * state[0] + lp[_A] * set_pressure * math.sin(state[1])
+    # The droop is linear over the flows of a fill (its parameter's 20 L/min); a demand far
+    # beyond them, as a diverging actuator's, must not take the line to or below tank.
+    return float(max(line, MIN_LINE_FRACTION * set_pressure))
 
 
 def ripple_frequency(engine_speed: float, lp: np.ndarray) -> float:

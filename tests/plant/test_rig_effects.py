@@ -54,6 +54,18 @@ def test_line_droops_by_the_documented_pressure_at_the_documented_flow() -> None
     assert 1.2e6 - line_pressure.line_pressure(state, 1.2e6, lp) == pytest.approx(3.0e4, rel=1e-9)
 
 
+def test_a_demand_beyond_the_droops_range_leaves_the_line_at_its_floor() -> None:
+    # A flow 100 times the documented one would take the linear droop to -4.8 MPa; the
+    # actuators would then be fed a line below tank, which their model refuses.
+    pt = default_parameters("powertrain")
+    lp = line_pressure.pack(pt)
+    state = line_pressure.initial_state()
+    for _ in range(800):
+        line_pressure.advance(state, 100 * pt.scalar("line_droop_flow"), 0.0, 2.5e-4, lp)
+    floor = line_pressure.MIN_LINE_FRACTION * 1.2e6
+    assert line_pressure.line_pressure(state, 1.2e6, lp) == pytest.approx(floor)
+
+
 def test_the_fill_draws_the_line_down_and_the_line_recovers_at_rest(params) -> None:  # type: ignore[no-untyped-def]
     rig = Rig(load_scenario("step"), params, seed=0, effects=frozenset({"line"}))
     set_a = rig.hydraulics_a.scalar("line_pressure")
