@@ -1,11 +1,12 @@
 """Accuracy of every estimator on the rig: scenario x condition x mismatch x seed, per phase.
 
-For each scenario, rig condition, mismatch and seed the rig records a candump log as
-``clutch-plant record --scenario S --seed N --mismatch M`` writes it (default sensor
-noise), and ``clutch-gateway replay`` runs it once per estimator configuration below: the
-gateway's own replay, on the decoded frames only, never PS3. Each estimate is compared
-with the PS3 its clutch's pressure frame carries (the rig's measured truth) inside each of
-the scenario's ``[phases]`` windows, on every tick where both are known:
+For each scenario, rig (every effect, or ``--ideal``), driving condition, mismatch and seed
+the rig records a candump log as ``clutch-plant record --scenario S --seed N --mismatch M``
+writes it (default sensor noise), and ``clutch-gateway replay`` runs it once per estimator
+configuration below: the gateway's own replay, on the decoded frames only, never PS3.
+Each estimate is compared with the PS3 its clutch's pressure frame carries (the rig's
+measured truth) inside each of the scenario's ``[phases]`` windows, on every tick where
+both are known:
 
 - RMS, peak and mean absolute error, MPa;
 - the share of ticks whose error lies within 2 ``ClutchPressureStd`` (what a TCU that
@@ -76,9 +77,10 @@ class PhaseErrors:
 
 @dataclass(frozen=True)
 class Job:
-    """One recorded log: its scenario, rig condition, mismatch and seed."""
+    """One recorded log: scenario, rig (``default``: all effects; ``ideal``), condition, mismatch, seed."""
 
     scenario: str
+    rig: str
     condition: str
     mismatch: float
     seed: int
@@ -138,9 +140,12 @@ def run_job(job: Job, work: str) -> list[dict[str, Any]]:
     from clutch_gateway.plant.scenario import load_scenario
 
     tmp = Path(work)
-    stem = f"{job.scenario}_{job.condition}_m{job.mismatch:g}_s{job.seed}"
+    from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
+
+    stem = f"{job.scenario}_{job.rig}_{job.condition}_m{job.mismatch:g}_s{job.seed}"
     log = tmp / f"{stem}.log"
-    record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch)
+    record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch,
+                    effects=IDEAL if job.rig == "ideal" else ALL_EFFECTS, condition=job.condition)
     windows = dict(load_scenario(job.scenario).phases)
     active = active_clutches(job.scenario)
     db = load_database()
@@ -176,11 +181,12 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
     labels = list(RUNS)
     for r in rows:
         seeds = "0-4" if r["seed"] in TUNING_SEEDS else "5-9"
-        key = (r["scenario"], r["condition"], r["mismatch"], r["estimator"], r["clutch"], r["phase"], seeds)
+        key = (r["scenario"], r["rig"], r["condition"], r["mismatch"], r["estimator"], r["clutch"],
+               r["phase"], seeds)
         groups[key].append(r)
         scenario = str(r["scenario"])
         order[key] = (SCENARIOS.index(scenario) if scenario in SCENARIOS else len(SCENARIOS), scenario,
-                      r["condition"], r["mismatch"], labels.index(str(r["estimator"])), r["clutch"],
+                      r["rig"], r["condition"], r["mismatch"], labels.index(str(r["estimator"])), r["clutch"],
                       r["phase_order"], seeds)
     out = [
         f"Made by `{command}` in {elapsed:.0f} s on {os.cpu_count()} CPUs.",
@@ -188,15 +194,15 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
         f"'within {COVERAGE_STDS:g} std': share of the ticks whose error lies within {COVERAGE_STDS:g}"
         " ClutchPressureStd.",
         "",
-        "| scenario | condition | mismatch | estimator | clutch | phase | seeds | RMS | peak | mean abs"
+        "| scenario | rig | condition | mismatch | estimator | clutch | phase | seeds | RMS | peak | mean abs"
         f" | within {COVERAGE_STDS:g} std |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key in sorted(groups, key=order.__getitem__):
         g = groups[key]
-        scenario, condition, mismatch, estimator, clutch, phase, seeds = key
+        scenario, rig, condition, mismatch, estimator, clutch, phase, seeds = key
         out.append(
-            f"| {scenario} | {condition} | {mismatch:g} | {estimator} | {clutch} | {phase} | {seeds}"
+            f"| {scenario} | {rig} | {condition} | {mismatch:g} | {estimator} | {clutch} | {phase} | {seeds}"
             f" ({len(g)}) | {_summary([float(r['rms']) for r in g], 4)}"
             f" | {_summary([float(r['peak']) for r in g], 3)}"
             f" | {_summary([float(r['mean_abs']) for r in g], 4)}"
@@ -208,17 +214,17 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
-    parser.add_argument("--conditions", nargs="+", default=["nominal"])
+    parser.add_argument("--rigs", nargs="+", choices=["default", "ideal"], default=["default"],
+                        help="default: every effect on (docs/rig-realism.md); ideal: none (--ideal)")
+    parser.add_argument("--conditions", nargs="+", choices=["nominal", "off-nominal"], default=["nominal"],
+                        help="the driving condition (clutch-plant record --condition)")
     parser.add_argument("--mismatch", nargs="+", type=float, default=list(MISMATCHES))
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--out", type=Path, help="write the Markdown table here too")
     parser.add_argument("--json", type=Path, help="write every row (per seed) as JSON")
     args = parser.parse_args(argv)
-    unknown = [c for c in args.conditions if c != "nominal"]
-    if unknown:
-        parser.error(f"unknown condition(s) {', '.join(unknown)}: this rig has only 'nominal'")
-    jobs = [Job(s, c, m, seed) for s in args.scenarios for c in args.conditions
+    jobs = [Job(s, r, c, m, seed) for s in args.scenarios for r in args.rigs for c in args.conditions
             for m in args.mismatch for seed in args.seeds]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()

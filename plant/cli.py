@@ -36,7 +36,6 @@ from clutch_gateway.dbc.cli import (
     run_main,
     tool_parser,
 )
-from clutch_gateway.plant.effects import EFFECTS
 
 # The model (numba, scipy), python-can and numpy take a second or more to import: each
 # command imports what it uses, and parsing the arguments imports none of them.
@@ -90,7 +89,8 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     which.add_argument(
         "--without",
         metavar="EFFECT[,EFFECT]",
-        help=f"switch these effects off ({', '.join(EFFECTS)}; docs/rig-realism.md); default: all on",
+        help="switch these effects off (driver, hysteresis, overshoot, friction, leakage, temperature, air, "
+        "line, friction-temperature, drift: docs/rig-realism.md); default: all on",
     )
     g.add_argument(
         "--condition",

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from clutch_gateway.dbc import load_database
 from clutch_gateway.dbc.logwriter import LogWriter
-from clutch_gateway.plant.effects import ALL_EFFECTS
+from clutch_gateway.plant.effects import ALL_EFFECTS, CONDITIONS
 from clutch_gateway.plant.errors import OutputError
 from clutch_gateway.plant.fault_grammar import parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
@@ -129,16 +129,27 @@ def record_scenario(
     mismatch: float = 0.0,
     faults: Sequence[str] = (),
     effects: frozenset[str] = ALL_EFFECTS,
+    condition: str | None = None,
 ) -> RecordSummary:
     """Record a shipped scenario to ``path`` as ``clutch-plant record`` does with these options.
 
     ``clutch-plant record --scenario S --duration D --seed N --mismatch M --fault F ...``
     with the shipped parameters: the rig's model error, sensor noise and the random faults
     all follow ``seed``; ``duration`` is the scenario's own when omitted. ``effects`` are
-    the rig's (:mod:`clutch_gateway.plant.effects`; ``IDEAL`` is ``--ideal``).
+    the rig's (:mod:`clutch_gateway.plant.effects`; ``IDEAL`` is ``--ideal``), ``condition``
+    a named driving condition (``--condition``; None: the scenario's).
     """
     sc = load_scenario(scenario)
+    chosen = None if condition is None else CONDITIONS[condition]
     db = load_database()
     injector = FaultInjector(parse_faults(faults), db, seed=seed)
-    rig = Rig(sc, load_parameter_sets(), seed=seed, mismatch=mismatch, faults=injector, effects=effects)
+    rig = Rig(
+        sc,
+        load_parameter_sets(),
+        seed=seed,
+        mismatch=mismatch,
+        faults=injector,
+        effects=effects,
+        condition=chosen,
+    )
     return record(rig, RigFramer(db), path, sc.duration if duration is None else duration, faults=injector)

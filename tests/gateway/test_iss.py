@@ -35,6 +35,7 @@ from clutch_gateway.gateway.estimators.driveline_model import (
 )
 from clutch_gateway.gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
 from clutch_gateway.gateway.estimators.registry import BUILTIN
+from clutch_gateway.plant.effects import IDEAL
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -65,7 +66,10 @@ def bench(obs: SimpleNamespace) -> ModuleType:
 
 @pytest.fixture(scope="module")
 def shift_traces(bench: ModuleType, tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
-    log = bench.record_log(tmp_path_factory.mktemp("iss") / "shift.log", 0.05, 0)
+    # The acceptance log of the observer's design, on the ideal rig. On the default rig its
+    # inertia-phase peak is no better than the valve model's (docs/rig-realism.md, and the
+    # accuracy table of benchmarks/accuracy_table.py).
+    log = bench.record_log(tmp_path_factory.mktemp("iss") / "shift.log", 0.05, 0, effects=IDEAL)
     runs = {k: bench.RUNS[k] for k in ("iss", "iss_paper", "valve", "smo", "smo_small")}
     traces: dict[str, object] = bench.replay_log(log, runs)
     return traces

@@ -16,6 +16,7 @@ import pytest
 
 from clutch_gateway.gateway.cli import main
 from clutch_gateway.hil.demo import DemoResult, DemoSettings, run_demo
+from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
 
 from .fake_time import FakeTime
 
@@ -37,12 +38,15 @@ def _decoded(db: cantools.database.can.Database, capture: Path, name: str) -> di
 def tracked(tmp_path_factory: pytest.TempPathFactory) -> DemoResult:
     """Clutch A engaged and held along engage-disengage, on time; PS4 A loses 20 frames at 0.9 s."""
     fake = FakeTime()
+    # The controller's mechanics on the ideal rig; its figures on the default rig, whose
+    # valve the TCU's calibration knows less well, are docs/control.md's.
     settings = DemoSettings(
         duration=1.2,
         out_dir=tmp_path_factory.mktemp("closed"),
         scenario="step",
         control="engage-disengage",
         faults=("drop:RIG_PressuresA@0.9x20",),
+        effects=IDEAL,
     )
     return run_demo(settings, clock=fake.clock, sleep=fake.sleep)
 
@@ -99,7 +103,9 @@ def test_a_stalled_tcu_sends_the_rig_to_its_safe_state_and_back(
     # run late and unsent, so no command reaches the rig for 20 ms.
     fake = FakeTime(stalls={500: 0.020})
     result = run_demo(
-        DemoSettings(duration=0.6, out_dir=tmp_path, scenario="step", control="engage-disengage"),
+        # Without the solenoid driver the current the rig reports is the one it applies.
+        DemoSettings(duration=0.6, out_dir=tmp_path, scenario="step", control="engage-disengage",
+                     effects=ALL_EFFECTS - {"driver"}),
         clock=fake.clock,
         sleep=fake.sleep,
     )

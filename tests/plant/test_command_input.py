@@ -11,6 +11,7 @@ import pytest
 
 from clutch_gateway.dbc.transmitter import Transmitter
 from clutch_gateway.plant.command_input import DEFAULT_TIMEOUT_CYCLES, CommandInput
+from clutch_gateway.plant.effects import ALL_EFFECTS
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.parameters import load_parameter_sets
@@ -135,15 +136,21 @@ def test_a_timeout_below_one_cycle_is_refused(db: cantools.database.can.Database
         CommandInput(db, timeout_cycles=0)
 
 
+#: The rig without its solenoid driver: the current it reports is then the one it applies,
+#: which is what these tests judge (with the driver, the coil follows it after its dead time
+#: and lag, tests/plant/test_valve_realism.py).
+APPLIED = ALL_EFFECTS - {"driver"}
+
+
 def test_the_rig_applies_currents_given_from_outside(db: cantools.database.can.Database) -> None:
     # The scenario holds both valves at 0 A; the block's currents replace them, nothing else.
     params = load_parameter_sets()
-    rig = Rig(load_scenario("step"), params, seed=3)
+    rig = Rig(load_scenario("step"), params, seed=3, effects=APPLIED)
     currents = np.column_stack((np.full(200, 0.3), np.zeros(200)))
     block = rig.run(200, currents)
     assert np.all(block.truth[:, CHANNEL_INDEX["current_a"]] == 0.3)
     assert block.truth[-1, CHANNEL_INDEX["ps3_a"]] > 1.0e5
-    same = Rig(load_scenario("step"), params, seed=3).run(200)
+    same = Rig(load_scenario("step"), params, seed=3, effects=APPLIED).run(200)
     assert np.array_equal(block.commands[:, 2:], same.commands[:, 2:])
     assert same.truth[-1, CHANNEL_INDEX["ps3_a"]] < 1.0e4
 
@@ -171,7 +178,7 @@ def test_broadcast_in_hil_mode_applies_the_bus_command(
             sent[0] += 1
 
     try:
-        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True)
+        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True, effects=APPLIED)
         command = CommandInput(db)
         summary = broadcast(rig, RigFramer(db), rig_bus, 0.2, clock=clock, sleep=sleep, command=command)
         solenoid = db.get_message_by_name("RIG_Solenoid")
@@ -224,7 +231,7 @@ def test_broadcast_vents_on_bad_crc_commands_and_returns(
         tcu.send(corrupt(frame(tx, 0.3, 0.0)) if 50 <= n < 70 else frame(tx, 0.25, 0.0))
 
     try:
-        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True)
+        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True, effects=APPLIED)
         command = CommandInput(db)
         summary = broadcast(rig, RigFramer(db), rig_bus, 0.12, clock=clock, sleep=sleep, command=command)
         solenoid = db.get_message_by_name("RIG_Solenoid")

@@ -14,7 +14,7 @@ import pytest
 from numba import njit
 
 from clutch_gateway.plant import hydraulics, powertrain
-from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
+from clutch_gateway.plant.effects import IDEAL
 from clutch_gateway.plant.integrator import (
     GAMMA,
     fd_points,
@@ -188,23 +188,32 @@ def test_the_rig_reports_the_same_however_its_ticks_are_grouped() -> None:
         assert np.array_equal(joined.view(np.int64), getattr(whole, name).view(np.int64)), name
 
 
+#: The shipped actuator's effects, none of the rig's outside it.
+ACTUATOR_EFFECTS = frozenset(hydraulics.EFFECTS)
+
+
 @pytest.mark.parametrize("ideal", [True, False], ids=["ideal", "shipped"])
 def test_an_actuator_at_rest_is_skipped_without_changing_a_bit(ideal: bool) -> None:
     # Clutch A is held at line pressure until the upshift at 7.5 s: its state becomes a fixed
     # point of the step, which the rig then stops computing. The truth must be what stepping
     # every actuator every time gives. The ideal rig gets there within 1.2 s; whether the
-    # shipped one does hangs on the rounding of its friction and air terms and on the line's
-    # ripple (test_rig_effects.py has the skip with a changing operating point), but it must
-    # give the same truth either way.
+    # shipped actuator does hangs on the rounding of its friction and air terms, but it must
+    # give the same truth either way. The rig's effects outside the actuator (the line's
+    # ripple, drift: test_rig_effects.py has the skip with a changing operating point) are
+    # left out, since the reference below steps the actuators alone.
     params = load_parameter_sets()
-    rig = Rig(load_scenario("shift-1-2"), params, seed=2, effects=IDEAL if ideal else ALL_EFFECTS)
+    rig = Rig(load_scenario("shift-1-2"), params, seed=2, effects=IDEAL if ideal else ACTUATOR_EFFECTS)
     xa, xb, y = rig._xa.copy(), rig._xb.copy(), rig._y.copy()
     block = rig.run(1200)
     if ideal:
         assert rig._still[0, 0] == block.commands[-1, 0] == 0.3  # the skip is what this test exercises
     u = np.zeros(5)
     for k, cmd in enumerate(block.commands):
-        truth = [*cmd[:2], *hydraulics.sensor_pressures(xa), *hydraulics.sensor_pressures(xb), *y[:3]]
+        currents = (
+            hydraulics.solenoid_current(xa, cmd[0], rig._pa),
+            hydraulics.solenoid_current(xb, cmd[1], rig._pb),
+        )
+        truth = [*currents, *hydraulics.sensor_pressures(xa), *hydraulics.sensor_pressures(xb), *y[:3]]
         assert np.array_equal(_bits(np.array(truth)), _bits(block.truth[k])), k
         u[2:] = cmd[2:5]
         for _ in range(4):

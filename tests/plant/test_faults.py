@@ -439,7 +439,10 @@ def test_dropout_cuts_the_current_in_the_physics(recorder, baseline, db) -> None
     t, current = _signal(frames, db, "RIG_Solenoid", "CurrentA")
     _, clean_current = _signal(baseline, db, "RIG_Solenoid", "CurrentA")
     inside = (t >= 1.2) & (t < 1.3)
-    assert np.all(np.abs(current[inside]) < 0.01) and np.all(clean_current[inside] > 0.29)
+    # The coil's current falls behind the driver's dead time and its L/R lag (1.5 ms and
+    # 2 ms at 40 degC): within 10 ms it is below 10 mA.
+    settled = (t >= 1.21) & (t < 1.3)
+    assert np.all(np.abs(current[settled]) < 0.01) and np.all(clean_current[inside] > 0.29)
     assert np.array_equal(current[t < 1.2], clean_current[t < 1.2])
     # Not a sensor fault: the valve lost its command, so the clutch pressure fell.
     tp, ps3 = _signal(frames, db, "RIG_PressuresA", "PS3")

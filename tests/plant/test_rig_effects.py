@@ -285,11 +285,11 @@ def test_the_ideal_rig_ignores_the_oil_temperature(params) -> None:  # type: ign
 
 
 def test_unknown_effects_are_refused_by_name(params) -> None:  # type: ignore[no-untyped-def]
-    with pytest.raises(PlantError, match=r"unknown effect.*bogus.*effects are line"):
+    with pytest.raises(PlantError, match=r"unknown effect.*bogus.*effects are driver, .*, line"):
         parse_without("line,bogus")
     with pytest.raises(PlantError, match="unknown effect"):
         Rig(load_scenario("step"), params, effects=frozenset({"ripple"}))
-    assert parse_without("line, drift") == frozenset({"friction-temperature"})
+    assert parse_without("line, drift") == ALL_EFFECTS - {"line", "drift"}
     assert parse_without("") == ALL_EFFECTS
 
 
