@@ -51,6 +51,7 @@ _SUB = round(TICK / SAMPLE_STEP)
 
 #: Command column of each clutch's solenoid current in :meth:`Scenario.commands`.
 CLUTCH_INPUTS: Mapping[str, int] = {"A": INPUT_NAMES.index("current_a"), "B": INPUT_NAMES.index("current_b")}
+_OIL = INPUT_NAMES.index("oil_temperature")
 
 #: What the reduced 4-state model (``gateway/estimators/actuator_model.py``) does with an element.
 KEPT, DROPPED, CONSTRAINT = "kept", "dropped", "constraint"
@@ -64,33 +65,57 @@ DEFAULT_THRESHOLD = 0.01
 MIN_TOTAL = 1e-9
 
 # Columns of the sampled model quantities (:func:`_quantities_into`): the state
-# derivatives, then the edge openings, the flows and the forces the elements carry.
-_RATE = 0  # dx/dt, 8 columns in the order of hydraulics.STATE_NAMES
+# derivatives, then the edge openings, the flows, the bulk moduli and the forces the
+# elements carry.
+_RATE = 0  # dx/dt, 8 columns: the integrated states, the first 8 of hydraulics.STATE_NAMES
 _A_IN = 8  # inlet edge opening, m
 _A_EX = 9  # exhaust edge opening, m
 _Q_IN = 10  # flow supply -> output through the inlet edge, m^3/s
 _Q_EX = 11  # flow output -> tank through the exhaust edge, m^3/s
 _Q_1 = 12  # flow output -> feedback chamber through orifice 1, m^3/s
 _Q_2 = 13  # flow output -> clutch chamber through orifice 2, m^3/s
-_F_FLOW = 14  # flow force on the spool, N, positive opening (towards +x_v)
-_F_STOP_V = 15  # spool stop contacts' force on the spool, N, positive towards +x_v
-_F_STOP_C = 16  # piston stop contacts' force on the piston, N, positive towards +x_c
-_F_PACK = 17  # plate-pack force on the piston, N, positive against the stroke
-_N_QUANTITIES = 18
+_L_IN = 14  # leakage supply -> output across the inlet land, m^3/s
+_L_EX = 15  # leakage output -> tank across the exhaust land, m^3/s
+_B_O = 16  # bulk modulus of the output chamber at its pressure, Pa
+_B_F = 17  # of the feedback chamber, Pa
+_B_C = 18  # of the clutch chamber, Pa
+_F_FLOW = 19  # flow force on the spool, N, positive opening (towards +x_v)
+_F_STOP_V = 20  # spool stop contacts' force on the spool, N, positive towards +x_v
+_F_STOP_C = 21  # piston stop contacts' force on the piston, N, positive towards +x_c
+_F_PACK = 22  # plate-pack force on the piston, N, positive against the stroke
+_F_FR = 23  # spool friction, N, positive against +x_v (0 with the friction effect off)
+_F_PS = 24  # its presliding spring's part, N, positive against +x_v
+_N_QUANTITIES = 25
 
 
 @njit(cache=True, error_model="numpy")
-def _quantities_into(states: np.ndarray, currents: np.ndarray, p: np.ndarray, out: np.ndarray) -> None:
-    """Row ``k`` of ``out``: the model's quantities at ``states[k]``, ``currents[k]`` (columns ``_RATE``...).
+def _quantities_into(
+    states: np.ndarray, currents: np.ndarray, oil: np.ndarray, params: np.ndarray, out: np.ndarray
+) -> None:
+    """Row ``k`` of ``out``: the quantities at ``states[k]``, ``currents[k]``, ``oil[k]`` (``_RATE``...).
 
-    The state derivatives, openings and flows are those of :func:`hydraulics._rhs_into`,
+    They are those of the step the integrator starts at the sample: the operating point
+    :func:`hydraulics.set_operating_point` sets for the oil temperature, the pilot target
+    the solenoid chain gives for the step (:func:`hydraulics._chain_step`, on a copy of
+    the state), the friction level and anchor held over it, then :func:`hydraulics._rhs_into`,
     the function the integrator steps.
     """
+    p = params.copy()
     dx = np.empty(8)
+    chain = p[_H._ON_CHAIN] != 0.0
+    friction = p[_H._ON_FRICTION] != 0.0
     for k in range(states.shape[0]):
-        x = states[k]
+        _H.set_operating_point(p, oil[k], p[_H._LINE])
+        x = states[k].copy()
         pp, xv, vv, po, pf, xc, vc = x[0], x[1], x[2], x[3], x[4], x[5], x[6]
-        a_in, a_ex, q_in, q_ex, q_1, q_2 = _H._rhs_into(x, _H.pilot_target(currents[k], p), p, dx)
+        anchor = x[_H._ANCHOR]
+        if chain:
+            phi, decay, dead = _H._chain_constants(p, SAMPLE_STEP)
+            target = _H._chain_step(x, currents[k], p, phi, decay, dead)
+        else:
+            target = _H.pilot_target(currents[k], p)
+        level = _H._friction_level(vv, p) if friction else 1.0
+        a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr = _H._rhs_into(x, target, anchor, level, p, dx)
         for j in range(8):
             out[k, _RATE + j] = dx[j]
         out[k, _A_IN] = a_in
@@ -99,9 +124,15 @@ def _quantities_into(states: np.ndarray, currents: np.ndarray, p: np.ndarray, ou
         out[k, _Q_EX] = q_ex
         out[k, _Q_1] = q_1
         out[k, _Q_2] = q_2
+        leak_in, leak_ex = _H.leakage_flows(po, p)
+        out[k, _L_IN] = leak_in
+        out[k, _L_EX] = leak_ex
+        out[k, _B_O] = b_o
+        out[k, _B_F] = b_f
+        out[k, _B_C] = b_c
         # The flow force is the only term of the spool's force that the edge openings
         # enter: the model's acceleration with the edges closed leaves it out.
-        closed = _H._spool_acceleration(pp, xv, vv, po, pf, 0.0, 0.0, p)
+        closed = _H._spool_acceleration(pp, xv, vv, po, pf, 0.0, 0.0, fr, p)
         out[k, _F_FLOW] = p[_H._MV] * (dx[2] - closed)
         # The stops as _spool_acceleration and _piston_acceleration apply them.
         out[k, _F_STOP_V] = _H._contact(
@@ -111,12 +142,16 @@ def _quantities_into(states: np.ndarray, currents: np.ndarray, p: np.ndarray, ou
             xc - p[_H._XCMAX], vc, p[_H._KSC], p[_H._BSC], p[_H._ESC]
         )
         out[k, _F_PACK] = _H.pack_force(x, p)
+        out[k, _F_FR] = fr
+        # At zero velocity the presliding contact's damper is silent: what is left is its spring.
+        out[k, _F_PS] = _H._presliding(xv, 0.0, anchor, level, p) if friction else 0.0
 
 
 @njit(cache=True, error_model="numpy")
 def _run_into(
     x: np.ndarray,
     currents: np.ndarray,
+    oil: np.ndarray,
     p: np.ndarray,
     h: float,
     sub: int,
@@ -124,15 +159,22 @@ def _run_into(
     piv: np.ndarray,
     states: np.ndarray,
 ) -> None:
-    """Step ``x`` by ``sub`` ROS2 steps of ``h`` per current, each state into ``states`` (row 0: start)."""
-    for j in range(8):
+    """Step ``x`` by ``sub`` ROS2 steps of ``h`` per tick, each state into ``states`` (row 0: start).
+
+    Tick ``i`` runs at the current ``currents[i]`` and the oil temperature ``oil[i]`` (K),
+    at the supply ``p`` was packed with, as the rig's actuator step does
+    (``rig._advance_actuator``).
+    """
+    n = x.shape[0]
+    for j in range(n):
         states[0, j] = x[j]
     k = 0
     for i in range(currents.size):
+        _H.set_operating_point(p, oil[i], p[_H._LINE])
         for _ in range(sub):
             _H.advance_into(x, currents[i], p, h, 1, rows, piv)
             k += 1
-            for j in range(8):
+            for j in range(n):
                 states[k, j] = x[j]
 
 
@@ -146,16 +188,20 @@ class Trajectory:
         Sample times, s, from the scenario's start.
     current : ndarray, shape (n,)
         Solenoid current in A held from each sample to the next (the last: the last tick's).
-    state : ndarray, shape (n, 8)
-        States in the order of ``hydraulics.STATE_NAMES`` (Pa, m, m/s).
+    state : ndarray, shape (n, hydraulics.N_STATES)
+        States in the order of ``hydraulics.STATE_NAMES`` (Pa, m, m/s, A).
     p : ndarray
-        The packed parameters the model ran with (:func:`hydraulics.pack`).
+        The packed parameters the model ran with (:func:`hydraulics.pack`), at its supply.
+    oil_temperature : ndarray, shape (n,)
+        Oil temperature in K held from each sample to the next (the scenario's; it acts only
+        with the ``temperature`` effect on).
     """
 
     time: np.ndarray
     current: np.ndarray
     state: np.ndarray
     p: np.ndarray
+    oil_temperature: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -164,18 +210,30 @@ class Quantities:
 
     Attributes
     ----------
-    state, rate : ndarray, shape (n, 8)
-        State and its time derivative (SI units, per s).
+    state : ndarray, shape (n, hydraulics.N_STATES)
+        State (SI units).
+    rate : ndarray, shape (n, 8)
+        Time derivative of the eight integrated states (per s).
     a_in, a_ex : ndarray, shape (n,)
         Inlet and exhaust edge openings, m.
     q_in, q_ex, q_1, q_2 : ndarray, shape (n,)
         Flows through the inlet edge (supply to output), the exhaust edge (output to tank),
         orifice 1 (output to feedback chamber) and orifice 2 (output to clutch), m^3/s.
+    leak_in, leak_ex : ndarray, shape (n,)
+        Land leakage supply to output and output to tank, m^3/s.
+    beta_o, beta_f, beta_c : ndarray, shape (n,)
+        Bulk modulus of the output, feedback and clutch chamber at its pressure, Pa.
     f_flow, f_stop_v, f_stop_c, f_pack : ndarray, shape (n,)
         Flow force and stop force on the spool (positive towards +x_v), stop force on the
         piston (positive towards +x_c), plate-pack force (positive against the stroke), N.
+    f_friction, f_presliding : ndarray, shape (n,)
+        Spool friction and the part of it its presliding spring carries, N, positive
+        against +x_v.
+    anchor_rate : ndarray, shape (n,)
+        Slip of the friction anchor over the step that ends at the sample, over the step,
+        m/s (0 at the first sample).
     p : ndarray
-        Packed parameters (:func:`hydraulics.pack`).
+        Packed parameters (:func:`hydraulics.pack`) at the supply.
     """
 
     state: np.ndarray
@@ -186,10 +244,18 @@ class Quantities:
     q_ex: np.ndarray
     q_1: np.ndarray
     q_2: np.ndarray
+    leak_in: np.ndarray
+    leak_ex: np.ndarray
+    beta_o: np.ndarray
+    beta_f: np.ndarray
+    beta_c: np.ndarray
     f_flow: np.ndarray
     f_stop_v: np.ndarray
     f_stop_c: np.ndarray
     f_pack: np.ndarray
+    f_friction: np.ndarray
+    f_presliding: np.ndarray
+    anchor_rate: np.ndarray
     p: np.ndarray
 
     def x(self, name: str) -> np.ndarray:
@@ -197,25 +263,29 @@ class Quantities:
         return np.asarray(self.state[:, hydraulics.STATE_NAMES.index(name)])
 
     def dx(self, name: str) -> np.ndarray:
-        """Time derivative of state ``name`` at every sample."""
+        """Time derivative of the integrated state ``name`` at every sample."""
         return np.asarray(self.rate[:, hydraulics.STATE_NAMES.index(name)])
 
 
-def quantities(state: np.ndarray, current: np.ndarray, p: np.ndarray) -> Quantities:
-    """The model's quantities at the given states (:class:`Quantities`).
-
-    Parameters
-    ----------
-    state : ndarray, shape (n, 8)
-        States in the order of ``hydraulics.STATE_NAMES``.
-    current : ndarray, shape (n,)
-        Solenoid current at each state, A (it sets only the pilot pressure's rate).
-    p : ndarray
-        Packed parameters (:func:`hydraulics.pack`).
-    """
-    state = np.ascontiguousarray(state, dtype=np.float64)
+def quantities(trajectory: Trajectory) -> Quantities:
+    """The model's quantities at the samples of ``trajectory`` (:class:`Quantities`)."""
+    state = np.ascontiguousarray(trajectory.state, dtype=np.float64)
+    if state.ndim != 2 or state.shape[1] != hydraulics.N_STATES:
+        raise PlantError(f"a trajectory's states have {hydraulics.N_STATES} columns, got shape {state.shape}")
     out = np.empty((state.shape[0], _N_QUANTITIES))
-    _quantities_into(state, np.ascontiguousarray(current, dtype=np.float64), p, out)
+    _quantities_into(
+        state,
+        np.ascontiguousarray(trajectory.current, dtype=np.float64),
+        np.ascontiguousarray(trajectory.oil_temperature, dtype=np.float64),
+        trajectory.p,
+        out,
+    )
+    # The anchor moves only between steps (a play operator, hydraulics.advance_into): its
+    # slip is a jump at the sample, spread here over the step that ends there.
+    anchor = state[:, hydraulics.STATE_NAMES.index("friction_anchor")]
+    slip = np.zeros(len(anchor))
+    if len(anchor) > 1:
+        slip[1:] = np.diff(anchor) / np.diff(trajectory.time)
     return Quantities(
         state=state,
         rate=out[:, _RATE : _RATE + 8],
@@ -225,11 +295,19 @@ def quantities(state: np.ndarray, current: np.ndarray, p: np.ndarray) -> Quantit
         q_ex=out[:, _Q_EX],
         q_1=out[:, _Q_1],
         q_2=out[:, _Q_2],
+        leak_in=out[:, _L_IN],
+        leak_ex=out[:, _L_EX],
+        beta_o=out[:, _B_O],
+        beta_f=out[:, _B_F],
+        beta_c=out[:, _B_C],
         f_flow=out[:, _F_FLOW],
         f_stop_v=out[:, _F_STOP_V],
         f_stop_c=out[:, _F_STOP_C],
         f_pack=out[:, _F_PACK],
-        p=p,
+        f_friction=out[:, _F_FR],
+        f_presliding=out[:, _F_PS],
+        anchor_rate=slip,
+        p=trajectory.p,
     )
 
 
@@ -263,11 +341,18 @@ class Element:
     power: Callable[[Quantities], np.ndarray]
 
 
-def _chamber(pressure: str, volume: Callable[[Quantities], np.ndarray]) -> Callable[[Quantities], np.ndarray]:
-    """Power into a chamber: pressure times its compressibility flow ``(V/beta) dp/dt``, W."""
+def _chamber(
+    pressure: str, volume: Callable[[Quantities], np.ndarray], beta: Callable[[Quantities], np.ndarray]
+) -> Callable[[Quantities], np.ndarray]:
+    """Power into a chamber: pressure times its compressibility flow ``(V/beta(p)) dp/dt``, W.
+
+    ``beta(p)`` is the model's bulk modulus at the chamber's pressure (with the ``air``
+    effect pressure dependent), so the energy stored is ``int p (V/beta(p)) dp``: the
+    work of compressing the oil and its air.
+    """
 
     def power(q: Quantities) -> np.ndarray:
-        return np.asarray(q.x(pressure) * volume(q) / q.p[_H._BETA] * q.dx(pressure))
+        return np.asarray(q.x(pressure) * volume(q) / beta(q) * q.dx(pressure))
 
     return power
 
@@ -317,6 +402,22 @@ ELEMENTS: tuple[Element, ...] = (
         lambda q: -q.f_stop_v * q.x("spool_velocity"),
     ),
     Element(
+        "presliding spring",
+        "friction_anchor",
+        "spring",
+        DROPPED,
+        "F_ps (v_v - dx_a/dt)",
+        lambda q: q.f_presliding * (q.x("spool_velocity") - q.anchor_rate),
+    ),
+    Element(
+        "spool friction",
+        "spool_velocity",
+        "friction",
+        DROPPED,
+        "F_ps dx_a/dt + (F_fr - F_ps) v_v",
+        lambda q: q.f_presliding * q.anchor_rate + (q.f_friction - q.f_presliding) * q.x("spool_velocity"),
+    ),
+    Element(
         "inlet edge",
         "output_pressure",
         "edge",
@@ -333,12 +434,20 @@ ELEMENTS: tuple[Element, ...] = (
         lambda q: q.x("output_pressure") * q.q_ex,
     ),
     Element(
+        "land leakage",
+        "output_pressure",
+        "leakage",
+        DROPPED,
+        "(p_s - p_o) Q_L,in + p_o Q_L,ex",
+        lambda q: (q.p[_H._LINE] - q.x("output_pressure")) * q.leak_in + q.x("output_pressure") * q.leak_ex,
+    ),
+    Element(
         "output chamber",
         "output_pressure",
         "chamber",
         KEPT,
-        "p_o (V_o/beta) dp_o/dt",
-        _chamber("output_pressure", lambda q: np.full(len(q.state), q.p[_H._VO])),
+        "p_o (V_o/beta(p_o)) dp_o/dt",
+        _chamber("output_pressure", lambda q: np.full(len(q.state), q.p[_H._VO]), lambda q: q.beta_o),
     ),
     Element(
         "orifice 1",
@@ -353,8 +462,12 @@ ELEMENTS: tuple[Element, ...] = (
         "feedback_pressure",
         "chamber",
         DROPPED,
-        "p_f (V_f(x_v)/beta) dp_f/dt",
-        _chamber("feedback_pressure", lambda q: q.p[_H._VF] - q.p[_H._AF] * q.x("spool_position")),
+        "p_f (V_f(x_v)/beta(p_f)) dp_f/dt",
+        _chamber(
+            "feedback_pressure",
+            lambda q: q.p[_H._VF] - q.p[_H._AF] * q.x("spool_position"),
+            lambda q: q.beta_f,
+        ),
     ),
     Element(
         "orifice 2",
@@ -369,8 +482,12 @@ ELEMENTS: tuple[Element, ...] = (
         "clutch_pressure",
         "chamber",
         KEPT,
-        "p_c ((V_c0 + A_c x_c)/beta) dp_c/dt",
-        _chamber("clutch_pressure", lambda q: q.p[_H._VC0] + q.p[_H._AC] * q.x("piston_position")),
+        "p_c ((V_c0 + A_c x_c)/beta(p_c)) dp_c/dt",
+        _chamber(
+            "clutch_pressure",
+            lambda q: q.p[_H._VC0] + q.p[_H._AC] * q.x("piston_position"),
+            lambda q: q.beta_c,
+        ),
     ),
     Element(
         "piston inertia",
@@ -414,17 +531,20 @@ ELEMENTS: tuple[Element, ...] = (
     ),
 )
 
-#: The power sources: what they deliver, W. The solenoid stage is a signal in the model
-#: (a first-order lag from the current to the pilot pressure, no flow at a port); it enters
-#: the power network only as the pilot pressure pushing the spool.
+#: The power sources: what they deliver, W. The solenoid stage is a signal in the model:
+#: the driver (dead time, coil lag) and the magnetic hysteresis act on the current, the
+#: map turns it into a pressure, the armature stage (second order, in Pa) and the pilot
+#: chamber's lag shape that pressure; none of them has a mass, a volume or a flow at a
+#: port in the model, so none stores or dissipates energy of the network. The stage
+#: enters it only as the pilot pressure pushing the spool, an ideal pressure source.
 SOURCES: tuple[Element, ...] = (
     Element(
         "line supply",
         "",
         "source",
         KEPT,
-        "p_s Q_in",
-        lambda q: q.p[_H._LINE] * q.q_in,
+        "p_s (Q_in + Q_L,in)",
+        lambda q: q.p[_H._LINE] * (q.q_in + q.leak_in),
     ),
     Element(
         "pilot stage",
@@ -441,15 +561,21 @@ def simulate(scenario: Scenario, params: ParameterSet, clutch: str, duration: fl
     """Run one clutch's full model over a scenario as the rig does, sampled every :data:`SAMPLE_STEP`.
 
     As :class:`clutch_gateway.plant.rig.Rig`: from the rest state, settled for
-    ``SETTLE_TIME`` at the scenario's first current, then each tick's current held over
-    its 1 ms, in the rig's ROS2 steps (bit for bit the states the rig reports).
+    ``SETTLE_TIME`` at the scenario's first current, then each tick's current and oil
+    temperature held over its 1 ms, in the rig's ROS2 steps, with the actuator's effects
+    that ``params`` switch on. The supply is held at the parameters' ``line_pressure`` and
+    the kiss point at their ``kiss_stroke``: the rig's own effects outside the actuator,
+    ``line`` (the regulator's droop and the pump's ripple) and ``drift`` (the kiss point's
+    wear), do not run, so the states are bit for bit those of a rig built with
+    ``effects=ALL_EFFECTS - {"line", "drift"}`` (``plant/effects.py``) and these parameters.
 
     Parameters
     ----------
     scenario : Scenario
         The scenario whose current drives the valve.
     params : ParameterSet
-        The ``hydraulics`` parameters of that clutch (e.g. ``Rig.hydraulics_a``).
+        The ``hydraulics`` parameters of that clutch, with its effects switched
+        (``Rig.hydraulics_a``, ``hydraulics.ideal(...)``).
     clutch : str
         ``"A"`` or ``"B"``: whose current.
     duration : float
@@ -473,19 +599,27 @@ def simulate(scenario: Scenario, params: ParameterSet, clutch: str, duration: fl
     if n_ticks < 1:
         raise PlantError(f"duration must be at least one tick ({TICK * 1e3:g} ms), got {duration!r} s")
     p = hydraulics.pack(params)
-    currents = np.ascontiguousarray(scenario.commands(n_ticks)[:, CLUTCH_INPUTS[clutch]])
+    commands = scenario.commands(n_ticks)
+    currents = np.ascontiguousarray(commands[:, CLUTCH_INPUTS[clutch]])
+    oil = np.ascontiguousarray(commands[:, _OIL])
+    hydraulics.set_operating_point(p, oil[0], p[_H._LINE])
     x = hydraulics.advance(
         hydraulics.initial_state(p), currents[0], p, SAMPLE_STEP, round(SETTLE_TIME / SAMPLE_STEP)
     )
-    states = np.empty((n_ticks * _SUB + 1, 8))
-    _run_into(x, currents, p, SAMPLE_STEP, _SUB, *workspace(8), states)
-    held = np.append(np.repeat(currents, _SUB), currents[-1])
-    return Trajectory(time=np.arange(len(states)) * SAMPLE_STEP, current=held, state=states, p=p)
+    states = np.empty((n_ticks * _SUB + 1, hydraulics.N_STATES))
+    _run_into(x, currents, oil, p, SAMPLE_STEP, _SUB, *workspace(8), states)
+    return Trajectory(
+        time=np.arange(len(states)) * SAMPLE_STEP,
+        current=np.append(np.repeat(currents, _SUB), currents[-1]),
+        state=states,
+        p=p,
+        oil_temperature=np.append(np.repeat(oil, _SUB), oil[-1]),
+    )
 
 
 def powers(trajectory: Trajectory, elements: tuple[Element, ...] = ELEMENTS) -> dict[str, np.ndarray]:
     """Power into each element at every sample of ``trajectory``, W, by element name."""
-    q = quantities(trajectory.state, trajectory.current, trajectory.p)
+    q = quantities(trajectory)
     return {e.name: np.asarray(e.power(q), dtype=np.float64) for e in elements}
 
 
@@ -632,7 +766,7 @@ def activity_report(
         activity of at most :data:`MIN_TOTAL`).
     """
     check_threshold(threshold)
-    q = quantities(trajectory.state, trajectory.current, trajectory.p)
+    q = quantities(trajectory)
     t = trajectory.time
     p_el = [np.asarray(e.power(q), dtype=np.float64) for e in elements]
     p_src = [np.asarray(s.power(q), dtype=np.float64) for s in sources]
