@@ -6,19 +6,22 @@ power they exchange over a scenario: the activity of element ``i`` over ``[0, T]
 ``A_i = int_0^T |P_i(t)| dt`` in J, its activity index ``A_i / sum_j A_j``. Elements of low
 index are those a reduced model may drop.
 
-Here the model is :mod:`clutch_gateway.plant.hydraulics`, run as the rig runs it (the same
-parameters, the same settling, the same ROS2 steps on the scenario's current held over
-each 1 ms tick) and sampled at every integration step, 0.125 ms: the finest grid on which
-the model is defined, 8 samples per tick, and 100-200 over the 15-20 ms of a spool stroke.
-The powers are formed from the model's own compiled functions at every sample
-(:func:`_quantities_into`), and each is the power *into* its element, in W (the
-conventions of :data:`ELEMENTS`): positive when a mass gains kinetic energy, a spring or
-a chamber stores energy, a damper, orifice or metering edge dissipates it.
+Here the model is :mod:`clutch_gateway.plant.hydraulics` with the effects its parameters
+switch on (``hydraulics.EFFECTS``; all on in the shipped file, none with
+``hydraulics.ideal``), run as the rig runs it (the same parameters, the same settling, the
+same ROS2 steps on the scenario's current and oil temperature held over each 1 ms tick, at
+the parameters' constant supply) and sampled at every integration step, 0.125 ms: the
+finest grid on which the model is defined, 8 samples per tick, and 100-200 over the 15-20
+ms of a spool stroke. The powers are formed from the model's own compiled functions at
+every sample (:func:`_quantities_into`), and each is the power *into* its element, in W
+(the conventions of :data:`ELEMENTS`): positive when a mass gains kinetic energy, a spring
+or a chamber stores energy, a damper, friction, orifice, leak or metering edge dissipates it.
 
 :data:`ELEMENTS` is the table of the model's energy elements, one entry each: an element
 the model gains is one more entry (and, if it needs a quantity of the model not yet
 sampled, one more column of :func:`_quantities_into`). The two sources, the line supply
-and the pilot pressure on the spool (:data:`SOURCES`), are not elements of the index:
+and the pilot pressure on the spool (:data:`SOURCES`; the solenoid driver, the magnetic
+hysteresis and the armature stage only shape that pressure), are not elements of the index:
 their power is what the elements exchange in total, and :attr:`ActivityReport.unaccounted`
 checks that the table accounts for it (an element of the model missing from the table
 shows there).
@@ -59,9 +62,11 @@ KEPT, DROPPED, CONSTRAINT = "kept", "dropped", "constraint"
 #: Default threshold of the index, a fraction of the total activity (1 %).
 DEFAULT_THRESHOLD = 0.01
 
-#: Total activity, J, below which there is nothing to rank. An actuator at rest exchanges
-#: the rounding of its states, about 1e-14 J over seconds; a sweep of its current, tens to
-#: hundreds of J (``docs/activity-index.md``).
+#: Total activity, J, below which there is nothing to rank. An actuator at rest without
+#: the ``leakage`` effect exchanges the rounding of its states, about 1e-14 J over seconds;
+#: with it, its lands pass a standing 0.3 W from the supply to tank (so an actuator at rest
+#: is ranked: the leakage takes it all); a sweep of its current, tens to hundreds of J
+#: (``docs/activity-index.md``).
 MIN_TOTAL = 1e-9
 
 # Columns of the sampled model quantities (:func:`_quantities_into`): the state
@@ -229,9 +234,10 @@ class Quantities:
     f_friction, f_presliding : ndarray, shape (n,)
         Spool friction and the part of it its presliding spring carries, N, positive
         against +x_v.
-    anchor_rate : ndarray, shape (n,)
-        Slip of the friction anchor over the step that ends at the sample, over the step,
-        m/s (0 at the first sample).
+    deflection_rate : ndarray, shape (n,)
+        Rate of the presliding spring's deflection ``x_v - x_a`` (spool position less
+        friction anchor), m/s: its change over the step that ends at the sample, over the
+        step (0 at the first sample).
     p : ndarray
         Packed parameters (:func:`hydraulics.pack`) at the supply.
     """
@@ -255,7 +261,7 @@ class Quantities:
     f_pack: np.ndarray
     f_friction: np.ndarray
     f_presliding: np.ndarray
-    anchor_rate: np.ndarray
+    deflection_rate: np.ndarray
     p: np.ndarray
 
     def x(self, name: str) -> np.ndarray:
@@ -280,12 +286,13 @@ def quantities(trajectory: Trajectory) -> Quantities:
         trajectory.p,
         out,
     )
-    # The anchor moves only between steps (a play operator, hydraulics.advance_into): its
-    # slip is a jump at the sample, spread here over the step that ends there.
-    anchor = state[:, hydraulics.STATE_NAMES.index("friction_anchor")]
-    slip = np.zeros(len(anchor))
-    if len(anchor) > 1:
-        slip[1:] = np.diff(anchor) / np.diff(trajectory.time)
+    # The anchor jumps between steps (a play operator, hydraulics.advance_into), so the
+    # spring's deflection has no derivative at a sample: its difference over the step that
+    # ends there is the rate whose integral is the deflection's change, jumps included.
+    deflection = state[:, 1] - state[:, hydraulics.STATE_NAMES.index("friction_anchor")]
+    deflection_rate = np.zeros(len(deflection))
+    if len(deflection) > 1:
+        deflection_rate[1:] = np.diff(deflection) / np.diff(trajectory.time)
     return Quantities(
         state=state,
         rate=out[:, _RATE : _RATE + 8],
@@ -306,7 +313,7 @@ def quantities(trajectory: Trajectory) -> Quantities:
         f_pack=out[:, _F_PACK],
         f_friction=out[:, _F_FR],
         f_presliding=out[:, _F_PS],
-        anchor_rate=slip,
+        deflection_rate=deflection_rate,
         p=trajectory.p,
     )
 
@@ -322,8 +329,8 @@ class Element:
     state : str
         The state of ``hydraulics.STATE_NAMES`` it belongs to ("" for the line supply).
     kind : str
-        ``inertia``, ``spring``, ``damper``, ``contact``, ``flow force``, ``edge``,
-        ``orifice``, ``chamber`` or ``source``.
+        ``inertia``, ``spring``, ``damper``, ``friction``, ``contact``, ``flow force``,
+        ``edge``, ``leakage``, ``orifice``, ``chamber`` or ``source``.
     reduction : str
         What the reduced model does with it: :data:`KEPT`, :data:`DROPPED`, or
         :data:`CONSTRAINT` (a contact the reduced model replaces by a clip at the limit).
@@ -359,7 +366,11 @@ def _chamber(
 
 #: The energy elements of :mod:`clutch_gateway.plant.hydraulics`, one entry each. Powers
 #: into the element, W; a velocity is positive in its coordinate's direction (the spool
-#: opening the inlet, the piston stroking), so a force resisting it absorbs ``F v``.
+#: opening the inlet, the piston stroking), so a force resisting it absorbs ``F v``. The
+#: spool friction's force ``F_fr`` (``hydraulics.spool_friction``) is split as the model
+#: builds it: its presliding spring ``F_ps`` (the force at zero velocity) stores
+#: ``F_ps d(x_v - x_a)/dt`` as its deflection from the anchor ``x_a`` grows; the rest of
+#: ``F_fr v_v`` (the anchor's slip and the presliding damper) is dissipated.
 ELEMENTS: tuple[Element, ...] = (
     Element(
         "spool inertia",
@@ -406,16 +417,16 @@ ELEMENTS: tuple[Element, ...] = (
         "friction_anchor",
         "spring",
         DROPPED,
-        "F_ps (v_v - dx_a/dt)",
-        lambda q: q.f_presliding * (q.x("spool_velocity") - q.anchor_rate),
+        "F_ps d(x_v - x_a)/dt",
+        lambda q: q.f_presliding * q.deflection_rate,
     ),
     Element(
         "spool friction",
         "spool_velocity",
         "friction",
         DROPPED,
-        "F_ps dx_a/dt + (F_fr - F_ps) v_v",
-        lambda q: q.f_presliding * q.anchor_rate + (q.f_friction - q.f_presliding) * q.x("spool_velocity"),
+        "F_fr v_v - F_ps d(x_v - x_a)/dt",
+        lambda q: q.f_friction * q.x("spool_velocity") - q.f_presliding * q.deflection_rate,
     ),
     Element(
         "inlet edge",
@@ -660,6 +671,8 @@ class ActivityReport:
         The sources' activities (not in the index).
     total : float
         Sum of the elements' activities, J.
+    effects : tuple of str
+        The actuator's effects (``hydraulics.EFFECTS``) that were on, in their order.
     unaccounted : float
         ``int |sum of sources - sum of elements| dt``, J: power the sources deliver that no
         element of the table takes (rounding only, unless the model has an element the
@@ -674,6 +687,7 @@ class ActivityReport:
     elements: tuple[ElementActivity, ...]
     sources: tuple[ElementActivity, ...]
     total: float
+    effects: tuple[str, ...]
     unaccounted: float
 
     def below_threshold(self, e: ElementActivity) -> bool:
@@ -713,6 +727,7 @@ class ActivityReport:
             "duration_s": self.duration,
             "step_s": self.step,
             "threshold_percent": 100.0 * self.threshold,
+            "effects": list(self.effects),
             "total_activity_J": self.total,
             "unaccounted_J": self.unaccounted,
             "dropped_percent": 100.0 * self.share(DROPPED),
@@ -795,6 +810,7 @@ def activity_report(
         elements=tuple(ranked),
         sources=src,
         total=total,
+        effects=tuple(n for k, n in enumerate(hydraulics.EFFECTS) if trajectory.p[_H._ON_DRIVER + k] != 0.0),
         unaccounted=float(np.trapezoid(np.abs(residual), t)),
     )
 
@@ -804,7 +820,8 @@ def format_report(report: ActivityReport) -> list[str]:
     lines = [
         f"activity of clutch {report.clutch}'s full model over {report.scenario} "
         f"({report.duration:g} s, sampled every {report.step * 1e3:g} ms); "
-        f"threshold {100 * report.threshold:g} %",
+        f"threshold {100 * report.threshold:g} %; "
+        + (f"actuator effects {', '.join(report.effects)}" if report.effects else "ideal actuator (no effects)"),
         f"{'element':18s} {'kind':10s} {'state':18s} {'activity J':>11s} {'index %':>8s}  "
         f"{'reduction':10s} by index",
     ]

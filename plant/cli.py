@@ -478,15 +478,37 @@ def _add_activity_command(
         metavar="FRACTION",
         help="the rig's parameters perturbed by up to this fraction, as record's (default 0)",
     )
+    # record's --ideal/--without (the same names, resolved by the same function over
+    # CLUTCH_PLANT_IDEAL/CLUTCH_PLANT_WITHOUT), without its driving condition: the vehicle
+    # does not reach one clutch's actuator at constant supply.
+    g = p.add_argument_group(
+        "actuator effects",
+        "precedence: these options, then CLUTCH_PLANT_IDEAL, CLUTCH_PLANT_WITHOUT; the supply and the kiss "
+        "point are held constant (the rig's line and drift effects never run here)",
+    )
+    which = g.add_mutually_exclusive_group()
+    which.add_argument(
+        "--ideal",
+        action="store_true",
+        default=None,
+        help="the ideal actuator: no effects (the model before them, bit for bit)",
+    )
+    which.add_argument(
+        "--without",
+        metavar="EFFECT[,EFFECT]",
+        help=f"switch these effects off ({', '.join(EFFECTS)}; docs/rig-realism.md); default: all on",
+    )
     p.set_defaults(func=_cmd_activity)
 
 
 def _cmd_activity(args: argparse.Namespace) -> int:
     import json
+    import os
 
     from clutch_gateway.dbc.cli import check_output
     from clutch_gateway.dbc.compiled import compile_notice
     from clutch_gateway.plant import activity
+    from clutch_gateway.plant.effects import resolve_effects
     from clutch_gateway.plant.errors import OutputError, PlantError
     from clutch_gateway.plant.parameters import load_parameter_sets
     from clutch_gateway.plant.rig import Rig
@@ -499,10 +521,17 @@ def _cmd_activity(args: argparse.Namespace) -> int:
     duration = scenario.duration if args.duration is None else args.duration
     if not duration > 0:
         raise PlantError(f"--duration must be positive, got {duration!r}")
+    effects = resolve_effects(os.environ, ideal=bool(args.ideal), without=args.without)
     with compile_notice("the activity analysis", log):
-        # The rig's own parameters of the clutch, perturbed as a recording's with the same seed.
+        # The rig's own parameters of the clutch, perturbed as a recording's with the same seed
+        # and its actuator's effects switched as the recording's.
         rig = Rig(
-            scenario, load_parameter_sets(args.params), seed=args.seed, mismatch=args.mismatch, noiseless=True
+            scenario,
+            load_parameter_sets(args.params),
+            seed=args.seed,
+            mismatch=args.mismatch,
+            noiseless=True,
+            effects=effects,
         )
         trajectory = activity.simulate(
             scenario, rig.hydraulics_a if args.clutch == "A" else rig.hydraulics_b, args.clutch, duration
