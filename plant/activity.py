@@ -817,11 +817,13 @@ def activity_report(
 
 def format_report(report: ActivityReport) -> list[str]:
     """The report as text lines: a table sorted by index, the sources, the verdict."""
+    effects = "ideal actuator (no effects)"
+    if report.effects:
+        effects = f"actuator effects {', '.join(report.effects)}"
     lines = [
         f"activity of clutch {report.clutch}'s full model over {report.scenario} "
         f"({report.duration:g} s, sampled every {report.step * 1e3:g} ms); "
-        f"threshold {100 * report.threshold:g} %; "
-        + (f"actuator effects {', '.join(report.effects)}" if report.effects else "ideal actuator (no effects)"),
+        f"threshold {100 * report.threshold:g} %; {effects}",
         f"{'element':18s} {'kind':10s} {'state':18s} {'activity J':>11s} {'index %':>8s}  "
         f"{'reduction':10s} by index",
     ]
