@@ -1,4 +1,8 @@
-"""The activity index of the full actuator model: the powers, their balance, the ranking, the command."""
+"""The activity index of the full actuator model: the powers, their balance, the ranking, the command.
+
+Each is checked on the shipped actuator (every effect of ``hydraulics.EFFECTS`` on) and on
+the ideal one (``hydraulics.ideal``: the 8-state model before the effects, bit for bit).
+"""
 
 from __future__ import annotations
 
@@ -8,9 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clutch_gateway.calib.parameters import ParameterSet
 from clutch_gateway.plant import activity, hydraulics
 from clutch_gateway.plant.activity import CONSTRAINT, DROPPED, ELEMENTS, KEPT, SOURCES, Trajectory
 from clutch_gateway.plant.cli import main
+from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.parameters import load_parameter_sets
 from clutch_gateway.plant.rig import Rig
@@ -19,6 +25,15 @@ from clutch_gateway.plant.scenario import load_scenario
 # The packed parameters' positions are private to hydraulics (activity.py reads them too).
 H = hydraulics
 
+ACTUATORS = ("default", "ideal")
+#: The rig's effects the activity runs: all but those outside the actuator that it holds constant.
+HELD = ALL_EFFECTS - {"line", "drift"}
+
+
+def _params(actuator: str) -> ParameterSet:
+    shipped = load_parameter_sets()["hydraulics"]
+    return shipped if actuator == "default" else hydraulics.ideal(shipped)
+
 
 @pytest.fixture(scope="module")
 def nominal() -> np.ndarray:
@@ -26,11 +41,13 @@ def nominal() -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def trajectories() -> dict[str, Trajectory]:
-    """The nominal clutch A over the whole of ``step`` and ``sine``."""
-    params = load_parameter_sets()["hydraulics"]
+def trajectories() -> dict[tuple[str, str], Trajectory]:
+    """Clutch A of the shipped and of the ideal actuator over the whole of ``step`` and ``sine``."""
     return {
-        name: activity.simulate(load_scenario(name), params, "A", load_scenario(name).duration)
+        (actuator, name): activity.simulate(
+            load_scenario(name), _params(actuator), "A", load_scenario(name).duration
+        )
+        for actuator in ACTUATORS
         for name in ("step", "sine")
     }
 
@@ -45,19 +62,41 @@ def _error_line(capsys: pytest.CaptureFixture[str]) -> str:
 # --- the trajectory is the rig's ------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("scenario", "clutch", "column"), [("step", "A", 2), ("step-b", "B", 6)])
-def test_the_trajectory_is_the_rigs_run(scenario: str, clutch: str, column: int) -> None:
-    """At every tick the sampled states give the rig's own true pressures, bit for bit."""
+def _rig_and_activity(
+    scenario: str, clutch: str, effects: frozenset[str], seconds: float
+) -> tuple[np.ndarray, Trajectory]:
+    """The rig's true pressures of ``clutch`` at each tick and the activity's run on its parameters."""
     sc = load_scenario(scenario)
-    params = load_parameter_sets()
-    rig = Rig(sc, params, noiseless=True)
-    truth = rig.run(1500).truth
-    tr = activity.simulate(sc, params["hydraulics"], clutch, 1.5)
+    rig = Rig(sc, load_parameter_sets(), noiseless=True, effects=effects)
+    truth = rig.run(round(seconds / 1e-3)).truth
+    column = 2 if clutch == "A" else 6
+    params = rig.hydraulics_a if clutch == "A" else rig.hydraulics_b
+    return truth[:, column : column + 4], activity.simulate(sc, params, clutch, seconds)
+
+
+@pytest.mark.parametrize("effects", [HELD, IDEAL], ids=["default", "ideal"])
+@pytest.mark.parametrize(("scenario", "clutch"), [("step", "A"), ("step-b", "B")])
+def test_the_trajectory_is_the_rigs_run(scenario: str, clutch: str, effects: frozenset[str]) -> None:
+    """At every tick the sampled states give the rig's own true pressures, bit for bit.
+
+    The rig built with the actuator's effects and those it has outside the actuator that
+    the activity holds constant (``line``: the supply's droop and ripple; ``drift``: the
+    kiss point's) switched off, the clutch's parameters taken from the rig.
+    """
+    truth, tr = _rig_and_activity(scenario, clutch, effects, 1.5)
     assert len(tr.time) == 1500 * 8 + 1
+    assert tr.state.shape[1] == hydraulics.N_STATES
     at_ticks = tr.state[:-1:8]
     # The rig's truth columns per clutch: PS1 pilot, PS2 feedback, PS3 clutch, PS4 output.
-    np.testing.assert_array_equal(truth[:, column : column + 4], at_ticks[:, [0, 4, 7, 3]])
+    np.testing.assert_array_equal(truth, at_ticks[:, [0, 4, 7, 3]])
     assert np.ptp(at_ticks[:, 7]) > 1e6, "the clutch was filled and pressed in the window"
+
+
+@pytest.mark.parametrize("effect", ["line", "drift"])
+def test_the_rigs_line_and_drift_are_what_the_activity_holds_constant(effect: str) -> None:
+    """With its line or its drift running the rig's clutch departs from the activity's run."""
+    truth, tr = _rig_and_activity("step", "A", HELD | {effect}, 1.5)
+    assert not np.array_equal(truth, tr.state[:-1:8][:, [0, 4, 7, 3]])
 
 
 def test_simulate_refuses_a_bad_clutch_or_duration() -> None:
@@ -86,7 +125,7 @@ def test_the_table_names_each_element_once_with_a_state_of_the_model() -> None:
 
 def test_power_signs_on_an_opening_spool_and_a_stroking_piston(nominal: np.ndarray) -> None:
     """Energy flows into an element when it dissipates, stores, or speeds its mass up."""
-    x = np.zeros(8)
+    x = np.zeros(hydraulics.N_STATES)
     x[0] = 0.5e6  # pilot
     x[1] = 0.3e-3  # spool: the inlet 0.2 mm open
     x[2] = 0.05  # spool opening further
@@ -95,13 +134,29 @@ def test_power_signs_on_an_opening_spool_and_a_stroking_piston(nominal: np.ndarr
     x[5] = 2.0e-3  # piston past the kiss point (1.5 mm)
     x[6] = 0.01  # piston stroking
     x[7] = 0.2e6  # clutch below output: orifice 2 fills it
-    tr = Trajectory(time=np.zeros(1), current=np.full(1, 0.2), state=x[None, :], p=nominal)
-    pw = {k: float(v[0]) for k, v in activity.powers(tr, ELEMENTS + SOURCES).items()}
+    x[H._ANCHOR] = x[1] - 5e-6  # the friction's anchor trails the opening spool
+    # Two samples a step apart: the spool 5 um further on the second, the anchor still.
+    states = np.stack([x, x])
+    states[0, 1] -= 5e-6
+    h = activity.SAMPLE_STEP
+    tr = Trajectory(
+        time=np.array([0.0, h]),
+        current=np.full(2, 0.2),
+        state=states,
+        p=nominal,
+        oil_temperature=np.full(2, nominal[H._TREF]),
+    )
+    pw = {k: float(v[1]) for k, v in activity.powers(tr, ELEMENTS + SOURCES).items()}
     for dissipating in ("inlet edge", "orifice 1", "orifice 2", "spool damping", "piston damping"):
         assert pw[dissipating] > 0.0, dissipating
-    # Compressed further: the spool spring, the return spring and the plate pack store.
-    for storing in ("spool spring", "return spring", "plate pack"):
+    # The lands leak from the supply to the output and from the output to tank.
+    assert pw["land leakage"] > 0.0
+    # Compressed further: the spool spring, the return spring, the plate pack and the
+    # friction's presliding spring (its deflection grew by 5 um over the step) store.
+    for storing in ("spool spring", "return spring", "plate pack", "presliding spring"):
         assert pw[storing] > 0.0, storing
+    # The spool outran the spring's deflection: the rest of the friction's power is lost.
+    assert pw["spool friction"] > 0.0
     # The flow force closes the open inlet edge, against the opening spool: it takes power.
     assert pw["flow force"] > 0.0
     # Exhaust closed, stops far: nothing.
@@ -116,120 +171,223 @@ def test_power_signs_on_an_opening_spool_and_a_stroking_piston(nominal: np.ndarr
     # A chamber takes power when its pressure rises.
     assert np.sign(pw["clutch chamber"]) == np.sign(rates[7]) != 0.0
     assert np.sign(pw["output chamber"]) == np.sign(rates[3]) != 0.0
+    # The ideal actuator has no friction and no leakage.
+    ideal = Trajectory(tr.time, tr.current, tr.state, hydraulics.pack(_params("ideal")), tr.oil_temperature)
+    off = activity.powers(ideal, ELEMENTS)
+    for absent in ("land leakage", "presliding spring", "spool friction"):
+        assert not off[absent].any(), absent
 
 
-@pytest.mark.parametrize("name", ["step", "sine"])
-def test_dissipating_elements_never_deliver_power(trajectories: dict[str, Trajectory], name: str) -> None:
-    pw = activity.powers(trajectories[name])
-    for e in ELEMENTS:
-        if e.kind in ("damper", "edge", "orifice"):
-            assert pw[e.name].min() >= 0.0, e.name
+def test_quantities_refuse_a_state_of_the_old_length(nominal: np.ndarray) -> None:
+    tr = Trajectory(np.zeros(1), np.zeros(1), np.zeros((1, 8)), nominal, np.full(1, 313.15))
+    with pytest.raises(PlantError, match=f"{hydraulics.N_STATES} columns"):
+        activity.powers(tr)
 
 
-@pytest.mark.parametrize("name", ["step", "sine"])
-def test_the_sources_power_is_what_the_elements_take_at_every_sample(
-    trajectories: dict[str, Trajectory], name: str
+CASES = [(actuator, name) for actuator in ACTUATORS for name in ("step", "sine")]
+CASE_IDS = [f"{actuator}-{name}" for actuator, name in CASES]
+
+
+@pytest.mark.parametrize("case", CASES, ids=CASE_IDS)
+def test_dissipating_elements_never_deliver_power(
+    trajectories: dict[tuple[str, str], Trajectory], case: tuple[str, str]
 ) -> None:
-    """Power balance of the whole network: the transformers (pilot, feedback and piston areas) pass it on."""
-    tr = trajectories[name]
+    tr = trajectories[case]
+    pw = activity.powers(tr)
+    for e in ELEMENTS:
+        if e.kind in ("damper", "edge", "orifice", "leakage"):
+            assert pw[e.name].min() >= 0.0, e.name
+    # The friction's power is its force on the spool less what its spring takes at the
+    # deflection's rate over the step, a difference quotient: where the spool's speed
+    # changes within the step the two part by a trace, below 1e-4 of its activity.
+    friction = pw["spool friction"]
+    activity_j = float(np.trapezoid(np.abs(friction), tr.time))
+    given_back = -float(np.trapezoid(np.minimum(friction, 0.0), tr.time))
+    if case[0] == "ideal":
+        assert activity_j == 0.0
+    else:
+        assert activity_j > 0.0 and given_back <= 1e-4 * activity_j
+
+
+@pytest.mark.parametrize("case", CASES, ids=CASE_IDS)
+def test_the_sources_power_is_what_the_elements_take_at_every_sample(
+    trajectories: dict[tuple[str, str], Trajectory], case: tuple[str, str]
+) -> None:
+    """Power balance of the whole network: the transformers (pilot, feedback and piston areas) pass it on.
+
+    The chambers' powers use the model's bulk modulus at their pressure (with the air
+    effect pressure dependent), the one their pressures' rates are formed with: with the
+    air-free modulus instead the balance would miss the difference on the default actuator.
+    """
+    tr = trajectories[case]
     el = activity.powers(tr, ELEMENTS)
     src = activity.powers(tr, SOURCES)
     taken = np.sum(list(el.values()), axis=0)
     scale = np.sum(np.abs(list(el.values())), axis=0).max()
     np.testing.assert_allclose(np.sum(list(src.values()), axis=0), taken, rtol=0, atol=1e-9 * scale)
-    report = activity.activity_report(tr, scenario=name, clutch="A")
+    report = activity.activity_report(tr, scenario=case[1], clutch="A")
     assert report.unaccounted <= 1e-12 * report.total
 
 
-def test_an_element_missing_from_the_table_is_unaccounted(trajectories: dict[str, Trajectory]) -> None:
-    tr = trajectories["step"]
+@pytest.mark.parametrize(
+    ("actuator", "missing"),
+    [
+        ("ideal", "orifice 1"),
+        ("default", "orifice 1"),
+        ("default", "land leakage"),
+        ("default", "spool friction"),
+    ],
+)
+def test_an_element_missing_from_the_table_is_unaccounted(
+    trajectories: dict[tuple[str, str], Trajectory], actuator: str, missing: str
+) -> None:
+    tr = trajectories[(actuator, "step")]
     full = activity.activity_report(tr, scenario="step", clutch="A")
-    without = tuple(e for e in ELEMENTS if e.name != "orifice 1")
+    without = tuple(e for e in ELEMENTS if e.name != missing)
     short = activity.activity_report(tr, scenario="step", clutch="A", elements=without)
-    orifice_1 = next(e for e in full.elements if e.element.name == "orifice 1")
-    assert short.unaccounted == pytest.approx(orifice_1.activity, rel=1e-9)
+    element = next(e for e in full.elements if e.element.name == missing)
+    assert element.activity > 0.0
+    assert short.unaccounted == pytest.approx(element.activity, rel=1e-9)
+
+
+def _compression_energy(pressure: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """``int_0^pressure s / beta(s) ds`` in J/m^3, with the model's own ``beta`` (a fine trapezoidal sum)."""
+    grid = np.linspace(min(float(pressure.min()), 0.0), float(pressure.max()), 20001)
+    f = grid / np.array([H._beta(s, p) for s in grid])
+    cumulative = np.concatenate(([0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(grid))))
+    return np.asarray(np.interp(pressure, grid, cumulative) - np.interp(0.0, grid, cumulative))
 
 
 def _stored_energy(tr: Trajectory) -> dict[str, np.ndarray]:
     """Energy each storage element holds, J, from the states (tests' own expressions)."""
     x, p = tr.state, tr.p
-    return {
+    energy = {
         "spool inertia": 0.5 * p[H._MV] * x[:, 2] ** 2,
         "piston inertia": 0.5 * p[H._MC] * x[:, 6] ** 2,
         "spool spring": p[H._F0] * x[:, 1] + 0.5 * p[H._KV] * x[:, 1] ** 2,
         "return spring": p[H._FR0] * x[:, 5] + 0.5 * p[H._KR] * x[:, 5] ** 2,
         "plate pack": 0.5 * p[H._KPACK] * np.maximum(x[:, 5] - p[H._XKISS], 0.0) ** 2,
-        "output chamber": p[H._VO] * x[:, 3] ** 2 / (2.0 * p[H._BETA]),
+        "output chamber": p[H._VO] * _compression_energy(x[:, 3], p),
     }
+    if p[H._ON_FRICTION]:
+        # The presliding spring F(d) = L s(z) / s(2), z = k_s d / L, s(z) = z / sqrt(1 + z^2),
+        # holds L^2 (sqrt(1 + z^2) - 1) / (k_s s(2)) at the deflection d from the anchor.
+        level = np.array([H._friction_level(v, p) for v in x[:, 2]])
+        z = p[H._KS] * (x[:, 1] - x[:, H._ANCHOR]) / level
+        energy["presliding spring"] = level**2 * (np.sqrt(1.0 + z**2) - 1.0) / (p[H._KS] * H._EDGE)
+    return energy
 
 
-# Relative tolerance of each balance, a few times the error seen. The powers are the model's
-# derivatives at the states of its 0.125 ms ROS2 steps; the springs and the pack move slowly
-# and balance within 0.3 % (the return spring 4e-6), while the output node (0.01-0.04 ms)
-# and the masses, pushed by the stiff chambers (the clutch chamber on the moving piston:
-# below 1 us), have derivatives at the samples that the L-stable steps do not follow:
-# within 1.4 % (spool), 4.3 % (output node) and 17 % (piston) over the step's fill.
+# Relative tolerance of each balance, about twice the error seen, per actuator. The powers
+# are the model's derivatives at the states of its 0.125 ms ROS2 steps; the return spring
+# and the pack move slowly and balance within 0.1 % (the return spring 4e-6 on the ideal
+# actuator), while the output node (0.01-0.04 ms) and the masses, pushed by the stiff
+# chambers (the clutch chamber on the moving piston: below 1 us), have derivatives at the
+# samples that the L-stable steps do not follow: on the ideal actuator within 1.4 %
+# (spool), 4 % (output node) and 15 % (piston) over the step's fill; on the default one
+# (air softens the chambers at low pressure) 9 % (spool spring), 6 % (output node) and 26 %
+# (piston). The presliding spring's level moves with the spool's speed (Stribeck), which
+# changes its energy at a fixed deflection: within 2 % over the fill.
 BALANCE_TOLERANCE = {
-    "spool spring": 1e-2,
-    "return spring": 1e-4,
-    "plate pack": 1e-3,
-    "spool inertia": 5e-2,
-    "output chamber": 1e-1,
-    "piston inertia": 3e-1,
+    "ideal": {
+        "spool spring": 1e-2,
+        "return spring": 1e-4,
+        "plate pack": 1e-3,
+        "spool inertia": 5e-2,
+        "output chamber": 1e-1,
+        "piston inertia": 3e-1,
+    },
+    "default": {
+        "spool spring": 2e-1,
+        "return spring": 2e-3,
+        "plate pack": 1e-3,
+        "output chamber": 1.5e-1,
+        "piston inertia": 5e-1,
+        "presliding spring": 5e-2,
+    },
 }
+# On the default actuator the spool, stuck on its friction's presliding spring, is damped
+# within m_v / b_s = 0.35 ms, three steps: its acceleration at the samples (each just after
+# the anchor's jump) misstates the work on its mass by up to 1.2 times the energy that passed
+# through it, and the friction's dissipation by as much. Both hold below 0.2 % of the
+# activity; the bound that matters is that the error cannot move an index by 0.1 point.
+RANKING_BOUND = 1e-3
 
 
-@pytest.mark.parametrize("name", ["step", "sine"])
-@pytest.mark.parametrize("element", sorted(BALANCE_TOLERANCE))
+@pytest.mark.parametrize("case", CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(
+    "element", sorted(set(BALANCE_TOLERANCE["ideal"]) | set(BALANCE_TOLERANCE["default"]))
+)
 def test_stored_energy_changes_by_the_integral_of_the_power_into_it(
-    trajectories: dict[str, Trajectory], name: str, element: str
+    trajectories: dict[tuple[str, str], Trajectory], case: tuple[str, str], element: str
 ) -> None:
     """From rest at the current's step (``step``) or the sweep's start (``sine``) to the largest change."""
-    tr = trajectories[name]
-    energy = _stored_energy(tr)[element]
-    start = round((1.0 if name == "step" else 0.5) / activity.SAMPLE_STEP)
+    tr = trajectories[case]
+    stored = _stored_energy(tr)
+    if element not in stored:
+        assert case[0] == "ideal" and not activity.powers(tr)[element].any()
+        return
+    energy = stored[element]
+    start = round((1.0 if case[1] == "step" else 0.5) / activity.SAMPLE_STEP)
     end = start + int(np.argmax(np.abs(energy[start : start + 4000] - energy[start])))
     change = energy[end] - energy[start]
     assert abs(change) > 0.0
     power = activity.powers(tr)[element][start : end + 1]
     work = float(np.trapezoid(power, tr.time[start : end + 1]))
-    assert work == pytest.approx(change, rel=BALANCE_TOLERANCE[element])
+    tolerance = BALANCE_TOLERANCE[case[0]].get(element)
+    if tolerance is None:
+        total = activity.activity_report(tr, scenario=case[1], clutch="A").total
+        assert abs(work - change) <= RANKING_BOUND * total
+    else:
+        assert work == pytest.approx(change, rel=tolerance)
 
 
 # --- the index ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", ["step", "sine"])
-def test_the_index_is_a_ranking_summing_to_one(trajectories: dict[str, Trajectory], name: str) -> None:
-    report = activity.activity_report(trajectories[name], scenario=name, clutch="A")
+@pytest.mark.parametrize("case", CASES, ids=CASE_IDS)
+def test_the_index_is_a_ranking_summing_to_one(
+    trajectories: dict[tuple[str, str], Trajectory], case: tuple[str, str]
+) -> None:
+    report = activity.activity_report(trajectories[case], scenario=case[1], clutch="A")
     indices = [e.index for e in report.elements]
     assert sum(indices) == pytest.approx(1.0, abs=1e-12)
     assert indices == sorted(indices, reverse=True)
     assert {e.element.name for e in report.elements} == {e.name for e in ELEMENTS}
     assert report.total == pytest.approx(sum(e.activity for e in report.elements))
-    assert all(e.activity > 0.0 for e in report.elements)
+    effect_elements = {"presliding spring", "spool friction", "land leakage"}
+    for e in report.elements:
+        if case[0] == "ideal" and e.element.name in effect_elements:
+            assert e.activity == 0.0, e.element.name
+        else:
+            assert e.activity > 0.0, e.element.name
+    assert report.effects == (hydraulics.EFFECTS if case[0] == "default" else ())
 
 
-@pytest.mark.parametrize("name", ["step", "sine"])
-def test_the_sampling_step_resolves_the_index(trajectories: dict[str, Trajectory], name: str) -> None:
+@pytest.mark.parametrize("case", CASES, ids=CASE_IDS)
+def test_the_sampling_step_resolves_the_index(
+    trajectories: dict[tuple[str, str], Trajectory], case: tuple[str, str]
+) -> None:
     """Every second sample (0.25 ms) moves no element's index by 0.01 percentage point."""
-    tr = trajectories[name]
-    half = Trajectory(tr.time[::2], tr.current[::2], tr.state[::2], tr.p)
-    fine = activity.activity_report(tr, scenario=name, clutch="A")
+    tr = trajectories[case]
+    half = Trajectory(tr.time[::2], tr.current[::2], tr.state[::2], tr.p, tr.oil_temperature[::2])
+    fine = activity.activity_report(tr, scenario=case[1], clutch="A")
     coarse = {
-        e.element.name: e.index for e in activity.activity_report(half, scenario=name, clutch="A").elements
+        e.element.name: e.index for e in activity.activity_report(half, scenario=case[1], clutch="A").elements
     }
     for e in fine.elements:
         assert e.index == pytest.approx(coarse[e.element.name], abs=1e-4), e.element.name
 
 
-#: The five most active elements; the model's, not the seed's (docs/activity-index.md).
+#: The five most active elements, on both actuators; the model's, not the seed's (docs/activity-index.md).
 MOST_ACTIVE = {"orifice 2", "inlet edge", "exhaust edge", "plate pack", "return spring"}
 
 
 @pytest.mark.parametrize("name", ["step", "sine"])
-def test_the_index_supports_what_the_reduction_drops(trajectories: dict[str, Trajectory], name: str) -> None:
-    report = activity.activity_report(trajectories[name], scenario=name, clutch="A")
+def test_the_index_supports_what_the_reduction_drops_on_the_ideal_actuator(
+    trajectories: dict[tuple[str, str], Trajectory], name: str
+) -> None:
+    report = activity.activity_report(trajectories[("ideal", name)], scenario=name, clutch="A")
     # Every element the reduced model drops is below 1 %, together below 1 %.
     assert report.contradicted() == ()
     assert report.share(DROPPED) < 0.01
@@ -249,43 +407,75 @@ def test_the_index_supports_what_the_reduction_drops(trajectories: dict[str, Tra
     }
 
 
-def test_a_threshold_above_an_element_it_drops_contradicts_the_reduction(
-    trajectories: dict[str, Trajectory],
+@pytest.mark.parametrize("name", ["step", "sine"])
+def test_the_land_leakage_is_the_one_dropped_element_the_index_keeps_on_the_default_actuator(
+    trajectories: dict[tuple[str, str], Trajectory], name: str
 ) -> None:
-    report = activity.activity_report(trajectories["step"], scenario="step", clutch="A", threshold=0.005)
+    """The lands' standing leak from the supply to tank, which the reduced model lacks, reaches 1 %."""
+    report = activity.activity_report(trajectories[("default", name)], scenario=name, clutch="A")
+    assert [e.element.name for e in report.contradicted()] == ["land leakage"]
+    index = {e.element.name: e.index for e in report.elements}
+    assert 0.01 <= index["land leakage"] < 0.05
+    # The other elements it drops stay below 1 % each; orifice 1 leads them on the step
+    # (0.84 %), the spool friction, just ahead of orifice 1, on the sine (0.031 %, 0.030 %).
+    dropped = [e.element.name for e in report.elements if e.element.reduction == DROPPED]
+    assert dropped[:2] == ["land leakage", "orifice 1" if name == "step" else "spool friction"]
+    # Friction and leakage together with the seed's dropped elements: 4.1 % on the step, 1.2 % on the sine.
+    assert 0.01 < report.share(DROPPED) < 0.05
+    # The ranking at the top is the ideal actuator's.
+    assert {e.element.name for e in report.elements[:5]} == MOST_ACTIVE
+    assert index["clutch chamber"] < 0.01 and index["return spring"] > 0.05
+    # The friction's presliding spring stores almost nothing; the friction itself is below 0.2 %.
+    assert index["presliding spring"] < 1e-4 < index["spool friction"] < 2e-3
+
+
+def test_a_threshold_above_an_element_it_drops_contradicts_the_reduction(
+    trajectories: dict[tuple[str, str], Trajectory],
+) -> None:
+    report = activity.activity_report(
+        trajectories[("ideal", "step")], scenario="step", clutch="A", threshold=0.005
+    )
     assert [e.element.name for e in report.contradicted()] == ["orifice 1"]
     lines = activity.format_report(report)
     assert lines[-1].startswith("the index does not support dropping orifice 1 (")
+    default = activity.activity_report(
+        trajectories[("default", "step")], scenario="step", clutch="A", threshold=0.005
+    )
+    assert [e.element.name for e in default.contradicted()] == ["land leakage", "orifice 1"]
 
 
 @pytest.mark.parametrize("bad", [-0.01, 1.0, float("nan")])
 def test_a_threshold_outside_0_100_percent_is_refused(
-    trajectories: dict[str, Trajectory], bad: float
+    trajectories: dict[tuple[str, str], Trajectory], bad: float
 ) -> None:
     with pytest.raises(PlantError, match="threshold"):
-        activity.activity_report(trajectories["step"], scenario="step", clutch="A", threshold=bad)
+        activity.activity_report(trajectories[("ideal", "step")], scenario="step", clutch="A", threshold=bad)
 
 
 # --- the command ----------------------------------------------------------------------------
 
 
 def test_the_command_prints_the_table_and_writes_its_json(
-    trajectories: dict[str, Trajectory], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    trajectories: dict[tuple[str, str], Trajectory], tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "sine.json"
     assert main(["activity", "--scenario", "sine", "--json", str(out)]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("activity of clutch A's full model over sine (5 s, sampled every 0.125 ms)")
+    assert lines[0] == (
+        "activity of clutch A's full model over sine (5 s, sampled every 0.125 ms); threshold 1 %; "
+        "actuator effects driver, hysteresis, overshoot, friction, leakage, temperature, air"
+    )
     rows = lines[2 : 2 + len(ELEMENTS)]
     doc = json.loads(out.read_text())
     assert [r.split("  ")[0].strip() for r in rows] == [e["element"] for e in doc["elements"]]
     shown = [float(r.split()[-3]) for r in rows]
     assert shown == sorted(shown, reverse=True)
     assert sum(e["index_percent"] for e in doc["elements"]) == pytest.approx(100.0)
-    assert lines[-1] == "the index supports dropping each of them"
-    expected = activity.activity_report(trajectories["sine"], scenario="sine", clutch="A")
+    assert lines[-1].startswith("the index does not support dropping land leakage (1.")
+    expected = activity.activity_report(trajectories[("default", "sine")], scenario="sine", clutch="A")
     assert doc["total_activity_J"] == expected.total
-    assert doc["contradicted"] == [] and doc["threshold_percent"] == 1.0
+    assert doc["contradicted"] == ["land leakage"] and doc["threshold_percent"] == 1.0
+    assert doc["effects"] == list(hydraulics.EFFECTS)
     assert [s["element"] for s in doc["sources"]] == [s.name for s in SOURCES]
     inlet = next(e for e in doc["elements"] if e["element"] == "inlet edge")
     assert inlet == {
@@ -300,13 +490,45 @@ def test_the_command_prints_the_table_and_writes_its_json(
     }
 
 
+def test_the_command_runs_the_ideal_actuator_or_one_without_named_effects(
+    trajectories: dict[tuple[str, str], Trajectory],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``--ideal`` and ``--without`` as ``record``'s, over ``CLUTCH_PLANT_IDEAL``/``CLUTCH_PLANT_WITHOUT``."""
+    monkeypatch.delenv("CLUTCH_PLANT_IDEAL", raising=False)
+    monkeypatch.delenv("CLUTCH_PLANT_WITHOUT", raising=False)
+    out = tmp_path / "ideal.json"
+    assert main(["activity", "--scenario", "sine", "--ideal", "--json", str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith("; threshold 1 %; ideal actuator (no effects)")
+    assert lines[-1] == "the index supports dropping each of them"
+    doc = json.loads(out.read_text())
+    ideal = activity.activity_report(trajectories[("ideal", "sine")], scenario="sine", clutch="A")
+    assert doc["total_activity_J"] == ideal.total and doc["effects"] == []
+    # The environment's choice, and the command line's over it.
+    monkeypatch.setenv("CLUTCH_PLANT_IDEAL", "1")
+    assert main(["activity", "--scenario", "sine", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["total_activity_J"] == ideal.total
+    assert main(["activity", "--scenario", "sine", "--without", "leakage", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["effects"] == [e for e in hydraulics.EFFECTS if e != "leakage"]
+    assert doc["contradicted"] == []
+    capsys.readouterr()
+
+
 def test_the_command_analyses_clutch_b(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["activity", "--scenario", "step-b", "--clutch", "b", "--duration", "1.5"]) == 0
     out = capsys.readouterr().out
     assert out.startswith("activity of clutch B's full model over step-b (1.5 s")
-    # Clutch A's current stays at zero in step-b: nothing moves, nothing to rank.
-    assert main(["activity", "--scenario", "step-b", "--clutch", "A", "--duration", "1.5"]) == 1
+    # Clutch A's current stays at zero in step-b: on the ideal actuator nothing moves,
+    # nothing to rank; on the default one its lands still leak, and that is all there is.
+    assert main(["activity", "--scenario", "step-b", "--clutch", "A", "--duration", "1.5", "--ideal"]) == 1
     assert "no element exchanges power" in _error_line(capsys)
+    assert main(["activity", "--scenario", "step-b", "--clutch", "A", "--duration", "1.5"]) == 0
+    rows = capsys.readouterr().out.splitlines()[2:]
+    assert rows[0].startswith("land leakage") and float(rows[0].split()[-3]) > 99.9
 
 
 @pytest.mark.parametrize(
@@ -317,6 +539,7 @@ def test_the_command_analyses_clutch_b(capsys: pytest.CaptureFixture[str]) -> No
         (["--scenario", "step", "--duration", "-1"], "--duration must be positive"),
         (["--scenario", "step", "--threshold", "100"], "threshold must lie in [0, 100) %"),
         (["--scenario", "step", "--json", "/nonexistent-dir/x.json"], "no such directory /nonexistent-dir"),
+        (["--scenario", "step", "--without", "nope"], "unknown effect(s) nope"),
     ],
 )
 def test_bad_input_is_one_error_line(
@@ -332,6 +555,10 @@ def test_an_unknown_clutch_is_argument_misuse(capsys: pytest.CaptureFixture[str]
         main(["activity", "--scenario", "step", "--clutch", "C"])
     assert exit_.value.code == 2
     assert "argument --clutch: invalid choice: 'C'" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exit_:
+        main(["activity", "--scenario", "step", "--ideal", "--without", "air"])
+    assert exit_.value.code == 2
+    assert "argument --without: not allowed with argument --ideal" in capsys.readouterr().err
 
 
 def test_the_help_has_a_description_and_an_example(capsys: pytest.CaptureFixture[str]) -> None:
@@ -340,6 +567,7 @@ def test_the_help_has_a_description_and_an_example(capsys: pytest.CaptureFixture
     text = capsys.readouterr().out
     assert "\nexample:\n  clutch-plant activity --scenario sine" in text
     assert "--threshold PERCENT" in text and "--json FILE" in text
+    assert "--ideal" in text and "--without EFFECT[,EFFECT]" in text
 
 
 def test_a_scenario_file_with_a_small_current_step_is_ranked(
