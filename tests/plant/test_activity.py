@@ -278,14 +278,14 @@ def _stored_energy(tr: Trajectory) -> dict[str, np.ndarray]:
     return energy
 
 
-# Relative tolerance of each balance, about twice the error seen, per actuator. The powers
+# Relative tolerance of each balance, above the error seen, per actuator. The powers
 # are the model's derivatives at the states of its 0.125 ms ROS2 steps; the return spring
 # and the pack move slowly and balance within 0.1 % (the return spring 4e-6 on the ideal
 # actuator), while the output node (0.01-0.04 ms) and the masses, pushed by the stiff
 # chambers (the clutch chamber on the moving piston: below 1 us), have derivatives at the
 # samples that the L-stable steps do not follow: on the ideal actuator within 1.4 %
 # (spool), 4 % (output node) and 15 % (piston) over the step's fill; on the default one
-# (air softens the chambers at low pressure) 9 % (spool spring), 6 % (output node) and 26 %
+# (air softens the chambers at low pressure) 9.5 % (spool spring), 7 % (output node) and 36 %
 # (piston). The presliding spring's level moves with the spool's speed (Stribeck), which
 # changes its energy at a fixed deflection: within 2 % over the fill.
 BALANCE_TOLERANCE = {
