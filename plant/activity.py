@@ -64,7 +64,7 @@ DEFAULT_THRESHOLD = 0.01
 
 #: Total activity, J, below which there is nothing to rank. An actuator at rest without
 #: the ``leakage`` effect exchanges the rounding of its states, about 1e-14 J over seconds;
-#: with it, its lands pass a standing 0.3 W from the supply to tank (so an actuator at rest
+#: with it, its lands pass a standing 0.33-0.65 W from the supply to tank (so an actuator at rest
 #: is ranked: the leakage takes it all); a sweep of its current, tens to hundreds of J
 #: (``docs/activity-index.md``).
 MIN_TOTAL = 1e-9
@@ -274,7 +274,13 @@ class Quantities:
 
 
 def quantities(trajectory: Trajectory) -> Quantities:
-    """The model's quantities at the samples of ``trajectory`` (:class:`Quantities`)."""
+    """The model's quantities at the samples of ``trajectory`` (:class:`Quantities`).
+
+    Raises
+    ------
+    PlantError
+        If the states are not ``hydraulics.N_STATES`` wide (a trajectory of the 8-state model).
+    """
     state = np.ascontiguousarray(trajectory.state, dtype=np.float64)
     if state.ndim != 2 or state.shape[1] != hydraulics.N_STATES:
         raise PlantError(f"a trajectory's states have {hydraulics.N_STATES} columns, got shape {state.shape}")
