@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 
 import can
 import cantools
@@ -15,7 +16,7 @@ from clutch_gateway.plant.effects import ALL_EFFECTS
 from clutch_gateway.plant.errors import PlantError
 from clutch_gateway.plant.frames import RigFramer
 from clutch_gateway.plant.parameters import load_parameter_sets
-from clutch_gateway.plant.realtime import broadcast
+from clutch_gateway.plant.realtime import BroadcastSummary, broadcast
 from clutch_gateway.plant.rig import TICK, Rig
 from clutch_gateway.plant.scenario import load_scenario
 from clutch_gateway.plant.sensors import CHANNEL_INDEX
@@ -155,16 +156,17 @@ def test_the_rig_applies_currents_given_from_outside(db: cantools.database.can.D
     assert same.truth[-1, CHANNEL_INDEX["ps3_a"]] < 1.0e4
 
 
-def test_broadcast_in_hil_mode_applies_the_bus_command(
-    db: cantools.database.can.Database, tx: Transmitter
-) -> None:
-    # clutch-plant run --command bus: a TCU on the same virtual bus sends 0.3 A on clutch A
-    # for the first 100 ms, then falls silent; the rig's RIG_Solenoid reports what it applied.
-    channel = f"hil-{threading.get_ident()}"
+def _broadcast_with_tcu(
+    db: cantools.database.can.Database, duration: float, command_for: Callable[[int], can.Message | None]
+) -> tuple[BroadcastSummary, list[float]]:
+    """``clutch-plant run --command bus`` for ``duration`` s on an injected clock, with a TCU on
+    the same virtual bus sending ``command_for(n)`` in the rig's n-th wait (None: nothing);
+    the summary and the CurrentA of every RIG_Solenoid frame the rig sent."""
+    channel = f"hil-{threading.get_ident()}-{duration}"
     rig_bus = can.Bus(interface="virtual", channel=channel)
     tcu = can.Bus(interface="virtual", channel=channel)
     t = [0.0]
-    sent = [0]
+    waits = [0]
 
     def clock() -> float:
         t[0] += 1e-6
@@ -173,14 +175,16 @@ def test_broadcast_in_hil_mode_applies_the_bus_command(
     def sleep(seconds: float) -> None:
         # The TCU's 1 ms command, sent while the rig waits for its deadline.
         t[0] += seconds
-        if sent[0] < 100:
-            tcu.send(frame(tx, 0.3, 0.0))
-            sent[0] += 1
+        msg = command_for(waits[0])
+        waits[0] += 1
+        if msg is not None:
+            tcu.send(msg)
 
     try:
         rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True, effects=APPLIED)
-        command = CommandInput(db)
-        summary = broadcast(rig, RigFramer(db), rig_bus, 0.2, clock=clock, sleep=sleep, command=command)
+        summary = broadcast(
+            rig, RigFramer(db), rig_bus, duration, clock=clock, sleep=sleep, command=CommandInput(db)
+        )
         solenoid = db.get_message_by_name("RIG_Solenoid")
         currents = []
         while (msg := tcu.recv(timeout=0)) is not None:
@@ -189,6 +193,15 @@ def test_broadcast_in_hil_mode_applies_the_bus_command(
     finally:
         rig_bus.shutdown()
         tcu.shutdown()
+    return summary, currents
+
+
+def test_broadcast_in_hil_mode_applies_the_bus_command(
+    db: cantools.database.can.Database, tx: Transmitter
+) -> None:
+    # A TCU sends 0.3 A on clutch A for the first 100 ms, then falls silent; the rig's
+    # RIG_Solenoid reports what it applied.
+    summary, currents = _broadcast_with_tcu(db, 0.2, lambda n: frame(tx, 0.3, 0.0) if n < 100 else None)
     assert summary.commands is not None and summary.commands.accepted == 100
     # The measured current (a transducer's offset and resolution on it).
     assert max(currents) == pytest.approx(0.3, abs=5e-3)
@@ -214,34 +227,9 @@ def test_broadcast_vents_on_bad_crc_commands_and_returns(
     db: cantools.database.can.Database, tx: Transmitter
 ) -> None:
     # 50 good commands of 0.25 A, 20 with a bad CRC (asking 0.3 A), then good ones again.
-    channel = f"hil-crc-{threading.get_ident()}"
-    rig_bus = can.Bus(interface="virtual", channel=channel)
-    tcu = can.Bus(interface="virtual", channel=channel)
-    t = [0.0]
-    sent = [0]
-
-    def clock() -> float:
-        t[0] += 1e-6
-        return t[0]
-
-    def sleep(seconds: float) -> None:
-        t[0] += seconds
-        n = sent[0]
-        sent[0] += 1
-        tcu.send(corrupt(frame(tx, 0.3, 0.0)) if 50 <= n < 70 else frame(tx, 0.25, 0.0))
-
-    try:
-        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=0, noiseless=True, effects=APPLIED)
-        command = CommandInput(db)
-        summary = broadcast(rig, RigFramer(db), rig_bus, 0.12, clock=clock, sleep=sleep, command=command)
-        solenoid = db.get_message_by_name("RIG_Solenoid")
-        currents = []
-        while (msg := tcu.recv(timeout=0)) is not None:
-            if msg.arbitration_id == solenoid.frame_id:
-                currents.append(solenoid.decode(msg.data)["CurrentA"])
-    finally:
-        rig_bus.shutdown()
-        tcu.shutdown()
+    summary, currents = _broadcast_with_tcu(
+        db, 0.12, lambda n: corrupt(frame(tx, 0.3, 0.0)) if 50 <= n < 70 else frame(tx, 0.25, 0.0)
+    )
     assert summary.commands is not None
     assert summary.commands.crc_errors == 20 and summary.commands.timeouts == 1
     # Never the corrupted 0.3 A; 0 A from 4 ticks after the last good frame to the next good one.
