@@ -496,7 +496,8 @@ def _add_activity_command(
     which.add_argument(
         "--without",
         metavar="EFFECT[,EFFECT]",
-        help=f"switch these effects off ({', '.join(EFFECTS)}; docs/rig-realism.md); default: all on",
+        help="switch these effects off (driver, hysteresis, overshoot, friction, leakage, temperature, air: "
+        "docs/rig-realism.md); default: all on",
     )
     p.set_defaults(func=_cmd_activity)
 

@@ -304,3 +304,15 @@ def test_the_rig_switches_every_effect_of_the_actuator_by_its_name() -> None:
     for p in (rig.hydraulics_a, rig.hydraulics_b):
         assert set(hydraulics.effects_on(p)) == set(hydraulics.EFFECTS) - {"air", "overshoot"}
     assert hydraulics.effects_on(Rig(sc, params, effects=IDEAL).hydraulics_b) == ()
+
+
+def test_the_help_of_without_names_every_effect(capsys: pytest.CaptureFixture[str]) -> None:
+    # The command line lists the effects without importing the rig (its --help imports no
+    # numpy): the list must follow the rig's.
+    from clutch_gateway.plant.cli import main
+
+    for command, names in (("record", list(EFFECTS)), ("activity", list(hydraulics.EFFECTS))):
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        text = " ".join(capsys.readouterr().out.split())
+        assert f"({', '.join(names)}:" in text, command
