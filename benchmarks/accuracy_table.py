@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-SCENARIOS = ("step", "step-b", "sine", "shift-1-2")
+SCENARIOS = ("step", "step-b", "sine", "shift-1-2", "warm-up")
 MISMATCHES = (0.0, 0.05, 0.10)
 SEEDS = tuple(range(10))
 #: Seeds any tuning may look at; the others are reported apart.

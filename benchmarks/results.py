@@ -179,8 +179,10 @@ def activity(s: Settings) -> Product:
         ax.axvline(100 * report.threshold, color="k", ls=":", lw=1)
         ax.set_xscale("log")
         ax.set_xlabel("activity index [%] (log scale); dotted: threshold")
-        ax.set_title(f"{scenario}, clutch A: blue kept, orange dropped by the reduced model, grey constraint")
+        ax.set_title(f"{scenario}, clutch A")
         ax.grid(True, axis="x", alpha=0.3)
+    fig.suptitle("Fig. 5 activity index of the default actuator: blue kept by the UKF's reduced model, "
+                 "orange dropped, grey replaced by a constraint")
     name = _save(fig, s.out / "fig5_activity.png")
     lines += [f"![activity index]({name})", ""]
     return Product("activity", "\n".join(lines))
