@@ -71,6 +71,25 @@ def _add_model_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noiseless", action="store_true", help="ideal sensors: no noise")
 
 
+def _add_effect_arguments(g: argparse._ArgumentGroup, what: str, names: str) -> None:
+    """``--ideal`` or ``--without`` for ``what`` and its effect ``names`` (``effects.resolve_effects``).
+
+    The names are spelt out rather than imported: parsing the arguments imports no model.
+    """
+    which = g.add_mutually_exclusive_group()
+    which.add_argument(
+        "--ideal",
+        action="store_true",
+        default=None,
+        help=f"the ideal {what}: no effects (as before them, bit for bit)",
+    )
+    which.add_argument(
+        "--without",
+        metavar="EFFECT[,EFFECT]",
+        help=f"switch these effects off ({names}: docs/rig-realism.md); default: all on",
+    )
+
+
 def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
     """The rig's effects and driving condition (docs/rig-realism.md), over CLUTCH_PLANT_* and the scenario."""
     g = p.add_argument_group(
@@ -79,18 +98,11 @@ def _add_rig_arguments(p: argparse.ArgumentParser) -> None:
         "CLUTCH_PLANT_VEHICLE_MASS, CLUTCH_PLANT_GRADE, CLUTCH_PLANT_ENGINE_TORQUE_SCALE, then the "
         "scenario's [condition] table",
     )
-    which = g.add_mutually_exclusive_group()
-    which.add_argument(
-        "--ideal",
-        action="store_true",
-        default=None,
-        help="the ideal rig: no effects (the rig before them, bit for bit)",
-    )
-    which.add_argument(
-        "--without",
-        metavar="EFFECT[,EFFECT]",
-        help="switch these effects off (driver, hysteresis, overshoot, friction, leakage, temperature, air, "
-        "line, friction-temperature, drift: docs/rig-realism.md); default: all on",
+    _add_effect_arguments(
+        g,
+        "rig",
+        "driver, hysteresis, overshoot, friction, leakage, temperature, air, line, friction-temperature, "
+        "drift",
     )
     g.add_argument(
         "--condition",
@@ -486,19 +498,7 @@ def _add_activity_command(
         "precedence: these options, then CLUTCH_PLANT_IDEAL, CLUTCH_PLANT_WITHOUT; the supply and the kiss "
         "point are held constant (the rig's line and drift effects never run here)",
     )
-    which = g.add_mutually_exclusive_group()
-    which.add_argument(
-        "--ideal",
-        action="store_true",
-        default=None,
-        help="the ideal actuator: no effects (the model before them, bit for bit)",
-    )
-    which.add_argument(
-        "--without",
-        metavar="EFFECT[,EFFECT]",
-        help="switch these effects off (driver, hysteresis, overshoot, friction, leakage, temperature, air: "
-        "docs/rig-realism.md); default: all on",
-    )
+    _add_effect_arguments(g, "actuator", "driver, hysteresis, overshoot, friction, leakage, temperature, air")
     p.set_defaults(func=_cmd_activity)
 
 
