@@ -67,13 +67,14 @@ GUEST_PYTEST_ARGS = ("-p", "no:cacheprovider", "-rA", "--tb=short")
 HARNESS_TESTS = "test_guest_harness.py"
 #: The rig traffic the tests play with canplayer: log name -> ``clutch-plant record``
 #: arguments. The step scenario (3 s, clutch A's current 0 -> 0.3 A -> 0 at 1 s and 2 s)
-#: with ideal sensors: its currents are piecewise constant, so a gateway that takes its
-#: frames late or loses some still holds the same current values as one that takes them
-#: all on time (see test_gateway_vcan.py's replay test). Its first second, where any rig
-#: traffic will do.
+#: on the ideal rig with ideal sensors: its currents are piecewise constant (the default
+#: rig reports the coil's current, which ramps behind the driver's dead time and lag), so a
+#: gateway that takes its frames late or loses some still holds the same current values as
+#: one that takes them all on time (see test_gateway_vcan.py's replay test). Its first
+#: second, where any rig traffic will do.
 RIG_LOGS: dict[str, tuple[str, ...]] = {
-    "step": ("--scenario", "step", "--noiseless"),
-    "step-1s": ("--scenario", "step", "--noiseless", "--duration", "1"),
+    "step": ("--scenario", "step", "--noiseless", "--ideal"),
+    "step-1s": ("--scenario", "step", "--noiseless", "--ideal", "--duration", "1"),
 }
 #: Folder of the recorded logs: set for the guest's run, where recording would take minutes.
 RIG_LOGS_ENV = "CLUTCH_SOCKETCAN_RIG_LOGS"
