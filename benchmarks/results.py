@@ -122,7 +122,8 @@ def fig2(s: Settings) -> Product:
     ax.plot(currents, nominal / MPA, "k:", lw=1.5, label="TCU valve map K_v f(i) (observers.toml)")
     ax.set_xlabel("solenoid current [A]")
     ax.set_ylabel("settled pressure [MPa]")
-    ax.set_title(f"Fig. 2 static map: each current held {hold:g} s, swept up then down (default actuator, constant supply)")
+    ax.set_title(f"Fig. 2 static map: each current held {hold:g} s, swept up then down\n"
+                 "(default actuator, constant supply)")
     ax.grid(True, alpha=0.3)
     ax.legend()
     name = _save(fig, s.out / "fig2_static_map.png")
