@@ -62,6 +62,7 @@ from clutch_gateway.gateway.estimators.driveline_model import (
 from clutch_gateway.gateway.estimators.iss_design import PHASE_KEYS, check_stability, vertices
 from clutch_gateway.gateway.estimators.options import ISS_OPTIONS, OptionsSchema
 from clutch_gateway.gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
+from clutch_gateway.gateway.estimators.valve_std import ValveModelStd
 
 #: Largest speed magnitude taken from the bus, rad/s: the DBC's 16383.75 rpm. Finite but
 #: absurd readings are clipped to it so that phi (quadratic in w_e) stays finite.
@@ -74,14 +75,16 @@ CURRENT_LIMIT = 6.5535
 STATE_ROOM = 0.5e6
 
 
-def _std_by_phase(settings: ParameterSet) -> dict[Phase, float]:
-    valve = settings.scalar("std_valve_model")
+def _std_by_phase(settings: ParameterSet, prefix: str) -> dict[Phase, float]:
+    """The std of each phase whose estimate is not the valve model's alone, Pa.
+
+    ``prefix`` names the observer's own calibration of the speed phases (``""`` for the
+    ISS observer, ``"smo_large_"`` or ``"smo_small_"`` for the sliding-mode sets).
+    """
     return {
-        Phase.BEFORE: valve,
         Phase.FILL: settings.scalar("std_fill"),
-        Phase.TORQUE: settings.scalar("std_torque_phase"),
-        Phase.INERTIA: settings.scalar("std_inertia_phase"),
-        Phase.LOCKED: valve,
+        Phase.TORQUE: settings.scalar(f"{prefix}std_torque_phase"),
+        Phase.INERTIA: settings.scalar(f"{prefix}std_inertia_phase"),
     }
 
 
@@ -129,10 +132,11 @@ class SpeedObserver(Estimator):
         self.detector = ShiftPhaseDetector(PhaseThresholds.from_parameters(self.settings), self.model.i_1)
         self.speed_models: dict[Phase, SpeedModel] = {p: self.model.speed_model(p) for p in SPEED_PHASES}
         self.vertices = {p: vertices(self.model, p, self.settings) for p in SPEED_PHASES}
-        self._std = _std_by_phase(self.settings)
+        self._valve_std = ValveModelStd(self.settings)
         self._low = -STATE_ROOM
         self._high = self.pressure_max + STATE_ROOM
         self.options = self.option_schema.check(self.option_name, context.options)
+        self._std = _std_by_phase(self.settings, self.std_prefix())
         self.carry_offset = bool(self.options.get("carry_offset", True))
         self.offset_time_constant = self.settings.scalar("offset_filter_time_constant")
         self.phase = Phase.BEFORE
@@ -151,6 +155,7 @@ class SpeedObserver(Estimator):
             self._previous = (w_t, w_c)
             self._enter(Phase.BEFORE, w_t, w_c)
         phase = self.detector.update(u, w_t, w_c, dt)
+        valve_std = self._valve_std.update(inputs.current.value, dt)
         if phase is not self.phase:
             # Re-initialised on the previous tick's speeds, so that this tick's step still
             # takes in the speed change since then.
@@ -158,6 +163,7 @@ class SpeedObserver(Estimator):
             self.phase = phase
         if phase in (Phase.BEFORE, Phase.FILL):
             self.offset = 0.0
+        before = self.pressure
         n = max(1, math.ceil(dt / self.step_size - 1e-9))
         h = dt / n
         for _ in range(n):
@@ -174,7 +180,19 @@ class SpeedObserver(Estimator):
             self.offset = 0.0
             self._enter(self.phase, w_t, w_c)
             status = Status.DEGRADED
-        return StepOutput(self.pressure, self._std[self.phase], status)
+        if self.phase not in self._std:
+            std = self._valve_std.with_lag(valve_std, (self.pressure - before) / dt if dt > 0.0 else 0.0)
+        elif self._valve_std.transient_left > 0.0:
+            # The speed phases start from the valve model's estimate: its fill error stays
+            # in theirs until the speeds correct it, so the transient's std bounds theirs.
+            std = max(self._std[self.phase], valve_std)
+        else:
+            std = self._std[self.phase]
+        return StepOutput(self.pressure, std, status)
+
+    def std_prefix(self) -> str:
+        """Prefix of this observer's std parameters of the speed phases (see :func:`_std_by_phase`)."""
+        return ""
 
     def _clip(self, pressure: float) -> float:
         return min(max(pressure, self._low), self._high)

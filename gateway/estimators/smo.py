@@ -78,6 +78,10 @@ class SmoEstimator(SpeedObserver):
         self._p_hat = math.nan
         self._injection = 0.0
 
+    def std_prefix(self) -> str:
+        """The gain set's own std of the speed phases: ``smo_large_`` or ``smo_small_``."""
+        return f"smo_{self.options.get('gains', GAIN_SETS[0])}_"
+
     def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
         self._y = self.speed_models.get(phase)
         self._p_hat = self.pressure

@@ -151,6 +151,8 @@ class UkfSetup:
         Samples in the NIS window.
     nis_confidence, model_variance : float
         The window's confidence and the model's own PS4 error squared (MPa^2).
+    reported_model_variance : float
+        ``reported_model_std`` squared (MPa^2): added to P's p_c entry in the std sent.
     fit_samples, step_samples : int
         The kiss detector's samples before and from the step.
     kiss_threshold, kiss_stroke, kiss_watch_from, kiss_lead, kiss_detection_std : float
@@ -179,6 +181,7 @@ class UkfSetup:
     nis_window: int
     nis_confidence: float
     model_variance: float
+    reported_model_variance: float
     fit_samples: int
     step_samples: int
     kiss_threshold: float
@@ -221,6 +224,7 @@ class UkfSetup:
             frozen_samples=int(t.scalar("frozen_samples")),
             nis_window=max(1, round(context.nis_window * rate_hz)), nis_confidence=context.nis_confidence,
             model_variance=t.scalar("monitor_model_error") ** 2,
+            reported_model_variance=t.scalar("reported_model_std") ** 2,
             fit_samples=max(3, round(t.scalar("kiss_fit_window") * rate_hz)),
             step_samples=max(1, round(t.scalar("kiss_step_window") * rate_hz)),
             kiss_threshold=t.scalar("kiss_step_threshold"),
@@ -394,6 +398,7 @@ class CompiledBackend:
             "PRIOR_VAR": float(s.P0[_KISS, _KISS]), "THRESHOLD": s.kiss_threshold,
             "NIS_BOUND": chi2_quantile(s.nis_confidence, s.nis_window),
             "NIS_CLIP": chi2_quantile(s.nis_confidence, 1), "MODEL_STD": ModelEstimator.model_std,
+            "REPORT_VAR": s.reported_model_variance,
         }
         for name, value in scalars.items():
             fb[k.FLOAT_FIELDS[name]] = value

@@ -206,7 +206,8 @@ class FilterpyBackend:
         if self.supervisor.watch(self.innovation, self.innovation_variance, f.x, held, dt, sampled, frozen):
             return self._enter_fallback()
         status = self.supervisor.status(flagged)
-        return StepOutput(clutch_pressure(f.x) * PA_PER_MPA, std * PA_PER_MPA, status)
+        reported = math.sqrt(std * std + self._setup.reported_model_variance)
+        return StepOutput(clutch_pressure(f.x) * PA_PER_MPA, reported * PA_PER_MPA, status)
 
     def _filter_step(self, held: float, dt: float, z: float | None) -> bool:
         """Predict with ``held`` over ``dt``, update with ``z`` (MPa) unless None or gated.

@@ -79,7 +79,7 @@ _FO = _offsets(
     # constants
     "C_SIGMA R GATE FLOOR CONVERGED MAX_TRACE MODEL_VAR FILL_MIN FILL_MAX KISS_MIN KISS_MAX "
     "STROKE WATCH_FROM REARM_BELOW LEAD GAIN_MAX DETECTION_VAR PRIOR_VAR THRESHOLD NIS_BOUND "
-    "NIS_CLIP MODEL_STD WM WC QD X0 P0 LOWER UPPER SCALE "
+    "NIS_CLIP MODEL_STD REPORT_VAR WM WC QD X0 P0 LOWER UPPER SCALE "
     # scalar state
     "PREV_CURRENT INNOVATION INNOVATION_VAR HOLD TRUSTED_VAR FALLBACK_VAR NIS_TOTAL REPEAT_LAST "
     "HEIGHT RISE MISFIT "
@@ -117,6 +117,7 @@ F_STROKE, F_WATCH_FROM, F_REARM_BELOW, F_LEAD, F_GAIN_MAX = (_FO[k] for k in (
     "STROKE", "WATCH_FROM", "REARM_BELOW", "LEAD", "GAIN_MAX"))
 F_DETECTION_VAR, F_PRIOR_VAR, F_THRESHOLD, F_NIS_BOUND, F_NIS_CLIP, F_MODEL_STD = (_FO[k] for k in (
     "DETECTION_VAR", "PRIOR_VAR", "THRESHOLD", "NIS_BOUND", "NIS_CLIP", "MODEL_STD"))
+F_REPORT_VAR = _FO["REPORT_VAR"]
 F_WM, F_WC, F_QD, F_X0, F_P0, F_LOWER, F_UPPER, F_SCALE = (_FO[k] for k in (
     "WM", "WC", "QD", "X0", "P0", "LOWER", "UPPER", "SCALE"))
 F_PREV_CURRENT, F_INNOVATION, F_INNOVATION_VAR, F_HOLD = (_FO[k] for k in (
@@ -887,7 +888,7 @@ def _judge(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt: floa
     pressure = x[CLUTCH]
     if x[_PISTON] <= AT_STOP:
         pressure = min(x[CLUTCH], x[OUTPUT])
-    return pressure * _PA_PER_MPA, std * _PA_PER_MPA, status, False
+    return pressure * _PA_PER_MPA, math.sqrt(std * std + fb[F_REPORT_VAR]) * _PA_PER_MPA, status, False
 
 
 class KernelState:

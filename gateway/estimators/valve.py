@@ -34,6 +34,7 @@ from clutch_gateway.gateway.estimators.base import (
 from clutch_gateway.gateway.estimators.driveline_model import DrivelineModel, default_parameters
 from clutch_gateway.gateway.estimators.iss import CURRENT_LIMIT
 from clutch_gateway.gateway.estimators.options import NO_OPTIONS, OptionsSchema
+from clutch_gateway.gateway.estimators.valve_std import ValveModelStd
 
 
 class ValveEstimator(Estimator):
@@ -50,7 +51,8 @@ class ValveEstimator(Estimator):
     model : DrivelineModel, optional
         Nominal model with the valve map; the shipped one by default.
     settings : ParameterSet, optional
-        Observer settings (the reported std); the shipped ``observers.toml`` by default.
+        Observer settings (the reported std, :class:`ValveModelStd`); the shipped
+        ``observers.toml`` by default.
 
     Raises
     ------
@@ -75,15 +77,18 @@ class ValveEstimator(Estimator):
         if not abs(1.0 - self.step_size / self.model.valve_time_constant) < 1.0:
             raise ConfigError(f"valve: {rate_hz:g} Hz is too slow for tau_v = "
                               f"{self.model.valve_time_constant:g} s (forward Euler needs T_s < 2 tau_v)")
-        self.std = settings.scalar("std_valve_model")
+        self.std = ValveModelStd(settings)
         self.pressure = math.nan
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         u = min(max(inputs.current.value, 0.0), CURRENT_LIMIT)
         if not math.isfinite(self.pressure):
             self.pressure = self.model.valve_target(u)
+        before = self.pressure
         n = max(1, math.ceil(dt / self.step_size - 1e-9))
         for _ in range(n):
             self.pressure += dt / n * self.model.valve_rate(self.pressure, u)
-        return StepOutput(self.pressure, self.std)
+        base = self.std.update(inputs.current.value, dt)
+        rate = (self.pressure - before) / dt if dt > 0.0 else 0.0
+        return StepOutput(self.pressure, self.std.with_lag(base, rate))
 

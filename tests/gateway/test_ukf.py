@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from types import MappingProxyType
 
@@ -15,6 +16,7 @@ from clutch_gateway.dbc import load_database
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.core import GatewayCore, estimator_context
 from clutch_gateway.gateway.errors import ConfigError
+from clutch_gateway.gateway.estimators.actuator_model import CLUTCH
 from clutch_gateway.gateway.estimators.base import (
     ClutchInputs,
     Estimator,
@@ -369,3 +371,30 @@ def test_divergence_reaches_the_bus_as_invalid_and_counted_never_as_an_exception
     assert core.counts().reinits == 1 and core.counts().estimator_errors == 0 and not core.faults
     last = [health.decode(m.data) for m in sent if m.arbitration_id == health.frame_id][-1]
     assert last["Reinits"] == 1
+
+
+@pytest.mark.parametrize("backend", ["compiled", "filterpy"])
+def test_the_std_sent_adds_the_model_error_to_the_covariance(backend: str) -> None:
+    # The filter's own covariance knows only its noises; the std a TCU receives carries the
+    # calibrated model error on top (ukf.toml reported_model_std), in both backends alike.
+    est = UkfEstimator("A", 1000.0, config(backend=backend))
+    model_std = est.tuning.scalar("reported_model_std")
+    assert model_std > 0.0
+    rng = np.random.default_rng(11)
+    for k in range(300):
+        out = est.step(inputs(0.3, 1.2e6 + float(rng.normal(0.0, 3e3))), 1.0 + k * 1e-3)
+        p_cc = float(est.filter.P[CLUTCH, CLUTCH]) * 1e12
+        assert out.std == pytest.approx(math.sqrt(p_cc + (model_std * 1e6) ** 2), rel=1e-9)
+
+
+@pytest.mark.parametrize("backend", ["compiled", "filterpy"])
+def test_the_model_error_in_the_std_sent_does_not_hold_the_filter_in_init(backend: str) -> None:
+    # With a reported model error above converged_std the std sent never falls below it:
+    # the filter must still leave init on its own covariance.
+    est = UkfEstimator("A", 1000.0, config(backend=backend, reported_model_std=0.08))
+    assert est.tuning.scalar("converged_std") < 0.08
+    rng = np.random.default_rng(12)
+    for k in range(300):
+        out = est.step(inputs(0.3, 1.2e6 + float(rng.normal(0.0, 3e3))), 1.0 + k * 1e-3)
+    assert out.status is Status.OK
+    assert out.std > 0.08e6
