@@ -57,7 +57,8 @@ def speeds(log: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return a[:, 0], a[:, 1], a[:, 2]
 
 
-def shift_phase_windows(log: Path, phases: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+def shift_phase_windows(log: Path,
+                        phases: Mapping[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
     """``phases`` with ``torque``, ``inertia`` and ``locked`` moved to where the log's shift had them.
 
     ``phases`` must hold ``fill_b``, ``torque``, ``inertia`` and ``locked`` (the shift

@@ -29,7 +29,7 @@ def windows() -> ModuleType:
 
 
 def _write_shift(path: Path, *, start: float | None, lock: float) -> None:
-    """Speed frames at 100 Hz: first gear (ratio 1.6) until ``start``, then slip closing linearly to ``lock``."""
+    """Speed frames at 100 Hz: first gear (ratio 1.6) until ``start``, then the slip closes linearly."""
     message = load_database().get_message_by_name("RIG_Speeds")
     w_c = 150.0
     with can.Logger(str(path)) as log:
