@@ -14,8 +14,9 @@ Usage::
     .venv/bin/python benchmarks/bench_observers.py --model-errors        # bounds for observers.toml
 
 ``--model-errors`` prints the model-error figures the ISS design uses (``observers.toml``):
-the RMS of dy/dt - phi - g P_B per phase on the rig's noiseless truth (the paper's bound
-"from numerous simulations"), and the RMS error of the valve model in the inertia window.
+the RMS and the supremum of dy/dt - phi - g P_B per phase on the rig's noiseless truth (the
+paper's bound "from numerous simulations" is the supremum), and the RMS and peak error of the
+valve model in the inertia window.
 """
 
 from __future__ import annotations
@@ -262,6 +263,7 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
     sc = load_scenario(SCENARIO)
     ci = CHANNEL_INDEX
     speed_rms: dict[Phase, list[float]] = {p: [] for p in SPEED_PHASES}
+    speed_sup: dict[Phase, list[float]] = {p: [] for p in SPEED_PHASES}
     for seed in seeds:
         rig = Rig(sc, load_parameter_sets(), seed=seed, mismatch=mismatch, noiseless=True)
         block = rig.run(round(sc.duration / 1e-3))
@@ -285,16 +287,24 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
                 for i in np.flatnonzero(masks[phase])
             ]
             speed_rms[phase].append(float(np.sqrt(np.mean(np.square(res)))))
-    valve_rms = []
+            speed_sup[phase].append(float(np.max(np.abs(res))))
+    valve_rms, valve_sup = [], []
     for seed in seeds:
         log = record_log(work / f"model_errors_s{seed}.log", mismatch, seed)
         traces = replay_log(log, {"valve": RUNS["valve"]})
-        valve_rms.append(window_errors(traces["valve"], sc.phases["inertia"]).rms * 1e6)
+        errors = window_errors(traces["valve"], sc.phases["inertia"])
+        valve_rms.append(errors.rms * 1e6)
+        valve_sup.append(errors.peak * 1e6)
     for phase in SPEED_PHASES:
         print(
             f"{phase.name.lower()}: RMS of dy/dt - phi - g P_B per seed "
             + ", ".join(f"{v:.1f}" for v in speed_rms[phase])
             + f" rad/s^2; over seeds {np.sqrt(np.mean(np.square(speed_rms[phase]))):.1f}"
+        )
+        print(
+            f"{phase.name.lower()}: supremum of |dy/dt - phi - g P_B| per seed "
+            + ", ".join(f"{v:.1f}" for v in speed_sup[phase])
+            + f" rad/s^2; over seeds {max(speed_sup[phase]):.1f}"
         )
     delta = float(np.sqrt(np.mean(np.square(valve_rms))))
     print(
@@ -302,6 +312,13 @@ def model_errors(mismatch: float, seeds: Sequence[int], work: Path) -> None:
         + ", ".join(f"{v / 1e3:.1f}" for v in valve_rms)
         + f" kPa; over seeds {delta / 1e3:.1f} kPa -> dbar_P = delta/tau_v = "
         f"{delta / dm.valve_time_constant:.4g} Pa/s"
+    )
+    sup = max(valve_sup)
+    print(
+        "valve model peak error in the inertia window per seed "
+        + ", ".join(f"{v / 1e3:.1f}" for v in valve_sup)
+        + f" kPa; supremum over seeds {sup / 1e3:.1f} kPa -> dbar_P = delta/tau_v = "
+        f"{sup / dm.valve_time_constant:.4g} Pa/s"
     )
 
 
