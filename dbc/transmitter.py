@@ -89,6 +89,8 @@ class Transmitter:
         # A signal whose raw value could be negative (offset above its minimum) or a
         # payload wider than the word takes the codec's path for every frame.
         self._compiled = self.length <= _WORD_BYTES and bool(np.all(self._plan[:, 0] >= self._plan[:, 2]))
+        self._counter_start = self.codec.counter_start
+        self._data_id = self.codec.data_id
         self.counter = 0
         self.clamped = 0
 
@@ -134,13 +136,12 @@ class Transmitter:
             return self._pack_clamped(values)
         # The common case, every value in range, in one compiled call (the 1 kHz estimate
         # frames: a third of the cost of the same in Python).
-        codec = self.codec
         sealed, word = _seal_in_range(
             self._plan,
             tuple(map(float, values)),
-            (self.counter % COUNTER_MODULO) << codec.counter_start,
+            (self.counter % COUNTER_MODULO) << self._counter_start,
             self.length,
-            codec.data_id,
+            self._data_id,
         )
         if not sealed:
             return self._pack_clamped(values)

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -92,6 +92,8 @@ _E2E_OK, _E2E_INITIAL, _E2E_OK_SOME_LOST = E2EStatus.OK, E2EStatus.INITIAL, E2ES
 _ACCEPTED = FrameKind.ACCEPTED
 _NAN = math.nan
 _REJECTED = FrameKind.REJECTED
+#: Builds a named tuple from a tuple of its fields: what its constructor does, without the call.
+_new = tuple.__new__
 
 
 class _Unpacker:
@@ -302,17 +304,44 @@ class InputMonitor:
         state, age = self.state(st, now)
         return Measurement(st.values[i] if state is not InputState.INVALID else math.nan, state, age)
 
+    def value_reader(self, signals: Sequence[tuple[str, str]]) -> Callable[[float], list[float]]:
+        """A function of ``now`` giving each ``(message, signal)``'s :meth:`measurement` value at ``now``.
+
+        The values alone, without building a :class:`Measurement` for each (what a
+        replay records of every tick): NaN where the measurement's state is invalid.
+
+        Raises
+        ------
+        KeyError
+            If the gateway does not consume one of the signals.
+        """
+        plan = tuple(self._index[key] for key in signals)
+
+        def read(now: float) -> list[float]:
+            # self.state(st, now) is invalid exactly when the message was never accepted
+            # or is two timeouts old (the STALE test below, not passed): only that matters here.
+            out = []
+            for st, i in plan:
+                last = st.last_accepted
+                valid = last is not None and now - last < 2.0 * st.timeout - TIME_TOLERANCE
+                out.append(st.values[i] if valid else _NAN)
+            return out
+
+        return read
+
     def clutch_inputs(self, clutch: str, now: float) -> ClutchInputs:
         """The zero-order hold of clutch ``clutch``'s inputs at ``now``."""
         if self._held_at != now:
             self._hold(now)
         held = self._held
         a, b, c, d, e = self._clutch_slots[clutch]
-        return ClutchInputs(clutch, held[a], held[b], held[c], held[d], held[e])
+        # tuple.__new__ is what the named tuple's own constructor calls, less its Python frame.
+        return _new(ClutchInputs, (clutch, held[a], held[b], held[c], held[d], held[e]))
 
     def _hold(self, now: float) -> None:
         """Judge every input of the clutches at ``now``, each message once."""
         held: list[Measurement] = []
+        append = held.append
         max_bad = self.max_bad_counters
         for st, signals in self._hold_plan:
             # self.state(st, now), inlined: four messages every tick.
@@ -329,10 +358,13 @@ class InputMonitor:
                 else:
                     state = _INVALID
             if state is _INVALID:
-                held.extend([Measurement(_NAN, state, age)] * len(signals))
+                invalid = _new(Measurement, (_NAN, state, age))
+                for _ in signals:
+                    append(invalid)
             else:
                 values = st.values
-                held.extend([Measurement(values[i], state, age) for i in signals])
+                for i in signals:
+                    append(_new(Measurement, (values[i], state, age)))
         self._held = held
         self._held_at = now
 

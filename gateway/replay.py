@@ -237,10 +237,10 @@ def replay(
     next_tick_ns = 0
     latest_ns = -1
 
-    measurement = core.inputs.measurement
     last = core.last_estimates
-    # Per clutch: its columns and the pressure message whose PS3 and PS4 it records.
-    columns = [(c, f"RIG_Pressures{c}", s.floats, s.codes) for c, s in kept.items()]
+    # Per clutch: its columns; read_pressures gives the PS3 and PS4 of each, in that order.
+    columns = [(c, s.floats, s.codes) for c, s in kept.items()]
+    read_pressures = core.inputs.value_reader([(f"RIG_Pressures{c}", s) for c in kept for s in ("PS3", "PS4")])
     on_frame = core.on_frame
     write = writer.on_message_received if writer is not None else None
 
@@ -257,11 +257,12 @@ def replay(
                 for m in sent:
                     m.timestamp = stamp
                     write(m)
-            for clutch, message, (t_, ps3, ps4, p, sd), (st, src) in columns:
+            pressures = read_pressures(now) if columns else ()
+            for j, (clutch, (t_, ps3, ps4, p, sd), (st, src)) in enumerate(columns):
                 e = last[clutch]
                 t_.append(stamp)
-                ps3.append(measurement(message, "PS3", now).value)
-                ps4.append(measurement(message, "PS4", now).value)
+                ps3.append(pressures[2 * j])
+                ps4.append(pressures[2 * j + 1])
                 p.append(e.pressure)
                 sd.append(e.std)
                 st.append(e.status)

@@ -83,6 +83,31 @@ def test_the_held_inputs_are_each_sources_measurement(
                 assert m.value == want.value or (math.isnan(m.value) and math.isnan(want.value))
 
 
+@pytest.mark.parametrize("silence", [0, 3, 12, 30])
+def test_the_value_reader_gives_each_measurements_value(
+    db: cantools.database.can.Database, rig: RigFrames, silence: int
+) -> None:
+    # What a replay records of every tick: through OK, stale and invalid (never seen,
+    # then silent), and a counter score at its limit, the values measurement() gives.
+    mon = _monitor(db, timeout_periods=2, max_bad=1)
+    signals = [(m, s) for m in RIG_INPUTS for s in RIG_INPUTS[m]]
+    read = mon.value_reader(signals)
+    assert all(math.isnan(v) for v in read(0.5))
+    for k in range(20 + silence):
+        t = 1.0 + k * 1e-3
+        frames = rig.tick(k, t) if k < 20 else [rig.frame("RIG_Solenoid", t + 5e-5)]
+        if k == 10:
+            frames.append(rig.frame("RIG_Speeds", t + 4e-4, counter=0))
+        for msg in frames:
+            mon.on_frame(msg, msg.timestamp)
+        now = t + 5e-4
+        want = [mon.measurement(m, s, now).value for m, s in signals]
+        got = read(now)
+        assert len(got) == len(want)
+        for g, w in zip(got, want, strict=True):
+            assert g == w or (math.isnan(g) and math.isnan(w)), k
+
+
 def test_values_are_held_in_si_units(db: cantools.database.can.Database, rig: RigFrames) -> None:
     mon = _monitor(db)
     for msg in rig.tick(0, 1.0):
