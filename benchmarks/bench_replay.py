@@ -18,7 +18,9 @@ Records ``--seconds`` of the scenario as ``clutch-plant record --scenario S --du
 Each replay is printed with its ratio to the floor against the target (at most 2x the
 floor, issue 13). ``--formats`` repeats the floor, the reading and the ``model`` replay
 for the log converted to each format (the ``ukf`` replay runs on the ``.log`` only).
-Timings on a shared machine are noisy: compare the ratios of one run. Asserts nothing.
+Timings on a shared machine are noisy: compare the ratios of one run; the CPU times
+(this process's, of the fastest run) and the load average, printed before and after,
+say how busy the machine was. Asserts nothing.
 """
 
 from __future__ import annotations
@@ -42,13 +44,22 @@ from clutch_gateway.plant.recorder import record_scenario
 TARGET = 2.0
 
 
-def _best(repeat: int, run: Callable[[], object]) -> float:
+def _best(repeat: int, run: Callable[[], object]) -> tuple[float, float]:
+    """The fastest of ``repeat`` runs: its wall time and this process's CPU time, s."""
     times = []
     for _ in range(repeat):
-        started = time.perf_counter()
+        started, cpu = time.perf_counter(), time.process_time()
         run()
-        times.append(time.perf_counter() - started)
+        times.append((time.perf_counter() - started, time.process_time() - cpu))
     return min(times)
+
+
+def _load() -> str:
+    """The load average over 1, 5 and 15 min (Linux), or a dash."""
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "-"
 
 
 def _read(path: Path) -> None:
@@ -97,25 +108,29 @@ def main() -> None:
             path = log if suffix == ".log" else Path(tmp) / f"bench{suffix}"
             if suffix != ".log":
                 _convert(log, path)
-            floor = _best(args.repeat, partial(_read_decode, path))
-            read = _best(args.repeat, partial(_read, path))
-            frames = _best(args.repeat, partial(_frames, path))
+            print(f"load average {_load()}")
+            floor, floor_cpu = _best(args.repeat, partial(_read_decode, path))
+            read, _ = _best(args.repeat, partial(_read, path))
+            frames, _ = _best(args.repeat, partial(_frames, path))
             tag = f"[{suffix}]"
-            print(f"{tag} floor, python-can read + cantools decode: {floor:7.2f} s")
+            print(f"{tag} floor, python-can read + cantools decode: {floor:7.2f} s (CPU {floor_cpu:.2f} s)")
             print(f"{tag}   python-can read alone:        {read:7.2f} s  ({read / floor:.2f}x floor)")
             print(f"{tag}   LogFrames (the replay's input): {frames:7.2f} s  ({frames / floor:.2f}x floor)")
             estimators = ("ukf", "model") if suffix == ".log" else ("model",)
             for estimator in estimators:
                 config = load_config({"estimator": estimator, "rate_hz": 1000.0}, {}, None)
                 out = Path(tmp) / f"out.{estimator}{suffix}"
+                cpu = time.process_time()
                 result = replay(path, out, config)
+                cpu = time.process_time() - cpu
                 ratio = result.wall_time / floor
                 verdict = "within" if ratio <= TARGET else "above"
                 print(
                     f"{tag} replay, both clutches {estimator}, --out {suffix}: {result.wall_time:7.2f} s, "
                     f"{result.speed_factor:.1f}x real time, {ratio:.2f}x floor "
-                    f"({verdict} the {TARGET:g}x target)"
+                    f"({verdict} the {TARGET:g}x target); CPU {cpu:.2f} s, {cpu / floor_cpu:.2f}x the floor's"
                 )
+            print(f"load average {_load()}")
 
 
 if __name__ == "__main__":

@@ -28,13 +28,29 @@ from __future__ import annotations
 import math
 
 
+#: ``chi2.ppf(confidence, dof)`` of the default configuration's monitors, as scipy gives them
+#: (``repr`` of its floats: the same bits): the default confidence over one sample (the
+#: clip) and over the default window at 1 kHz and at 100 Hz. A start-up that builds only
+#: those then does not import ``scipy.special`` (about 0.1 s of a replay's second); the
+#: tests hold each to scipy's value, bit for bit.
+_PRECOMPUTED: dict[tuple[float, int], float] = {
+    (0.9999, 1): 15.136705226623606,
+    (0.9999, 10): 35.564013941952396,
+    (0.9999, 100): 161.31865695904807,
+}
+
+
 def chi2_quantile(probability: float, dof: int) -> float:
     """``scipy.stats.chi2.ppf(probability, dof)``, without importing ``scipy.stats``.
 
     It is the function ``chi2.ppf`` itself evaluates, ``2 gammaincinv(dof / 2, probability)``,
     so the numbers are the same to the bit; ``scipy.stats`` takes about a second to import
-    (``scipy.special`` a third of that, and only when a monitor is built).
+    (``scipy.special`` a third of that, and only when a monitor is built). The values of
+    the default configuration are :data:`_PRECOMPUTED`, scipy's own.
     """
+    known = _PRECOMPUTED.get((probability, dof))
+    if known is not None:
+        return known
     from scipy.special import gammaincinv
 
     return float(2.0 * gammaincinv(0.5 * dof, probability))

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from clutch_gateway.gateway.estimators import monitor
 from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter, chi2_quantile
 
 
@@ -23,6 +26,27 @@ def test_the_quantile_without_scipy_stats_is_chi2_ppf_to_the_bit(confidence: flo
     # scipy.special.chdtri(n, 1 - c) differs from chi2.ppf in the last bits for a fifth of these.
     for dof in [*range(1, 301), 1000, 2000]:
         assert chi2_quantile(confidence, dof) == float(chi2.ppf(confidence, dof))
+
+
+def test_the_precomputed_quantiles_are_scipys_to_the_bit() -> None:
+    assert monitor._PRECOMPUTED
+    for (confidence, dof), value in monitor._PRECOMPUTED.items():
+        assert value == float(chi2.ppf(confidence, dof)), (confidence, dof)
+
+
+def test_the_default_configuration_builds_without_scipy_special() -> None:
+    # Start-up: the default gateway's monitors take precomputed quantiles, so building
+    # its core (both clutches' UKFs) imports no scipy.special.
+    code = (
+        "import sys\n"
+        "from clutch_gateway.dbc import load_database\n"
+        "from clutch_gateway.gateway.config import load_config\n"
+        "from clutch_gateway.gateway.core import GatewayCore\n"
+        "core = GatewayCore(load_database(), load_config({}, {}, None))\n"
+        "print(sorted(core.estimators), 'scipy.special' in sys.modules)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split("\n")[0] == "['A', 'B'] False"
 
 
 def test_the_window_sums_the_last_n_clipped_samples() -> None:
