@@ -27,6 +27,10 @@ from clutch_gateway.dbc.e2e import COUNTER_MODULO, CRC_INIT, CRC_TABLE, CRC_XOR_
 
 #: Longest payload :func:`_seal_in_range` packs: its word is 64 bits.
 _WORD_BYTES = 8
+#: Values :func:`_seal_in_range` takes, the unused ones zero: one tuple type, so one
+#: compiled specialisation for every message (numba's cache loads each of them at start-up,
+#: some 10 ms apiece), where a tuple of each message's own length needs one per length.
+_SEAL_WIDTH = 8
 
 
 @njit(cache=True, error_model="numpy")
@@ -34,13 +38,14 @@ def _seal_in_range(plan, values, counter_word, length, data_id_):  # type: ignor
     """``(True, word)``: the sealed payload of ``values`` by ``plan``; ``(False, 0)`` if one is out of range.
 
     ``plan`` holds one row ``(min, max, offset, scale, start bit)`` per data signal,
-    ``values`` their physical values, ``counter_word`` the counter in place. The
+    ``values`` their physical values (the first ``len(plan)`` of them: the tuple is
+    padded to :data:`_SEAL_WIDTH`), ``counter_word`` the counter in place. The
     arithmetic is :meth:`~clutch_gateway.dbc.codec.MessageCodec.encode_values`' (numba's
     ``round`` rounds half to even, as Python's does), so the same bytes; a value outside
     its range, or NaN, leaves the clamping and the refusal to the caller.
     """
     word = np.uint64(counter_word)
-    for i in range(len(values)):
+    for i in range(plan.shape[0]):
         v = values[i]
         if not plan[i, 0] <= v <= plan[i, 1]:
             return False, np.uint64(0)
@@ -88,7 +93,12 @@ class Transmitter:
         ).reshape(-1, 5)
         # A signal whose raw value could be negative (offset above its minimum) or a
         # payload wider than the word takes the codec's path for every frame.
-        self._compiled = self.length <= _WORD_BYTES and bool(np.all(self._plan[:, 0] >= self._plan[:, 2]))
+        self._compiled = (
+            self.length <= _WORD_BYTES
+            and len(self._plan) <= _SEAL_WIDTH
+            and bool(np.all(self._plan[:, 0] >= self._plan[:, 2]))
+        )
+        self._pad = (0.0,) * (_SEAL_WIDTH - len(self._plan))
         self._counter_start = self.codec.counter_start
         self._data_id = self.codec.data_id
         self.counter = 0
@@ -138,7 +148,7 @@ class Transmitter:
         # frames: a third of the cost of the same in Python).
         sealed, word = _seal_in_range(
             self._plan,
-            tuple(map(float, values)),
+            (*map(float, values), *self._pad),
             (self.counter % COUNTER_MODULO) << self._counter_start,
             self.length,
             self._data_id,

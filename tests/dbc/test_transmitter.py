@@ -9,7 +9,7 @@ from cantools.autosar.end_to_end import check_profile2_crc, compute_profile2_crc
 
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.e2e import counter_of, data_id
-from clutch_gateway.dbc.transmitter import Transmitter
+from clutch_gateway.dbc.transmitter import Transmitter, _seal_in_range
 from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
 
 ESTIMATE = "TCU_EstimateA"
@@ -173,3 +173,16 @@ def test_pack_values_rounds_half_steps_as_the_codec_does(db: cantools.database.c
             counter = tx.counter
             assert tx.pack_values(values) == codec.encode_values(values, counter), (msg.name, values)
         assert tx.clamped == 0
+
+
+def test_every_message_seals_through_one_compiled_specialisation(db: cantools.database.can.Database) -> None:
+    # Start-up: numba's cache loads each specialisation on its own, so messages of two to
+    # five signals must not each make one. Every message's in-range frame, once.
+    sealed = 0
+    for msg in db.messages:
+        tx = Transmitter(msg)
+        if tx._compiled:
+            tx.pack_values([lo for lo, _ in (tx.ranges[n] for n in tx.signal_names)])
+            sealed += 1
+    assert sealed > 1
+    assert len({len(sig[1]) for sig in _seal_in_range.signatures}) == 1
