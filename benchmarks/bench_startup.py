@@ -7,7 +7,11 @@ Usage::
 Times, as separate processes, each ``--runs`` times, and prints the median and the
 fastest: ``python -c pass`` (the interpreter's own start, the floor), ``clutch-plant
 --help``, ``clutch-gateway --help``, and ``clutch-gateway -q replay`` of a 0.1 s ``step``
-log recorded first, with numba's cache filled by a first replay. Then what the replay's
+log recorded first, with numba's cache filled by a first replay, and the floor under
+that replay: a process that imports what it cannot do without (numpy, numba, cantools,
+python-can) and calls one trivial numba function from numba's cache (numba then loads
+its own implementations, and checks for a BLAS by importing ``scipy.linalg``, whatever
+the function). Then what the replay's
 start-up imports cost, from ``python -X importtime`` (cumulative per module: those
 import each other, so they overlap). ``--cold`` also times one ``clutch-plant record``
 and one replay with an empty ``NUMBA_CACHE_DIR``, and shows the notes they printed.
@@ -38,6 +42,17 @@ IMPORTS = (
     "clutch_gateway.gateway.replay",
     "clutch_gateway.gateway.estimators.ukf",
 )
+
+#: A module of one trivial compiled function, cached: the floor's numba call.
+FLOOR_MODULE = """from numba import njit
+
+
+@njit(cache=True)
+def one(x):
+    return x + 1.0
+"""
+#: The floor: the imports a replay cannot do without, then that function from the cache.
+FLOOR = "import sys; sys.path.insert(0, {path!r}); import numpy, cantools, can, floor_module; floor_module.one(1.0)"
 
 
 def tool(name: str) -> list[str]:
@@ -93,10 +108,15 @@ def main() -> None:
         replay = [*tool("clutch-gateway"), "-q", "replay", str(log)]
         timed(record, env)
         timed(replay, env)
+        (Path(tmp) / "floor_module.py").write_text(FLOOR_MODULE)
+        floor_env = {**env, "NUMBA_CACHE_DIR": str(Path(tmp) / "floor-cache")}
+        floor = [sys.executable, "-c", FLOOR.format(path=tmp)]
+        timed(floor, floor_env)
         median_of("python -c pass", [sys.executable, "-c", "pass"], env, args.runs)
         median_of("clutch-plant --help", [*tool("clutch-plant"), "--help"], env, args.runs)
         median_of("clutch-gateway --help", [*tool("clutch-gateway"), "--help"], env, args.runs)
         median_of("clutch-gateway replay (0.1 s log)", replay, env, args.runs)
+        median_of("floor: imports, 1 cached numba call", floor, floor_env, args.runs)
         found = import_times(["-m", "clutch_gateway.gateway", "-q", "replay", str(log)], env)
         print("replay's imports, cumulative: " + ", ".join(f"{m} {s:.2f} s" for m, s in found.items()))
         if args.cold:
