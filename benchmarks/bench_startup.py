@@ -52,7 +52,10 @@ def one(x):
     return x + 1.0
 """
 #: The floor: the imports a replay cannot do without, then that function from the cache.
-FLOOR = "import sys; sys.path.insert(0, {path!r}); import numpy, cantools, can, floor_module; floor_module.one(1.0)"
+FLOOR = (
+    "import sys; sys.path.insert(0, {path!r}); "
+    "import numpy, cantools, can, floor_module; floor_module.one(1.0)"
+)
 
 
 def tool(name: str) -> list[str]:

@@ -240,7 +240,8 @@ def replay(
     last = core.last_estimates
     # Per clutch: its columns; read_pressures gives the PS3 and PS4 of each, in that order.
     columns = [(c, s.floats, s.codes) for c, s in kept.items()]
-    read_pressures = core.inputs.value_reader([(f"RIG_Pressures{c}", s) for c in kept for s in ("PS3", "PS4")])
+    pressures_of = [(f"RIG_Pressures{c}", s) for c in kept for s in ("PS3", "PS4")]
+    read_pressures = core.inputs.value_reader(pressures_of)
     on_frame = core.on_frame
     write = writer.on_message_received if writer is not None else None
 

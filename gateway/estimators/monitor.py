@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import math
 
-
 #: ``chi2.ppf(confidence, dof)`` of the default configuration's monitors, as scipy gives them
 #: (``repr`` of its floats: the same bits): the default confidence over one sample (the
 #: clip) and over the default window at 1 kHz and at 100 Hz. A start-up that builds only
