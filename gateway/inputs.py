@@ -318,8 +318,8 @@ class InputMonitor:
         plan = tuple(self._index[key] for key in signals)
 
         def read(now: float) -> list[float]:
-            # self.state(st, now) is invalid exactly when the message was never accepted
-            # or is two timeouts old (the STALE test below, not passed): only that matters here.
+            # measurement() gives NaN exactly when the state is invalid: never accepted, or
+            # accepted two timeouts ago or more (a counter score only makes a message stale).
             out = []
             for st, i in plan:
                 last = st.last_accepted
