@@ -626,7 +626,7 @@ def initial_state(p: np.ndarray) -> np.ndarray:
     return x
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def pilot_target(current: float, p: np.ndarray) -> float:
     """Static solenoid map f(i) in Pa, linear between breakpoints and held at the ends."""
     n = int(p[_NMAP])
@@ -670,7 +670,7 @@ def rhs(x: np.ndarray, u: np.ndarray, p: np.ndarray) -> np.ndarray:
     return dx
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _openings(xv: float, p: np.ndarray) -> tuple[float, float]:
     """Open lengths (m) of the inlet and exhaust metering edges at spool position ``xv``."""
     return max(xv - p[_XOL], 0.0), max(-xv - p[_XOL], 0.0)
@@ -680,7 +680,7 @@ def _openings(xv: float, p: np.ndarray) -> tuple[float, float]:
 _EDGE = 2.0 / math.sqrt(5.0)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _friction_level(vv: float, p: np.ndarray) -> float:
     """Friction level in N at spool velocity ``vv``, ``F_c + (F_s - F_c) exp(-(v/v_s)^2)``."""
     r = vv / p[_VS]
@@ -710,7 +710,7 @@ def spool_friction(xv: float, vv: float, anchor: float, p: np.ndarray) -> float:
     return _presliding(xv, vv, anchor, _friction_level(vv, p), p)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _presliding(xv: float, vv: float, anchor: float, level: float, p: np.ndarray) -> float:
     """:func:`spool_friction` for the friction level ``level`` in N."""
     z = p[_KS] * (xv - anchor) / level
@@ -718,7 +718,7 @@ def _presliding(xv: float, vv: float, anchor: float, level: float, p: np.ndarray
     return float(level * (z * math.sqrt(stuck)) / _EDGE + p[_BS] * vv * stuck)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _beta(pressure: float, p: np.ndarray) -> float:
     """Bulk modulus in Pa of a chamber at ``pressure``: pressure dependent with the ``air`` effect."""
     if p[_ON_AIR] != 0.0:
@@ -726,7 +726,7 @@ def _beta(pressure: float, p: np.ndarray) -> float:
     return float(p[_BETA])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _spool_acceleration(
     pp: float,
     xv: float,
@@ -739,6 +739,39 @@ def _spool_acceleration(
     p: np.ndarray,
 ) -> float:
     """dv_v/dt in m/s^2, for the edge openings of :func:`_openings` and the :func:`spool_friction`."""
+    low, high = _spool_stops(xv, vv, p)
+    return _spool_acceleration_at(pp, xv, vv, po, pf, a_in, a_ex, friction, low, high, p)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _spool_stops(xv: float, vv: float, p: np.ndarray) -> tuple[float, float]:
+    """Contact forces in N of the spool's exhaust-side and inlet-side stops at ``xv``, ``vv``."""
+    return (
+        _contact(-p[_XVMAX] - xv, -vv, p[_KSV], p[_BSV], p[_ESV]),
+        _contact(xv - p[_XVMAX], vv, p[_KSV], p[_BSV], p[_ESV]),
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _spool_acceleration_at(
+    pp: float,
+    xv: float,
+    vv: float,
+    po: float,
+    pf: float,
+    a_in: float,
+    a_ex: float,
+    friction: float,
+    low: float,
+    high: float,
+    p: np.ndarray,
+) -> float:
+    """:func:`_spool_acceleration` with the stops' forces ``low, high`` of :func:`_spool_stops` given.
+
+    The perturbed rows of the Jacobian that move neither spool position nor velocity reuse
+    the stops of the unperturbed point: a spool resting on a stop costs two exponentials
+    and a logarithm a contact.
+    """
     ps = p[_LINE]
     # Flow forces push each open metering edge towards closing.
     f_flow = p[_KJET] * (a_ex * po - a_in * (ps - po))
@@ -748,49 +781,65 @@ def _spool_acceleration(
         - (p[_F0] + p[_KV] * xv)
         - p[_BV] * vv
         + f_flow
-        + _contact(-p[_XVMAX] - xv, -vv, p[_KSV], p[_BSV], p[_ESV])
-        - _contact(xv - p[_XVMAX], vv, p[_KSV], p[_BSV], p[_ESV])
+        + low
+        - high
     )
     if p[_ON_FRICTION] != 0.0:
         f_spool -= friction
     return float(f_spool / p[_MV])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _piston_acceleration(xc: float, vc: float, pc: float, p: np.ndarray) -> float:
     """dv_c/dt in m/s^2."""
+    low, high = _piston_stops(xc, vc, p)
+    return _piston_acceleration_at(xc, vc, pc, low, high, p)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _piston_stops(xc: float, vc: float, p: np.ndarray) -> tuple[float, float]:
+    """Contact forces in N of the piston's retracted and far stops at ``xc``, ``vc``."""
+    return (
+        _contact(-xc, -vc, p[_KSC], p[_BSC], p[_ESC]),
+        _contact(xc - p[_XCMAX], vc, p[_KSC], p[_BSC], p[_ESC]),
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _piston_acceleration_at(xc: float, vc: float, pc: float, low: float, high: float, p: np.ndarray) -> float:
+    """:func:`_piston_acceleration` with the stops' forces of :func:`_piston_stops` given."""
     f_piston = (
         pc * p[_AC]
         - (p[_FR0] + p[_KR] * xc)
         - p[_BC] * vc
         - p[_KPACK] * max(xc - p[_XKISS], 0.0)
-        + _contact(-xc, -vc, p[_KSC], p[_BSC], p[_ESC])
-        - _contact(xc - p[_XCMAX], vc, p[_KSC], p[_BSC], p[_ESC])
+        + low
+        - high
     )
     return float(f_piston / p[_MC])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _inlet_flow(a_in: float, po: float, p: np.ndarray) -> float:
     return _orifice(p[_GW] * a_in, p[_LINE] - po, p[_DPTR2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _exhaust_flow(a_ex: float, po: float, p: np.ndarray) -> float:
     return _orifice(p[_GW] * a_ex, po, p[_DPTR2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _orifice_1_flow(po: float, pf: float, p: np.ndarray) -> float:
     return _orifice(p[_G1], po - pf, p[_DPTR2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _orifice_2_flow(po: float, pc: float, p: np.ndarray) -> float:
     return _orifice(p[_G2], po - pc, p[_DPTR2])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def leakage_flows(po: float, p: np.ndarray) -> tuple[float, float]:
     """Laminar leakage in m^3/s across the inlet (supply -> output) and exhaust (output -> tank) lands.
 
@@ -803,7 +852,7 @@ def leakage_flows(po: float, p: np.ndarray) -> tuple[float, float]:
     return p[_LEAK] * (p[_LINE] - po), p[_LEAK] * po
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _output_rate(
     q_in: float, q_ex: float, q_1: float, q_2: float, po: float, beta: float, p: np.ndarray
 ) -> float:
@@ -815,27 +864,40 @@ def _output_rate(
     return float(beta / p[_VO] * q)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _feedback_rate(xv: float, vv: float, q_1: float, beta: float, p: np.ndarray) -> float:
     """dp_f/dt in Pa/s."""
     return float(beta / (p[_VF] - p[_AF] * xv) * (q_1 + p[_AF] * vv))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _clutch_rate(xc: float, vc: float, q_2: float, beta: float, p: np.ndarray) -> float:
     """dp_c/dt in Pa/s."""
     return float(beta / (p[_VC0] + p[_AC] * xc) * (q_2 - p[_AC] * vc))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs_into(
     x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, dx: np.ndarray
 ) -> tuple[float, float, float, float, float, float, float, float, float, float]:
+    """:func:`rhs` into ``dx`` (see :func:`_rhs_stops_into`), returning its ``parts`` alone."""
+    parts, _ = _rhs_stops_into(x, target, anchor, level, p, dx)
+    return parts
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _rhs_stops_into(
+    x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, dx: np.ndarray
+) -> tuple[
+    tuple[float, float, float, float, float, float, float, float, float, float],
+    tuple[float, float, float, float],
+]:
     """:func:`rhs` into ``dx``, for the pilot target in Pa (the map or the solenoid chain, read once per step)
     and the friction's anchor in m and level in N (:func:`spool_friction`), all held over the step.
 
     Returns the edge openings, the four flows, the three chambers' bulk moduli and the
     spool friction (``a_in, a_ex, q_in, q_ex, q_1, q_2, beta_o, beta_f, beta_c, friction``),
+    and the stops' forces (spool's :func:`_spool_stops`, piston's :func:`_piston_stops`),
     which :func:`_perturbed_rows` reuses where a perturbation leaves them unchanged.
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
@@ -848,13 +910,15 @@ def _rhs_into(
     friction = _presliding(xv, vv, anchor, level, p) if p[_ON_FRICTION] != 0.0 else 0.0
     dx[0] = (target - pp) / p[_TAU]
     dx[1] = vv
-    dx[2] = _spool_acceleration(pp, xv, vv, po, pf, a_in, a_ex, friction, p)
+    sv_low, sv_high = _spool_stops(xv, vv, p)
+    sc_low, sc_high = _piston_stops(xc, vc, p)
+    dx[2] = _spool_acceleration_at(pp, xv, vv, po, pf, a_in, a_ex, friction, sv_low, sv_high, p)
     dx[3] = _output_rate(q_in, q_ex, q_1, q_2, po, b_o, p)
     dx[4] = _feedback_rate(xv, vv, q_1, b_f, p)
     dx[5] = vc
-    dx[6] = _piston_acceleration(xc, vc, pc, p)
+    dx[6] = _piston_acceleration_at(xc, vc, pc, sc_low, sc_high, p)
     dx[7] = _clutch_rate(xc, vc, q_2, b_c, p)
-    return a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction
+    return (a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction), (sv_low, sv_high, sc_low, sc_high)
 
 
 @njit(cache=True, error_model="numpy")
@@ -866,6 +930,7 @@ def _perturbed_rows(
     p: np.ndarray,
     f0: np.ndarray,
     parts: tuple[float, float, float, float, float, float, float, float, float, float],
+    stops: tuple[float, float, float, float],
     dx: np.ndarray,
     fs: np.ndarray,
 ) -> None:
@@ -875,16 +940,18 @@ def _perturbed_rows(
     from the same functions :func:`_rhs_into` calls; every other entry is the one of
     ``f0``, which the full evaluation would reproduce bit for bit. That is about a third
     of eight full evaluations (``tests/plant/test_compiled_steps.py`` compares the two).
+    ``parts, stops`` are what :func:`_rhs_stops_into` returned at ``x``.
     """
     pp, xv, vv, po, pf, xc, vc, pc = x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7]
     a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, fr = parts
+    sv_low, sv_high, sc_low, sc_high = stops
     friction = p[_ON_FRICTION] != 0.0
     for j in range(8):
         for i in range(8):
             fs[j, i] = f0[i]
     v = pp + dx[0]
     fs[0, 0] = (target - v) / p[_TAU]
-    fs[0, 2] = _spool_acceleration(v, xv, vv, po, pf, a_in, a_ex, fr, p)
+    fs[0, 2] = _spool_acceleration_at(v, xv, vv, po, pf, a_in, a_ex, fr, sv_low, sv_high, p)
     v = xv + dx[1]
     ai, ae = _openings(v, p)
     fr1 = _presliding(v, vv, anchor, level, p) if friction else 0.0
@@ -899,13 +966,13 @@ def _perturbed_rows(
     v = po + dx[3]
     q1 = _orifice_1_flow(v, pf, p)
     q2 = _orifice_2_flow(v, pc, p)
-    fs[3, 2] = _spool_acceleration(pp, xv, vv, v, pf, a_in, a_ex, fr, p)
+    fs[3, 2] = _spool_acceleration_at(pp, xv, vv, v, pf, a_in, a_ex, fr, sv_low, sv_high, p)
     fs[3, 3] = _output_rate(_inlet_flow(a_in, v, p), _exhaust_flow(a_ex, v, p), q1, q2, v, _beta(v, p), p)
     fs[3, 4] = _feedback_rate(xv, vv, q1, b_f, p)
     fs[3, 7] = _clutch_rate(xc, vc, q2, b_c, p)
     v = pf + dx[4]
     q1 = _orifice_1_flow(po, v, p)
-    fs[4, 2] = _spool_acceleration(pp, xv, vv, po, v, a_in, a_ex, fr, p)
+    fs[4, 2] = _spool_acceleration_at(pp, xv, vv, po, v, a_in, a_ex, fr, sv_low, sv_high, p)
     fs[4, 3] = _output_rate(q_in, q_ex, q1, q_2, po, b_o, p)
     fs[4, 4] = _feedback_rate(xv, vv, q1, _beta(v, p), p)
     v = xc + dx[5]
@@ -918,7 +985,7 @@ def _perturbed_rows(
     v = pc + dx[7]
     q2 = _orifice_2_flow(po, v, p)
     fs[7, 3] = _output_rate(q_in, q_ex, q_1, q2, po, b_o, p)
-    fs[7, 6] = _piston_acceleration(xc, vc, v, p)
+    fs[7, 6] = _piston_acceleration_at(xc, vc, v, sc_low, sc_high, p)
     fs[7, 7] = _clutch_rate(xc, vc, q2, _beta(v, p), p)
 
 
@@ -1041,9 +1108,9 @@ def _ros2_into(
     x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, h: float, ws: Workspace
 ) -> None:
     """One ROS2 step of :func:`rhs` in place (spelt out as :mod:`clutch_gateway.plant.integrator` says)."""
-    parts = _rhs_into(x, target, anchor, level, p, ws.f0)
+    parts, stops = _rhs_stops_into(x, target, anchor, level, p, ws.f0)
     fd_steps_into(x, _SCALE, ws.dx)
-    _perturbed_rows(x, target, anchor, level, p, ws.f0, parts, ws.dx, ws.fs)
+    _perturbed_rows(x, target, anchor, level, p, ws.f0, parts, stops, ws.dx, ws.fs)
     ros2_first_stage_into(ws.f0, ws.fs, ws.dx, h, ws.w, ws.piv, ws.k1, _N)
     ros2_stage_point_into(x, ws.k1, h, ws.point, _N)
     _rhs_into(ws.point, target, anchor, level, p, ws.f1)

@@ -83,7 +83,7 @@ def _same(a: float, b: float) -> bool:
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i):  # type: ignore[no-untyped-def]
+def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i, before):  # type: ignore[no-untyped-def]
     """One powertrain step's worth of hydraulic steps of actuator ``i``, in place.
 
     The step is a deterministic map of state, current and operating point (oil
@@ -94,13 +94,15 @@ def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i)
     NaN: none) and the steps are skipped. An actuator held at a constant line pressure
     (clutch A for the 7.5 s before the upshift, on the ideal rig) is such a fixed point
     within a few hundred milliseconds; one that is still settling, or fed a rippling
-    line, is not.
+    line, is not. ``before`` (``N_STATES`` entries) is scratch for the state the steps
+    start from: the test runs every powertrain step, and a copy each time would be eight
+    allocations a tick.
     """
     if _same(current, still[i, 0]) and _same(oil, still[i, 1]) and _same(line, still[i, 2]):
         return
     if operating:
         hydraulics.set_operating_point(p, oil, line)
-    before = x.copy()
+    before[:] = x
     hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
     fixed = True
     for j in range(x.shape[0]):
@@ -135,6 +137,7 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
     drift_tau = scalars[_E_DRIFT_TAU]
     oil_hyd = scalars[_E_OIL_HYD] != 0.0
     u = np.zeros(5)
+    before = np.empty(xa.shape[0])
     h_p = powertrain.DEFAULT_STEP
     line_a = set_a
     line_b = set_b
@@ -170,8 +173,8 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
                 line_pressure.advance(line_state, demand, y[0], h_p, lp)
                 line_a = line_pressure.line_pressure(line_state, set_a, lp)
                 line_b = line_pressure.line_pressure(line_state, set_b, lp)
-            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0)
-            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1)
+            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0, before)
+            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1, before)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
             powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)

@@ -70,9 +70,9 @@ def _hydraulic_rows(x: np.ndarray, target: float, p: np.ndarray, rows: np.ndarra
     anchor = x[hydraulics._ANCHOR]
     level = hydraulics._friction_level(x[2], p)
     stiff = x[:8]
-    parts = hydraulics._rhs_into(stiff, target, anchor, level, p, ws.f0)
+    parts, stops = hydraulics._rhs_stops_into(stiff, target, anchor, level, p, ws.f0)
     fd_steps_into(stiff, hydraulics._SCALE, ws.dx)
-    hydraulics._perturbed_rows(stiff, target, anchor, level, p, ws.f0, parts, ws.dx, ws.fs)
+    hydraulics._perturbed_rows(stiff, target, anchor, level, p, ws.f0, parts, stops, ws.dx, ws.fs)
 
 
 @njit

@@ -242,9 +242,9 @@ def test_an_actuator_at_rest_is_stepped_again_when_its_line_pressure_changes(par
     wh, wh_piv = workspace(8)
     oil = REFERENCE_OIL_TEMPERATURE
     at_rest = x.copy()
-    _advance_actuator(x, 0.3, oil, p[0], False, p, wh, wh_piv, still, 0)
+    _advance_actuator(x, 0.3, oil, p[0], False, p, wh, wh_piv, still, 0, np.empty(x.size))
     assert np.array_equal(_bits(x), _bits(at_rest))  # skipped: the same operating point
-    _advance_actuator(x, 0.3, oil, 1.1e6, True, p, wh, wh_piv, still, 0)
+    _advance_actuator(x, 0.3, oil, 1.1e6, True, p, wh, wh_piv, still, 0, np.empty(x.size))
     assert p[0] == 1.1e6
     assert x[3] < at_rest[3]  # PS4 follows the lower line
     assert math.isnan(still[0, 0])
