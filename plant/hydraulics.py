@@ -921,7 +921,7 @@ def _rhs_stops_into(
     return (a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction), (sv_low, sv_high, sc_low, sc_high)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _perturbed_rows(
     x: np.ndarray,
     target: float,
@@ -1065,7 +1065,7 @@ def _chain_constants(
     )
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _chain_step(
     x: np.ndarray,
     current: float,
@@ -1103,7 +1103,7 @@ def _chain_step(
     return float(0.5 * (before + after))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _ros2_into(
     x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, h: float, ws: Workspace
 ) -> None:

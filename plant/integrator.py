@@ -61,7 +61,7 @@ def lu_factor(a: np.ndarray, piv: np.ndarray) -> None:
     lu_factor_n(a, piv, a.shape[0])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def lu_factor_n(a: np.ndarray, piv: np.ndarray, n: int) -> None:
     """:func:`lu_factor` of the ``n`` x ``n`` matrix ``a``.
 
@@ -98,7 +98,7 @@ def lu_solve(lu: np.ndarray, piv: np.ndarray, b: np.ndarray) -> None:
     lu_solve_n(lu, piv, b, lu.shape[0])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def lu_solve_n(lu: np.ndarray, piv: np.ndarray, b: np.ndarray, n: int) -> None:
     """:func:`lu_solve` of size ``n`` (see :func:`lu_factor_n`)."""
     for k in range(n):
@@ -141,7 +141,7 @@ def fd_points(x: np.ndarray, scale: tuple[float, ...]) -> tuple[np.ndarray, np.n
     return xs, dx
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def fd_steps_into(x: np.ndarray, scale: tuple[float, ...], dx: np.ndarray) -> None:
     """The perturbations of :func:`fd_points`, written into ``dx``."""
     for j in range(x.shape[0]):
@@ -179,7 +179,7 @@ def ros2_first_stage(
     return w, piv, k1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def ros2_first_stage_into(
     f0: np.ndarray,
     fs: np.ndarray,
@@ -222,7 +222,7 @@ def ros2_second_stage(
     return x_new
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def ros2_second_stage_into(
     lu: np.ndarray,
     piv: np.ndarray,
@@ -242,7 +242,7 @@ def ros2_second_stage_into(
         x_new[i] = x[i] + h * (1.5 * k1[i] + 0.5 * k2[i])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def ros2_stage_point_into(x: np.ndarray, k1: np.ndarray, h: float, out: np.ndarray, n: int) -> None:
     """The point ``x + h k1`` (``n`` states) where the second stage evaluates the right-hand side."""
     for i in range(n):
@@ -277,7 +277,7 @@ def workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
     return np.zeros((2 * n + 6, n)), np.zeros(n, dtype=np.int64)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def scratch(rows: np.ndarray, piv: np.ndarray) -> Workspace:
     """The :class:`Workspace` views of :func:`workspace`'s arrays."""
     n = rows.shape[1]

@@ -34,7 +34,7 @@ def coil_time_constant(inductance: float, r20: float, alpha: float, temperature:
     return float(inductance / (r20 * (1.0 + alpha * (temperature - COIL_REFERENCE_TEMPERATURE))))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def delay(line: np.ndarray, start: int, n: int, value: float) -> float:
     """Push ``value`` into the register ``line[start:start + n]``; return the one pushed ``n`` calls ago.
 
@@ -51,7 +51,7 @@ def delay(line: np.ndarray, start: int, n: int, value: float) -> float:
     return out
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def play(state: float, current: float, half_width: float) -> float:
     """Play (backlash) operator: the output follows ``current`` only once it is ``half_width`` away.
 
@@ -106,7 +106,7 @@ def second_order_zoh(wn: float, zeta: float, h: float) -> tuple[float, float, fl
     return e11, e12, e21, e22, -2.0 * zeta * wn * e12 - (e22 - 1.0), wn * wn * e12
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def natural_step(
     y: float, v: float, u: float, phi: tuple[float, float, float, float, float, float]
 ) -> tuple[float, float]:
