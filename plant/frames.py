@@ -161,6 +161,7 @@ class RigFramer:
         self._crc = _crc_table()
         self._frame_ids = [db.get_message_by_name(name).frame_id for name, _ in self._names]
         self._lengths = [int(row[_LENGTH]) for row in messages[:-1]]
+        self._layouts = list(zip(self._frame_ids, self._lengths, strict=True))
         #: Per message: next E2E counter, values clamped so far.
         self._state = np.zeros((len(self._names), 2), dtype=np.int64)
         self._slot = frame_bits(8, worst_case_stuffing=False) / bitrate
@@ -196,14 +197,7 @@ class RigFramer:
         """
         measured = np.ascontiguousarray(measured, dtype=np.float64)
         if len(ticks) == 1:
-            # The live loop's case: no allocation, and the timestamps in plain floats.
-            self._tick[0] = ticks[0]
-            n = self._frame(self._tick, measured, self._tick_data, self._tick_meta)
-            time = float(times[0])
-            positions = self._tick_meta[:n, 2].tolist()
-            return self._messages_of(
-                [time + p * self._slot for p in positions], self._tick_data[:n], self._tick_meta[:n, 1]
-            )
+            return self._tick_frames(int(ticks[0]), measured, float(times[0]))
         ticks = np.ascontiguousarray(ticks, dtype=np.int64)
         cap = len(ticks) * len(self._names)
         data = np.zeros((cap, 8), dtype=np.uint8)
@@ -211,6 +205,32 @@ class RigFramer:
         n = self._frame(ticks, measured, data, meta)
         stamps = (np.asarray(times)[meta[:n, 0]] + meta[:n, 2] * self._slot).tolist()
         return self._messages_of(stamps, data[:n], meta[:n, 1])
+
+    def _tick_frames(self, tick: int, measured: np.ndarray, time: float) -> list[can.Message]:
+        """:meth:`frames` of one tick (the live loop's case): no allocation but the messages'."""
+        self._tick[0] = tick
+        n = self._frame(self._tick, measured, self._tick_data, self._tick_meta)
+        blob = self._tick_data.tobytes()
+        slot = self._slot
+        channel = self.channel
+        layouts = self._layouts
+        out = []
+        for offset, (_, m, position) in zip(range(0, 8 * n, 8), self._tick_meta[:n].tolist(), strict=True):
+            frame_id, length = layouts[m]
+            # Positional, as in _messages_of.
+            out.append(
+                can.Message(
+                    time + position * slot,
+                    frame_id,
+                    False,
+                    False,
+                    False,
+                    channel,
+                    length,
+                    bytearray(blob[offset : offset + length]),
+                )
+            )
+        return out
 
     def _messages_of(self, stamps: list[float], data: np.ndarray, message: np.ndarray) -> list[can.Message]:
         """``can.Message`` objects of frames ``data`` (rows of 8 bytes) of the messages ``message``."""

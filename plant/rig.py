@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -208,9 +208,12 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     measure_into(truth, normals, noise, offset, resolution, measured)
 
 
-@dataclass(frozen=True)
-class RigBlock:
-    """Output of a block of ticks: times, true and measured channels (SI)."""
+class RigBlock(NamedTuple):
+    """Output of a block of ticks: times, true and measured channels (SI).
+
+    A named tuple, not a frozen dataclass: the live loop makes one a tick, and a frozen
+    dataclass's ``__init__`` costs a microsecond more.
+    """
 
     ticks: np.ndarray
     times: np.ndarray
@@ -335,13 +338,17 @@ class Rig:
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         self._still = np.full((2, 3), np.nan)
         self.tick = 0
-        # Ticks, times, commands and noise made ahead; row self._next is tick self.tick.
-        self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
+        # Ticks, times, commands and noise made ahead, and the rows truth and measured
+        # go to; row self._next is tick self.tick.
+        self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
             np.empty(0, dtype=np.int64),
             np.empty(0),
             np.empty((0, len(INPUT_NAMES))),
             np.empty((0, _N_TRUTH)),
+            np.empty((0, _N_TRUTH)),
+            np.empty((0, _N_TRUTH)),
         )
+        self._ahead_length = 0
         self._next = 0
 
     @property
@@ -356,15 +363,13 @@ class Rig:
         of clutches A and B over these ticks (HIL mode: the TCU's commands); the scenario
         still gives the other inputs.
         """
-        ticks, times, commands, normals = self._take(n_ticks)
+        ticks, times, commands, normals, truth, measured = self._take(n_ticks)
         if currents is not None:
             commands = commands.copy()
             commands[:, :2] = currents
         faults = self.faults
         if faults is not None and faults.has_command_faults:
             faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
-        truth = np.empty((n_ticks, _N_TRUTH))
-        measured = np.empty((n_ticks, _N_TRUTH))
         sensors = self.sensors
         _simulate_and_measure(
             self._xa,
@@ -402,27 +407,42 @@ class Rig:
             commands[:, _GRADE] = np.clip(commands[:, _GRADE] + grade, lo, hi)
         return commands
 
-    def _take(self, n_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Tick indices, times, commands and standard normals of the next ``n_ticks`` ticks.
+    def _take(
+        self, n_ticks: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Tick indices, times, commands, standard normals, and room for truth and measured, of the next ``n_ticks`` ticks.
 
         They are made :data:`AHEAD_TICKS` (or ``n_ticks``) at a time, so that the live loop's
         one-tick blocks do not pay numpy's per-call overhead for each; all are elementwise
         in the tick (the noise one stream drawn in tick order), so the values do not
-        depend on how the ticks are grouped.
+        depend on how the ticks are grouped. The rows of truth and measured are each
+        handed out once (views of a block no later call writes), so a block a caller keeps
+        stays what it was.
         """
-        ticks, times, commands, normals = self._ahead
+        ticks, times, commands, normals, truth, measured = self._ahead
         start = self._next
-        if start + n_ticks > len(ticks):
-            first = self.tick + len(ticks) - start
-            more = max(AHEAD_TICKS, n_ticks - (len(ticks) - start))
+        end = start + n_ticks
+        if end > self._ahead_length:
+            first = self.tick + self._ahead_length - start
+            more = max(AHEAD_TICKS, n_ticks - (self._ahead_length - start))
             new_ticks = first + np.arange(more)
-            self._ahead = ticks, times, commands, normals = (
+            rows = self._ahead_length - start + more
+            self._ahead = ticks, times, commands, normals, truth, measured = (
                 np.concatenate((ticks[start:], new_ticks)),
                 np.concatenate((times[start:], new_ticks * TICK)),
                 np.concatenate((commands[start:], self._commands(more, first))),
                 np.concatenate((normals[start:], self._noise_rng.standard_normal((more, _N_TRUTH)))),
+                np.empty((rows, _N_TRUTH)),
+                np.empty((rows, _N_TRUTH)),
             )
-            start = 0
-        end = start + n_ticks
+            self._ahead_length = rows
+            start, end = 0, n_ticks
         self._next = end
-        return ticks[start:end], times[start:end], commands[start:end], normals[start:end]
+        return (
+            ticks[start:end],
+            times[start:end],
+            commands[start:end],
+            normals[start:end],
+            truth[start:end],
+            measured[start:end],
+        )
