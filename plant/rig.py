@@ -410,7 +410,7 @@ class Rig:
     def _take(
         self, n_ticks: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Tick indices, times, commands, standard normals, and room for truth and measured, of the next ``n_ticks`` ticks.
+        """Tick indices, times, commands, standard normals and rows for truth and measured of the next ticks.
 
         They are made :data:`AHEAD_TICKS` (or ``n_ticks``) at a time, so that the live loop's
         one-tick blocks do not pay numpy's per-call overhead for each; all are elementwise
