@@ -9,6 +9,10 @@ it, from the models' public right-hand sides, ``fd_points`` and the allocating s
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from numba import njit
@@ -221,3 +225,29 @@ def test_an_actuator_at_rest_is_skipped_without_changing_a_bit(ideal: bool) -> N
             xb = hydraulics.advance(xb, cmd[1], rig._pb, hydraulics.DEFAULT_STEP, 2)
             u[0], u[1] = hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb)
             y = powertrain.advance(y, u, rig._pp, powertrain.DEFAULT_STEP, 1)
+
+
+#: Counts numba's allocations in compiled code (NUMBA_NRT_STATS is read at start-up: a child).
+_COUNT_ALLOCATIONS = """
+from numba.core.runtime import rtsys
+from clutch_gateway.plant.parameters import load_parameter_sets
+from clutch_gateway.plant.rig import Rig
+from clutch_gateway.plant.scenario import load_scenario
+rig = Rig(load_scenario("shift-1-2"), load_parameter_sets(), seed=1)
+rig.run(1000)
+for n in (100, 1000):
+    before = rtsys.get_allocation_stats().alloc
+    rig.run(n)
+    print(rtsys.get_allocation_stats().alloc - before)
+"""
+
+
+def test_a_block_of_ticks_allocates_no_memory_per_tick() -> None:
+    # The actuators' rest test copied the 37-state vector every powertrain step: eight
+    # allocations a tick in the compiled loop, which the live loop's one-tick calls pay too.
+    env = {**os.environ, "NUMBA_NRT_STATS": "1"}
+    child = subprocess.run(
+        [sys.executable, "-c", _COUNT_ALLOCATIONS], env=env, capture_output=True, text=True, check=True
+    )
+    hundred, thousand = (int(line) for line in child.stdout.split())
+    assert hundred == thousand, (hundred, thousand)
