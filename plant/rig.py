@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -83,7 +83,7 @@ def _same(a: float, b: float) -> bool:
 
 
 @njit(cache=True, error_model="numpy")
-def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i):  # type: ignore[no-untyped-def]
+def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i, before):  # type: ignore[no-untyped-def]
     """One powertrain step's worth of hydraulic steps of actuator ``i``, in place.
 
     The step is a deterministic map of state, current and operating point (oil
@@ -94,13 +94,15 @@ def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i)
     NaN: none) and the steps are skipped. An actuator held at a constant line pressure
     (clutch A for the 7.5 s before the upshift, on the ideal rig) is such a fixed point
     within a few hundred milliseconds; one that is still settling, or fed a rippling
-    line, is not.
+    line, is not. ``before`` (``N_STATES`` entries) is scratch for the state the steps
+    start from: the test runs every powertrain step, and a copy each time would be eight
+    allocations a tick.
     """
     if _same(current, still[i, 0]) and _same(oil, still[i, 1]) and _same(line, still[i, 2]):
         return
     if operating:
         hydraulics.set_operating_point(p, oil, line)
-    before = x.copy()
+    before[:] = x
     hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
     fixed = True
     for j in range(x.shape[0]):
@@ -135,6 +137,7 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
     drift_tau = scalars[_E_DRIFT_TAU]
     oil_hyd = scalars[_E_OIL_HYD] != 0.0
     u = np.zeros(5)
+    before = np.empty(xa.shape[0])
     h_p = powertrain.DEFAULT_STEP
     line_a = set_a
     line_b = set_b
@@ -170,8 +173,8 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
                 line_pressure.advance(line_state, demand, y[0], h_p, lp)
                 line_a = line_pressure.line_pressure(line_state, set_a, lp)
                 line_b = line_pressure.line_pressure(line_state, set_b, lp)
-            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0)
-            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1)
+            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0, before)
+            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1, before)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
             powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
@@ -205,9 +208,12 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     measure_into(truth, normals, noise, offset, resolution, measured)
 
 
-@dataclass(frozen=True)
-class RigBlock:
-    """Output of a block of ticks: times, true and measured channels (SI)."""
+class RigBlock(NamedTuple):
+    """Output of a block of ticks: times, true and measured channels (SI).
+
+    A named tuple, not a frozen dataclass: the live loop makes one a tick, and a frozen
+    dataclass's ``__init__`` costs a microsecond more.
+    """
 
     ticks: np.ndarray
     times: np.ndarray
@@ -332,13 +338,17 @@ class Rig:
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         self._still = np.full((2, 3), np.nan)
         self.tick = 0
-        # Ticks, times, commands and noise made ahead; row self._next is tick self.tick.
-        self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
+        # Ticks, times, commands and noise made ahead, and the rows truth and measured
+        # go to; row self._next is tick self.tick.
+        self._ahead: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
             np.empty(0, dtype=np.int64),
             np.empty(0),
             np.empty((0, len(INPUT_NAMES))),
             np.empty((0, _N_TRUTH)),
+            np.empty((0, _N_TRUTH)),
+            np.empty((0, _N_TRUTH)),
         )
+        self._ahead_length = 0
         self._next = 0
 
     @property
@@ -353,15 +363,13 @@ class Rig:
         of clutches A and B over these ticks (HIL mode: the TCU's commands); the scenario
         still gives the other inputs.
         """
-        ticks, times, commands, normals = self._take(n_ticks)
+        ticks, times, commands, normals, truth, measured = self._take(n_ticks)
         if currents is not None:
             commands = commands.copy()
             commands[:, :2] = currents
         faults = self.faults
         if faults is not None and faults.has_command_faults:
             faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
-        truth = np.empty((n_ticks, _N_TRUTH))
-        measured = np.empty((n_ticks, _N_TRUTH))
         sensors = self.sensors
         _simulate_and_measure(
             self._xa,
@@ -399,27 +407,42 @@ class Rig:
             commands[:, _GRADE] = np.clip(commands[:, _GRADE] + grade, lo, hi)
         return commands
 
-    def _take(self, n_ticks: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Tick indices, times, commands and standard normals of the next ``n_ticks`` ticks.
+    def _take(
+        self, n_ticks: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Tick indices, times, commands, standard normals and rows for truth and measured of the next ticks.
 
         They are made :data:`AHEAD_TICKS` (or ``n_ticks``) at a time, so that the live loop's
         one-tick blocks do not pay numpy's per-call overhead for each; all are elementwise
         in the tick (the noise one stream drawn in tick order), so the values do not
-        depend on how the ticks are grouped.
+        depend on how the ticks are grouped. The rows of truth and measured are each
+        handed out once (views of a block no later call writes), so a block a caller keeps
+        stays what it was.
         """
-        ticks, times, commands, normals = self._ahead
+        ticks, times, commands, normals, truth, measured = self._ahead
         start = self._next
-        if start + n_ticks > len(ticks):
-            first = self.tick + len(ticks) - start
-            more = max(AHEAD_TICKS, n_ticks - (len(ticks) - start))
+        end = start + n_ticks
+        if end > self._ahead_length:
+            first = self.tick + self._ahead_length - start
+            more = max(AHEAD_TICKS, n_ticks - (self._ahead_length - start))
             new_ticks = first + np.arange(more)
-            self._ahead = ticks, times, commands, normals = (
+            rows = self._ahead_length - start + more
+            self._ahead = ticks, times, commands, normals, truth, measured = (
                 np.concatenate((ticks[start:], new_ticks)),
                 np.concatenate((times[start:], new_ticks * TICK)),
                 np.concatenate((commands[start:], self._commands(more, first))),
                 np.concatenate((normals[start:], self._noise_rng.standard_normal((more, _N_TRUTH)))),
+                np.empty((rows, _N_TRUTH)),
+                np.empty((rows, _N_TRUTH)),
             )
-            start = 0
-        end = start + n_ticks
+            self._ahead_length = rows
+            start, end = 0, n_ticks
         self._next = end
-        return ticks[start:end], times[start:end], commands[start:end], normals[start:end]
+        return (
+            ticks[start:end],
+            times[start:end],
+            commands[start:end],
+            normals[start:end],
+            truth[start:end],
+            measured[start:end],
+        )
