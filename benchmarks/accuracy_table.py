@@ -1,12 +1,19 @@
-"""Accuracy of every estimator on the rig: scenario x condition x mismatch x seed, per phase.
+"""Accuracy of every estimator on the rig: scenario x condition x mismatch x seed, per phase and oil band.
 
 For each scenario, rig (every effect, or ``--ideal``), driving condition, mismatch and seed
-the rig records a candump log as ``clutch-plant record --scenario S --seed N --mismatch M``
-writes it (default sensor noise), and ``clutch-gateway replay`` runs it once per estimator
-configuration below: the gateway's own replay, on the decoded frames only, never PS3.
-Each estimate is compared with the PS3 its clutch's pressure frame carries (the rig's
-measured truth) inside each of the scenario's ``[phases]`` windows, on every tick where
-both are known:
+the rig records a candump log as ``clutch-plant record --scenario S --seed N --mismatch M
+--condition C`` writes it (default sensor noise), and the gateway's own replay runs every
+estimator configuration below over it, on the decoded frames only, never PS3. Each
+estimate is compared with the PS3 its clutch's pressure frame carries (the rig's measured
+truth) on every tick where both are known, inside each window:
+
+- each of the scenario's ``[phases]``;
+- for a scenario whose oil temperature changes (``warm-up``, 30 -> 90 degC), each band of
+  :data:`OIL_BANDS` it passes through: the ticks where the scenario's own
+  ``oil_temperature_c`` input, the oil the rig runs on, lies in the band (never an
+  estimator's view of it). Every window's row names the scenario's oil over it.
+
+Per window:
 
 - RMS, peak and mean absolute error, MPa;
 - the share of ticks whose error lies within 2 ``ClutchPressureStd`` (what a TCU that
@@ -15,6 +22,15 @@ both are known:
 Per row the figures are the mean over the seeds of a group and, in brackets, the smallest
 and largest seed. Seeds 0-4 are the ones any tuning may look at; seeds 5-9 are reported
 apart, so that a figure tuned on the first group is judged on the second.
+
+One replay per log runs every configuration: each clutch's estimators are stepped on the
+inputs the gateway's core gives that clutch at each tick, each at its own rate and on
+the ticks the core would step it alone (:class:`Bundle`), so the log is read, checked and
+decoded once instead of once per configuration; the figures are those of separate
+``clutch-gateway replay`` runs, tick for tick (``tests/benchmarks/test_accuracy_table.py``).
+The driving condition changes the powertrain only (mass, grade, engine torque, converter
+capacity), but through the engine speed it moves the pump's ripple on the line and so the
+pressures of every scenario, not only the upshift's: every scenario is run at both.
 
 Usage::
 
@@ -34,16 +50,32 @@ import os
 import sys
 import tempfile
 import time
+from array import array
 from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
+
+from clutch_gateway.gateway.estimators.base import (
+    ClutchInputs,
+    Estimate,
+    EstimatorContext,
+    Source,
+    Status,
+    StepOutput,
+)
+from clutch_gateway.gateway.estimators.base import Estimator as _Estimator
+
+if TYPE_CHECKING:
+    from clutch_gateway.gateway.config import GatewayConfig
 
 SCENARIOS = ("step", "step-b", "sine", "shift-1-2", "warm-up")
+CONDITIONS = ("nominal", "off-nominal")
 MISMATCHES = (0.0, 0.05, 0.10)
 SEEDS = tuple(range(10))
 #: Seeds any tuning may look at; the others are reported apart.
@@ -62,11 +94,14 @@ RUNS: Mapping[str, tuple[str, Mapping[str, Mapping[str, object]], tuple[str, ...
 }
 #: How many standard deviations the coverage counts.
 COVERAGE_STDS = 2.0
+#: Oil-temperature bands a scenario whose oil changes is reported in, degC: [low, high),
+#: the last one closed.
+OIL_BANDS: tuple[tuple[float, float], ...] = ((30.0, 50.0), (50.0, 70.0), (70.0, 90.0))
 
 
 @dataclass(frozen=True)
 class PhaseErrors:
-    """Errors of one estimate in one phase window of one log (MPa; coverage a fraction)."""
+    """Errors of one estimate in one window of one log (MPa; coverage a fraction)."""
 
     rms: float
     peak: float
@@ -86,6 +121,16 @@ class Job:
     seed: int
 
 
+@dataclass(frozen=True)
+class Window:
+    """Where a row is judged: a phase of the scenario or an oil band, and the scenario's oil there."""
+
+    name: str
+    kind: str  # "phase" or "oil band"
+    mask: NDArray[np.bool_]
+    oil_c: str
+
+
 def _toml_value(v: object) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -103,11 +148,17 @@ def _config_file(path: Path, estimators: str, options: Mapping[str, Mapping[str,
     return path
 
 
-def phase_errors(time_s: np.ndarray, truth: np.ndarray, estimate: np.ndarray, std: np.ndarray,
-                 window: tuple[float, float]) -> PhaseErrors:
-    """:class:`PhaseErrors` of ``estimate`` against ``truth`` (Pa) on the ticks inside ``window`` (s)."""
-    inside = (time_s >= window[0]) & (time_s < window[1])
-    known = inside & np.isfinite(truth) & np.isfinite(estimate)
+def run_configs(work: Path) -> dict[str, GatewayConfig]:
+    """The gateway configuration of every label of :data:`RUNS`, validated as ``--config FILE`` is."""
+    from clutch_gateway.gateway.config import load_config
+
+    return {label: load_config({}, {}, _config_file(work / f"{label}.toml", estimators, options))
+            for label, (estimators, options, _) in RUNS.items()}
+
+
+def errors(truth: np.ndarray, estimate: np.ndarray, std: np.ndarray, mask: np.ndarray) -> PhaseErrors:
+    """:class:`PhaseErrors` of ``estimate`` against ``truth`` (Pa) on the ticks of ``mask``, both known."""
+    known = mask & np.isfinite(truth) & np.isfinite(estimate)
     n = int(np.count_nonzero(known))
     if n == 0:
         return PhaseErrors(math.nan, math.nan, math.nan, math.nan, 0)
@@ -131,37 +182,170 @@ def active_clutches(scenario: str) -> set[str]:
     return {c for c, col in (("A", 0), ("B", 1)) if float(np.max(commands[:, col])) > ACTIVE_CURRENT}
 
 
-def run_job(job: Job, work: str) -> list[dict[str, Any]]:
-    """Record the log of ``job`` and replay it with every configuration of :data:`RUNS`."""
-    from clutch_gateway.dbc import load_database
-    from clutch_gateway.gateway.config import load_config
-    from clutch_gateway.gateway.replay import replay
-    from clutch_gateway.plant.recorder import record_scenario
+def oil_temperature_c(scenario: str, time_s: np.ndarray) -> np.ndarray:
+    """The oil temperature the scenario gives the rig at ``time_s`` (s since its start), degC.
+
+    From the scenario's own ``oil_temperature_c`` input as the rig holds it over each
+    command period (the 40 degC reference where it has none), never from an estimator.
+    """
+    from clutch_gateway.plant.scenario import COMMAND_PERIOD, INPUT_NAMES, load_scenario
+
+    sc = load_scenario(scenario)
+    n = round(sc.duration / COMMAND_PERIOD) + 1
+    kelvin = sc.commands(n)[:, INPUT_NAMES.index("oil_temperature")]
+    # A tick at k periods sees the command held over [k, k + 1) periods.
+    k = np.clip(np.rint(time_s / COMMAND_PERIOD).astype(np.int64), 0, n - 1)
+    return np.asarray(kelvin[k] - 273.15)
+
+
+def _oil_span(oil: np.ndarray) -> str:
+    if oil.size == 0:
+        return "n/a"
+    lo, hi = float(np.min(oil)), float(np.max(oil))
+    return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
+
+
+def windows(scenario: str, time_s: np.ndarray) -> list[Window]:
+    """The scenario's phases, then the oil bands it passes through if its oil changes, on ticks ``time_s``."""
     from clutch_gateway.plant.scenario import load_scenario
 
-    tmp = Path(work)
+    oil = oil_temperature_c(scenario, time_s)
+    out = []
+    for name, (t0, t1) in load_scenario(scenario).phases.items():
+        mask = (time_s >= t0) & (time_s < t1)
+        out.append(Window(name, "phase", mask, _oil_span(oil[mask])))
+    if float(np.ptp(oil)) > 0.5:
+        for i, (lo, hi) in enumerate(OIL_BANDS):
+            last = i == len(OIL_BANDS) - 1
+            mask = (oil >= lo) & ((oil <= hi) if last else (oil < hi))
+            if np.any(mask):
+                out.append(Window(f"oil {lo:.0f}-{hi:.0f} °C", "oil band", mask, _oil_span(oil[mask])))
+    return out
+
+
+class Bundle(_Estimator):
+    """Several estimators of one clutch, each stepped as the gateway's core would step it alone.
+
+    The core steps the bundle on every tick with the inputs it holds for the clutch; the
+    bundle steps each member on the ticks the core's schedule would (every
+    ``round(rate / member rate)``-th, from the first), with those same inputs, and takes
+    a member that raises out of service for the rest of the run with an ``invalid``
+    estimate, as the core does. It keeps each member's latest estimate at every tick:
+    the series a replay of that member alone records.
+
+    Parameters
+    ----------
+    clutch : str
+        The clutch.
+    rate_hz : float
+        The core's tick rate, Hz.
+    members : sequence of (label, estimator, every)
+        Each estimator with the number of ticks between its steps.
+    """
+
+    source = Source.NONE
+
+    def __init__(self, clutch: str, rate_hz: float, members: Sequence[tuple[str, _Estimator, int]]) -> None:
+        super().__init__(clutch, rate_hz, EstimatorContext())
+        self.members = tuple(members)
+        self.faults: dict[str, str] = {}
+        self._ticks = 0
+        self._latest = {label: Estimate.empty(est.source, Status.INIT) for label, est, _ in self.members}
+        self._columns = {label: (array("d"), array("d")) for label, _, _ in self.members}
+
+    def step(self, inputs: ClutchInputs, now: float) -> Estimate:
+        """Step the members due at this tick on ``inputs``; the first member's latest estimate."""
+        ticks = self._ticks
+        for label, est, every in self.members:
+            if ticks % every == 0 and label not in self.faults:
+                try:
+                    self._latest[label] = est.step(inputs, now)
+                except Exception as err:  # the core's rule: one failing estimator is out, the rest run
+                    self.faults[label] = f"{type(err).__name__}: {err}"
+                    self._latest[label] = Estimate.empty(est.source, Status.INVALID)
+            pressure, std = self._columns[label]
+            latest = self._latest[label]
+            pressure.append(latest.pressure)
+            std.append(latest.std)
+        self._ticks = ticks + 1
+        return self._latest[self.members[0][0]]
+
+    def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
+        raise TypeError("a Bundle is stepped through step(), which steps its members through theirs")
+
+    def series(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Label -> (estimate, std) at every tick so far, Pa."""
+        return {label: (np.frombuffer(p, dtype=np.float64), np.frombuffer(sd, dtype=np.float64))
+                for label, (p, sd) in self._columns.items()}
+
+
+def replay_all(log: Path, configs: Mapping[str, GatewayConfig],
+               clutches: Sequence[str] = ("A", "B")) -> dict[str, dict[str, tuple[np.ndarray, ...]]]:
+    """Every configuration of ``configs`` over ``log`` in one replay.
+
+    Returns
+    -------
+    dict
+        Label -> clutch -> (tick time s, PS3 Pa, estimate Pa, std Pa), for the clutches
+        of ``clutches`` that :data:`RUNS` reports for the label.
+    """
+    from clutch_gateway.dbc import load_database
+    from clutch_gateway.gateway.core import GatewayCore, estimator_context
+    from clutch_gateway.gateway.estimators import lookup
+    from clutch_gateway.gateway.replay import replay
+
+    base = next(iter(configs.values()))
+    bundles: dict[str, Bundle] = {}
+    for clutch in clutches:
+        members = []
+        for label, config in configs.items():
+            if clutch not in RUNS[label][2]:
+                continue
+            name = config.estimators[clutch]
+            spec = lookup(name)
+            if spec is None:
+                raise ValueError(f"{label}: estimator {name!r} is not registered")
+            # As the core builds it: its own rate, on every n-th tick of the loop.
+            every = max(1, round(config.rate_hz / min(spec.rate_hz, config.rate_hz)))
+            est = spec.load()(clutch, config.rate_hz / every, estimator_context(config, name))
+            members.append((label, est, every))
+        if members:
+            bundles[clutch] = Bundle(clutch, base.rate_hz, members)
+    core = GatewayCore(load_database(), base, estimator_instances=bundles)
+    result = replay(log, config=base, core=core)
+    out: dict[str, dict[str, tuple[np.ndarray, ...]]] = defaultdict(dict)
+    for clutch, bundle in bundles.items():
+        s = result.series[clutch]
+        for label, (pressure, std) in bundle.series().items():
+            out[label][clutch] = (s.time, s.ps3, pressure, std)
+    return dict(out)
+
+
+def run_job(job: Job, work: str) -> list[dict[str, Any]]:
+    """Record the log of ``job`` and replay it with every configuration of :data:`RUNS`."""
     from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
+    from clutch_gateway.plant.recorder import record_scenario
 
     stem = f"{job.scenario}_{job.rig}_{job.condition}_m{job.mismatch:g}_s{job.seed}"
+    tmp = Path(work) / stem
+    tmp.mkdir()
     log = tmp / f"{stem}.log"
     record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch,
                     effects=IDEAL if job.rig == "ideal" else ALL_EFFECTS, condition=job.condition)
-    windows = dict(load_scenario(job.scenario).phases)
-    active = active_clutches(job.scenario)
-    db = load_database()
-    rows: list[dict[str, Any]] = []
-    for label, (estimators, options, clutches) in RUNS.items():
-        config = load_config({}, {}, _config_file(tmp / f"{stem}_{label}.toml", estimators, options))
-        result = replay(log, config=config, db=db)
-        for clutch in clutches:
-            if clutch not in active:
-                continue
-            s = result.series[clutch]
-            for order, (phase, window) in enumerate(windows.items()):
-                e = phase_errors(s.time, s.ps3, s.pressure, s.std, window)
-                rows.append({**asdict(job), "estimator": label, "clutch": clutch, "phase": phase,
-                             "phase_order": order, **asdict(e)})
+    series = replay_all(log, run_configs(tmp), sorted(active_clutches(job.scenario)))
     log.unlink()
+    return job_rows(job, series)
+
+
+def job_rows(job: Job, series: Mapping[str, Mapping[str, tuple[np.ndarray, ...]]]) -> list[dict[str, Any]]:
+    """The rows of one log: per label of ``series``, clutch and window, the errors."""
+    rows: list[dict[str, Any]] = []
+    for label in RUNS:
+        for clutch, (time_s, ps3, pressure, std) in series.get(label, {}).items():
+            for order, w in enumerate(windows(job.scenario, time_s)):
+                e = errors(ps3, pressure, std, w.mask)
+                rows.append({**asdict(job), "estimator": label, "clutch": clutch, "phase": w.name,
+                             "window": w.kind, "oil_c": w.oil_c, "phase_order": order, **asdict(e)})
     return rows
 
 
@@ -174,40 +358,91 @@ def _summary(values: Sequence[float], digits: int) -> str:
     return mean if len(v) == 1 else f"{mean} ({fmt.format(min(v))}-{fmt.format(max(v))})"
 
 
+def _order(r: Mapping[str, Any]) -> tuple[Any, ...]:
+    scenario = str(r["scenario"])
+    return (SCENARIOS.index(scenario) if scenario in SCENARIOS else len(SCENARIOS), scenario, r["rig"],
+            CONDITIONS.index(str(r["condition"])), r["mismatch"], list(RUNS).index(str(r["estimator"])),
+            r["clutch"], r["phase_order"])
+
+
 def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) -> str:
-    """The table: one line per scenario, condition, mismatch, estimator, clutch, phase and seed group."""
+    """The table: a line per scenario, rig, condition, mismatch, estimator, clutch, window and seed group."""
     groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
     order: dict[tuple[Any, ...], tuple[Any, ...]] = {}
-    labels = list(RUNS)
     for r in rows:
         seeds = "0-4" if r["seed"] in TUNING_SEEDS else "5-9"
         key = (r["scenario"], r["rig"], r["condition"], r["mismatch"], r["estimator"], r["clutch"],
-               r["phase"], seeds)
+               r["phase"], r["oil_c"], seeds)
         groups[key].append(r)
-        scenario = str(r["scenario"])
-        order[key] = (SCENARIOS.index(scenario) if scenario in SCENARIOS else len(SCENARIOS), scenario,
-                      r["rig"], r["condition"], r["mismatch"], labels.index(str(r["estimator"])), r["clutch"],
-                      r["phase_order"], seeds)
+        order[key] = (*_order(r), seeds)
     out = [
         f"Made by `{command}` in {elapsed:.0f} s on {os.cpu_count()} CPUs.",
         "Error of each estimate against PS3, MPa: mean over the seeds (smallest-largest seed);",
         f"'within {COVERAGE_STDS:g} std': share of the ticks whose error lies within {COVERAGE_STDS:g}"
-        " ClutchPressureStd.",
+        " ClutchPressureStd. A window is a phase of the scenario or, where the scenario's oil",
+        "temperature changes, an oil band; 'oil °C' is the scenario's oil over the window.",
         "",
-        "| scenario | rig | condition | mismatch | estimator | clutch | phase | seeds | RMS | peak | mean abs"
-        f" | within {COVERAGE_STDS:g} std |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scenario | rig | condition | mismatch | estimator | clutch | window | oil °C | seeds | RMS | peak"
+        f" | mean abs | within {COVERAGE_STDS:g} std |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key in sorted(groups, key=order.__getitem__):
         g = groups[key]
-        scenario, rig, condition, mismatch, estimator, clutch, phase, seeds = key
+        scenario, rig, condition, mismatch, estimator, clutch, phase, oil, seeds = key
         out.append(
-            f"| {scenario} | {rig} | {condition} | {mismatch:g} | {estimator} | {clutch} | {phase} | {seeds}"
-            f" ({len(g)}) | {_summary([float(r['rms']) for r in g], 4)}"
+            f"| {scenario} | {rig} | {condition} | {mismatch:g} | {estimator} | {clutch} | {phase} | {oil}"
+            f" | {seeds} ({len(g)}) | {_summary([float(r['rms']) for r in g], 4)}"
             f" | {_summary([float(r['peak']) for r in g], 3)}"
             f" | {_summary([float(r['mean_abs']) for r in g], 4)}"
             f" | {_summary([100 * float(r['within_2std']) for r in g], 0)} % |"
         )
+    return "\n".join(out) + "\n"
+
+
+def _mean(values: Sequence[float]) -> float:
+    v = [x for x in values if math.isfinite(x)]
+    return sum(v) / len(v) if v else math.nan
+
+
+def summary_markdown(rows: Sequence[Mapping[str, Any]], mismatch: float = 0.05, rig: str = "default") -> str:
+    """The short table: per scenario, window and clutch, each estimator's peak error at both conditions.
+
+    Mean over every seed of the rows (0-9 in the full run), MPa, ``nominal / off-nominal``;
+    the last column the UKF's share of errors within 2 std, at both.
+    """
+    chosen = [r for r in rows if r["mismatch"] == mismatch and r["rig"] == rig]
+    peaks: dict[tuple[Any, ...], list[float]] = defaultdict(list)
+    cover: dict[tuple[Any, ...], list[float]] = defaultdict(list)
+    lines: dict[tuple[Any, ...], tuple[Any, ...]] = {}
+    seeds = sorted({int(r["seed"]) for r in chosen})
+    for r in chosen:
+        line = (r["scenario"], r["phase"], r["oil_c"], r["clutch"])
+        o = _order(r)
+        lines[line] = min(lines.get(line, (*o[:2], o[6], o[7])), (*o[:2], o[6], o[7]))
+        peaks[(*line, r["estimator"], r["condition"])].append(float(r["peak"]))
+        if r["estimator"] == "ukf":
+            cover[(*line, r["condition"])].append(100 * float(r["within_2std"]))
+
+    def pair(table: Mapping[tuple[Any, ...], list[float]], key: tuple[Any, ...], fmt: str) -> str:
+        values = [_mean(table.get((*key, c), [])) for c in CONDITIONS]
+        return " / ".join("–" if math.isnan(v) else fmt.format(v) for v in values)
+
+    seed_text = f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else ", ".join(map(str, seeds))
+    out = [
+        f"Peak error against PS3 per window, MPa, mean over seeds {seed_text}, mismatch {mismatch:g},"
+        f" {rig} rig:"
+        " nominal / off-nominal condition; '–' not run. The full table (RMS, mean error, coverage, spread"
+        " over the seeds, every mismatch) is in `accuracy.md`.",
+        "",
+        "| scenario | window | oil °C | clutch | " + " | ".join(RUNS) + " | ukf within 2 std |",
+        "|---|---|---|---|" + "---|" * len(RUNS) + "---|",
+    ]
+    for line in sorted(lines, key=lines.__getitem__):
+        cells = [pair(peaks, (*line, label), "{:.3f}") for label in RUNS]
+        if all(c == "– / –" for c in cells):
+            continue
+        out.append(f"| {' | '.join(map(str, line))} | " + " | ".join(cells)
+                   + f" | {pair(cover, line, '{:.0f}')} % |")
     return "\n".join(out) + "\n"
 
 
@@ -216,7 +451,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     parser.add_argument("--rigs", nargs="+", choices=["default", "ideal"], default=["default"],
                         help="default: every effect on (docs/rig-realism.md); ideal: none (--ideal)")
-    parser.add_argument("--conditions", nargs="+", choices=["nominal", "off-nominal"], default=["nominal"],
+    parser.add_argument("--conditions", nargs="+", choices=list(CONDITIONS), default=list(CONDITIONS),
                         help="the driving condition (clutch-plant record --condition)")
     parser.add_argument("--mismatch", nargs="+", type=float, default=list(MISMATCHES))
     parser.add_argument("--seeds", nargs="+", type=int, default=list(SEEDS))
@@ -226,6 +461,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     jobs = [Job(s, r, c, m, seed) for s in args.scenarios for r in args.rigs for c in args.conditions
             for m in args.mismatch for seed in args.seeds]
+    # The longest logs first, so that no worker is left with one at the end.
+    jobs.sort(key=lambda j: -_duration(j.scenario))
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as work, ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
@@ -245,6 +482,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=1))
     return 0
+
+
+def _duration(scenario: str) -> float:
+    from clutch_gateway.plant.scenario import load_scenario
+
+    return load_scenario(scenario).duration
 
 
 if __name__ == "__main__":

@@ -1,0 +1,69 @@
+"""``benchmarks/accuracy_table.py``: one replay per log gives what a replay per configuration gives."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+from types import ModuleType
+
+import numpy as np
+import pytest
+
+from clutch_gateway.gateway.replay import replay
+from clutch_gateway.plant.recorder import record_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def accuracy_table() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("accuracy_table", ROOT / "benchmarks" / "accuracy_table.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["accuracy_table"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_one_replay_of_every_configuration_equals_a_replay_of_each(accuracy_table: ModuleType,
+                                                                  tmp_path: Path) -> None:
+    # The upshift, off-nominal, at 5 % mismatch: every estimator acts (the speed-based ones in
+    # the torque and inertia phases), at 1 kHz and at 100 Hz, on both clutches.
+    log = tmp_path / "shift.log"
+    record_scenario("shift-1-2", log, seed=3, mismatch=0.05, condition="off-nominal")
+    configs = accuracy_table.run_configs(tmp_path)
+    bundled = accuracy_table.replay_all(log, configs)
+    compared = 0
+    for label, config in configs.items():
+        alone = replay(log, config=config)
+        for clutch in accuracy_table.RUNS[label][2]:
+            s = alone.series[clutch]
+            time_s, ps3, pressure, std = bundled[label][clutch]
+            assert np.array_equal(time_s, s.time) and np.array_equal(ps3, s.ps3, equal_nan=True)
+            assert np.array_equal(pressure, s.pressure, equal_nan=True), (label, clutch)
+            assert np.array_equal(std, s.std, equal_nan=True), (label, clutch)
+            assert np.count_nonzero(np.isfinite(pressure)) > 0.9 * pressure.size, (label, clutch)
+            compared += 1
+    assert compared == sum(len(clutches) for _, _, clutches in accuracy_table.RUNS.values())
+
+
+def test_the_oil_bands_are_the_scenarios_own_oil_temperature(accuracy_table: ModuleType) -> None:
+    t = np.arange(0, 60001) * 1e-3  # warm-up: 60 s, 30 -> 90 degC linear in the scenario file
+    oil = accuracy_table.oil_temperature_c("warm-up", t)
+    assert oil[0] == pytest.approx(30.0) and oil[30000] == pytest.approx(60.0, abs=0.01)
+    assert oil[-1] == pytest.approx(90.0)
+    windows = {w.name: w for w in accuracy_table.windows("warm-up", t)}
+    bands = [w for w in windows.values() if w.kind == "oil band"]
+    assert [w.name for w in bands] == ["oil 30-50 °C", "oil 50-70 °C", "oil 70-90 °C"]
+    # Each band a third of the run, together every tick once.
+    assert [int(np.count_nonzero(w.mask)) for w in bands] == pytest.approx([20000, 20000, 20001], abs=2)
+    assert np.array_equal(sum(w.mask.astype(int) for w in bands), np.ones_like(t, dtype=int))
+    assert windows["cold"].oil_c == "30-40" and windows["hot"].oil_c == "80-90"
+
+
+def test_a_scenario_without_an_oil_input_runs_at_the_reference_and_has_no_bands(
+        accuracy_table: ModuleType) -> None:
+    t = np.arange(0, 3001) * 1e-3
+    windows = accuracy_table.windows("step", t)
+    assert windows and all(w.kind == "phase" and w.oil_c == "40" for w in windows)
