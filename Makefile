@@ -60,12 +60,12 @@ bench: $(VENV)/.installed
 	$(BIN)/python benchmarks/bench_plant.py
 
 # Every figure and table of the papers and the benchmarks, from the rig and the gateway,
-# into $(RESULTS)/ (PNG and README.md): about 15-20 min on 2 cores; RESULTS_FLAGS=--quick
-# for the tiny setting the test suite runs.
+# into $(RESULTS)/ (PNG and README.md) and README.md's generated block: under 20 min on 2
+# cores; RESULTS_FLAGS=--quick for the tiny setting the test suite runs.
 RESULTS ?= results
 RESULTS_FLAGS ?=
 results: $(VENV)/.installed
-	$(BIN)/python benchmarks/results.py --out $(RESULTS) $(RESULTS_FLAGS)
+	$(BIN)/python benchmarks/results.py --out $(RESULTS) --readme README.md $(RESULTS_FLAGS)
 
 plot-step: $(VENV)/.installed
 	$(BIN)/clutch-plant plot-step --out $(DEMO)/step.png

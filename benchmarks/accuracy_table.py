@@ -56,7 +56,7 @@ from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -97,6 +97,9 @@ COVERAGE_STDS = 2.0
 #: Oil-temperature bands a scenario whose oil changes is reported in, degC: [low, high),
 #: the last one closed.
 OIL_BANDS: tuple[tuple[float, float], ...] = ((30.0, 50.0), (50.0, 70.0), (70.0, 90.0))
+#: Share of the ratio change from 1st to 2nd gear (turbine over output speed, as the rig
+#: measured them) at which the measured inertia phase begins and ends.
+INERTIA_START, INERTIA_END = 0.02, 0.99
 
 
 @dataclass(frozen=True)
@@ -126,9 +129,11 @@ class Window:
     """Where a row is judged: a phase of the scenario or an oil band, and the scenario's oil there."""
 
     name: str
-    kind: str  # "phase" or "oil band"
+    kind: str  # "phase", "measured phase" or "oil band"
     mask: NDArray[np.bool_]
     oil_c: str
+    #: Start and end, s, of a window that is one interval (a phase); None for an oil band.
+    span: tuple[float, float] | None = None
 
 
 def _toml_value(v: object) -> str:
@@ -205,15 +210,74 @@ def _oil_span(oil: np.ndarray) -> str:
     return f"{lo:.0f}" if round(lo) == round(hi) else f"{lo:.0f}-{hi:.0f}"
 
 
-def windows(scenario: str, time_s: np.ndarray) -> list[Window]:
-    """The scenario's phases, then the oil bands it passes through if its oil changes, on ticks ``time_s``."""
+def log_speeds(log: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time (s), turbine and output speed (rpm) of each ``RIG_Speeds`` frame of ``log``: the rig's."""
+    import can
+
+    from clutch_gateway.dbc import load_database
+
+    msg = load_database().get_message_by_name("RIG_Speeds")
+    t, turbine, output = [], [], []
+    with can.LogReader(str(log)) as reader:
+        for frame in reader:
+            if frame.arbitration_id == msg.frame_id:
+                values = msg.decode(bytes(frame.data), decode_choices=False)
+                assert isinstance(values, dict)
+                t.append(frame.timestamp)
+                turbine.append(float(cast(float, values["TurbineSpeed"])))
+                output.append(float(cast(float, values["OutputSpeed"])))
+    return np.array(t), np.array(turbine), np.array(output)
+
+
+def measured_shift(phases: Mapping[str, tuple[float, float]],
+                   speeds: tuple[np.ndarray, np.ndarray, np.ndarray]) -> dict[str, tuple[float, float]]:
+    """The torque and inertia phases of an upshift as the rig's speeds show them, s.
+
+    The scenario's windows are those of the nominal car; another condition shifts
+    differently (off-nominal, the inertia phase ends about 0.1 s later). Here the inertia
+    phase runs from the first speed frame after the scenario's torque phase begins where
+    the ratio turbine / output speed has made :data:`INERTIA_START` of its change from
+    1st gear (its median over the fill before) to 2nd (its median over the last 0.5 s),
+    to the first where it has made :data:`INERTIA_END`; the torque phase from the
+    scenario's start of it to there. Empty if the speeds show no such shift.
+    """
+    t, turbine, output = speeds
+    ok = output > 1.0
+    t, ratio = t[ok], turbine[ok] / output[ok]
+    t0 = phases["torque"][0]
+    before = ratio[(t >= phases["fill_b"][0]) & (t < t0)] if "fill_b" in phases else ratio[t < t0][-20:]
+    after = ratio[t >= t[-1] - 0.5] if t.size else ratio
+    if before.size == 0 or after.size == 0:
+        return {}
+    r1, r2 = float(np.median(before)), float(np.median(after))
+    if not r1 - r2 > 0.05 * r1:
+        return {}
+    done = (r1 - ratio) / (r1 - r2)
+    starts = np.flatnonzero((t >= t0) & (done > INERTIA_START))
+    if starts.size == 0:
+        return {}
+    ends = np.flatnonzero((t > t[starts[0]]) & (done >= INERTIA_END))
+    if ends.size == 0:
+        return {}
+    start, end = float(t[starts[0]]), float(t[ends[0]])
+    return {"torque (speeds)": (t0, start), "inertia (speeds)": (start, end)}
+
+
+def windows(scenario: str, time_s: np.ndarray,
+            speeds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[Window]:
+    """The scenario's phases, its shift's phases from ``speeds`` (if given), its oil bands (if it has)."""
     from clutch_gateway.plant.scenario import load_scenario
 
     oil = oil_temperature_c(scenario, time_s)
     out = []
-    for name, (t0, t1) in load_scenario(scenario).phases.items():
+    phases = dict(load_scenario(scenario).phases)
+    for name, (t0, t1) in phases.items():
         mask = (time_s >= t0) & (time_s < t1)
-        out.append(Window(name, "phase", mask, _oil_span(oil[mask])))
+        out.append(Window(name, "phase", mask, _oil_span(oil[mask]), (t0, t1)))
+    if speeds is not None and {"torque", "inertia"} <= phases.keys():
+        for name, (t0, t1) in measured_shift(phases, speeds).items():
+            mask = (time_s >= t0) & (time_s < t1)
+            out.append(Window(name, "measured phase", mask, _oil_span(oil[mask]), (t0, t1)))
     if float(np.ptp(oil)) > 0.5:
         for i, (lo, hi) in enumerate(OIL_BANDS):
             last = i == len(OIL_BANDS) - 1
@@ -333,19 +397,22 @@ def run_job(job: Job, work: str) -> list[dict[str, Any]]:
     record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch,
                     effects=IDEAL if job.rig == "ideal" else ALL_EFFECTS, condition=job.condition)
     series = replay_all(log, run_configs(tmp), sorted(active_clutches(job.scenario)))
+    speeds = log_speeds(log)
     log.unlink()
-    return job_rows(job, series)
+    return job_rows(job, series, speeds)
 
 
-def job_rows(job: Job, series: Mapping[str, Mapping[str, tuple[np.ndarray, ...]]]) -> list[dict[str, Any]]:
+def job_rows(job: Job, series: Mapping[str, Mapping[str, tuple[np.ndarray, ...]]],
+             speeds: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> list[dict[str, Any]]:
     """The rows of one log: per label of ``series``, clutch and window, the errors."""
     rows: list[dict[str, Any]] = []
     for label in RUNS:
         for clutch, (time_s, ps3, pressure, std) in series.get(label, {}).items():
-            for order, w in enumerate(windows(job.scenario, time_s)):
+            for order, w in enumerate(windows(job.scenario, time_s, speeds)):
                 e = errors(ps3, pressure, std, w.mask)
                 rows.append({**asdict(job), "estimator": label, "clutch": clutch, "phase": w.name,
-                             "window": w.kind, "oil_c": w.oil_c, "phase_order": order, **asdict(e)})
+                             "window": w.kind, "oil_c": w.oil_c, "span": w.span, "phase_order": order,
+                             **asdict(e)})
     return rows
 
 
@@ -396,6 +463,26 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
             f" | {_summary([float(r['mean_abs']) for r in g], 4)}"
             f" | {_summary([100 * float(r['within_2std']) for r in g], 0)} % |"
         )
+    return "\n".join(out) + "\n" + measured_phases_markdown(rows)
+
+
+def measured_phases_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The windows of the phases measured from the rig's speeds, per scenario, rig and condition, s."""
+    spans: dict[tuple[Any, ...], dict[tuple[int, float], tuple[float, float]]] = defaultdict(dict)
+    for r in rows:
+        if r["window"] == "measured phase" and r.get("span"):
+            t0, t1 = r["span"]
+            key = (r["scenario"], r["rig"], r["condition"], r["phase"])
+            spans[key][(r["seed"], r["mismatch"])] = (t0, t1)
+    if not spans:
+        return ""
+    out = ["", "Phases measured from the rig's speeds (`measured_shift`), s: start and end, mean over"
+           " the logs (smallest-largest); the scenario's own windows are the nominal car's.", "",
+           "| scenario | rig | condition | phase | logs | start | end |", "|---|---|---|---|---|---|---|"]
+    for (scenario, rig, condition, phase), got in sorted(spans.items()):
+        out.append(f"| {scenario} | {rig} | {condition} | {phase} | {len(got)}"
+                   f" | {_summary([a for a, _ in got.values()], 3)}"
+                   f" | {_summary([b for _, b in got.values()], 3)} |")
     return "\n".join(out) + "\n"
 
 

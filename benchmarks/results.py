@@ -38,16 +38,21 @@ Products (``--only`` takes these names):
 from __future__ import annotations
 
 import argparse
+import datetime
+import json
+import math
 import os
 import platform
+import re
 import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +78,8 @@ class Product:
     name: str
     markdown: str
     seconds: float = 0.0
+    #: Measured numbers other parts of the page use (the papers' table, the README), JSON-able.
+    values: dict[str, Any] = field(default_factory=dict)
 
 
 def _pyplot():  # type: ignore[no-untyped-def]
@@ -202,17 +209,21 @@ def fig11(s: Settings) -> Product:
 
 
 def _replay(s: Settings, scenario: str, estimators: str, work: Path, options: str = "",
-            mismatch: float = 0.05) -> object:
+            mismatch: float = 0.05, condition: str = "nominal") -> object:
     from clutch_gateway.gateway.config import load_config
     from clutch_gateway.gateway.replay import replay
     from clutch_gateway.plant.recorder import record_scenario
 
-    log = work / f"{scenario}_s{s.seed}_m{mismatch:g}.log"
+    log = _log_path(s, scenario, work, mismatch, condition)
     if not log.exists():
-        record_scenario(scenario, log, seed=s.seed, mismatch=mismatch)
+        record_scenario(scenario, log, seed=s.seed, mismatch=mismatch, condition=condition)
     cfg = work / f"{scenario}_{abs(hash((estimators, options)))}.toml"
     cfg.write_text(f'estimator = "{estimators}"\n{options}')
     return replay(log, config=load_config({}, {}, cfg))
+
+
+def _log_path(s: Settings, scenario: str, work: Path, mismatch: float, condition: str) -> Path:
+    return work / f"{scenario}_{condition}_s{s.seed}_m{mismatch:g}.log"
 
 
 def fig6(s: Settings) -> Product:
@@ -243,7 +254,8 @@ def fig6(s: Settings) -> Product:
                      f"{'after' if lag > 0 else 'before'} the rig" for sc, lag in lags)
     title = "### Reduced against full model (UKF paper, Fig. 6)"
     return Product("fig6", f"{title}\n\n![reduced vs full]({name})\n\n"
-                           f"{text} (the paper's reduced model lags its rig by about 7 ms).\n")
+                           f"{text} (the paper's full model lags its reduced one by about 7 ms).\n",
+                   values={"lead_ms": {sc: -1e3 * lag for sc, lag in lags}})
 
 
 def _lag_at_half(t: np.ndarray, truth: np.ndarray, model: np.ndarray, start: float) -> float:
@@ -271,7 +283,22 @@ def fig8(s: Settings) -> Product:
 
 
 def iss(s: Settings) -> Product:
-    """The 1-2 upshift: speeds, clutch-B pressure and the observers' errors."""
+    """The 1-2 upshift at the nominal and at the paper's off-nominal condition (one figure each)."""
+    title = "### 1-2 upshift and the speed-based observers (ISS paper, Figs. 3 and 4)"
+    parts = [title, ""]
+    for condition in ("nominal", "off-nominal"):
+        name = _iss_figure(s, condition)
+        parts += [f"{condition.capitalize()} condition"
+                  + (" (1725 kg, 5° grade, engine torque and converter capacity +15 %)"
+                     if condition == "off-nominal" else " (1500 kg, level road)") + ":", "",
+                  f"![shift, {condition}]({name})", ""]
+    return Product("iss", "\n".join(parts))
+
+
+def _iss_figure(s: Settings, condition: str) -> str:
+    """The upshift's speeds, clutch-B pressure and the observers' errors at ``condition``; the PNG's name."""
+    import accuracy_table
+
     from clutch_gateway.plant.scenario import load_scenario
 
     runs = {
@@ -284,7 +311,7 @@ def iss(s: Settings) -> Product:
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, figsize=(10, 10), constrained_layout=True, sharex=True)
     with tempfile.TemporaryDirectory() as tmp:
-        results = {label: _replay(s, "shift-1-2", est, Path(tmp), opts)
+        results = {label: _replay(s, "shift-1-2", est, Path(tmp), opts, condition=condition)
                    for label, (est, opts) in runs.items()}
         from clutch_gateway.gateway.replay import ClutchSeries
 
@@ -295,7 +322,9 @@ def iss(s: Settings) -> Product:
             sb = result.series["B"]  # type: ignore[attr-defined]
             axes[1].plot(sb.time, sb.pressure / MPA, lw=0.9, label=label)
             axes[2].plot(sb.time, (sb.pressure - sb.ps3) / MPA, lw=0.9, label=label)
-        speeds = _speeds(Path(tmp) / f"shift-1-2_s{s.seed}_m0.05.log")
+        log = _log_path(s, "shift-1-2", Path(tmp), 0.05, condition)
+        speeds = _speeds(log)
+        measured = accuracy_table.measured_shift(phases, accuracy_table.log_speeds(log))
     shown = (7.3, 8.8)
     for name, (t, w) in speeds.items():
         inside = (t >= shown[0]) & (t <= shown[1])
@@ -303,7 +332,12 @@ def iss(s: Settings) -> Product:
     for ax in axes:
         for i, (t0, t1) in enumerate(phases.values()):
             color = ("tab:green", "tab:blue", "tab:purple", "tab:cyan")[i % 4]
-            ax.axvspan(t0, t1, color=color, alpha=0.1, lw=0)
+            ax.axvspan(t0, t1, color=color, alpha=0.1, lw=0,
+                       label=f"scenario phase {list(phases)[i]}" if ax is axes[0] else None)
+        if "inertia (speeds)" in measured:
+            for k, t_edge in enumerate(measured["inertia (speeds)"]):
+                ax.axvline(t_edge, color="k", ls="--", lw=0.8,
+                           label="inertia phase from the rig's speeds" if ax is axes[0] and k == 0 else None)
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper left", fontsize=8)
     axes[0].set_ylabel("speed [rpm]")
@@ -312,11 +346,11 @@ def iss(s: Settings) -> Product:
     axes[2].set_ylim(-0.2, 0.2)
     axes[2].set_xlabel("time [s]")
     axes[2].set_xlim(*shown)
-    fig.suptitle(f"ISS paper Figs. 3-4: 1-2 upshift, nominal condition, mismatch 0.05, seed {s.seed}; "
-                 f"shaded: {', '.join(phases)}")
-    name = _save(fig, s.out / "iss_shift_nominal.png")
-    title = "### 1-2 upshift and the speed-based observers (ISS paper, Figs. 3 and 4)"
-    return Product("iss", f"{title}\n\n![shift]({name})\n")
+    what = ("nominal condition (1500 kg, level road)" if condition == "nominal" else
+            "off-nominal condition (1725 kg, 5° grade, engine torque +15 %)")
+    fig.suptitle(f"ISS paper Figs. 3-4: 1-2 upshift, {what},\nmismatch 0.05, seed {s.seed}, default rig; "
+                 f"shaded: the scenario's phases {', '.join(phases)}")
+    return _save(fig, s.out / f"iss_shift_{condition.replace('-', '_')}.png")
 
 
 def _speeds(log: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -345,10 +379,11 @@ FIGURES: dict[str, Callable[[Settings], Product]] = {
 
 
 def accuracy(s: Settings, jobs: int) -> Product:
-    """The accuracy table (:mod:`accuracy_table`) at the full or the quick setting."""
+    """The accuracy table (:mod:`accuracy_table`), full or quick: its summary here, in full beside."""
     import accuracy_table
 
-    argv = (["--scenarios", "step", "--mismatch", "0.05", "--seeds", str(s.seed)] if s.quick else [])
+    quick = ["--scenarios", "step", "shift-1-2", "--mismatch", "0.05", "--seeds", str(s.seed)]
+    argv = quick if s.quick else []
     argv += ["--jobs", str(jobs), "--out", str(s.out / "accuracy.md"), "--json", str(s.out / "accuracy.json")]
     with open(os.devnull, "w") as quiet:
         stdout, sys.stdout = sys.stdout, quiet
@@ -356,31 +391,278 @@ def accuracy(s: Settings, jobs: int) -> Product:
             accuracy_table.main(argv)
         finally:
             sys.stdout = stdout
-    table = (s.out / "accuracy.md").read_text()
-    return Product("accuracy", f"### Accuracy of every estimator\n\n{table}")
+    rows = json.loads((s.out / "accuracy.json").read_text())
+    summary = accuracy_table.summary_markdown(rows)
+    made = (s.out / "accuracy.md").read_text().splitlines()[0]
+    text = (f"### Accuracy of every estimator\n\n{summary}\n"
+            f"The full table, [accuracy.md](accuracy.md) ({len(rows)} rows of seeds; "
+            f"{made[0].lower()}{made[1:]})\n")
+    return Product("accuracy", text, values={"summary": summary, **paper_measures(rows)})
 
 
-#: Benchmarks of the performance table: script and arguments (full, quick).
+def _stats(values: Sequence[float]) -> dict[str, float]:
+    """Mean, smallest and largest of the finite ``values`` and how many they are."""
+    v = [float(x) for x in values if math.isfinite(x)]
+    if not v:
+        return {"n": 0}
+    return {"mean": sum(v) / len(v), "min": min(v), "max": max(v), "n": len(v)}
+
+
+def paper_measures(rows: Sequence[Mapping[str, Any]], mismatch: float = 0.05) -> dict[str, Any]:
+    """What the papers' comparison needs of the accuracy rows, at ``mismatch`` on the default rig.
+
+    ``ukf_max/<scenario>/<condition>``: per seed the UKF's largest error over the
+    scenario's phases and active clutches, then :func:`_stats` over the seeds;
+    ``ukf_max/warm-up bands/<condition>``: the same over the warm-up's oil bands;
+    ``inertia/<estimator>/<condition>``: clutch B in the upshift's inertia phase as the
+    rig's speeds show it (``inertia (speeds)``), the seeds' peak and mean absolute error.
+    """
+    chosen = [r for r in rows if r["mismatch"] == mismatch and r["rig"] == "default" and r["ticks"]]
+    out: dict[str, Any] = {}
+    for condition in sorted({str(r["condition"]) for r in chosen}):
+        here = [r for r in chosen if r["condition"] == condition]
+        for scenario, kind in (("step", "phase"), ("sine", "phase"), ("warm-up", "oil band")):
+            worst: dict[int, float] = {}
+            for r in here:
+                if r["estimator"] == "ukf" and r["scenario"] == scenario and r["window"] == kind:
+                    worst[r["seed"]] = max(worst.get(r["seed"], 0.0), float(r["peak"]))
+            key = scenario if kind == "phase" else f"{scenario} bands"
+            if worst:
+                out[f"ukf_max/{key}/{condition}"] = _stats(list(worst.values()))
+        for estimator in ("iss", "valve", "smo", "smo_small"):
+            seeds = {int(r["seed"]): (float(r["peak"]), float(r["mean_abs"])) for r in here
+                     if r["estimator"] == estimator and r["scenario"] == "shift-1-2" and r["clutch"] == "B"
+                     and r["phase"] == "inertia (speeds)"}
+            if seeds:
+                out[f"inertia/{estimator}/{condition}"] = {
+                    "peak": _stats([p for p, _ in seeds.values()]),
+                    "mean_abs": _stats([m for _, m in seeds.values()]),
+                }
+    return out
+
+
+class _InjectedClock:
+    """The demo loop's clock: 1 µs per reading and exactly what it sleeps, so that no tick is ever late."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def clock(self) -> float:
+        self.t += 1e-6
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += seconds
+
+
+def _closed_loop(seed: int) -> dict[str, Any]:
+    """The closed loop of Fig. 12 (engage-disengage on both clutches, ``ukf``) for ``seed``: its metrics."""
+    from clutch_gateway.hil.demo import DemoSettings, run_demo
+
+    clock = _InjectedClock()
+    with tempfile.TemporaryDirectory() as tmp:
+        result = run_demo(DemoSettings(duration=3.2, out_dir=Path(tmp), scenario="step", seed=seed,
+                                       estimator="ukf", control="engage-disengage"),
+                          clock=clock.clock, sleep=clock.sleep)
+    assert result.control is not None
+    return dict(result.control)
+
+
+def tracking(s: Settings, jobs: int) -> Product:
+    """Closed-loop tracking of Fig. 12 over the seeds: the estimate's error and the fill overshoot."""
+    seeds = [s.seed] if s.quick else list(range(10))
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        runs = dict(zip(seeds, pool.map(_closed_loop, seeds), strict=True))
+    cells: dict[str, Callable[[Mapping[str, Any]], object]] = {
+        "estimate vs PS3 RMS": lambda c: c["estimate"]["rms"],
+        "estimate vs PS3 max": lambda c: c["estimate"]["max"],
+        "PS3 vs target RMS": lambda c: c["tracking"]["rms"],
+        "PS3 vs target max": lambda c: c["tracking"]["max"],
+        "fill overshoot": lambda c: c["fill_overshoot"],
+    }
+    lines = [
+        "### Closed-loop tracking (UKF paper, Fig. 12): the numbers",
+        "",
+        f"`engage-disengage` on both clutches, the step scenario's rig (default effects), mismatch 0.05, "
+        f"both clutches `ukf`, PI on the estimate; seeds {seeds[0]}-{seeds[-1]}; the demo's loop on an "
+        "injected clock, so that no tick is late (`docs/control.md`). MPa, mean over the seeds "
+        "(smallest-largest); the estimate judged while the controller is on, the tracking without the "
+        "fast fill, the overshoot as max PS3 - target over the fill hold.",
+        "",
+        "| clutch | " + " | ".join(cells) + " |",
+        "|---|" + "---|" * len(cells),
+    ]
+    for clutch in ("A", "B"):
+        row = []
+        for get in cells.values():
+            st = _stats([_num(get(run[clutch])) for run in runs.values()])
+            row.append(_fmt_stats(st, "{:.3f}"))
+        lines.append(f"| {clutch} | " + " | ".join(row) + " |")
+
+    def worst(get: Callable[[Mapping[str, Any]], object]) -> dict[str, float]:
+        return _stats([max(_num(get(run[c])) for c in ("A", "B")) for run in runs.values()])
+
+    values = {"estimate_max": worst(cells["estimate vs PS3 max"]),
+              "fill_overshoot": worst(cells["fill overshoot"])}
+    return Product("tracking", "\n".join(lines) + "\n", values=values)
+
+
+def _num(x: object) -> float:
+    return float(x) if isinstance(x, int | float) else math.nan
+
+
+def _fmt_stats(st: Mapping[str, float], fmt: str) -> str:
+    if not st.get("n"):
+        return "n/a"
+    if st["n"] == 1:
+        return fmt.format(st["mean"])
+    return f"{fmt.format(st['mean'])} ({fmt.format(st['min'])}-{fmt.format(st['max'])})"
+
+
+#: Benchmarks of the performance table: key -> script and arguments (full, quick).
 PERFORMANCE: dict[str, tuple[list[str], list[str]]] = {
-    "UKF step, compiled against filterpy": (["bench_ukf.py", "--backends-only"],
-                                            ["bench_ukf.py", "--backends-only"]),
-    "replay against python-can's read + cantools' decode": (["bench_replay.py", "--seconds", "60"],
-                                                            ["bench_replay.py", "--seconds", "1"]),
-    "record against real time, plant tick, live broadcast": (
-        ["bench_plant.py", "--seconds", "20", "--live-seconds", "10"],
-        ["bench_plant.py", "--seconds", "1", "--live-seconds", "1", "--scenarios", "step"]),
-    "live loop: lateness and skipped ticks at 1 kHz": (["bench_demo.py", "--seconds", "20"],
-                                                       ["bench_demo.py", "--seconds", "1"]),
-    "replay time and memory against log length": (
-        ["bench_memory.py", "--minutes", "1,10,60", "--modes", "replay", "--tracemalloc-minutes", "1"],
-        ["bench_memory.py", "--minutes", "1", "--modes", "io", "--tracemalloc-minutes", "0"]),
+    "ukf": (["bench_ukf.py", "--backends-only"], ["bench_ukf.py", "--backends-only"]),
+    "replay": (["bench_replay.py", "--seconds", "60"], ["bench_replay.py", "--seconds", "1"]),
+    "plant": (["bench_plant.py", "--seconds", "20", "--live-seconds", "10"],
+              ["bench_plant.py", "--seconds", "1", "--live-seconds", "1", "--scenarios", "step"]),
+    "demo": (["bench_demo.py", "--seconds", "20"], ["bench_demo.py", "--seconds", "1"]),
+    "memory": (["bench_memory.py", "--minutes", "1,10,60", "--modes", "replay", "--tracemalloc-minutes", "1"],
+               ["bench_memory.py", "--minutes", "1", "--modes", "replay", "--tracemalloc-minutes", "0"]),
+    "memory-io": (["bench_memory.py", "--minutes", "1", "--modes", "io", "--tracemalloc-minutes", "0"],
+                  ["bench_memory.py", "--minutes", "1", "--modes", "io", "--tracemalloc-minutes", "0"]),
 }
 
+#: A row of the performance table: what, ours, the same run's baseline, the ratio.
+PerfRow = tuple[str, str, str, str]
 
-def performance(s: Settings) -> Product:
-    """Each benchmark of :data:`PERFORMANCE` run alone, its output kept as it prints it."""
-    parts = ["### Performance (each against its baseline from the same run)", ""]
-    for title, (full, quick) in PERFORMANCE.items():
+
+def _floats(pattern: str, text: str) -> list[tuple[float, ...]]:
+    return [tuple(float(g) for g in m.groups()) for m in re.finditer(pattern, text, re.MULTILINE)]
+
+
+def _span(values: Sequence[float], fmt: str) -> str:
+    lo, hi = min(values), max(values)
+    return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)}-{fmt.format(hi)}"
+
+
+def performance_rows(out: Mapping[str, str]) -> list[PerfRow]:
+    """The performance table from what the benchmarks printed (``out``: :data:`PERFORMANCE` key -> stdout).
+
+    A figure a benchmark did not print gives a row saying so, so that a change of its
+    output shows in the table (and fails the test) rather than vanishing.
+    """
+    rows: list[PerfRow] = []
+
+    def missing(what: str, key: str) -> None:
+        rows.append((what, f"not found in the output of {PERFORMANCE[key][0][0]}", "", ""))
+
+    ukf = out.get("ukf", "")
+    compiled = _floats(r"^\s+\S+\s+compiled\s+([\d.]+)", ukf)
+    filterpy = _floats(r"^\s+\S+\s+filterpy\s+([\d.]+)", ukf)
+    ratio = _floats(r"^\s+\S+\s+ratio\s+([\d.]+)", ukf)
+    if compiled and filterpy and ratio:
+        rows.append(("UKF `Estimator.step`, one clutch, mean per shipped scenario",
+                     f"compiled {_span([c[0] for c in compiled], '{:.1f}')} µs",
+                     f"filterpy backend {_span([f[0] for f in filterpy], '{:.0f}')} µs",
+                     f"{_span([r[0] for r in ratio], '{:.1f}')}x faster"))
+    else:
+        missing("UKF step against filterpy", "ukf")
+
+    rep = out.get("replay", "")
+    seconds = _floats(r"^log: \S+, ([\d.]+) s", rep)
+    read = _floats(r"^\[\.log\]\s+python-can read alone:\s+([\d.]+) s", rep)
+    floor = _floats(r"^\[\.log\] floor, python-can read \+ cantools decode:\s+([\d.]+) s", rep)
+    ukf_replay = _floats(r"^\[\.log\] replay, both clutches ukf, --out \.log:\s+([\d.]+) s, "
+                         r"([\d.]+)x real time", rep)
+    if seconds and read and floor and ukf_replay:
+        t, factor = ukf_replay[0]
+        rows.append((f"replay of {seconds[0][0]:g} s of `shift-1-2`, both clutches `ukf`, `--out` candump",
+                     f"{t:.2f} s ({factor:.1f}x real time)", f"python-can's bare read {read[0][0]:.2f} s",
+                     f"{t / read[0][0]:.1f}x the bare read ({t / floor[0][0]:.1f}x read + cantools decode)"))
+    else:
+        missing("replay against python-can's bare read", "replay")
+
+    plant = out.get("plant", "")
+    record = _floats(r"^\S+\s+\d+\s+([\d.]+)\s+([\d.]+)x\s+[\d.]+x\s+[\d.]+\s+[\d.]+x", plant)
+    record_s = _floats(r"^record, ([\d.]+) s of each scenario", plant)
+    if record and record_s:
+        rows.append((f"`clutch-plant record`, {record_s[0][0]:g} s of each shipped scenario, candump",
+                     f"{_span([w for w, _ in record], '{:.2f}')} s wall", f"{record_s[0][0]:g} s real time",
+                     f"{_span([f for _, f in record], '{:.1f}')}x real time"))
+    else:
+        missing("record against real time", "plant")
+    tick = {name: mean for name, mean in
+            ((m.group(1), float(m.group(2))) for m in
+             re.finditer(r"^(\S+(?: \(ideal\))?)\s+([\d.]+)\s+[\d.]+\s+[\d.]+\s+\d+\s+[\d.]+\s+[\d.]+x",
+                         plant, re.M))}
+    pairs = [(tick[n], tick[f"{n} (ideal)"]) for n in tick
+             if not n.endswith("(ideal)") and f"{n} (ideal)" in tick]
+    if pairs:
+        rows.append(("plant tick, live path (both actuators, powertrain, sensors, framing), default rig",
+                     f"mean {_span([d for d, _ in pairs], '{:.1f}')} µs",
+                     f"ideal rig {_span([i for _, i in pairs], '{:.1f}')} µs",
+                     f"{_span([d / i for d, i in pairs], '{:.2f}')}x the ideal rig"))
+    else:
+        missing("plant tick, default against ideal rig", "plant")
+    live = _floats(r"^live ([\d.]+) s on virtual bus: p50\s+(\d+) us\s+p99\s+(\d+) us\s+max\s+(\d+) us\s+"
+                   r"skipped ticks (\d+)", plant)
+    idle = _floats(r"^baseline idle deadline loop [\d.]+ s:\s+p50\s+(\d+) us\s+p99\s+(\d+) us"
+                   r"\s+max\s+(\d+) us", plant)
+    if live and idle:
+        secs, p50, p99, mx, skipped = live[0]
+        rows.append((f"`clutch-plant run`, {secs:g} s live on the virtual bus: lateness p50 / p99 / max",
+                     f"{p50:.0f} / {p99:.0f} / {mx:.0f} µs, {skipped:.0f} ticks skipped",
+                     f"idle deadline loop {idle[0][0]:.0f} / {idle[0][1]:.0f} / {idle[0][2]:.0f} µs",
+                     f"max {_ratio(mx, idle[0][2])}"))
+    else:
+        missing("plant live broadcast against the idle loop", "plant")
+
+    demo = out.get("demo", "")
+    d = _floats(r"^demo ([\d.]+) s", demo)
+    loop = _floats(r"skipped (\d+) of (\d+) ticks \(([\d.]+) %.*lateness p50\s+(\d+) us\s+p99\s+(\d+) us"
+                   r"\s+max\s+(\d+) us", demo)
+    base = _floats(r"^baseline idle loop [\d.]+ s: p50\s+(\d+) us\s+p99\s+(\d+) us\s+max\s+(\d+) us", demo)
+    if d and loop and base:
+        skipped, ticks, pct, p50, p99, mx = loop[0]
+        rows.append((f"demo, rig + gateway (both `ukf`) in one 1 kHz loop, {d[0][0]:g} s: lateness "
+                     "p50 / p99 / max",
+                     f"{p50:.0f} / {p99:.0f} / {mx:.0f} µs",
+                     f"idle deadline loop {base[0][0]:.0f} / {base[0][1]:.0f} / {base[0][2]:.0f} µs",
+                     f"p99 {_ratio(p99, base[0][1])}, max {_ratio(mx, base[0][2])}"))
+        rows.append(("the same: ticks skipped (run late, unsent)", f"{skipped:.0f} of {ticks:.0f}",
+                     "the idle loop: 0", f"{pct:.2f} % of the ticks"))
+    else:
+        missing("live loop lateness and skipped ticks", "demo")
+
+    mem = out.get("memory", "")
+    table = _floats(r"^\s+([\d.]+)\s+\d+\s+\d+\s+([\d.]+)\s+([\d.]+)\s+", mem.split("mode replay", 1)[-1])
+    io = _floats(r"^\s+([\d.]+)\s+\d+\s+\d+\s+([\d.]+)\s+([\d.]+)\s+", out.get("memory-io", ""))
+    if table and io:
+        m0, w0, h0 = table[0]
+        rows.append((f"peak memory (VmHWM) of a replay, {m0:g} min log, both `model`, no series",
+                     f"{h0:.1f} MB",
+                     f"its input and output alone (python-can read, candump write) {io[0][2]:.1f} MB",
+                     f"{h0 / io[0][2]:.2f}x"))
+        for m, w, h in table[1:]:
+            rows.append((f"replay of a {m:g} min log: time and peak memory", f"{w:.1f} s, {h:.1f} MB",
+                         f"{m0:g} min log {w0:.1f} s, {h0:.1f} MB",
+                         f"time {w / w0:.2f}x for {m / m0:g}x the log "
+                         f"({(w / m) / (w0 / m0):.2f}x per minute), "
+                         f"memory {h / h0:.3f}x"))
+    else:
+        missing("replay time and memory against log length", "memory")
+    return rows
+
+
+def _ratio(a: float, b: float) -> str:
+    return f"{a / b:.1f}x" if b > 0 else ("equal (both 0)" if a == 0 else "n/a (baseline 0)")
+
+
+def performance(s: Settings, jobs: int) -> Product:
+    """Each benchmark of :data:`PERFORMANCE` run alone; the table of ratios, and what each printed."""
+    outputs: dict[str, str] = {}
+    raw = []
+    for key, (full, quick) in PERFORMANCE.items():
         argv = quick if s.quick else full
         t0 = time.perf_counter()
         done = subprocess.run([sys.executable, str(HERE / argv[0]), *argv[1:]],
@@ -388,9 +670,179 @@ def performance(s: Settings) -> Product:
         took = time.perf_counter() - t0
         last = done.stderr.strip().splitlines()[-1:]
         status = "" if done.returncode == 0 else f" (exit {done.returncode}: {last})"
-        parts += [f"#### {title}", "", f"`python benchmarks/{' '.join(argv)}`, {took:.0f} s{status}", "",
-                  "```", done.stdout.rstrip(), "```", ""]
-    return Product("performance", "\n".join(parts))
+        outputs[key] = done.stdout if done.returncode == 0 else ""
+        raw += [f"#### {key}", "", f"`python benchmarks/{' '.join(argv)}`, {took:.0f} s{status}", "",
+                "```", done.stdout.rstrip(), "```", ""]
+    table = performance_table(performance_rows(outputs))
+    text = "\n".join(["### Performance (each against its baseline from the same run)", "",
+                      "Each benchmark ran alone, after every other product; its output is below the table.",
+                      "",
+                      table, "", *raw])
+    return Product("performance", text, values={"table": table})
+
+
+def performance_table(rows: Sequence[PerfRow]) -> str:
+    """The rows as a Markdown table."""
+    out = ["| what | ours | baseline (same run) | ratio |", "|---|---|---|---|"]
+    out += [f"| {' | '.join(r)} |" for r in rows]
+    return "\n".join(out) + "\n"
+
+
+#: The tables, made after the figures, each over ``--jobs`` processes (the performance alone).
+TABLES: dict[str, Callable[[Settings, int], Product]] = {
+    "accuracy": accuracy, "tracking": tracking, "performance": performance,
+}
+
+
+# --- the papers' numbers ---------------------------------------------------------------------------
+
+
+#: How a row measures ours: every product's values -> (our figure, falls short), None if not measured.
+Measure = Callable[[Mapping[str, Mapping[str, Any]]], tuple[str, bool] | None]
+
+
+@dataclass(frozen=True)
+class PaperRow:
+    """One number of a paper and how ours is measured against it.
+
+    ``measure`` takes every product's values and returns our figure's text and whether
+    it falls short of the paper's, or None when the product that measures it was not made.
+    """
+
+    paper: str
+    claim: str
+    theirs: str
+    product: str
+    measure: Measure
+    why: str
+
+
+def _bound(product: str, key: str, limit: float, part: str | None = None) -> Measure:
+    """Ours: the worst seed's error (``values[product][key][part]``) against the bound ``limit``, MPa."""
+
+    def measure(values: Mapping[str, Mapping[str, Any]]) -> tuple[str, bool] | None:
+        st = values.get(product, {}).get(key)
+        if st and part is not None:
+            st = st.get(part)
+        if not st or not st.get("n"):
+            return None
+        return (f"{_fmt_stats(st, '{:.3f}')} MPa over {st['n']} seed(s); worst {st['max']:.3f}",
+                st["max"] > limit)
+
+    return measure
+
+
+def _lead(values: Mapping[str, Mapping[str, Any]]) -> tuple[str, bool] | None:
+    lead = values.get("fig6", {}).get("lead_ms", {})
+    if "step" not in lead:
+        return None
+    return (f"the reduced model leads the rig by {lead['step']:.1f} ms in the step's rise",
+            abs(lead["step"]) > 7.0)
+
+
+def _reduction(kind: str, condition: str, paper: float) -> Measure:
+    """Ours: 1 - (ISS's error / the L = 0 valve model's), means over the seeds, inertia phase."""
+
+    def measure(values: Mapping[str, Mapping[str, Any]]) -> tuple[str, bool] | None:
+        acc = values.get("accuracy", {})
+        iss_, valve = acc.get(f"inertia/iss/{condition}"), acc.get(f"inertia/valve/{condition}")
+        if not iss_ or not valve or not iss_[kind].get("n"):
+            return None
+        a, b = iss_[kind]["mean"], valve[kind]["mean"]
+        red = 1.0 - a / b
+        change = f"{100 * red:.0f} % lower" if red >= 0 else f"{-100 * red:.0f} % higher"
+        return (f"{change} ({a:.4f} against {b:.4f} MPa, mean over {iss_[kind]['n']} seed(s))", red < paper)
+
+    return measure
+
+
+def _smo(condition: str) -> Measure:
+    def measure(values: Mapping[str, Mapping[str, Any]]) -> tuple[str, bool] | None:
+        acc = values.get("accuracy", {})
+        got = [acc.get(f"inertia/{e}/{condition}") for e in ("iss", "smo", "smo_small")]
+        if not all(got):
+            return None
+        a, b, c = (g["mean_abs"]["mean"] for g in got if g)
+        return (f"mean abs error: iss {a:.4f}, smo large gains {b:.4f}, small gains {c:.4f} MPa",
+                a >= min(b, c))
+
+    return measure
+
+
+#: The papers' numbers as docs/models.md, docs/estimators.md and docs/control.md cite them.
+PAPER_ROWS: tuple[PaperRow, ...] = (
+    PaperRow("UKF [A]", "estimation error in the step test, nominal condition", "below 0.1 MPa", "accuracy",
+             _bound("accuracy", "ukf_max/step/nominal", 0.1),
+             "the default rig's valve (driver dead time, hysteresis, friction, leakage, rippling line) "
+             "is not in the TCU's reduced model; on the ideal rig the same seeds stay under 0.1 MPa "
+             "(docs/rig-realism.md)"),
+    PaperRow("UKF [A]", "estimation error in the sine test, nominal condition", "below 0.1 MPa", "accuracy",
+             _bound("accuracy", "ukf_max/sine/nominal", 0.1),
+             "the line's pump ripple and droop (effect `line`): with it alone the UKF's maximum is "
+             "0.32-0.44 MPa, with the other effects 0.09-0.10 (docs/rig-realism.md)"),
+    PaperRow("UKF [A]", "estimation error at 30-90 °C oil (the warm-up's bands; [A] tested at 40 °C)",
+             "below 0.1 MPa", "accuracy", _bound("accuracy", "ukf_max/warm-up bands/nominal", 0.1),
+             "the TCU's calibration is identified at 40 °C; viscosity, leakage, coil resistance and "
+             "clutch friction move with the oil (docs/rig-realism.md); not analysed further"),
+    PaperRow("UKF [A]", "estimation error while tracking the engage-disengage trajectory (Fig. 12)",
+             "below 0.1 MPa", "tracking", _bound("tracking", "estimate_max", 0.1),
+             "the fill and the release on the default rig, whose dead time and hysteresis the TCU's "
+             "model lacks (docs/control.md)"),
+    PaperRow("UKF [A]", "overshoot at the end of the fill in tracking (Fig. 12)", "0.125 MPa", "tracking",
+             _bound("tracking", "fill_overshoot", 0.125),
+             "the PI gains are designed on the nominal first-order valve and leave the default rig's "
+             "dead time and hysteresis to the integral (docs/control.md)"),
+    PaperRow("UKF [A]", "reduced against full model: lag of the full model in the rise (Fig. 6)",
+             "about 7 ms", "fig6", _lead,
+             "the reduction drops orifice 1, which damps the spool's stroke for 10-20 ms "
+             "(docs/estimators.md), and the default rig adds the driver's 1.5 ms dead time and the "
+             "coil's lag (docs/rig-realism.md)"),
+    *(PaperRow("ISS [B]", f"ISS against L = 0: {what} error in the inertia phase, {cond} condition",
+               f"{100 * paper:.0f} % lower", "accuracy", _reduction(kind, cond, paper),
+               "where the valve map (1c) is right to about 10 kPa the speed model's own error, of that "
+               "size, leaves the feedback nothing to correct (docs/estimators.md)" if cond == "nominal" else
+               "the observer's speed model is the nominal car (1500 kg, level road, nominal engine map); "
+               "off-nominal its model error grows, and [B] also finds its hard case degrades the estimate "
+               "(docs/rig-realism.md)")
+      for cond in ("nominal", "off-nominal") for kind, what, paper in (("peak", "peak", 0.35),
+                                                                      ("mean_abs", "mean", 0.31))),
+    *(PaperRow("ISS [B]", f"ISS error in the inertia phase, {cond} condition", "within 0.05 MPa", "accuracy",
+               _bound("accuracy", f"inertia/iss/{cond}", 0.05, "peak"),
+               "the design's offset bound is computed from the RMS of the model errors over seeds 0-4, "
+               "not their supremum as in [B], so it is no guarantee (docs/estimators.md)")
+      for cond in ("nominal", "off-nominal")),
+    *(PaperRow("ISS [B]", f"ISS against the sliding-mode observer, both gain sets, inertia phase, "
+               f"{cond} condition", "ISS lower than both", "accuracy", _smo(cond),
+               "the SMO's gain sets are this project's engineering choices, [B]'s Table III was not "
+               "available (docs/estimators.md)")
+      for cond in ("nominal", "off-nominal")),
+)
+
+
+def papers_table(values: Mapping[str, Mapping[str, Any]]) -> str:
+    """The papers' numbers beside ours, with where ours falls short and why (computed from ``values``)."""
+    out = [
+        "Ours at mismatch 0.05 on the default rig; a bound is judged on the worst seed, a reduction on the "
+        "means over the seeds; the inertia phase is the one the rig's speeds show (`inertia (speeds)`). "
+        "[A] the UKF paper, [B] the ISS paper (`docs/models.md` §1.1).",
+        "",
+        "| paper | what | theirs | ours | where ours falls short, and why |",
+        "|---|---|---|---|---|",
+    ]
+    for row in PAPER_ROWS:
+        got = row.measure(values)
+        if got is None:
+            ours = (f"not measured: the run that made `{row.product}` had no such case"
+                    if row.product in values else f"not measured: product `{row.product}` not made")
+            verdict = "not measured"
+        else:
+            ours, short = got
+            verdict = f"**short**: {row.why}" if short else "meets it"
+        out.append(f"| {row.paper} | {row.claim} | {row.theirs} | {ours} | {verdict} |")
+    return "\n".join(out) + "\n"
+
+
+# --- the page ----------------------------------------------------------------------------------------
 
 
 def _machine() -> str:
@@ -406,57 +858,158 @@ def _machine() -> str:
     return f"{cpu}, {os.cpu_count()} CPUs, {system}, Python {platform.python_version()}"
 
 
+def _sections(out: Path) -> Path:
+    return out / "sections"
+
+
+def store(out: Path, product: Product, run: Mapping[str, str]) -> None:
+    """Keep ``product``'s section and values in ``out/sections/`` with the run that made it."""
+    where = _sections(out)
+    where.mkdir(parents=True, exist_ok=True)
+    (where / f"{product.name}.md").write_text(product.markdown)
+    meta = {"name": product.name, "seconds": round(product.seconds, 1), "run": dict(run),
+            "values": product.values}
+    (where / f"{product.name}.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
+
+
+def stored(out: Path) -> dict[str, tuple[str, dict[str, Any]]]:
+    """Name -> (section, meta) of every product kept in ``out/sections/``, in the registry's order."""
+    found = {}
+    for name in [*FIGURES, *TABLES]:
+        md, meta = _sections(out) / f"{name}.md", _sections(out) / f"{name}.json"
+        if md.exists() and meta.exists():
+            found[name] = (md.read_text(), json.loads(meta.read_text()))
+    return found
+
+
+def page(out: Path) -> str:
+    """``out/README.md``: every stored section, the runs that made them, and the papers' table."""
+    sections = stored(out)
+    runs: list[dict[str, str]] = []
+    for _, meta in sections.values():
+        if meta["run"] not in runs:
+            runs.append(meta["run"])
+    values = {name: meta["values"] for name, (_, meta) in sections.items()}
+    lines = [
+        "# Results",
+        "",
+        "Every figure and table below is regenerated from the plant and the gateway by `make results`",
+        "(`python benchmarks/results.py`); each product names the run that last made it.",
+        "",
+        "| product | seconds | run |",
+        "|---|---|---|",
+        *(f"| {name} | {meta['seconds']:.0f} | {runs.index(meta['run']) + 1} |"
+          for name, (_, meta) in sections.items()),
+        "",
+        *(f"{i}. `{r['command']}`, {r['when']}, on {r['machine']}" for i, r in enumerate(runs, 1)),
+        "",
+        "### The papers' numbers beside ours",
+        "",
+        papers_table(values),
+        *(md for md, _ in sections.values()),
+    ]
+    return "\n".join(lines) + "\n"
+
+
+README_BEGIN = "<!-- results.py: begin (generated by `make results`; edits here are overwritten) -->"
+README_END = "<!-- results.py: end -->"
+
+
+def readme_block(out: Path, readme: Path) -> str:
+    """What the README shows of ``out``: key figures, the summary, the papers' and the performance tables."""
+    sections = stored(out)
+    rel = os.path.relpath(out.resolve(), readme.resolve().parent)
+    values = {name: meta["values"] for name, (_, meta) in sections.items()}
+
+    def made(name: str) -> str:
+        if name not in sections:
+            return f"*(not made yet: `python benchmarks/results.py --only {name}`)*"
+        run = sections[name][1]["run"]
+        return f"*Made by `{run['command']}`, {run['when']}, on {run['machine']}.*"
+
+    parts = [README_BEGIN, ""]
+    for png, alt in (("iss_shift_nominal.png", "the 1-2 upshift and the speed-based observers, nominal"),
+                     ("iss_shift_off_nominal.png", "the same at the ISS paper's off-nominal condition"),
+                     ("fig8_ukf_step.png", "the UKF on the step, with its 2-sigma band")):
+        if (out / png).exists():
+            parts += [f"![{alt}]({rel}/{png})", ""]
+    parts += ["**The papers' numbers beside ours** " + made("accuracy"), "", papers_table(values)]
+    if "accuracy" in values and "summary" in values["accuracy"]:
+        parts += ["**Accuracy, summary at 5 % mismatch** " + made("accuracy"), "",
+                  values["accuracy"]["summary"].replace("`accuracy.md`",
+                                                        f"[`{rel}/accuracy.md`]({rel}/accuracy.md)")]
+    if "performance" in values:
+        parts += ["**Performance** " + made("performance"), "", values["performance"]["table"]]
+    parts += [f"Every other figure and table: [`{rel}/README.md`]({rel}/README.md).", "", README_END]
+    return "\n".join(parts)
+
+
+def readme_problem(readme: Path) -> str | None:
+    """Why ``readme`` cannot take the generated block, or None."""
+    try:
+        text = readme.read_text()
+    except OSError as err:
+        return f"--readme {readme}: {err.strerror or err}"
+    if text.count(README_BEGIN) != 1 or text.count(README_END) != 1 or \
+            text.index(README_BEGIN) > text.index(README_END):
+        return f"--readme {readme}: no generated block (one {README_BEGIN!r}, then one {README_END!r})"
+    return None
+
+
+def update_readme(readme: Path, block: str) -> None:
+    """Replace the generated block of ``readme`` (between the markers) with ``block``."""
+    head, rest = readme.read_text().split(README_BEGIN, 1)
+    tail = rest.split(README_END, 1)[1]
+    readme.write_text(head + block + tail)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=Path("results"))
     parser.add_argument("--quick", action="store_true", help="a tiny setting: one seed, short runs")
-    parser.add_argument("--only", nargs="+", choices=[*FIGURES, "accuracy", "performance"])
+    parser.add_argument("--only", nargs="+", choices=[*FIGURES, *TABLES],
+                        help="make only these; the page keeps the other products' sections from earlier runs")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     parser.add_argument("--seed", type=int, default=0, help="seed of the figures' logs")
+    parser.add_argument("--readme", type=Path,
+                        help="also write the key figures and tables into this README's generated block")
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error("--jobs must be at least 1")
-    wanted = set(args.only or [*FIGURES, "accuracy", "performance"])
+    # Refused before the work: a run of 20 minutes must not end on a README it cannot write.
+    if args.readme is not None and (problem := readme_problem(args.readme)) is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
+    wanted = set(args.only or [*FIGURES, *TABLES])
     args.out.mkdir(parents=True, exist_ok=True)
     s = Settings(args.out, args.quick, args.seed)
+    command = "python benchmarks/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    run = {"command": command.strip(), "machine": _machine(),
+           "when": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
     t_start = time.perf_counter()
-    made: dict[str, Product] = {}
     figures = [name for name in FIGURES if name in wanted]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         started = {pool.submit(_timed, FIGURES[name], s): name for name in figures}
         for done, future in enumerate(as_completed(started), 1):
-            made[started[future]] = future.result()
+            store(args.out, future.result(), run)
             print(f"figures {done}/{len(figures)}: {started[future]}", file=sys.stderr, flush=True)
-    if "accuracy" in wanted:
-        print("accuracy table ...", file=sys.stderr, flush=True)
-        made["accuracy"] = _timed(accuracy, s, args.jobs)
-    if "performance" in wanted:
-        print("performance tables (alone) ...", file=sys.stderr, flush=True)
-        made["performance"] = _timed(performance, s)
-    elapsed = time.perf_counter() - t_start
-    command = "python benchmarks/results.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    order = [*FIGURES, "accuracy", "performance"]
-    page = [
-        "# Results",
-        "",
-        f"Made by `{command.strip()}` in {elapsed / 60:.1f} min on {_machine()}.",
-        "Every figure and table below is regenerated by that command from the plant and the gateway.",
-        "",
-        "| product | seconds |",
-        "|---|---|",
-        *(f"| {name} | {made[name].seconds:.0f} |" for name in order if name in made),
-        "",
-        *(made[name].markdown for name in order if name in made),
-    ]
-    (args.out / "README.md").write_text("\n".join(page) + "\n")
-    print(f"wrote {args.out / 'README.md'} ({elapsed:.0f} s)", file=sys.stderr)
+    for name, make in TABLES.items():
+        if name in wanted:
+            print(f"{name} ...", file=sys.stderr, flush=True)
+            product = _timed(make, s, args.jobs)
+            store(args.out, product, run)
+            print(f"{name}: {product.seconds:.0f} s", file=sys.stderr, flush=True)
+    (args.out / "README.md").write_text(page(args.out))
+    if args.readme is not None:
+        update_readme(args.readme, readme_block(args.out, args.readme))
+    print(f"wrote {args.out / 'README.md'} ({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
     return 0
 
 
 def _timed(fn: Callable[..., Product], *a: object) -> Product:
     t0 = time.perf_counter()
     p = fn(*a)
-    return Product(p.name, p.markdown, time.perf_counter() - t0)
+    return Product(p.name, p.markdown, time.perf_counter() - t0, p.values)
 
 
 if __name__ == "__main__":
