@@ -44,6 +44,7 @@ import math
 import os
 import platform
 import re
+import resource
 import subprocess
 import sys
 import tempfile
@@ -80,6 +81,9 @@ class Product:
     seconds: float = 0.0
     #: Measured numbers other parts of the page use (the papers' table, the README), JSON-able.
     values: dict[str, Any] = field(default_factory=dict)
+    #: CPU seconds it took, its own and its finished child processes' (a machine others load
+    #: stretches ``seconds``, hardly this).
+    cpu_seconds: float = 0.0
 
 
 def _pyplot():  # type: ignore[no-untyped-def]
@@ -255,7 +259,7 @@ def fig6(s: Settings) -> Product:
     title = "### Reduced against full model (UKF paper, Fig. 6)"
     return Product("fig6", f"{title}\n\n![reduced vs full]({name})\n\n"
                            f"{text} (the paper's full model lags its reduced one by about 7 ms).\n",
-                   values={"lead_ms": {sc: -1e3 * lag for sc, lag in lags}})
+                   values={"lead_ms": {sc: -1e3 * lag for sc, lag in lags}, "seed": s.seed})
 
 
 def _lag_at_half(t: np.ndarray, truth: np.ndarray, model: np.ndarray, start: float) -> float:
@@ -736,8 +740,8 @@ def _lead(values: Mapping[str, Mapping[str, Any]]) -> tuple[str, bool] | None:
     lead = values.get("fig6", {}).get("lead_ms", {})
     if "step" not in lead:
         return None
-    return (f"the reduced model leads the rig by {lead['step']:.1f} ms in the step's rise",
-            abs(lead["step"]) > 7.0)
+    return (f"the reduced model leads the rig by {lead['step']:.1f} ms in the step's rise (mismatch 0, "
+            f"seed {values['fig6'].get('seed', 0)})", abs(lead["step"]) > 7.0)
 
 
 def _reduction(kind: str, condition: str, paper: float) -> Measure:
@@ -868,7 +872,7 @@ def store(out: Path, product: Product, run: Mapping[str, str]) -> None:
     where.mkdir(parents=True, exist_ok=True)
     (where / f"{product.name}.md").write_text(product.markdown)
     meta = {"name": product.name, "seconds": round(product.seconds, 1), "run": dict(run),
-            "values": product.values}
+            "cpu_seconds": round(product.cpu_seconds, 1), "values": product.values}
     (where / f"{product.name}.json").write_text(json.dumps(meta, indent=1, sort_keys=True) + "\n")
 
 
@@ -896,10 +900,10 @@ def page(out: Path) -> str:
         "Every figure and table below is regenerated from the plant and the gateway by `make results`",
         "(`python benchmarks/results.py`); each product names the run that last made it.",
         "",
-        "| product | seconds | run |",
-        "|---|---|---|",
-        *(f"| {name} | {meta['seconds']:.0f} | {runs.index(meta['run']) + 1} |"
-          for name, (_, meta) in sections.items()),
+        "| product | seconds | CPU seconds | run |",
+        "|---|---|---|---|",
+        *(f"| {name} | {meta['seconds']:.0f} | {meta.get('cpu_seconds', 0):.0f}"
+          f" | {runs.index(meta['run']) + 1} |" for name, (_, meta) in sections.items()),
         "",
         *(f"{i}. `{r['command']}`, {r['when']}, on {r['machine']}" for i, r in enumerate(runs, 1)),
         "",
@@ -1006,10 +1010,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and of its children that have ended."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def _timed(fn: Callable[..., Product], *a: object) -> Product:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     p = fn(*a)
-    return Product(p.name, p.markdown, time.perf_counter() - t0, p.values)
+    return Product(p.name, p.markdown, time.perf_counter() - t0, p.values, _cpu() - c0)
 
 
 if __name__ == "__main__":
