@@ -67,3 +67,29 @@ def test_a_scenario_without_an_oil_input_runs_at_the_reference_and_has_no_bands(
     t = np.arange(0, 3001) * 1e-3
     windows = accuracy_table.windows("step", t)
     assert windows and all(w.kind == "phase" and w.oil_c == "40" for w in windows)
+
+
+def test_the_upshifts_phases_are_measured_from_the_rigs_speeds(accuracy_table: ModuleType,
+                                                                tmp_path: Path) -> None:
+    from clutch_gateway.plant.scenario import load_scenario
+
+    phases = dict(load_scenario("shift-1-2").phases)
+    measured = {}
+    for condition in ("nominal", "off-nominal"):
+        log = tmp_path / f"{condition}.log"
+        record_scenario("shift-1-2", log, seed=0, mismatch=0.05, condition=condition)
+        t, turbine, output = accuracy_table.log_speeds(log)
+        got = accuracy_table.measured_shift(phases, (t, turbine, output))
+        start, end = got["inertia (speeds)"]
+        assert got["torque (speeds)"] == (phases["torque"][0], start)
+        ratio = turbine / np.maximum(output, 1.0)
+        first, second = np.median(ratio[(t >= 7.5) & (t < 7.7)]), np.median(ratio[t >= t[-1] - 0.5])
+        # Before the start the ratio has not left 1st gear's towards 2nd's (a flare of the turbine
+        # as A lets go raises it); at the end it has all but reached 2nd's.
+        assert np.all(first - ratio[(t >= 7.7) & (t < start)] <= 0.02 * (first - second))
+        assert first - ratio[t == start][0] > 0.02 * (first - second)
+        assert abs(ratio[t == end][0] - second) <= 0.011 * (first - second)
+        measured[condition] = (start, end)
+    # The nominal car shifts inside the scenario's window; the heavier one on the grade ends after it.
+    assert phases["inertia"][0] <= measured["nominal"][0] and measured["nominal"][1] <= phases["inertia"][1]
+    assert measured["off-nominal"][1] > phases["inertia"][1]
