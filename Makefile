@@ -61,7 +61,7 @@ bench: $(VENV)/.installed
 
 # Every figure and table of the papers and the benchmarks, from the rig and the gateway,
 # into $(RESULTS)/ (PNG and README.md) and README.md's generated block: under 20 min on 2
-# cores; RESULTS_FLAGS=--quick for the tiny setting the test suite runs.
+# idle cores. The tiny setting the test suite runs: benchmarks/results.py --quick --out DIR.
 RESULTS ?= results
 RESULTS_FLAGS ?=
 results: $(VENV)/.installed

@@ -3,10 +3,15 @@
 ``make results`` runs this from a checkout (it composes the plant, the gateway and the
 benchmarks beside it): every product below is made from the rig and the gateway,
 deterministic by seed, into ``results/`` as PNG figures and one Markdown page,
-``results/README.md``, which names the command, the machine and the time each product
-took. The figures run in parallel over ``--jobs`` processes (default: the CPU count), the
-accuracy table after them over the same, the performance tables last and alone, so that
-nothing else runs while they time.
+``results/README.md``. Each product's section and measured values are kept in
+``results/sections/<product>.md`` and ``.json`` with the command, machine, date, wall and
+CPU time of the run that made it, and the page is put together from all of them, so that
+``--only`` remakes some products and keeps the others. The page's table of the papers'
+numbers beside ours is computed from the kept values; ``--readme FILE`` also writes the key
+figures and tables into FILE's generated block (``make results`` passes the repository's
+README.md). The figures run in parallel over ``--jobs`` processes (default: the CPU count),
+the accuracy table and the closed-loop tracking after them over the same, the performance
+tables last and alone, so that nothing else of this command runs while they time.
 
 Usage::
 
@@ -27,12 +32,16 @@ Products (``--only`` takes these names):
 - ``fig8``: the UKF on ``step`` and ``sine`` from its unknown initial state, with its
   2-sigma band (UKF paper, Fig. 8).
 - ``iss``: the 1-2 upshift, speeds and clutch-B pressure, and the error of ``iss``,
-  ``valve`` (L = 0) and ``smo`` with both gain sets (ISS paper, Figs. 3 and 4).
-- ``accuracy``: :mod:`accuracy_table` over every scenario, mismatch 0, 0.05, 0.10 and
-  seeds 0-9 (``--quick``: one scenario, one mismatch, one seed).
-- ``performance``: the benchmarks' own figures, each against its baseline from the same
-  run (``bench_ukf.py --backends-only``, ``bench_replay.py``, ``bench_plant.py``,
-  ``bench_memory.py``), printed as they print them.
+  ``valve`` (L = 0) and ``smo`` with both gain sets, at the nominal and at the paper's
+  off-nominal condition, one figure each (ISS paper, Figs. 3 and 4).
+- ``accuracy``: :mod:`accuracy_table` over every scenario, both conditions, mismatch 0,
+  0.05, 0.10 and seeds 0-9, its summary on the page and in full in ``accuracy.md``
+  (``--quick``: ``step`` and ``shift-1-2``, one mismatch, one seed).
+- ``tracking``: the closed loop of Fig. 12 (``engage-disengage``, both clutches ``ukf``) over
+  seeds 0-9: the estimate's error against PS3 and the overshoot at the end of the fill.
+- ``performance``: the benchmarks' own figures as a table of ratios, each against its
+  baseline from the same run (``bench_ukf.py --backends-only``, ``bench_replay.py``,
+  ``bench_plant.py``, ``bench_demo.py``, ``bench_memory.py``), and what each printed.
 """
 
 from __future__ import annotations
