@@ -477,7 +477,8 @@ def _closed_loop(seed: int) -> dict[str, Any]:
         result = run_demo(DemoSettings(duration=3.2, out_dir=Path(tmp), scenario="step", seed=seed,
                                        estimator="ukf", control="engage-disengage"),
                           clock=clock.clock, sleep=clock.sleep)
-    assert result.control is not None
+    if result.control is None:
+        raise RuntimeError("the closed-loop demo reported no tracking figures")
     return dict(result.control)
 
 
