@@ -643,8 +643,8 @@ def performance_rows(out: Mapping[str, str]) -> list[PerfRow]:
                      f"{p50:.0f} / {p99:.0f} / {mx:.0f} µs",
                      f"idle deadline loop {base[0][0]:.0f} / {base[0][1]:.0f} / {base[0][2]:.0f} µs",
                      f"p99 {_ratio(p99, base[0][1])}, max {_ratio(mx, base[0][2])}"))
-        rows.append(("the same: ticks skipped (run late, unsent)", f"{skipped:.0f} of {ticks:.0f}",
-                     "the idle loop: 0", f"{pct:.2f} % of the ticks"))
+        rows.append(("the same: ticks skipped (run late, unsent)", f"{skipped:.0f}",
+                     f"{ticks:.0f} ticks scheduled", f"{pct:.2f} % of the ticks"))
     else:
         missing("live loop lateness and skipped ticks", "demo")
 
