@@ -792,8 +792,9 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
              "(docs/rig-realism.md)"),
     PaperRow("UKF [A]", "estimation error in the sine test, nominal condition", "below 0.1 MPa", "accuracy",
              _bound("accuracy", "ukf_max/sine/nominal", 0.1),
-             "the line's pump ripple and droop (effect `line`): with it alone the UKF's maximum is "
-             "0.32-0.44 MPa, with the other effects 0.09-0.10 (docs/rig-realism.md)"),
+             "the sine's slow fills are regulated, and their kiss must be seen as a step in PS4 under the "
+             "default rig's 5-9 kPa of pump and driver ripple; a kiss seen some ms off puts the estimate "
+             "off while the pressure rises (docs/estimators.md, kiss-point detection, tuned on seeds 0-4)"),
     PaperRow("UKF [A]", "estimation error at 30-90 °C oil (the warm-up's bands; [A] tested at 40 °C)",
              "below 0.1 MPa", "accuracy", _bound("accuracy", "ukf_max/warm-up bands/nominal", 0.1),
              "the TCU's calibration is identified at 40 °C; viscosity, leakage, coil resistance and "
@@ -813,8 +814,10 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
              "coil's lag (docs/rig-realism.md)"),
     *(PaperRow("ISS [B]", f"ISS against L = 0: {what} error in the inertia phase, {cond} condition",
                f"{100 * paper:.0f} % lower", "accuracy", _reduction(kind, cond, paper),
-               "where the valve map (1c) is right to about 10 kPa the speed model's own error, of that "
-               "size, leaves the feedback nothing to correct (docs/estimators.md)" if cond == "nominal" else
+               "the peaks sit at the phase's edges: its first samples, where the observer switches its gain "
+               "one speed frame after the ratio falls and starts from the valve model's error, and lock-up; "
+               "in between the speed model's own error, about 10 kPa, is the valve map's size "
+               "(docs/estimators.md)" if cond == "nominal" else
                "the observer's speed model is the nominal car (1500 kg, level road, nominal engine map); "
                "off-nominal its model error grows, and [B] also finds its hard case degrades the estimate "
                "(docs/rig-realism.md)")
@@ -822,8 +825,9 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
                                                                       ("mean_abs", "mean", 0.31))),
     *(PaperRow("ISS [B]", f"ISS error in the inertia phase, {cond} condition", "within 0.05 MPa", "accuracy",
                _bound("accuracy", f"inertia/iss/{cond}", 0.05, "peak"),
-               "the design's offset bound is computed from the RMS of the model errors over seeds 0-4, "
-               "not their supremum as in [B], so it is no guarantee (docs/estimators.md)")
+               "the design's offset bound from the suprema of the model errors, as [B]'s, is 0.044 MPa "
+               "once the initial error has decayed; the peaks are the phase's first samples, and "
+               "off-nominal the speed model's own error grows (docs/estimators.md)")
       for cond in ("nominal", "off-nominal")),
     *(PaperRow("ISS [B]", f"ISS against the sliding-mode observer, both gain sets, inertia phase, "
                f"{cond} condition", "ISS lower than both", "accuracy", _smo(cond),
