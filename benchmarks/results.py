@@ -28,6 +28,8 @@ Products (``--only`` takes these names):
   2-sigma band (UKF paper, Fig. 8).
 - ``iss``: the 1-2 upshift, speeds and clutch-B pressure, and the error of ``iss``,
   ``valve`` (L = 0) and ``smo`` with both gain sets (ISS paper, Figs. 3 and 4).
+- ``fig12``: the closed loop tracking ``engage-disengage`` on the estimate, target, PS3 and
+  the estimate with its 2-std band, engaging and disengaging (UKF paper, Fig. 12).
 - ``accuracy``: :mod:`accuracy_table` over every scenario, mismatch 0, 0.05, 0.10 and
   seeds 0-9 (``--quick``: one scenario, one mismatch, one seed).
 - ``performance``: the benchmarks' own figures, each against its baseline from the same
@@ -319,6 +321,30 @@ def iss(s: Settings) -> Product:
     return Product("iss", f"{title}\n\n![shift]({name})\n")
 
 
+def fig12(s: Settings) -> Product:
+    """The closed loop tracking engage-disengage on the default rig: target, PS3, estimate, 2-std band."""
+    from closed_loop_table import Clock
+
+    from clutch_gateway.hil.demo import DemoSettings, run_demo
+
+    # Quick: clutch A's engagement and release only.
+    duration = 1.7 if s.quick else 3.2
+    path = s.out / "fig12_tracking.png"
+    clock = Clock()
+    with tempfile.TemporaryDirectory() as tmp:
+        result = run_demo(DemoSettings(duration=duration, out_dir=Path(tmp), scenario="step", seed=s.seed,
+                                       mismatch=0.05, control="engage-disengage", tracking_plot=path),
+                          clock=clock.clock, sleep=clock.sleep)
+    assert result.control is not None
+    caption = "; ".join(
+        f"clutch {c}: fill overshoot {m['fill_overshoot']:.3f} MPa (paper 0.125), estimate - PS3 max "
+        f"{m['estimate']['max']:.3f} MPa (paper < 0.1), PS3 - target RMS {m['tracking']['rms']:.3f} MPa"
+        for c, m in result.control.items() if m["fill_overshoot"] is not None)
+    title = "### Closed-loop pressure tracking on the estimate (UKF paper, Fig. 12)"
+    return Product("fig12", f"{title}\n\n![tracking]({path.name})\n\n{caption} (default rig, mismatch 0.05, "
+                   f"seed {s.seed}; `clutch-gateway demo --control engage-disengage --plot FILE`).\n")
+
+
 def _speeds(log: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     import can
 
@@ -338,6 +364,7 @@ def _speeds(log: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 FIGURES: dict[str, Callable[[Settings], Product]] = {
     "fig2": fig2, "fig3": fig3, "activity": activity, "fig6": fig6, "fig11": fig11, "fig8": fig8, "iss": iss,
+    "fig12": fig12,
 }
 
 

@@ -250,6 +250,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenario", default=None, help="rig scenario (default shift-1-2; step with --control)"
     )
     _add_control_argument(p_demo)
+    p_demo.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="P.png",
+        help="with --control: the tracking figure (the UKF paper's Fig. 12): target, PS3 and the estimate "
+        "with its 2-std band per clutch, engaging and disengaging",
+    )
     p_demo.add_argument("--estimator", default=None, metavar="E", help="as for run: ukf, or A=ukf,B=iss")
     p_demo.add_argument("--seed", type=int, default=1, help="rig seed (default 1)")
     p_demo.add_argument(
@@ -557,6 +565,20 @@ def _control_section(core: GatewayCore, result: ReplayResult) -> dict[str, Any]:
     return {"trajectory": result.config.control, "clutches": metrics}
 
 
+def _check_plot_format(path: Path) -> None:
+    """Refuse a ``--plot`` file whose suffix names a format matplotlib does not write."""
+    if not path.suffix:
+        return
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if path.suffix[1:].lower() not in formats:
+        raise GatewayError(
+            f"--plot {path}: matplotlib writes no {path.suffix!r} images "
+            f"(formats: {' '.join(sorted(formats))})"
+        )
+
+
 def _check_replay_outputs(
     args: argparse.Namespace, config: GatewayConfig
 ) -> dict[str, tuple[float, float]] | None:
@@ -564,15 +586,8 @@ def _check_replay_outputs(
     for option, path in (("--report", args.report), ("--plot", args.plot)):
         if path is not None:
             check_output(option, path, GatewayError)
-    if args.plot is not None and args.plot.suffix:
-        from matplotlib.backend_bases import FigureCanvasBase
-
-        formats = FigureCanvasBase.get_supported_filetypes()
-        if args.plot.suffix[1:].lower() not in formats:
-            raise GatewayError(
-                f"--plot {args.plot}: matplotlib writes no {args.plot.suffix!r} images "
-                f"(formats: {' '.join(sorted(formats))})"
-            )
+    if args.plot is not None:
+        _check_plot_format(args.plot)
     _compare_configs(config, args.compare or "")
     if args.phases is None:
         return None
@@ -606,6 +621,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         raise GatewayError(
             f"no rig emulator is installed for the demo (entry point group {DEMO_ENTRY_POINTS})"
         )
+    if args.plot is not None:
+        if args.control is None:
+            raise GatewayError(f"--plot {args.plot}: the tracking figure needs --control TRAJECTORY")
+        check_output("--plot", args.plot, GatewayError)
+        _check_plot_format(args.plot)
     demo = next(iter(found)).load()
     status: int = demo(
         duration=args.duration,
@@ -622,6 +642,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         grade=args.grade,
         engine_torque_scale=args.engine_torque_scale,
         **({"control": args.control} if args.control is not None else {}),
+        **({"plot": args.plot} if args.plot is not None else {}),
     )
     return status
 

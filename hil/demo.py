@@ -72,6 +72,7 @@ from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, T
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.config import GatewayConfig, load_config
 from clutch_gateway.gateway.control.controller import COMMAND_MESSAGE, ControlHistory, build_controller
+from clutch_gateway.gateway.control.figure import plot_tracking
 from clutch_gateway.gateway.control.metrics import summary_lines, tracking_metrics
 from clutch_gateway.gateway.control.trajectory import load_trajectory
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
@@ -130,6 +131,8 @@ class DemoSettings:
     condition: DrivingCondition | None = None
     #: Trajectory of the closed loop (``--control``); None: open loop, the scenario's currents.
     control: str | None = None
+    #: Closed loop: where the tracking figure goes (``--plot``, Fig. 12); None: not drawn.
+    tracking_plot: Path | None = None
 
 
 class DemoInterrupted(Exception):  # noqa: N818 (an interruption, not an error)
@@ -212,6 +215,8 @@ class DemoResult:
     commands: CommandCounts | None = None
     #: Closed loop: largest |live - replayed| commanded current per clutch, A.
     live_vs_replay_commands: Mapping[str, float] | None = None
+    #: Closed loop: the tracking figure, if one was asked for (``--plot``).
+    tracking_plot: Path | None = None
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness of the gateway's ticks, s."""
@@ -321,6 +326,8 @@ def _check_settings(s: DemoSettings) -> None:
     except ParameterError as err:
         raise ConfigError(f"--mismatch: {err}") from err
     _check_out_dir(s.out_dir)
+    if s.tracking_plot is not None and s.control is None:
+        raise ConfigError(f"--plot {s.tracking_plot}: the tracking figure needs --control TRAJECTORY")
 
 
 class Demo:
@@ -403,12 +410,24 @@ class Demo:
             "(no frames sent then, by the rig or the gateway)"
         )
 
+    def tracking_title(self, skipped: float) -> str:
+        """The tracking figure's title: trajectory, rig and estimators."""
+        s = self.settings
+        chosen = ", ".join(f"{c}={e}" for c, e in self.config.estimators.items())
+        rig = "default rig" if self.rig.effects == ALL_EFFECTS else describe_effects(self.rig.effects)
+        return (
+            f"closed loop (UKF paper, Fig. 12): {s.control} on scenario {self.scenario.name}, {rig}, seed "
+            f"{s.seed}, mismatch {s.mismatch:g}, estimators {chosen}; live loop skipped "
+            f"{100 * skipped:.1f} % of its ticks"
+        )
+
     def run_live(
         self,
         out: TextIO | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
         stop: threading.Event | None = None,
+        on_block: Callable[[RigBlock], object] | None = None,
     ) -> LiveRun:
         """Run the rig and the gateway together for ``settings.duration`` s on ``clock``.
 
@@ -416,6 +435,9 @@ class Demo:
         ``stop`` is set the loop ends after the tick it is in, closes the capture and raises
         :class:`DemoInterrupted`. Outputs of an earlier run in the same directory are
         removed first, so that a capture never sits next to another run's report.
+        ``on_block`` is called with every block of ticks the rig simulates, in order, right
+        after it (one tick, or the ticks of a stall): what the benchmarks read of the rig's
+        truth (``self.rig``) that is not on the bus.
         """
         settings, rig, faults = self.settings, self.rig, self.faults
         framer = RigFramer(self.db, channel="vcan0")
@@ -465,8 +487,12 @@ class Demo:
         def rig_run(first: int, n: int) -> RigBlock:
             # The rig's ticks first .. first + n - 1; in closed loop, the commands it holds then.
             if command is None:
-                return rig.run(n)
-            return rig.run(n, command.currents_at(np.arange(first, first + n) * TICK))
+                block = rig.run(n)
+            else:
+                block = rig.run(n, command.currents_at(np.arange(first, first + n) * TICK))
+            if on_block is not None:
+                on_block(block)
+            return block
 
         def rig_receive(msg: can.Message) -> None:
             # What the rig drains before simulating tick k + 1 arrived in that tick's time.
@@ -596,8 +622,21 @@ class Demo:
             title = self.title(live.overruns / live.ticks)
             plot_replay(self.plot, result, title=title, phases=self.scenario.phases)
             done.append(self.plot)
+            tracking = self.settings.tracking_plot
+            if tracking is not None and controller is not None and controller.history is not None and control:
+                plot_tracking(
+                    tracking,
+                    controller.trajectory,
+                    controller.history,
+                    result.series,
+                    control,
+                    title=self.tracking_title(live.overruns / live.ticks),
+                )
+                done.append(tracking)
         except KeyboardInterrupt as err:
-            for path in (self.report, self.plot):
+            for path in (self.report, self.plot, self.settings.tracking_plot):
+                if path is None:
+                    continue
                 if path not in done:
                     path.unlink(missing_ok=True)
             at = (live.ticks - 1) * TICK
@@ -619,6 +658,7 @@ class Demo:
             control,
             live.commands,
             commands,
+            self.settings.tracking_plot if control is not None else None,
         )
 
     def _live_section(self, live: LiveRun, statuses: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
@@ -788,6 +828,8 @@ def _summary(result: DemoResult) -> list[str]:
     if result.live_vs_replay_commands is not None:
         agree = ", ".join(f"{c} {d:.5f}" for c, d in result.live_vs_replay_commands.items())
         lines.append(f"live vs replayed commands, largest difference (A): {agree}")
+    if result.tracking_plot is not None:
+        lines.append(f"tracking figure (Fig. 12) -> {result.tracking_plot}")
     lines.append(f"capture -> {result.capture}; report -> {result.report}; plot -> {result.plot}")
     return lines
 
@@ -819,6 +861,7 @@ def demo_command(
     grade: float | None = None,
     engine_torque_scale: float | None = None,
     control: str | None = None,
+    plot: Path | None = None,
 ) -> int:
     """``clutch-gateway demo``: run, print the table and a summary; return the exit status.
 
@@ -871,6 +914,7 @@ def demo_command(
                 effects=effects,
                 condition=chosen,
                 control=control,
+                tracking_plot=plot,
             )
             demo = prepare(settings)
             if stop.is_set():

@@ -346,6 +346,14 @@ class Rig:
         """Scenario time of the next tick, s."""
         return self.tick * TICK
 
+    def shaft_torque(self) -> float:
+        """Drive-shaft torque at the wheels now (before the next tick), N m: the output torque.
+
+        The powertrain's truth, not a measured channel (the rig has no torque sensor on
+        the bus); the closed-loop benchmark's shift quality is judged on it.
+        """
+        return float(powertrain.shaft_torque(self._y, self._pp))
+
     def run(self, n_ticks: int, currents: np.ndarray | None = None) -> RigBlock:
         """Advance ``n_ticks`` ticks and return what they reported.
 

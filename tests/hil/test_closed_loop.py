@@ -125,10 +125,16 @@ def test_a_stalled_tcu_sends_the_rig_to_its_safe_state_and_back(
 
 
 def test_demo_control_on_the_command_line(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
-    assert main(["demo", "--duration", "0.3", "--out", str(tmp_path), "--control", "engage-disengage"]) == 0
+    figure = tmp_path / "fig12.png"
+    argv = ["demo", "--duration", "0.3", "--out", str(tmp_path), "--control", "engage-disengage",
+            "--plot", str(figure)]
+    assert main(argv) == 0
     out = capsys.readouterr().out
     assert "clutch A: estimate vs PS3" in out and "overshoot at the end of the fill" in out
     assert "rig: command frames" in out
+    # The tracking figure (Fig. 12), said where it went.
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert f"tracking figure (Fig. 12) -> {figure}" in out
     doc = json.loads((tmp_path / "report.json").read_text())
     assert doc["control"]["trajectory"] == "engage-disengage"
     assert doc["live"]["scenario"] == "step"
@@ -142,3 +148,23 @@ def test_replay_control_reports_what_the_demo_did(tracked: DemoResult, tmp_path:
     doc = json.loads(report.read_text())
     assert tracked.control is not None
     assert doc["control"]["clutches"]["A"] == tracked.control["A"]
+
+
+@pytest.mark.parametrize(
+    ("control", "name", "message"),
+    [
+        (False, "fig12.png", "the tracking figure needs --control TRAJECTORY"),
+        (True, "fig12.nope", "matplotlib writes no '.nope' images"),
+        (True, "missing/fig12.png", "no such directory"),
+    ],
+)
+def test_demo_refuses_a_tracking_figure_it_could_not_draw(  # type: ignore[no-untyped-def]
+    tmp_path: Path, capsys, control: bool, name: str, message: str
+) -> None:
+    figure, out = tmp_path / name, tmp_path / "out"
+    argv = ["demo", "--duration", "0.3", "--out", str(out), "--plot", str(figure)]
+    assert main(argv + (["--control", "engage-disengage"] if control else [])) == 1
+    err = capsys.readouterr().err
+    assert f"error: --plot {figure}" in err and message in err
+    # Refused before anything ran: no capture.
+    assert not out.exists()
