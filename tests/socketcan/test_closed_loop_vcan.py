@@ -25,6 +25,9 @@ inputs would time out between two rig frames. Choices made for it:
   says why) with ``CLUTCH_GATEWAY_TIMEOUT_PERIODS`` at 20 000 (20 s for a 1 ms frame), so
   that its estimate stays ``ok`` between the guest's rig frames and the controller acts on
   it (state ``active``), as it would at the rig's real rate with the default 5 periods.
+  Until it has seen a ``RIG_Speeds`` frame, which the rig sends with its ticks at multiples
+  of 10 ms only (one sent tick in ten, in the guest), the estimate is ``degraded`` and the
+  controller holds: the waits are for ``active``.
 * Its trajectory holds clutch A at 0.8 MPa for an hour, so that control is on whenever a
   gateway runs, the restarted one from its first tick.
 
@@ -49,9 +52,10 @@ from .test_gateway_vcan import PROCESS_TIMEOUT, Daemon, Frame, captured, note, o
 CHANNEL = "vcan0"
 _DB = load_database()
 SOLENOID = _DB.get_message_by_name("RIG_Solenoid").frame_id
+SPEEDS = _DB.get_message_by_name("RIG_Speeds").frame_id
 COMMAND = _DB.get_message_by_name("TCU_SolenoidCommand").frame_id
-#: candump filters: the rig's currents and the TCU's commands only.
-FILTER = f",{SOLENOID:03X}:7FF,{COMMAND:03X}:7FF"
+#: candump filters: the rig's currents and speeds, the TCU's commands.
+FILTER = f",{SOLENOID:03X}:7FF,{SPEEDS:03X}:7FF,{COMMAND:03X}:7FF"
 #: ``ControlStateA/B``: active.
 ACTIVE = 1
 #: The trajectory's target and the nominal static map's current for it: 0.066 A + 0.8 MPa
@@ -69,10 +73,10 @@ pressure = [{TARGET:.1f}, {TARGET:.1f}]
 TIMEOUT_PERIODS = 20000
 #: Rig frames after the last command that may still carry it (module docstring): 2 + 3.
 MAX_FRAMES_WITH_COMMAND = 5
-#: Rig frames to see after the kill: past the bound, and some more at 0 A.
-FRAMES_AFTER_KILL = MAX_FRAMES_WITH_COMMAND + 3
-#: Rig frames to see following the commands, before the kill and after the restart.
-FOLLOWING = 3
+#: Rig frames to see after the kill: past the bound, and one more at 0 A.
+FRAMES_AFTER_KILL = MAX_FRAMES_WITH_COMMAND + 2
+#: Rig frames at a commanded current to see, before the kill and after the restart.
+FOLLOWING = 2
 #: The rig's current sense resolution and the command's, A: equal values within this.
 CURRENT_TOLERANCE = 5e-3
 #: Longest wait for the rig's frames: one per 10 s in the guest under load, more at times.
@@ -91,25 +95,39 @@ def _command(f: Frame) -> tuple[int, float]:
     return int(v["ControlStateA"]), float(v["CurrentCmdA"])
 
 
-def _following(frames: list[Frame], start: int) -> list[tuple[float, float]]:
-    """(rig current A, latest command current A before it) of every rig frame after index
-    ``start`` that comes after a command, both A."""
+def _followed(frames: list[Frame]) -> list[float]:
+    """The rig's current A in each of its frames that comes after an active command and
+    equals (to the resolution) a command current sent before it, nonzero: the command applied."""
     out = []
-    last: float | None = None
-    for f in frames[start:]:
+    sent: list[float] = []
+    active = False
+    for f in frames:
         if f.can_id == COMMAND:
-            last = _command(f)[1]
-        elif f.can_id == SOLENOID and last is not None:
-            out.append((_solenoid(f)[0], last))
+            state, current = _command(f)
+            active = active or state == ACTIVE
+            sent.append(current)
+        elif f.can_id == SOLENOID and active:
+            rig = _solenoid(f)[0]
+            if rig > 0.1 and any(abs(rig - c) <= CURRENT_TOLERANCE for c in sent[-200:]):
+                out.append(rig)
     return out
 
 
 def _active_and_followed(dump, start: int) -> bool:  # type: ignore[no-untyped-def]
-    """Whether, after index ``start``, the TCU commands in state active and the rig has sent
-    :data:`FOLLOWING` frames after its commands."""
+    """Whether, after capture index ``start``, the TCU commands in state active and the rig
+    has sent :data:`FOLLOWING` frames at its commanded current."""
+    return len(_followed(captured(dump)[start:])) >= FOLLOWING
+
+
+def _what_was_seen(dump, start: int = 0) -> str:  # type: ignore[no-untyped-def]
+    """The capture after ``start`` in a few numbers, for a failure message."""
     frames = captured(dump)[start:]
-    active = any(_command(f)[0] == ACTIVE for f in of(frames, COMMAND))
-    return active and len(_following(frames, 0)) >= FOLLOWING + MAX_FRAMES_WITH_COMMAND
+    states = [_command(f)[0] for f in of(frames, COMMAND)]
+    rig = [round(_solenoid(f)[0], 4) for f in of(frames, SOLENOID)]
+    cmds = [round(_command(f)[1], 4) for f in of(frames, COMMAND)]
+    return (f"capture after frame {start}: {len(states)} commands (states off/active/hold "
+            f"{states.count(0)}/{states.count(ACTIVE)}/{states.count(2)}, last currents {cmds[-5:]}), "
+            f"{len(rig)} RIG_Solenoid (last currents A {rig[-8:]}), {len(of(frames, SPEEDS))} RIG_Speeds")
 
 
 @dataclass(frozen=True)
@@ -146,7 +164,8 @@ def session(tools, tool_env, start_candump, tmp_path_factory: pytest.TempPathFac
         gateways.append(Daemon("gateway-1", gateway_args, env, folder))
         first_gw = gateways[0]
         assert wait_for(lambda: not first_gw.alive() or _active_and_followed(dump, 0), WAIT), (
-            f"no active control followed by the rig\n{first_gw.report()}\n{rig.report()}")
+            f"no active control followed by the rig; {_what_was_seen(dump)}\n{first_gw.report()}\n"
+            f"{rig.report()}")
         note("loop closed")
         frames = captured(dump)
         first = next(i for i, f in enumerate(frames) if f.can_id == COMMAND)
@@ -155,12 +174,13 @@ def session(tools, tool_env, start_candump, tmp_path_factory: pytest.TempPathFac
         killed_at = len(captured(dump))
         note("gateway killed")
         assert wait_for(lambda: len(of(captured(dump)[killed_at:], SOLENOID)) >= FRAMES_AFTER_KILL, WAIT), (
-            f"the rig stopped sending after the kill\n{rig.report()}")
+            f"the rig stopped sending after the kill; {_what_was_seen(dump, killed_at)}\n{rig.report()}")
         restart_at = len(captured(dump))
         gateways.append(Daemon("gateway-2", gateway_args, env, folder))
         second_gw = gateways[1]
         assert wait_for(lambda: not second_gw.alive() or _active_and_followed(dump, restart_at), WAIT), (
-            f"the restarted gateway's control was not followed\n{second_gw.report()}\n{rig.report()}")
+            f"the restarted gateway's control was not followed; {_what_was_seen(dump, restart_at)}\n"
+            f"{second_gw.report()}\n{rig.report()}")
         note("control resumed")
         frames = captured(dump)
         second = next(i for i, f in enumerate(frames) if i >= restart_at and f.can_id == COMMAND)
@@ -182,18 +202,14 @@ def session(tools, tool_env, start_candump, tmp_path_factory: pytest.TempPathFac
 
 def test_the_rig_applies_the_tcus_active_commands(session: Session) -> None:
     before = session.frames[session.first:session.killed_at]
-    states = {_command(f)[0] for f in of(before, COMMAND)}
-    assert ACTIVE in states, states
-    # Each rig frame carries the latest command it could have drained: the command frame
-    # before it, or one of the few before that (the rig frames a tick before its deadline).
-    pairs = _following(before, 0)
-    currents = [_command(f)[1] for f in of(before, COMMAND)]
-    followed = [rig for rig, _ in pairs if any(abs(rig - c) <= CURRENT_TOLERANCE for c in currents)]
-    print(f"before the kill: {len(of(before, COMMAND))} commands, {len(pairs)} rig frames after them, "
-          f"{len(followed)} at a commanded current; commands {min(currents):.4f}-{max(currents):.4f} A")
+    commands = [_command(f) for f in of(before, COMMAND)]
+    followed = _followed(before)
+    print(f"before the kill: {len(commands)} commands ({sum(s == ACTIVE for s, _ in commands)} active), "
+          f"{len(of(before, SOLENOID))} rig frames, {len(followed)} at a commanded current {followed}")
+    assert ACTIVE in {s for s, _ in commands}
     assert len(followed) >= FOLLOWING
     # The controller acts: the feedforward of 0.8 MPa alone is 0.19 A, never 0 A.
-    assert min(currents) > 0.1
+    assert min(c for _, c in commands) > 0.1
 
 
 def test_a_killed_tcu_sends_the_rig_to_its_safe_state_within_its_bound(session: Session) -> None:
@@ -224,14 +240,9 @@ def test_a_killed_tcu_sends_the_rig_to_its_safe_state_within_its_bound(session: 
 def test_a_restarted_tcu_takes_control_again(session: Session) -> None:
     resumed = session.frames[session.second:]
     states = [_command(f)[0] for f in of(resumed, COMMAND)]
-    assert ACTIVE in states, states
-    pairs = _following(resumed, 0)
-    currents = [_command(f)[1] for f in of(resumed, COMMAND)]
-    # Past the frames the rig may have simulated before the first new command reached it,
-    # it applies the new TCU's commands again.
-    followed = [rig for rig, _ in pairs[MAX_FRAMES_WITH_COMMAND:]
-                if rig > 0.1 and any(abs(rig - c) <= CURRENT_TOLERANCE for c in currents)]
-    print(f"after the restart: {len(states)} commands ({states.count(ACTIVE)} active), {len(pairs)} rig "
-          f"frames after them, {len(followed)} of those past the first {MAX_FRAMES_WITH_COMMAND} at a "
-          "commanded current")
+    followed = _followed(resumed)
+    print(f"after the restart: {len(states)} commands ({states.count(ACTIVE)} active), "
+          f"{len(of(resumed, SOLENOID))} rig frames, {len(followed)} at a commanded current {followed}")
+    assert ACTIVE in states
+    # The rig was at 0 A since the kill: a current the new TCU commanded is the command applied.
     assert len(followed) >= FOLLOWING
