@@ -33,9 +33,17 @@ MARGIN = 0.05
 class Series(Protocol):
     """A clutch's per-tick series, at the controller's steps (a replay's ``ClutchSeries``)."""
 
-    ps3: NDArray[np.float64]
-    pressure: NDArray[np.float64]
-    std: NDArray[np.float64]
+    @property
+    def ps3(self) -> NDArray[np.float64]:
+        """PS3, Pa."""
+
+    @property
+    def pressure(self) -> NDArray[np.float64]:
+        """The estimate, Pa (NaN where none)."""
+
+    @property
+    def std(self) -> NDArray[np.float64]:
+        """Its standard deviation, Pa."""
 
 
 def windows(profile: Profile) -> dict[str, tuple[float, float]]:

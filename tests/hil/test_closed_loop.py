@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from clutch_gateway.gateway.cli import main
-from clutch_gateway.hil.demo import DemoResult, DemoSettings, run_demo
+from clutch_gateway.hil.demo import DemoResult, DemoSettings, prepare, run_demo
 from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
 
 from .fake_time import FakeTime
@@ -168,3 +168,20 @@ def test_demo_refuses_a_tracking_figure_it_could_not_draw(  # type: ignore[no-un
     assert f"error: --plot {figure}" in err and message in err
     # Refused before anything ran: no capture.
     assert not out.exists()
+
+
+def test_the_loop_hands_every_rig_block_to_its_observer(tmp_path: Path) -> None:
+    # 30 ms lost in the 50th wait: the stall's ticks come as one block, simulated unsent.
+    fake = FakeTime(stalls={50: 0.030})
+    demo = prepare(DemoSettings(duration=0.2, out_dir=tmp_path, scenario="shift-1-2", effects=IDEAL))
+    blocks: list[tuple[np.ndarray, float]] = []
+    live = demo.run_live(None, fake.clock, fake.sleep, on_block=lambda b: blocks.append(
+        (b.ticks.copy(), demo.rig.shaft_torque())))
+    ticks = np.concatenate([t for t, _ in blocks])
+    assert live.overruns >= 29
+    # Every tick once, in order, whatever the loop skipped; the stall's ticks in one block.
+    assert ticks.tolist() == list(range(200))
+    assert max(len(t) for t, _ in blocks) >= 29
+    # At rest with the brake on, in 1st gear: the output torque the rig reads out is the
+    # drive-idle creep's, small and finite.
+    assert all(np.isfinite(torque) and abs(torque) < 2000.0 for _, torque in blocks)
