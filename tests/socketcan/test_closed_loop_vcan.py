@@ -226,7 +226,8 @@ def test_a_killed_tcu_sends_the_rig_to_its_safe_state_within_its_bound(session: 
     assert all(a == 0.0 and b == 0.0 for a, b in vented), vented
     # The rig counts the falls into the safe state and the ticks it spent there: at least
     # this one, and the ticks from the kill to the new TCU's first command (at the rig's
-    # 1 ms tick, locked to the wall clock), less the bound.
+    # 1 ms tick, locked to the wall clock), less those the last two drains of the killed
+    # TCU's commands kept fresh (4 each) and a tick for the clocks' offset.
     assert session.rig_status == 0, session.rig_stdout
     m = _RIG_SUMMARY.search(session.rig_stdout)
     assert m, session.rig_stdout
@@ -234,7 +235,7 @@ def test_a_killed_tcu_sends_the_rig_to_its_safe_state_within_its_bound(session: 
     gap = frames[session.second].timestamp - frames[last_command].timestamp
     print(f"rig: {m[0]}; {gap:.1f} s from the last command of the killed TCU to the new one's first")
     assert timeouts >= 1
-    assert safe_ticks >= round(gap / 1e-3) - (MAX_FRAMES_WITH_COMMAND + 1)
+    assert safe_ticks >= round(gap / 1e-3) - 9
 
 
 def test_a_restarted_tcu_takes_control_again(session: Session) -> None:
