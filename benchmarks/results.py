@@ -327,8 +327,8 @@ def fig12(s: Settings) -> Product:
 
     from clutch_gateway.hil.demo import DemoSettings, run_demo
 
-    # Quick: clutch A's engagement and release only.
-    duration = 1.7 if s.quick else 3.2
+    # The whole trajectory also at the quick setting: a shorter run would cut clutch B's phases.
+    duration = 3.2
     path = s.out / "fig12_tracking.png"
     clock = Clock()
     with tempfile.TemporaryDirectory() as tmp:
