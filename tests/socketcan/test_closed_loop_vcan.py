@@ -22,9 +22,9 @@ inputs would time out between two rig frames. Choices made for it:
   it applies (the default rig reports the coil's, which lags the driver), to the frame's
   resolution.
 * The gateway runs the plain-Python ``valve`` estimator at 100 Hz (test_gateway_vcan.py
-  says why) with ``CLUTCH_GATEWAY_TIMEOUT_PERIODS`` at 20 000 (20 s for a 1 ms frame), so
-  that its estimate stays ``ok`` between the guest's rig frames and the controller acts on
-  it (state ``active``), as it would at the rig's real rate with the default 5 periods.
+  says why) with ``CLUTCH_GATEWAY_TIMEOUT_PERIODS`` at 600 000 (600 s for a 1 ms frame), so
+  that its estimate stays ``ok`` between the guest's rig frames (80 s apart under load) and
+  the controller acts on it (state ``active``), as it would at the rig's real rate with the default 5 periods.
   Until it has seen a ``RIG_Speeds`` frame, which the rig sends with its ticks at multiples
   of 10 ms only (one sent tick in ten, in the guest), the estimate is ``degraded`` and the
   controller holds: the waits are for ``active``.
@@ -70,7 +70,7 @@ t = [0.0, 3600.0]
 pressure = [{TARGET:.1f}, {TARGET:.1f}]
 """
 #: Inputs time out after this many DBC periods (module docstring).
-TIMEOUT_PERIODS = 20000
+TIMEOUT_PERIODS = 600000
 #: Rig frames after the last command that may still carry it (module docstring): 2 + 3.
 MAX_FRAMES_WITH_COMMAND = 5
 #: Rig frames to see after the kill: past the bound, and one more at 0 A.
@@ -79,8 +79,9 @@ FRAMES_AFTER_KILL = MAX_FRAMES_WITH_COMMAND + 2
 FOLLOWING = 2
 #: The rig's current sense resolution and the command's, A: equal values within this.
 CURRENT_TOLERANCE = 5e-3
-#: Longest wait for the rig's frames: one per 10 s in the guest under load, more at times.
-WAIT = 900.0
+#: Longest wait for the rig's frames: one per 10-80 s in the guest under load, and the
+#: estimate is ok only once a RIG_Speeds frame came (one rig frame in ten).
+WAIT = 1500.0
 
 _RIG_SUMMARY = re.compile(r"safe state entered (\d+) times, (\d+) ticks at 0 A")
 
