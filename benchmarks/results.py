@@ -481,25 +481,13 @@ def paper_measures(rows: Sequence[Mapping[str, Any]], mismatch: float = 0.05) ->
     return out
 
 
-class _InjectedClock:
-    """The demo loop's clock: 1 µs per reading and exactly what it sleeps, so that no tick is ever late."""
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def clock(self) -> float:
-        self.t += 1e-6
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += seconds
-
-
 def _closed_loop(seed: int) -> dict[str, Any]:
     """The closed loop of Fig. 12 (engage-disengage on both clutches, ``ukf``) for ``seed``: its metrics."""
+    from closed_loop_table import Clock
+
     from clutch_gateway.hil.demo import DemoSettings, run_demo
 
-    clock = _InjectedClock()
+    clock = Clock()
     with tempfile.TemporaryDirectory() as tmp:
         result = run_demo(DemoSettings(duration=3.2, out_dir=Path(tmp), scenario="step", seed=seed,
                                        estimator="ukf", control="engage-disengage"),
