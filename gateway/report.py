@@ -256,9 +256,19 @@ def plot_replay(
     GatewayError
         If the file cannot be written.
     """
+    save_figure(replay_figure(result, title=title, phases=phases), path)
+
+
+def save_figure(fig: Figure, path: Path) -> None:
+    """Write ``fig`` to ``path`` (its format from the suffix) and close it.
+
+    Raises
+    ------
+    GatewayError
+        If the file cannot be written.
+    """
     import matplotlib.pyplot as plt
 
-    fig = replay_figure(result, title=title, phases=phases)
     try:
         fig.savefig(path, dpi=110)
     except OSError as err:

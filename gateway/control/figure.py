@@ -19,7 +19,6 @@ from numpy.typing import NDArray
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.control.controller import ControlHistory
 from clutch_gateway.gateway.control.trajectory import FAST_FILL, Profile, Trajectory
-from clutch_gateway.gateway.errors import GatewayError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -151,12 +150,6 @@ def plot_tracking(
     GatewayError
         If the file cannot be written.
     """
-    import matplotlib.pyplot as plt
+    from clutch_gateway.gateway.report import save_figure
 
-    fig = tracking_figure(trajectory, history, series, metrics, title=title)
-    try:
-        fig.savefig(path, dpi=110)
-    except OSError as err:
-        raise GatewayError(f"cannot write plot {path}: {err}") from err
-    finally:
-        plt.close(fig)
+    save_figure(tracking_figure(trajectory, history, series, metrics, title=title), path)
