@@ -77,7 +77,7 @@ class ValveEstimator(Estimator):
         if not abs(1.0 - self.step_size / self.model.valve_time_constant) < 1.0:
             raise ConfigError(f"valve: {rate_hz:g} Hz is too slow for tau_v = "
                               f"{self.model.valve_time_constant:g} s (forward Euler needs T_s < 2 tau_v)")
-        self.std = ValveModelStd(settings)
+        self.std_model = ValveModelStd(settings)
         self.pressure = math.nan
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
@@ -88,7 +88,7 @@ class ValveEstimator(Estimator):
         n = max(1, math.ceil(dt / self.step_size - 1e-9))
         for _ in range(n):
             self.pressure += dt / n * self.model.valve_rate(self.pressure, u)
-        base = self.std.update(inputs.current.value, dt)
+        base = self.std_model.update(inputs.current.value, dt)
         rate = (self.pressure - before) / dt if dt > 0.0 else 0.0
-        return StepOutput(self.pressure, self.std.with_lag(base, rate))
+        return StepOutput(self.pressure, self.std_model.with_lag(base, rate))
 
