@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 from types import ModuleType
 
@@ -13,17 +11,14 @@ import pytest
 from clutch_gateway.gateway.replay import replay
 from clutch_gateway.plant.recorder import record_scenario
 
+from .conftest import load_benchmark
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
 def accuracy_table() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("accuracy_table", ROOT / "benchmarks" / "accuracy_table.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["accuracy_table"] = module
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("accuracy_table")
 
 
 def test_one_replay_of_every_configuration_equals_a_replay_of_each(accuracy_table: ModuleType,
