@@ -1,4 +1,4 @@
-"""Live timing of the embedded default: rig and gateway in one process, 1 kHz, on the virtual bus.
+"""Live timing of the embedded default: rig and gateway in one process, 1 kHz, frames handed over in memory.
 
 Usage::
 

@@ -231,7 +231,7 @@ def build_parser() -> argparse.ArgumentParser:
     p_demo = add_command(
         sub,
         "demo",
-        "the embedded default: rig emulator and gateway in one process on a virtual bus",
+        "the embedded default: rig emulator and gateway in one process, frames handed over in memory",
         "clutch-gateway demo --duration 10 --out demo-out",
         common,
         formatter_class=_HelpFormatter,

@@ -1,14 +1,22 @@
-"""The embedded default: rig emulator and gateway in one process on python-can's virtual bus.
+"""The embedded default: rig emulator and gateway in one process, frames handed over in memory.
 
 ``clutch-gateway demo`` runs this (through the ``clutch_gateway.demo`` entry point, so the
 gateway package itself never imports the plant). One loop on absolute deadlines drives
-both at the rig's 1 kHz tick: at each deadline the gateway drains its own virtual bus of
-what the rig sent before it, steps its estimators and answers, then the rig's frames of
-that tick go out on another; the loop writes every frame it sends into a candump log, in
-time order (a third bus tapping them would copy each frame once more). One loop rather
-than two threads: two spinning 1 kHz threads would hand the GIL to each other only every
-switch interval (5 ms), which is the lateness this demo is meant to show the gateway does
-not have.
+both at the rig's 1 kHz tick: at each deadline the gateway takes what the rig sent before
+it, steps its estimators and answers, then the rig's frames of that tick go out; the loop
+writes every frame it sends into a candump log, in time order. One loop rather than two
+threads: two spinning 1 kHz threads would hand the GIL to each other only every switch
+interval (5 ms), which is the lateness this demo is meant to show the gateway does not
+have.
+
+The frames are the ones a bus would carry (encoded, E2E sealed, stamped), handed from
+sender to receiver as they are sent, in send order, with no bus object between them. A
+python-can ``virtual`` bus did that here before, at a cost the 1 kHz tick could not carry:
+it deep-copies every frame for each receiver and passes it through a locked queue, about
+30 us a frame, 150 us of each tick for the rig's and the gateway's frames (measured with
+``benchmarks/bench_demo.py``, docs/performance.md). Its channel was private to this process,
+so no tool could listen to it anyway; the capture is what to inspect, and SocketCAN
+(``clutch-plant run`` and ``clutch-gateway run`` on vcan0) is where the two meet on a bus.
 
 All frames carry demo time (0 at the first tick), so the capture replays exactly: at the
 end the capture is replayed through the same gateway configuration to write the report
@@ -452,10 +460,8 @@ class Demo:
                 stale.unlink(missing_ok=True)
         except OSError as err:
             raise ConfigError(f"--out {settings.out_dir}: {err}") from err
-        channel = f"clutch-demo-{os.getpid()}"
-        # preserve_timestamps: the frames keep demo time instead of the wall clock's.
-        rig_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
-        gw_bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)
+        # The rig's frames sent and not yet taken by the gateway (module docstring).
+        to_gateway: list[can.Message] = []
         # python-can's candump writer, byte for byte, formatting into blocks written together.
         writer = CandumpWriter(self.capture)
         record = writer.on_message_received
@@ -474,8 +480,7 @@ class Demo:
             # sees what was sent before its deadline, as it would have on time: the rig
             # sends nothing in a stall, the first of them gets the rig's frames of the tick
             # before. The estimators thus step once a tick, as the replay of the capture does.
-            while (received := gw_bus.recv(timeout=0)) is not None:
-                core.on_frame(received, received.timestamp)
+            _hand_over(to_gateway, core.on_frame)
             core.tick(j * TICK, send=False)
 
         # Everything built so far lives to the end of the run: collected once and frozen
@@ -494,10 +499,6 @@ class Demo:
                 on_block(block)
             return block
 
-        def rig_receive(msg: can.Message) -> None:
-            # What the rig drains before simulating tick k + 1 arrived in that tick's time.
-            if command is not None:
-                command.on_frame(msg, rig.time)
 
         try:
             block = rig_run(0, 1)
@@ -508,17 +509,18 @@ class Demo:
                 # its deadline (the rig's earlier ticks), each frame at the time it went out,
                 # and the rig's frames of this tick go out after it, stamped within the tick.
                 # A replay of the capture then gives every tick the same inputs.
-                while (received := gw_bus.recv(timeout=0)) is not None:
-                    core.on_frame(received, received.timestamp)
-                for msg in core.tick(now):
-                    gw_bus.send(msg)
+                _hand_over(to_gateway, core.on_frame)
+                sent = core.tick(now)
+                for msg in sent:
                     record(msg)
                 for msg in pending:
-                    rig_bus.send(msg)
                     record(msg)
-                # The rig reads the gateway's command (closed loop) and nothing else, but its
-                # bus queues every frame: left there, they would grow its memory by 30 MB a minute.
-                _drain(rig_bus, rig_receive)
+                to_gateway.extend(pending)
+                if command is not None:
+                    # The rig reads the gateway's frames before simulating tick k + 1: they
+                    # arrived in that tick's time.
+                    for msg in sent:
+                        command.on_frame(msg, rig.time)
                 for start, shown in rows.due(k):
                     if out is None:
                         continue
@@ -550,14 +552,10 @@ class Demo:
             # The last status frame says the gateway stopped cleanly (state stopping), and
             # where: at the deadline after the last tick that ran (after the rig's frames
             # of that tick), at the end or before an interruption.
-            last = core.stop(last_now + TICK)
-            gw_bus.send(last)
-            record(last)
+            record(core.stop(last_now + TICK))
         finally:
             gc.unfreeze()
             writer.stop()
-            for bus in (rig_bus, gw_bus):
-                bus.shutdown()
         if interrupted:
             raise DemoInterrupted(last_now, settings.duration, "live", (self.capture,))
         lateness, busy, counts = ticker.lateness, ticker.busy, core.counts()
@@ -714,9 +712,11 @@ def _live_vs_replay_commands(db: Database, capture: Path, history: ControlHistor
     return out
 
 
-def _drain(bus: can.BusABC, handle: Callable[[can.Message], object]) -> None:
-    while (msg := bus.recv(timeout=0)) is not None:
-        handle(msg)
+def _hand_over(sent: list[can.Message], receive: Callable[[can.Message, float], object]) -> None:
+    """Give ``receive`` the frames ``sent``, in order, each at the time it went out, and empty it."""
+    for msg in sent:
+        receive(msg, msg.timestamp)
+    sent.clear()
 
 
 def run_demo(
