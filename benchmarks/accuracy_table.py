@@ -47,6 +47,7 @@ import argparse
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 import time
@@ -211,21 +212,23 @@ def _oil_span(oil: np.ndarray) -> str:
 
 
 def log_speeds(log: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Time (s), turbine and output speed (rpm) of each ``RIG_Speeds`` frame of ``log``: the rig's."""
-    import can
+    """Time (s), turbine and output speed (rpm) of each ``RIG_Speeds`` frame of ``log``: the rig's.
 
+    ``log`` is a candump log ``clutch-plant record`` wrote. Its ``RIG_Speeds`` records, one
+    frame in 31, are picked out of the text by their ID and decoded by cantools: reading
+    every frame with python-can's reader to keep those took a seventh of a job.
+    """
     from clutch_gateway.dbc import load_database
 
     msg = load_database().get_message_by_name("RIG_Speeds")
+    record = re.compile(rf"^\(([0-9.]+)\) \S+ {msg.frame_id:03X}#([0-9A-F]*)(?: [RT])?$", re.MULTILINE)
     t, turbine, output = [], [], []
-    with can.LogReader(str(log)) as reader:
-        for frame in reader:
-            if frame.arbitration_id == msg.frame_id:
-                values = msg.decode(bytes(frame.data), decode_choices=False)
-                assert isinstance(values, dict)
-                t.append(frame.timestamp)
-                turbine.append(float(cast(float, values["TurbineSpeed"])))
-                output.append(float(cast(float, values["OutputSpeed"])))
+    for stamp, data in record.findall(log.read_text()):
+        values = msg.decode(bytes.fromhex(data), decode_choices=False)
+        assert isinstance(values, dict)
+        t.append(float(stamp))
+        turbine.append(float(cast(float, values["TurbineSpeed"])))
+        output.append(float(cast(float, values["OutputSpeed"])))
     return np.array(t), np.array(turbine), np.array(output)
 
 

@@ -11,7 +11,9 @@ copies of it (60 min of the rig is 11 M frames; the copies' E2E counters run on,
 60 s holds a whole number of counter cycles). Each run is a fresh subprocess, which
 prints its peak resident set (``VmHWM``) and, for logs up to ``--tracemalloc-minutes``
 long, the peak of Python's own allocations (tracemalloc, which slows it 2-3x; its own
-run, so that the RSS figure is not inflated by it). Modes:
+run, so that the RSS figure is not inflated by it), and the wall and CPU seconds of the
+run itself (``time.process_time``: what the length of the log costs whatever else runs on
+the machine). Modes:
 
 ``io``
     the replay's input and output alone: :class:`~clutch_gateway.gateway.logs.LogFrames`
@@ -50,6 +52,7 @@ from clutch_gateway.gateway.config import load_config
 from clutch_gateway.gateway.logs import LogFrames
 from clutch_gateway.gateway.replay import replay
 started = time.perf_counter()
+cpu0 = time.process_time()
 if mode == "io":
     n = 0
     with LogWriter(Path(out)) as writer:
@@ -64,9 +67,10 @@ else:
     result = replay(Path(log), Path(out), config, **options)
     n, ticks = result.frames_in, result.ticks
 wall = time.perf_counter() - started
+cpu = time.process_time() - cpu0
 peak = tracemalloc.get_traced_memory()[1] if trace == "1" else -1
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM:"))
-print(n, ticks, wall, hwm, peak)
+print(n, ticks, wall, cpu, hwm, peak)
 """
 
 
@@ -83,15 +87,16 @@ def _make_log(base: Path, path: Path, minutes: float) -> None:
             out.writelines(f"({t + shift:f}{rest}" for t, rest in zip(stamps, rests, strict=True))
 
 
-def _run(mode: str, log: Path, out: Path, estimator: str, trace: bool) -> tuple[int, int, float, int, int]:
+def _run(mode: str, log: Path, out: Path, estimator: str,
+         trace: bool) -> tuple[int, int, float, float, int, int]:
     done = subprocess.run(
         [sys.executable, "-c", _CHILD, mode, str(log), str(out), estimator, "1" if trace else "0"],
         check=True,
         capture_output=True,
         text=True,
     )
-    n, ticks, wall, hwm, peak = done.stdout.split()
-    return int(n), int(ticks), float(wall), int(hwm), int(peak)
+    n, ticks, wall, cpu, hwm, peak = done.stdout.split()
+    return int(n), int(ticks), float(wall), float(cpu), int(hwm), int(peak)
 
 
 def main() -> None:
@@ -115,16 +120,16 @@ def main() -> None:
         out = Path(tmp) / "out.log"
         for mode in args.modes.split(","):
             print(f"mode {mode}" + ("" if mode == "io" else f", both clutches {args.estimator}"))
-            print("  minutes    frames     ticks    wall s   VmHWM MB  tracemalloc peak MB")
+            print("  minutes    frames     ticks    wall s     cpu s   VmHWM MB  tracemalloc peak MB")
             rows = []
             for m in minutes:
-                n, ticks, wall, hwm, _ = _run(mode, logs[m], out, args.estimator, trace=False)
+                n, ticks, wall, cpu, hwm, _ = _run(mode, logs[m], out, args.estimator, trace=False)
                 peak = -1
                 if m <= args.tracemalloc_minutes:
-                    peak = _run(mode, logs[m], out, args.estimator, trace=True)[4]
+                    peak = _run(mode, logs[m], out, args.estimator, trace=True)[5]
                 rows.append((m, hwm))
                 traced = f"{peak / 2**20:19.1f}" if peak >= 0 else f"{'(not run)':>19s}"
-                print(f"  {m:7g} {n:9d} {ticks:9d} {wall:9.1f} {hwm / 1024:10.1f} {traced}")
+                print(f"  {m:7g} {n:9d} {ticks:9d} {wall:9.1f} {cpu:9.1f} {hwm / 1024:10.1f} {traced}")
             (m0, h0), (m1, h1) = rows[0], rows[-1]
             if m1 > m0:
                 slope = (h1 - h0) / 1024 / (m1 - m0)

@@ -59,12 +59,14 @@ import resource
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
@@ -664,19 +666,21 @@ def performance_rows(out: Mapping[str, str]) -> list[PerfRow]:
         missing("live loop lateness and skipped ticks", "demo")
 
     mem = out.get("memory", "")
-    table = _floats(r"^\s+([\d.]+)\s+\d+\s+\d+\s+([\d.]+)\s+([\d.]+)\s+", mem.split("mode replay", 1)[-1])
-    io = _floats(r"^\s+([\d.]+)\s+\d+\s+\d+\s+([\d.]+)\s+([\d.]+)\s+", out.get("memory-io", ""))
+    # minutes, frames, ticks, wall s, CPU s, VmHWM MB
+    row = r"^\s+([\d.]+)\s+\d+\s+\d+\s+[\d.]+\s+([\d.]+)\s+([\d.]+)\s+"
+    table = _floats(row, mem.split("mode replay", 1)[-1])
+    io = _floats(row, out.get("memory-io", ""))
     if table and io:
-        m0, w0, h0 = table[0]
+        m0, c0, h0 = table[0]
         rows.append((f"peak memory (VmHWM) of a replay, {m0:g} min log, both `model`, no series",
                      f"{h0:.1f} MB",
                      f"its input and output alone (python-can read, candump write) {io[0][2]:.1f} MB",
                      f"{h0 / io[0][2]:.2f}x"))
-        for m, w, h in table[1:]:
-            rows.append((f"replay of a {m:g} min log: time and peak memory", f"{w:.1f} s, {h:.1f} MB",
-                         f"{m0:g} min log {w0:.1f} s, {h0:.1f} MB",
-                         f"time {w / w0:.2f}x for {m / m0:g}x the log "
-                         f"({(w / m) / (w0 / m0):.2f}x per minute), "
+        for m, c, h in table[1:]:
+            rows.append((f"replay of a {m:g} min log: CPU time and peak memory", f"{c:.1f} s, {h:.1f} MB",
+                         f"{m0:g} min log {c0:.1f} s, {h0:.1f} MB",
+                         f"time {c / c0:.2f}x for {m / m0:g}x the log "
+                         f"({(c / m) / (c0 / m0):.2f}x per minute), "
                          f"memory {h / h0:.3f}x"))
     else:
         missing("replay time and memory against log length", "memory")
@@ -687,24 +691,99 @@ def _ratio(a: float, b: float) -> str:
     return f"{a / b:.1f}x" if b > 0 else ("equal (both 0)" if a == 0 else "n/a (baseline 0)")
 
 
-def performance(s: Settings, jobs: int) -> Product:
-    """Each benchmark of :data:`PERFORMANCE` run alone; the table of ratios, and what each printed."""
+#: Benchmarks of :data:`PERFORMANCE` whose figures do not depend on what else runs: peak
+#: memory, and time as the replay's own CPU seconds. They start with the figures and run
+#: beside them and the accuracy table (the 60 min replay alone takes a third of the run
+#: on this 2-core machine); the others wait for them and run alone.
+BESIDE = ("memory",)
+
+
+def _argv(s: Settings, key: str) -> list[str]:
+    full, quick = PERFORMANCE[key]
+    return quick if s.quick else full
+
+
+def _bench(argv: Sequence[str]) -> tuple[float, subprocess.CompletedProcess[str]]:
+    """Run ``benchmarks/argv[0]`` with the rest of ``argv``: its wall time, s, and what it did."""
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, str(HERE / argv[0]), *argv[1:]],
+                          capture_output=True, text=True, check=False)
+    return time.perf_counter() - t0, done
+
+
+@dataclass
+class _Background:
+    """One benchmark running in the background: its process, output files, start and end, s."""
+
+    proc: subprocess.Popen[str]
+    out: IO[str]
+    err: IO[str]
+    started: float
+    ended: float = math.nan
+
+    def wait(self) -> None:
+        self.proc.wait()
+        self.ended = time.perf_counter()
+
+
+class Beside:
+    """The benchmarks of :data:`BESIDE`, each started at once, in the background.
+
+    Each is started from the calling thread, its output going to a temporary file; a
+    thread per benchmark only waits for its exit, to time it, and holds nothing that the
+    process pools forked meanwhile could need. :meth:`results` waits for them all.
+    """
+
+    def __init__(self, s: Settings) -> None:
+        self._runs: dict[str, tuple[_Background, threading.Thread]] = {}
+        for key in BESIDE:
+            argv = _argv(s, key)
+            out, err = tempfile.TemporaryFile("w+"), tempfile.TemporaryFile("w+")  # noqa: SIM115 (closed in results)
+            proc = subprocess.Popen([sys.executable, str(HERE / argv[0]), *argv[1:]], stdout=out, stderr=err,
+                                    text=True)
+            run = _Background(proc, out, err, time.perf_counter())
+            waiter = threading.Thread(target=run.wait, daemon=True)
+            waiter.start()
+            self._runs[key] = (run, waiter)
+
+    def results(self) -> dict[str, tuple[float, subprocess.CompletedProcess[str]]]:
+        """Each benchmark's wall time, s, and what it did, once all have ended."""
+        done = {}
+        for key, (run, waiter) in self._runs.items():
+            waiter.join()
+            texts = []
+            for f in (run.out, run.err):
+                f.seek(0)
+                texts.append(f.read())
+                f.close()
+            done[key] = (run.ended - run.started,
+                         subprocess.CompletedProcess(run.proc.args, run.proc.returncode, *texts))
+        return done
+
+
+def performance(s: Settings, jobs: int, beside: Beside | None = None) -> Product:
+    """Each benchmark of :data:`PERFORMANCE` run alone, but those ``beside`` ran (:data:`BESIDE`);
+    the table of ratios, and what each printed."""
+    runs = beside.results() if beside is not None else {}
     outputs: dict[str, str] = {}
     raw = []
-    for key, (full, quick) in PERFORMANCE.items():
-        argv = quick if s.quick else full
-        t0 = time.perf_counter()
-        done = subprocess.run([sys.executable, str(HERE / argv[0]), *argv[1:]],
-                              capture_output=True, text=True, check=False)
-        took = time.perf_counter() - t0
+    for key in PERFORMANCE:
+        argv = _argv(s, key)
+        took, done = runs[key] if key in runs else _bench(argv)
         last = done.stderr.strip().splitlines()[-1:]
         status = "" if done.returncode == 0 else f" (exit {done.returncode}: {last})"
+        where = ", beside the figures and the accuracy table" if key in runs else ""
         outputs[key] = done.stdout if done.returncode == 0 else ""
-        raw += [f"#### {key}", "", f"`python benchmarks/{' '.join(argv)}`, {took:.0f} s{status}", "",
+        raw += [f"#### {key}", "", f"`python benchmarks/{' '.join(argv)}`, {took:.0f} s{where}{status}", "",
                 "```", done.stdout.rstrip(), "```", ""]
     table = performance_table(performance_rows(outputs))
+    alone = ("Each benchmark ran alone, after every other product, but "
+             + ", ".join(f"`{k}`" for k in runs)
+             + ", which started with the figures and ran beside them and the accuracy table: its peak "
+             "memory does not depend on what else runs, and its times are the replay's CPU seconds."
+             if runs else "Each benchmark ran alone, after every other product.")
     text = "\n".join(["### Performance (each against its baseline from the same run)", "",
-                      "Each benchmark ran alone, after every other product; its output is below the table.",
+                      f"{alone} Each one's output is below the table.",
                       "",
                       table, "", *raw])
     return Product("performance", text, values={"table": table})
@@ -1020,6 +1099,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     run = {"command": command.strip(), "machine": _machine(),
            "when": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC")}
     t_start = time.perf_counter()
+    beside = Beside(s) if "performance" in wanted else None
     figures = [name for name in FIGURES if name in wanted]
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         started = {pool.submit(_timed, FIGURES[name], s): name for name in figures}
@@ -1029,7 +1109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, make in TABLES.items():
         if name in wanted:
             print(f"{name} ...", file=sys.stderr, flush=True)
-            product = _timed(make, s, args.jobs)
+            product = _timed(partial(performance, beside=beside) if name == "performance" else make, s,
+                             args.jobs)
             store(args.out, product, run)
             print(f"{name}: {product.seconds:.0f} s", file=sys.stderr, flush=True)
     (args.out / "README.md").write_text(page(args.out))

@@ -23,6 +23,7 @@ with a message that names the file and the parameter, not later as a NaN in the 
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from collections.abc import Collection, Iterable, Mapping
@@ -274,6 +275,14 @@ def packaged_parameters(package: str, model: str, models: Collection[str]) -> Pa
     """
     if model not in models:
         raise ParameterError(f"no shipped parameter file for model {model!r}")
+    return _packaged(package, model, tuple(models))
+
+
+@functools.cache
+def _packaged(package: str, model: str, models: tuple[str, ...]) -> ParameterSet:
+    # Parsed once per process: a replay's start read the same files eight times, and the
+    # accuracy table's every log twenty times. The installed files do not change under a
+    # running process, and a ParameterSet is immutable.
     res = resources.files(package) / "params" / f"{model}.toml"
     folder = package.rpartition(".")[2]
     return parse_parameters(res.read_text(encoding="utf-8"), f"{folder}/params/{model}.toml", models)

@@ -88,3 +88,22 @@ def test_the_upshifts_phases_are_measured_from_the_rigs_speeds(accuracy_table: M
     # The nominal car shifts inside the scenario's window; the heavier one on the grade ends after it.
     assert phases["inertia"][0] <= measured["nominal"][0] and measured["nominal"][1] <= phases["inertia"][1]
     assert measured["off-nominal"][1] > phases["inertia"][1]
+
+
+def test_the_speeds_picked_out_of_the_log_are_those_python_can_reads(accuracy_table: ModuleType,
+                                                                      tmp_path: Path) -> None:
+    import can
+
+    from clutch_gateway.dbc import load_database
+
+    log = tmp_path / "shift.log"
+    record_scenario("shift-1-2", log, seed=1, mismatch=0.05, duration=2.0)
+    msg = load_database().get_message_by_name("RIG_Speeds")
+    with can.LogReader(str(log)) as reader:
+        frames = [f for f in reader if f.arbitration_id == msg.frame_id]
+    decoded = [msg.decode(bytes(f.data), decode_choices=False) for f in frames]
+    t, turbine, output = accuracy_table.log_speeds(log)
+    assert len(frames) == 200
+    assert np.array_equal(t, [f.timestamp for f in frames])
+    assert np.array_equal(turbine, [v["TurbineSpeed"] for v in decoded])
+    assert np.array_equal(output, [v["OutputSpeed"] for v in decoded])
