@@ -536,6 +536,51 @@ def summary_markdown(rows: Sequence[Mapping[str, Any]], mismatch: float = 0.05, 
     return "\n".join(out) + "\n"
 
 
+#: The share of errors within 2 std the issue asks of every phase, %.
+COVERAGE_GOAL = 90.0
+
+
+def coverage_markdown(rows: Sequence[Mapping[str, Any]], rig: str = "default") -> str:
+    """Per estimator and mismatch, the windows whose share of errors within 2 std is below the goal.
+
+    A window is a scenario's window of one clutch at one condition; its share is the mean
+    over the seeds of the rows. Each cell gives how many of the estimator's windows fall
+    short of :data:`COVERAGE_GOAL` and the three worst, or that none does.
+    """
+    chosen = [r for r in rows if r["rig"] == rig and r["ticks"]]
+    shares: dict[tuple[Any, ...], list[float]] = defaultdict(list)
+    for r in chosen:
+        key = (r["estimator"], float(r["mismatch"]), r["scenario"], r["phase"], r["clutch"], r["condition"])
+        shares[key].append(100 * float(r["within_2std"]))
+    mismatches = sorted({k[1] for k in shares})
+    seeds = sorted({int(r["seed"]) for r in chosen})
+    seed_text = f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else ", ".join(map(str, seeds))
+    out = [
+        f"Share of the errors within {COVERAGE_STDS:g} ClutchPressureStd, per window (scenario, window,"
+        f" clutch, condition), mean over seeds {seed_text}, {rig} rig: the windows below"
+        f" {COVERAGE_GOAL:.0f} %, the worst three named. The std was calibrated on seeds 0-4 at"
+        " mismatch 0.05.",
+        "",
+        "| estimator | " + " | ".join(f"mismatch {m:g}" for m in mismatches) + " |",
+        "|---|" + "---|" * len(mismatches),
+    ]
+    for label in RUNS:
+        cells = []
+        for m in mismatches:
+            means = {k[2:]: _mean(v) for k, v in shares.items() if k[0] == label and k[1] == m}
+            if not means:
+                cells.append("–")
+                continue
+            short = sorted((v, k) for k, v in means.items() if v < COVERAGE_GOAL)
+            if not short:
+                cells.append(f"all {len(means)} at or above {COVERAGE_GOAL:.0f} %")
+                continue
+            worst = "; ".join(f"{v:.0f} % {k[0]} {k[1]} {k[2]} {k[3]}" for v, k in short[:3])
+            cells.append(f"**{len(short)} of {len(means)} below**: {worst}")
+        out.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(out) + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))

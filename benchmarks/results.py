@@ -435,11 +435,13 @@ def accuracy(s: Settings, jobs: int) -> Product:
             sys.stdout = stdout
     rows = json.loads((s.out / "accuracy.json").read_text())
     summary = accuracy_table.summary_markdown(rows)
+    coverage = accuracy_table.coverage_markdown(rows)
     made = (s.out / "accuracy.md").read_text().splitlines()[0]
-    text = (f"### Accuracy of every estimator\n\n{summary}\n"
+    text = (f"### Accuracy of every estimator\n\n{summary}\n#### Is the std calibrated?\n\n{coverage}\n"
             f"The full table, [accuracy.md](accuracy.md) ({len(rows)} rows of seeds; "
             f"{made[0].lower()}{made[1:]})\n")
-    return Product("accuracy", text, values={"summary": summary, **paper_measures(rows)})
+    return Product("accuracy", text,
+                   values={"summary": summary, "coverage": coverage, **paper_measures(rows)})
 
 
 def _stats(values: Sequence[float]) -> dict[str, float]:
@@ -1050,6 +1052,9 @@ def readme_block(out: Path, readme: Path) -> str:
         parts += ["**Accuracy, summary at 5 % mismatch** " + made("accuracy"), "",
                   values["accuracy"]["summary"].replace("`accuracy.md`",
                                                         f"[`{rel}/accuracy.md`]({rel}/accuracy.md)")]
+    if "accuracy" in values and "coverage" in values["accuracy"]:
+        parts += ["**Is the std a TCU receives calibrated?** " + made("accuracy"), "",
+                  values["accuracy"]["coverage"]]
     if "performance" in values:
         parts += ["**Performance** " + made("performance"), "", values["performance"]["table"]]
     parts += [f"Every other figure and table: [`{rel}/README.md`]({rel}/README.md).", "", README_END]
