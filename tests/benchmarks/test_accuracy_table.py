@@ -107,3 +107,19 @@ def test_the_speeds_picked_out_of_the_log_are_those_python_can_reads(accuracy_ta
     assert np.array_equal(t, [f.timestamp for f in frames])
     assert np.array_equal(turbine, [v["TurbineSpeed"] for v in decoded])
     assert np.array_equal(output, [v["OutputSpeed"] for v in decoded])
+
+
+def test_the_coverage_table_names_the_windows_below_the_goal(accuracy_table: ModuleType) -> None:
+    def row(estimator: str, phase: str, seed: int, share: float) -> dict[str, object]:
+        return {"rig": "default", "ticks": 100, "estimator": estimator, "mismatch": 0.05, "scenario": "step",
+                "phase": phase, "clutch": "A", "condition": "nominal", "seed": seed, "within_2std": share}
+
+    # ukf: both windows at or above 90 % on the mean of the seeds (one seed alone below);
+    # model: its fill's mean 0.85, below.
+    rows = [row("ukf", "fill_a", 0, 0.95), row("ukf", "fill_a", 1, 0.85), row("ukf", "engaged_a", 0, 0.99),
+            row("model", "fill_a", 0, 0.80), row("model", "fill_a", 1, 0.90), row("model", "engaged_a", 0, 0.97)]
+    table = accuracy_table.coverage_markdown(rows)
+    lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines() if line.startswith("| ")}
+    assert "all 2 at or above 90 %" in lines["ukf"]
+    assert "**1 of 2 below**: 85 % step fill_a A nominal" in lines["model"]
+    assert lines["valve"].endswith("| – |")
