@@ -21,6 +21,8 @@ from pathlib import Path
 import can
 from can.io.canutils import CAN_ERR_BUSERROR, CAN_ERR_FLAG, CANFD_BRS, CANFD_ESI
 
+from clutch_gateway.dbc.frame_block import SLOT_BYTES, FrameBlock
+
 #: Lines formatted before they are written together (about 200 kB).
 BLOCK_LINES = 4096
 
@@ -74,12 +76,7 @@ class CandumpWriter:
             floor = self._floor = timestamp or 0.0
         if timestamp is None or timestamp < floor:
             timestamp = floor
-        try:
-            channel = self._channels[msg.channel]
-        except KeyError:
-            channel = self._channels[msg.channel] = _channel_field(msg.channel)
-        except TypeError:  # an unhashable channel object, formatted each time
-            channel = _channel_field(msg.channel)
+        channel = self._channel(msg.channel)
         if msg.is_error_frame:
             ident, eol = _ERROR_ID, "\n"
         else:
@@ -97,6 +94,41 @@ class CandumpWriter:
         lines.append(line)
         if len(lines) >= BLOCK_LINES:
             self.flush()
+
+    def on_block(self, block: FrameBlock) -> None:
+        """Format every frame of ``block``, as :meth:`on_message_received` formats each of its messages.
+
+        Raises
+        ------
+        OSError
+            If writing a block fails (a full disk).
+        """
+        if not len(block):
+            return
+        floor = self._floor
+        if floor is None:
+            floor = self._floor = block.stamps[0] or 0.0
+        channel = self._channel(block.channel)
+        hexed = block.data.hex().upper()
+        width = 2 * SLOT_BYTES
+        # A block's frames are standard-ID data frames, received: python-can's "R" lines.
+        self._lines.extend(
+            f"({stamp if stamp >= floor else floor:f}) {channel} {frame_id:03X}#{hexed[at : at + 2 * n]} R\n"
+            for stamp, frame_id, n, at in zip(
+                block.stamps, block.frame_ids, block.lengths, range(0, width * len(block), width), strict=True
+            )
+        )
+        if len(self._lines) >= BLOCK_LINES:
+            self.flush()
+
+    def _channel(self, channel: object) -> str:
+        try:
+            return self._channels[channel]
+        except KeyError:
+            field = self._channels[channel] = _channel_field(channel)
+            return field
+        except TypeError:  # an unhashable channel object, formatted each time
+            return _channel_field(channel)
 
     def flush(self) -> None:
         """Write the lines formatted so far.

@@ -36,6 +36,7 @@ from typing import IO
 import can
 
 from clutch_gateway.dbc.candump import CandumpWriter
+from clutch_gateway.dbc.frame_block import FrameBlock
 
 #: Formats whose completeness :meth:`LogWriter.stop` verifies; text ones also as ``.gz``.
 TEXT_SUFFIXES = (".log", ".asc", ".csv", ".trc", ".txt")
@@ -239,6 +240,25 @@ class LogWriter:
         except (OSError, sqlite3.Error) as err:
             raise self._error(f"writing {self.path} failed: {err}") from err
         self.frames += 1
+
+    def on_block(self, block: FrameBlock) -> None:
+        """Write every frame of ``block``: a candump log formats them from the block's lists.
+
+        Raises
+        ------
+        Exception
+            ``error(message)`` if the write fails (a full disk).
+        """
+        sink = self._sink
+        try:
+            if isinstance(sink, CandumpWriter):
+                sink.on_block(block)
+            else:
+                for msg in block.messages():
+                    sink.on_message_received(msg)
+        except (OSError, sqlite3.Error) as err:
+            raise self._error(f"writing {self.path} failed: {err}") from err
+        self.frames += len(block)
 
     def stop(self) -> None:
         """Close the file and check that it holds every frame written; only the first call acts.

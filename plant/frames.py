@@ -26,6 +26,7 @@ from numba import njit
 from clutch_gateway.dbc.busload import DEFAULT_BITRATE, frame_bits
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.e2e import COUNTER_MODULO, profile2_crc
+from clutch_gateway.dbc.frame_block import FrameBlock
 from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
 from clutch_gateway.plant.sensors import CHANNEL_INDEX
 
@@ -198,13 +199,24 @@ class RigFramer:
         measured = np.ascontiguousarray(measured, dtype=np.float64)
         if len(ticks) == 1:
             return self._tick_frames(int(ticks[0]), measured, float(times[0]))
+        return self.block(ticks, measured, times).messages()
+
+    def block(self, ticks: np.ndarray, measured: np.ndarray, times: np.ndarray) -> FrameBlock:
+        """The frames of :meth:`frames` as one :class:`~clutch_gateway.dbc.frame_block.FrameBlock`.
+
+        The same frames, E2E counters and clamps as :meth:`frames`, which this advances
+        in the same way: a block of ticks is framed by one or the other.
+        """
+        measured = np.ascontiguousarray(measured, dtype=np.float64)
         ticks = np.ascontiguousarray(ticks, dtype=np.int64)
         cap = len(ticks) * len(self._names)
         data = np.zeros((cap, 8), dtype=np.uint8)
         meta = np.zeros((cap, 3), dtype=np.int64)
         n = self._frame(ticks, measured, data, meta)
         stamps = (np.asarray(times)[meta[:n, 0]] + meta[:n, 2] * self._slot).tolist()
-        return self._messages_of(stamps, data[:n], meta[:n, 1])
+        index = meta[:n, 1].tolist()
+        return FrameBlock(self.channel, stamps, [self._frame_ids[m] for m in index],
+                          [self._lengths[m] for m in index], data[:n].tobytes())
 
     def _tick_frames(self, tick: int, measured: np.ndarray, time: float) -> list[can.Message]:
         """:meth:`frames` of one tick (the live loop's case): no allocation but the messages'."""
@@ -217,7 +229,7 @@ class RigFramer:
         out = []
         for offset, (_, m, position) in zip(range(0, 8 * n, 8), self._tick_meta[:n].tolist(), strict=True):
             frame_id, length = layouts[m]
-            # Positional, as in _messages_of.
+            # Positional, as in FrameBlock.messages.
             out.append(
                 can.Message(
                     time + position * slot,
@@ -231,32 +243,6 @@ class RigFramer:
                 )
             )
         return out
-
-    def _messages_of(self, stamps: list[float], data: np.ndarray, message: np.ndarray) -> list[can.Message]:
-        """``can.Message`` objects of frames ``data`` (rows of 8 bytes) of the messages ``message``."""
-        blob = data.tobytes()
-        index = message.tolist()
-        ids = [self._frame_ids[m] for m in index]
-        lengths = [self._lengths[m] for m in index]
-        channel = self.channel
-        # Positional, in python-can 4's order (timestamp, arbitration_id, is_extended_id,
-        # is_remote_frame, is_error_frame, channel, dlc, data): keywords cost a third more,
-        # a microsecond a frame. tests/plant/test_frames.py checks every field.
-        return [
-            can.Message(
-                stamp,
-                frame_id,
-                False,
-                False,
-                False,
-                channel,
-                length,
-                bytearray(blob[offset : offset + length]),
-            )
-            for stamp, frame_id, length, offset in zip(
-                stamps, ids, lengths, range(0, 8 * len(index), 8), strict=True
-            )
-        ]
 
     def _frame(self, ticks: np.ndarray, measured: np.ndarray, data: np.ndarray, meta: np.ndarray) -> int:
         n = int(

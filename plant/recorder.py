@@ -96,12 +96,13 @@ def record(
     try:
         while done < n_total and not (stop is not None and stop.is_set()):
             block = rig.run(min(BLOCK_TICKS, n_total - done))
-            msgs = framer.frames(block.ticks, block.measured, start_time + block.times)
-            if faults is not None:
+            if faults is None:
+                writer.on_block(framer.block(block.ticks, block.measured, start_time + block.times))
+            else:
+                msgs = framer.frames(block.ticks, block.measured, start_time + block.times)
                 horizon = start_time + float(block.times[-1]) + TICK
-                msgs = faults.on_frames(msgs, origin=start_time, horizon=horizon)
-            for msg in msgs:
-                writer.on_message_received(msg)
+                for msg in faults.on_frames(msgs, origin=start_time, horizon=horizon):
+                    writer.on_message_received(msg)
             done += len(block.ticks)
             if progress is not None:
                 progress(done * TICK)

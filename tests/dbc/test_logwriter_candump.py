@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from clutch_gateway.dbc import candump, logwriter
 from clutch_gateway.dbc.candump import CandumpWriter
+from clutch_gateway.dbc.frame_block import SLOT_BYTES, FrameBlock
 from clutch_gateway.dbc.logwriter import LogWriter
 
 
@@ -137,3 +138,42 @@ def test_candump_records_are_counted_on_the_bytes_as_the_text_count_does(
     path.write_bytes(eol.join(lines).encode())
     counted = logwriter._candump_records(path)
     assert counted == logwriter._text_records(path, ".log", compressed=False) == 4
+
+
+def _block(stamps: list[float], channel: str = "vcan0") -> FrameBlock:
+    n = len(stamps)
+    ids = [(0x100 + 0x37 * k) % 0x800 for k in range(n)]
+    lengths = [k % 9 for k in range(n)]
+    data = bytes((k * 13 + j) % 256 for k in range(n) for j in range(SLOT_BYTES))
+    return FrameBlock(channel, stamps, ids, lengths, data)
+
+
+@pytest.mark.parametrize("channel", ["vcan0", "0", "can-x (1)"])
+def test_a_block_of_frames_is_written_as_python_can_writes_its_messages(tmp_path: Path, channel: str) -> None:
+    # Two blocks and a message between them; the second block's first frame is stamped before
+    # the first frame of all, so it is written at that floor, as python-can writes it.
+    first = _block([1.5 + 1e-4 * k for k in range(40)], channel)
+    second = _block([1.0, *(2.0 + 1e-4 * k for k in range(1, 30))], channel)
+    middle = can.Message(timestamp=1.9, arbitration_id=0x7FF, is_extended_id=False, data=b"\x01",
+                         channel=channel)
+    expected = _python_can(tmp_path / "p.log", [*first.messages(), middle, *second.messages()])
+    writer = LogWriter(tmp_path / "b.log")
+    writer.on_block(first)
+    writer.on_message_received(middle)
+    writer.on_block(second)
+    writer.on_block(_block([]))
+    writer.stop()
+    assert writer.frames == 71
+    assert (tmp_path / "b.log").read_bytes() == expected
+
+
+def test_a_block_goes_to_other_formats_as_its_messages(tmp_path: Path) -> None:
+    block = _block([0.5 + 1e-3 * k for k in range(25)])
+    with LogWriter(tmp_path / "b.asc") as writer:
+        writer.on_block(block)
+    with can.LogReader(str(tmp_path / "b.asc")) as reader:
+        read = list(reader)
+    assert [(m.arbitration_id, bytes(m.data)) for m in read] == [
+        (m.arbitration_id, bytes(m.data)) for m in block.messages()
+    ]
+    assert writer.frames == 25
