@@ -17,7 +17,8 @@ Per window:
 
 - RMS, peak and mean absolute error, MPa;
 - the share of ticks whose error lies within 2 ``ClutchPressureStd`` (what a TCU that
-  trusts the std receives: about 95 % for a calibrated Gaussian std; the issue asks >= 90 %).
+  trusts the std receives: about 95 % for a calibrated Gaussian std; the issue asks >= 90 %),
+  and the median of that std, MPa (a coverage bought with a uselessly wide std shows there).
 
 Per row the figures are the mean over the seeds of a group and, in brackets, the smallest
 and largest seed. Seeds 0-4 are the ones any tuning may look at; seeds 5-9 are reported
@@ -111,6 +112,8 @@ class PhaseErrors:
     peak: float
     mean_abs: float
     within_2std: float
+    #: Median of the reported std over the window's ticks, MPa.
+    median_std: float
     ticks: int
 
 
@@ -167,7 +170,7 @@ def errors(truth: np.ndarray, estimate: np.ndarray, std: np.ndarray, mask: np.nd
     known = mask & np.isfinite(truth) & np.isfinite(estimate)
     n = int(np.count_nonzero(known))
     if n == 0:
-        return PhaseErrors(math.nan, math.nan, math.nan, math.nan, 0)
+        return PhaseErrors(math.nan, math.nan, math.nan, math.nan, math.nan, 0)
     err = (estimate[known] - truth[known]) / 1e6
     sd = std[known] / 1e6
     return PhaseErrors(
@@ -175,6 +178,7 @@ def errors(truth: np.ndarray, estimate: np.ndarray, std: np.ndarray, mask: np.nd
         float(np.max(np.abs(err))),
         float(np.mean(np.abs(err))),
         float(np.mean(np.abs(err) <= COVERAGE_STDS * sd)),
+        float(np.median(sd)),
         n,
     )
 
@@ -449,12 +453,13 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
         f"Made by `{command}` in {elapsed:.0f} s on {os.cpu_count()} CPUs.",
         "Error of each estimate against PS3, MPa: mean over the seeds (smallest-largest seed);",
         f"'within {COVERAGE_STDS:g} std': share of the ticks whose error lies within {COVERAGE_STDS:g}"
-        " ClutchPressureStd. A window is a phase of the scenario or, where the scenario's oil",
+        " ClutchPressureStd; 'median std' that std's median over the window, MPa. A window is a"
+        " phase of the scenario or, where the scenario's oil",
         "temperature changes, an oil band; 'oil °C' is the scenario's oil over the window.",
         "",
         "| scenario | rig | condition | mismatch | estimator | clutch | window | oil °C | seeds | RMS | peak"
-        f" | mean abs | within {COVERAGE_STDS:g} std |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        f" | mean abs | within {COVERAGE_STDS:g} std | median std |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key in sorted(groups, key=order.__getitem__):
         g = groups[key]
@@ -464,7 +469,8 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
             f" | {seeds} ({len(g)}) | {_summary([float(r['rms']) for r in g], 4)}"
             f" | {_summary([float(r['peak']) for r in g], 3)}"
             f" | {_summary([float(r['mean_abs']) for r in g], 4)}"
-            f" | {_summary([100 * float(r['within_2std']) for r in g], 0)} % |"
+            f" | {_summary([100 * float(r['within_2std']) for r in g], 0)} %"
+            f" | {_summary([float(r['median_std']) for r in g], 3)} |"
         )
     return "\n".join(out) + "\n" + measured_phases_markdown(rows)
 

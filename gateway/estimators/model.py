@@ -84,5 +84,6 @@ class ModelEstimator(Estimator):
         self.state = self.model.propagate(self.state, held, dt)
         pressure = float(self.state[0, CLUTCH])
         base = self.std_model.update(current, dt)
-        return StepOutput(pressure, self.std_model.with_lag(base, (pressure - before) / dt if dt > 0.0 else 0.0))
+        rate = (pressure - before) / dt if dt > 0.0 else 0.0
+        return StepOutput(pressure, self.std_model.with_lag(base, rate))
 
