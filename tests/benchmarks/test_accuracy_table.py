@@ -117,9 +117,11 @@ def test_the_coverage_table_names_the_windows_below_the_goal(accuracy_table: Mod
     # ukf: both windows at or above 90 % on the mean of the seeds (one seed alone below);
     # model: its fill's mean 0.85, below.
     rows = [row("ukf", "fill_a", 0, 0.95), row("ukf", "fill_a", 1, 0.85), row("ukf", "engaged_a", 0, 0.99),
-            row("model", "fill_a", 0, 0.80), row("model", "fill_a", 1, 0.90), row("model", "engaged_a", 0, 0.97)]
+            row("model", "fill_a", 0, 0.80), row("model", "fill_a", 1, 0.90),
+            row("model", "engaged_a", 0, 0.97)]
     table = accuracy_table.coverage_markdown(rows)
-    lines = {line.split(" | ")[0].strip("| "): line for line in table.splitlines() if line.startswith("| ")}
+    lines = {line.split(" | ")[0].strip("| "): line
+             for line in table.splitlines() if line.startswith("| ")}
     assert "all 2 at or above 90 %" in lines["ukf"]
     assert "**1 of 2 below**: 85 % step fill_a A nominal" in lines["model"]
     assert lines["valve"].endswith("| – |")
