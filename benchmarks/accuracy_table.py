@@ -395,14 +395,20 @@ def replay_all(log: Path, configs: Mapping[str, GatewayConfig],
 def run_job(job: Job, work: str) -> list[dict[str, Any]]:
     """Record the log of ``job`` and replay it with every configuration of :data:`RUNS`."""
     from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
+    from clutch_gateway.plant.errors import SimulationError
     from clutch_gateway.plant.recorder import record_scenario
 
     stem = f"{job.scenario}_{job.rig}_{job.condition}_m{job.mismatch:g}_s{job.seed}"
     tmp = Path(work) / stem
     tmp.mkdir()
     log = tmp / f"{stem}.log"
-    record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch,
-                    effects=IDEAL if job.rig == "ideal" else ALL_EFFECTS, condition=job.condition)
+    try:
+        record_scenario(job.scenario, log, seed=job.seed, mismatch=job.mismatch,
+                        effects=IDEAL if job.rig == "ideal" else ALL_EFFECTS, condition=job.condition)
+    except SimulationError as err:
+        # The rig cannot make this log: it is listed, not judged (diverged_markdown).
+        log.unlink(missing_ok=True)
+        return [{**asdict(job), "diverged": str(err)}]
     series = replay_all(log, run_configs(tmp), sorted(active_clutches(job.scenario)))
     speeds = log_speeds(log)
     log.unlink()
@@ -439,11 +445,29 @@ def _order(r: Mapping[str, Any]) -> tuple[Any, ...]:
             r["clutch"], r["phase_order"])
 
 
+def judged(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The rows of the logs the rig made: without the jobs whose rig diverged (:func:`run_job`)."""
+    return [r for r in rows if "diverged" not in r]
+
+
+def diverged_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The jobs whose log the rig could not make, each with its error; empty when there is none."""
+    failed = sorted((r for r in rows if "diverged" in r), key=lambda r: (r["scenario"], r["condition"],
+                                                                       r["mismatch"], r["seed"]))
+    if not failed:
+        return ""
+    lines = ["", f"Not judged: {len(failed)} of the logs, which the rig could not make (its model diverged;"
+             " docs/rig-realism.md, known defects):", ""]
+    lines += [f"- {r['scenario']}, {r['rig']} rig, {r['condition']}, mismatch {r['mismatch']:g},"
+              f" seed {r['seed']}: {r['diverged']}" for r in failed]
+    return "\n".join(lines) + "\n"
+
+
 def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) -> str:
     """The table: a line per scenario, rig, condition, mismatch, estimator, clutch, window and seed group."""
     groups: dict[tuple[Any, ...], list[Mapping[str, Any]]] = defaultdict(list)
     order: dict[tuple[Any, ...], tuple[Any, ...]] = {}
-    for r in rows:
+    for r in judged(rows):
         seeds = "0-4" if r["seed"] in TUNING_SEEDS else "5-9"
         key = (r["scenario"], r["rig"], r["condition"], r["mismatch"], r["estimator"], r["clutch"],
                r["phase"], r["oil_c"], seeds)
@@ -472,13 +496,13 @@ def markdown(rows: Sequence[Mapping[str, Any]], command: str, elapsed: float) ->
             f" | {_summary([100 * float(r['within_2std']) for r in g], 0)} %"
             f" | {_summary([float(r['median_std']) for r in g], 3)} |"
         )
-    return "\n".join(out) + "\n" + measured_phases_markdown(rows)
+    return "\n".join(out) + "\n" + measured_phases_markdown(rows) + diverged_markdown(rows)
 
 
 def measured_phases_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     """The windows of the phases measured from the rig's speeds, per scenario, rig and condition, s."""
     spans: dict[tuple[Any, ...], dict[tuple[int, float], tuple[float, float]]] = defaultdict(dict)
-    for r in rows:
+    for r in judged(rows):
         if r["window"] == "measured phase" and r.get("span"):
             t0, t1 = r["span"]
             key = (r["scenario"], r["rig"], r["condition"], r["phase"])
@@ -506,7 +530,7 @@ def summary_markdown(rows: Sequence[Mapping[str, Any]], mismatch: float = 0.05, 
     Mean over every seed of the rows (0-9 in the full run), MPa, ``nominal / off-nominal``;
     the last column the UKF's share of errors within 2 std, at both.
     """
-    chosen = [r for r in rows if r["mismatch"] == mismatch and r["rig"] == rig]
+    chosen = [r for r in judged(rows) if r["mismatch"] == mismatch and r["rig"] == rig]
     peaks: dict[tuple[Any, ...], list[float]] = defaultdict(list)
     cover: dict[tuple[Any, ...], list[float]] = defaultdict(list)
     lines: dict[tuple[Any, ...], tuple[Any, ...]] = {}
@@ -553,7 +577,7 @@ def coverage_markdown(rows: Sequence[Mapping[str, Any]], rig: str = "default") -
     over the seeds of the rows. Each cell gives how many of the estimator's windows fall
     short of :data:`COVERAGE_GOAL` and the three worst, or that none does.
     """
-    chosen = [r for r in rows if r["rig"] == rig and r["ticks"]]
+    chosen = [r for r in judged(rows) if r["rig"] == rig and r["ticks"]]
     shares: dict[tuple[Any, ...], list[float]] = defaultdict(list)
     for r in chosen:
         key = (r["estimator"], float(r["mismatch"]), r["scenario"], r["phase"], r["clutch"], r["condition"])

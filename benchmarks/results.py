@@ -433,8 +433,9 @@ def accuracy(s: Settings, jobs: int) -> Product:
             accuracy_table.main(argv)
         finally:
             sys.stdout = stdout
-    rows = json.loads((s.out / "accuracy.json").read_text())
-    summary = accuracy_table.summary_markdown(rows)
+    everything = json.loads((s.out / "accuracy.json").read_text())
+    rows = accuracy_table.judged(everything)
+    summary = accuracy_table.summary_markdown(rows) + accuracy_table.diverged_markdown(everything)
     coverage = accuracy_table.coverage_markdown(rows)
     made = (s.out / "accuracy.md").read_text().splitlines()[0]
     text = (f"### Accuracy of every estimator\n\n{summary}\n#### Is the std calibrated?\n\n{coverage}\n"

@@ -97,7 +97,7 @@ from clutch_gateway.plant.effects import (
     resolve_condition,
     resolve_effects,
 )
-from clutch_gateway.plant.errors import PlantError
+from clutch_gateway.plant.errors import PlantError, SimulationError
 from clutch_gateway.plant.fault_grammar import check_within, parse_faults
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
 from clutch_gateway.plant.frames import RigFramer
@@ -920,7 +920,11 @@ def demo_command(
             if stop.is_set():
                 print("interrupted before the live run started; nothing written", file=sys.stderr)
                 return 128 + signals[0]
-            live = demo.run_live(out=sys.stdout, stop=stop)
+            try:
+                live = demo.run_live(out=sys.stdout, stop=stop)
+            except SimulationError as err:
+                print(f"error: {err}; the capture up to it is {demo.capture}", file=sys.stderr)
+                return 1
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)

@@ -33,3 +33,13 @@ class ScenarioError(PlantError, ValueError):
 
 class OutputError(PlantError, OSError):
     """A log or plot cannot be written, or its format is not one python-can writes."""
+
+
+class SimulationError(PlantError, ArithmeticError):
+    """The rig's model left the physically possible: a failure of its numerical integration.
+
+    Example scenario: in hot, thin oil with a valve 10 % off its nominal parameters, the
+    spool of clutch B crosses its overlap at 0.35 m/s and the fixed-step integration of the
+    feedback chamber breaks away (docs/rig-realism.md, known defects). No frame of the tick
+    it happened in, or after, is sent or written.
+    """

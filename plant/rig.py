@@ -35,7 +35,7 @@ from clutch_gateway.plant.effects import (
     NOMINAL,
     DrivingCondition,
 )
-from clutch_gateway.plant.errors import PlantError
+from clutch_gateway.plant.errors import PlantError, SimulationError
 from clutch_gateway.plant.fault_injector import FaultInjector
 from clutch_gateway.plant.integrator import workspace
 from clutch_gateway.plant.scenario import INPUT_NAMES, INPUT_RANGES, Scenario
@@ -203,9 +203,32 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     resolution,
     measured,
 ):
-    """:func:`_simulate`, then the sensors' readings of ``truth`` into ``measured``, in one call."""
+    """:func:`_simulate`, then the sensors' readings of ``truth`` into ``measured``, in one call.
+
+    Returns the first row of ``truth`` outside :data:`SOUND_PRESSURE` or not finite, or -1.
+    """
     _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_piv, still, effects)
     measure_into(truth, normals, noise, offset, resolution, measured)
+    return _first_unsound(truth)
+
+
+#: Pressures, Pa, the rig's model can reach while its integration is sound: a fifth of
+#: the way to vacuum below the tank and twice the supply above it. A diverging
+#: integration passes them within a tick (-52 MPa in the one seen).
+SOUND_PRESSURE = (-0.2e6, 10.0e6)
+
+
+@njit(cache=True, error_model="numpy")
+def _first_unsound(truth):  # type: ignore[no-untyped-def]
+    lo, hi = SOUND_PRESSURE
+    for k in range(truth.shape[0]):
+        for j in range(truth.shape[1]):
+            v = truth[k, j]
+            if not math.isfinite(v):
+                return k
+            if 2 <= j < 10 and not (lo <= v <= hi):
+                return k
+    return -1
 
 
 class RigBlock(NamedTuple):
@@ -269,6 +292,8 @@ class Rig:
         condition: DrivingCondition | None = None,
     ) -> None:
         check_mismatch(mismatch)
+        #: What the rig was built with, for its messages.
+        self.seed, self.mismatch = seed, mismatch
         unknown = sorted(set(effects) - set(EFFECTS))
         if unknown:
             raise PlantError(f"unknown effect(s) {', '.join(unknown)}; effects are {', '.join(EFFECTS)}")
@@ -379,7 +404,7 @@ class Rig:
         if faults is not None and faults.has_command_faults:
             faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
         sensors = self.sensors
-        _simulate_and_measure(
+        unsound = _simulate_and_measure(
             self._xa,
             self._xb,
             self._y,
@@ -401,10 +426,22 @@ class Rig:
             sensors.resolution,
             measured,
         )
+        if unsound >= 0:
+            self._diverged(float(times[unsound]), truth[unsound])
         self.tick += n_ticks
         if faults is not None and faults.has_sensor_faults:
             faults.on_measured(times, measured)
         return RigBlock(ticks, times, commands, truth, measured)
+
+    def _diverged(self, time: float, truth: np.ndarray) -> None:
+        values = ", ".join(f"{name} {v / 1e6:.3g} MPa" if name.startswith("ps") else f"{name} {v:.3g}"
+                           for name, v in zip(CHANNELS, truth.tolist(), strict=True)
+                           if not math.isfinite(v) or name.startswith("ps"))
+        raise SimulationError(
+            f"the rig's model diverged at t = {time:.3f} s ({values}): its numerical integration failed "
+            f"(scenario {self.scenario.name}, seed {self.seed}, mismatch {self.mismatch:g}; "
+            "docs/rig-realism.md, known defects)"
+        )
 
     def _commands(self, n_ticks: int, first: int) -> np.ndarray:
         """The scenario's commands of ticks ``first ..``, with the driving condition's grade added."""
