@@ -125,3 +125,22 @@ def test_the_coverage_table_names_the_windows_below_the_goal(accuracy_table: Mod
     assert "all 2 at or above 90 %" in lines["ukf"]
     assert "**1 of 2 below**: 85 % step fill_a A nominal" in lines["model"]
     assert lines["valve"].endswith("| – |")
+
+
+def test_a_log_the_rig_could_not_make_is_listed_and_left_out_of_the_tables(
+        accuracy_table: ModuleType) -> None:
+    good = {"scenario": "step", "rig": "default", "condition": "nominal", "mismatch": 0.1, "seed": 1,
+            "estimator": "ukf", "clutch": "A", "phase": "fill_a", "window": "phase", "oil_c": "40",
+            "span": None, "phase_order": 0, "rms": 0.01, "peak": 0.05, "mean_abs": 0.01,
+            "within_2std": 0.95, "ticks": 100, "median_std": 0.02}
+    failed = {"scenario": "warm-up", "rig": "default", "condition": "nominal", "mismatch": 0.1, "seed": 2,
+              "diverged": "the rig's model diverged at t = 52.023 s (...)"}
+    rows = [good, failed]
+    assert accuracy_table.judged(rows) == [good]
+    listed = accuracy_table.diverged_markdown(rows)
+    assert "Not judged: 1 of the logs" in listed
+    assert ("- warm-up, default rig, nominal, mismatch 0.1, seed 2: the rig's model diverged at"
+            " t = 52.023 s") in listed
+    table = accuracy_table.markdown(rows, "cmd", 1.0)
+    assert table.count("| step | default |") == 1 and "| warm-up |" not in table and listed in table
+    assert accuracy_table.diverged_markdown([good]) == ""
