@@ -8,6 +8,13 @@ next deadline has passed, the ticks in between are skipped and counted, never ru
 burst to catch up: samples and estimates of instants already past are worth nothing on a
 bus. Every wait is recorded in one :class:`LatenessRecord`.
 
+A :class:`Pacing` slows a loop down for a machine that cannot keep its real period (an
+emulated guest), as a HIL tool's slower-than-real-time run or Simulink's simulation
+pacing does: it gives the ticker a clock on which simulated time runs at ``factor``
+simulated seconds per wall second, and a sleep that waits the wall time a simulated wait
+takes. The loop's logic, periods, timeouts and the estimators' steps are unchanged in
+simulated time; only the wall time between ticks grows, by ``1 / factor``.
+
 It lives in ``dbc`` because this is the one package both sides already import (the rig
 sends the contract's frames on its cycle times, the gateway answers on its own) and the
 two must not import each other; a package of its own would be a sixth generic top-level
@@ -31,6 +38,79 @@ DEFAULT_SPIN = 2e-4
 MAX_LATE_TICKS = 100
 #: Share of a period that a late tick may take for a loop to go on running them.
 LATE_TICK_BUDGET = 0.5
+#: Real time: one simulated second per wall second.
+REAL_TIME = 1.0
+
+
+def check_pace(factor: float) -> float:
+    """``factor`` if it is a pace a loop can run at: finite, in (0, 1]; else ValueError.
+
+    Faster than real time is refused: a live loop cannot run ahead of the bus it is on.
+    """
+    if not (math.isfinite(factor) and 0 < factor <= REAL_TIME):
+        raise ValueError(
+            f"must be a number of simulated seconds per wall second in (0, 1] (1 = real time), got {factor!r}"
+        )
+    return float(factor)
+
+
+def describe_pace(factor: float) -> str:
+    """What a paced run's start says, so that nobody takes it for real time."""
+    return f"paced at {factor:g} simulated s per wall s, {1 / factor:.3g}x slower than real time"
+
+
+class Pacing:
+    """A loop's clock and sleep, scaled: simulated time runs at ``factor`` s per wall second.
+
+    :attr:`clock` reads ``origin + (wall - origin) * factor``, ``origin`` being the wall
+    clock when the pacing was made, so that simulated and wall time agree there;
+    :attr:`sleep` sleeps ``seconds / factor`` of wall time. Handed to a :class:`Ticker`
+    with the loop's period in simulated s, the deadlines fall on the wall clock at
+    ``t0 + k * period / factor``. At ``factor`` 1 they are the given clock and sleep
+    themselves, so that a real-time run is the unpaced one.
+
+    Parameters
+    ----------
+    factor : float
+        Simulated s per wall s, in (0, 1] (:func:`check_pace`).
+    clock : callable
+        The wall (monotonic) clock, s.
+    sleep : callable
+        Sleeps the given wall s.
+
+    Raises
+    ------
+    ValueError
+        If ``factor`` is not a pace (:func:`check_pace`).
+    """
+
+    def __init__(self, factor: float, clock: Callable[[], float], sleep: Callable[[float], None]) -> None:
+        self.factor = check_pace(factor)
+        self.paced = self.factor != REAL_TIME
+        self._wall_clock = clock
+        self._wall_sleep = sleep
+        #: The wall clock's reading at which simulated time equals it, s (read only when
+        #: paced: a real-time loop reads its clock exactly as an unpaced one).
+        self.origin = clock() if self.paced else 0.0
+        #: Simulated time, s: the loop's clock.
+        self.clock: Callable[[], float] = self._clock if self.paced else clock
+        #: Sleeps the given simulated s.
+        self.sleep: Callable[[float], None] = self._sleep if self.paced else sleep
+
+    def _clock(self) -> float:
+        return self.origin + (self._wall_clock() - self.origin) * self.factor
+
+    def _sleep(self, seconds: float) -> None:
+        self._wall_sleep(seconds / self.factor)
+
+    def simulated(self, seconds: float) -> float:
+        """A wall duration in simulated s: a spin margin, which is about the wall's sleep."""
+        return seconds * self.factor
+
+    def wall(self, t: float) -> float:
+        """The wall clock's reading at simulated instant ``t``, s (for what runs on wall time:
+        systemd's watchdog, a metrics scrape, how often an error is reported)."""
+        return self.origin + (t - self.origin) / self.factor if self.paced else t
 
 
 class LatenessRecord:

@@ -216,6 +216,15 @@ def build_parser() -> argparse.ArgumentParser:
         "(needs the [metrics] extra)",
     )
     _add_config_arguments(p_run)
+    p_run.add_argument(
+        "--pace",
+        type=float,
+        default=None,
+        metavar="F",
+        help="simulation pacing: F simulated s per wall s, 0 < F <= 1 (default 1, real time); the loop, "
+        "its periods and input timeouts run on simulated time, 1/F times slower, for a machine that "
+        "cannot keep the rate; the summary's times are simulated",
+    )
 
     p_replay = add_command(
         sub,
@@ -407,10 +416,11 @@ def _bus_extras(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    from clutch_gateway.dbc.ticker import REAL_TIME, describe_pace
     from clutch_gateway.gateway.core import GatewayCore
     from clutch_gateway.gateway.live import bus_config, open_bus, run_gateway
 
-    config = _config(args, ("interface", "channel", "bitrate"))
+    config = _config(args, ("interface", "channel", "bitrate", "pace"))
     extra = _bus_extras(args)
     bus_args = bus_config(config, extra)
     db = load_database()
@@ -432,7 +442,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         where = f"{bus_args['interface']}:{bus_args['channel']}"
         control = f"; tracking {config.control}, sending TCU_SolenoidCommand" if config.control else ""
-        print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators}{control})", flush=True)
+        paced = f"; {describe_pace(config.pace)}" if config.pace != REAL_TIME else ""
+        print(f"gateway on {where} at {config.rate_hz:g} Hz ({estimators}{control}){paced}", flush=True)
         s = run_gateway(core, bus, stop=stop, report=log.warning, observers=observers)
     finally:
         for signum, handler in previous.items():
@@ -440,11 +451,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         bus.shutdown()
         _close(observers)
     p50, p99, worst = s.percentiles()
+    w50, w99, wmax = s.wall_work()
     print(
         f"ran {s.ticks} ticks, skipped {s.overruns} (overruns); received {s.frames_received} frames, "
         f"sent {s.frames_sent}; send errors {s.send_errors}, receive errors {s.receive_errors}, "
         f"kernel drops {'n/a' if s.kernel_drops is None else s.kernel_drops}; "
         f"lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, max {worst * 1e6:.0f} us"
+        f"{' (simulated time)' if config.pace != REAL_TIME else ''}; work per tick p50 {w50 * 1e6:.0f} us, "
+        f"p99 {w99 * 1e6:.0f} us, max {wmax * 1e6:.0f} us of wall time"
     )
     print(_counts_line(s.counts))
     b = s.bus_errors

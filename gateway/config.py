@@ -21,6 +21,7 @@ Example file::
     rate_hz = 1000
     estimator = "ukf"            # or a table:  [estimator]  A = "ukf"  B = "iss"
     control = "engage-disengage" # optional: track this trajectory (docs/control.md)
+    pace = 1.0                   # run only: simulated s per wall s, 0 < pace <= 1 (1 = real time)
 
     [options.ukf]                # handed to the estimator named, checked at start-up
     measurement_noise = 0.01
@@ -40,6 +41,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from clutch_gateway.dbc.ticker import REAL_TIME, check_pace
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import (
     CLUTCHES,
@@ -69,6 +71,8 @@ DEFAULT_TIMEOUT_PERIODS = 5
 DEFAULT_MAX_BAD_COUNTERS = 5
 #: Settling window the replay report leaves out after each transient, s.
 DEFAULT_SETTLE = 0.2
+#: ``run``'s pace, simulated s per wall s: real time.
+DEFAULT_PACE = REAL_TIME
 # DEFAULT_LINE_PRESSURE, DEFAULT_PRESSURE_MARGIN, DEFAULT_NIS_WINDOW and
 # DEFAULT_NIS_CONFIDENCE are the estimator context's (clutch_gateway.gateway.estimators.base).
 
@@ -82,6 +86,7 @@ CLI_OPTIONS: Mapping[str, str] = MappingProxyType(
         "estimator": "--estimator",
         "skip_bad": "--skip-bad",
         "control": "--control",
+        "pace": "--pace",
     }
 )
 
@@ -128,6 +133,10 @@ class GatewayConfig:
         Trajectory the clutch-pressure controller tracks: a shipped name
         (``engage-disengage``) or a TOML file (:mod:`clutch_gateway.gateway.control.trajectory`);
         None runs no controller and sends no ``TCU_SolenoidCommand``.
+    pace : float
+        ``run``: simulated s per wall s, in (0, 1]; below 1 the loop runs slower than real
+        time (:class:`clutch_gateway.dbc.ticker.Pacing`), its periods, timeouts and
+        estimator steps unchanged in simulated time. A replay runs on log time and ignores it.
     origins : mapping
         Key -> where its value came from (``default``, ``file gw.toml``,
         ``environment CLUTCH_GATEWAY_RATE_HZ``, ``option --rate``); per clutch for the
@@ -150,6 +159,7 @@ class GatewayConfig:
     nis_confidence: float = DEFAULT_NIS_CONFIDENCE
     options: Mapping[str, Mapping[str, Scalar]] = field(default_factory=lambda: MappingProxyType({}))
     control: str | None = None
+    pace: float = DEFAULT_PACE
     origins: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}), compare=False)
 
 
@@ -171,6 +181,7 @@ _SCALAR_KEYS: Mapping[str, str] = MappingProxyType(
         "nis_window": "float",
         "nis_confidence": "float",
         "control": "str",
+        "pace": "float",
     }
 )
 
@@ -297,6 +308,14 @@ def _read_file(path: Path, origin_hint: str) -> dict[str, Any]:
         raise ConfigError(f"config file {path}: {err}") from err
 
 
+def _is_pace(v: float) -> bool:
+    try:
+        check_pace(v)
+    except ValueError:
+        return False
+    return True
+
+
 _CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = MappingProxyType(
     {
         "bitrate": (lambda v: v > 0, "must be positive"),
@@ -309,6 +328,7 @@ _CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = MappingProxyType(
         "pressure_margin": (lambda v: math.isfinite(v) and v >= 0, "must be a non-negative pressure in Pa"),
         "nis_window": (lambda v: math.isfinite(v) and v > 0, "must be a positive number of seconds"),
         "nis_confidence": (lambda v: 0 < v < 1, "must be a probability strictly between 0 and 1"),
+        "pace": (_is_pace, "must be a number of simulated seconds per wall second in (0, 1] (1 = real time)"),
     }
 )
 

@@ -32,6 +32,15 @@ Observers (:class:`LoopObserver`: systemd's notifications, the Prometheus export
 the loop's :class:`LoopProgress` after every tick and once when it stops, on the loop's
 own thread and time: whatever they do counts against the tick, so they publish at their
 own slower rates.
+
+Paced (``pace`` < 1 in the configuration, ``clutch-gateway run --pace F``,
+:class:`~clutch_gateway.dbc.ticker.Pacing`) the loop runs on simulated time, ``F``
+simulated seconds per wall second: deadlines, the receive budget, the late ticks' cost
+and the lateness are simulated, so the core sees the same ticks, inputs and timeouts as
+in real time, ``1 / F`` times slower on the wall. What a person or a service manager
+reads on its own clock is told the wall time: the observers' ``now`` (systemd's watchdog
+must be fed on the wall) and the once-a-second error reports. The frames' timestamps are
+loop time already, and a SocketCAN interface stamps what it receives on the wall.
 """
 
 from __future__ import annotations
@@ -47,14 +56,14 @@ from typing import Any, Protocol
 import can
 from cantools.database.can import Database
 
-from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, LateTicks, Ticker
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, REAL_TIME, LatenessRecord, LateTicks, Pacing, Ticker
 from clutch_gateway.gateway.bus_errors import BusErrorCounts, BusErrorTracker
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
 from clutch_gateway.gateway.errors import BusError, ConfigError
 from clutch_gateway.gateway.inputs import RIG_INPUTS
 
-#: A send or receive failure is reported at most this often, s.
+#: A send or receive failure is reported at most this often, wall s.
 ERROR_REPORT_INTERVAL = 1.0
 #: Lateness samples kept for the percentiles: the last ten minutes at 1 kHz. A daemon
 #: runs for days; the maximum is kept over the whole run.
@@ -230,7 +239,8 @@ class LoopProgress:
 
 
 class LoopObserver(Protocol):
-    """Something that watches the loop: called on its thread, with its deadline as ``now``."""
+    """Something that watches the loop: called on its thread, with its deadline as ``now``
+    (on the wall clock, the loop's clock unscaled when it is paced)."""
 
     def on_tick(self, progress: LoopProgress, now: float) -> None:
         """After each tick has run and its frames were sent."""
@@ -244,7 +254,10 @@ class GatewayRunSummary:
     """Timing and counts of a run of the gateway on a live bus.
 
     ``lateness`` holds the start of each run tick minus its deadline, s, for the last
-    :data:`LATENESS_WINDOW` ticks, and its maximum over the whole run.
+    :data:`LATENESS_WINDOW` ticks, and its maximum over the whole run; in simulated time
+    when the loop is paced (``pace`` < 1: ``x`` s is ``x / pace`` wall s, the same share
+    of a period). ``busy`` holds each run tick's work, from its start to the next wait,
+    on the same clock (:meth:`wall_work` gives it on the wall, what a machine's speed sets).
     ``kernel_drops`` is ``None`` on a bus that does not tell them. ``bus_errors`` are
     the error frames decoded by class (:mod:`clutch_gateway.gateway.bus_errors`).
     """
@@ -261,6 +274,9 @@ class GatewayRunSummary:
     bus_errors: BusErrorCounts = field(default_factory=BusErrorCounts)
     #: Of the overruns, the ticks run late with their frames unsent (:class:`LateTicks`).
     ran_late: int = 0
+    busy: LatenessRecord = field(default_factory=lambda: LatenessRecord(1))
+    #: Simulated s per wall s (1: real time).
+    pace: float = REAL_TIME
 
     @property
     def max_lateness(self) -> float:
@@ -270,6 +286,11 @@ class GatewayRunSummary:
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
         return self.lateness.percentiles()
+
+    def wall_work(self) -> tuple[float, float, float]:
+        """(p50, p99, max) work per run tick in wall s: against ``1 / (rate_hz * pace)``, the margin."""
+        p50, p99, worst = self.busy.percentiles()
+        return (p50 / self.pace, p99 / self.pace, worst / self.pace)
 
 
 class _RateLimited:
@@ -307,6 +328,8 @@ def run_gateway(
 ) -> GatewayRunSummary:
     """Run the gateway on ``bus`` at ``core.config.rate_hz`` until ``stop`` is set.
 
+    Paced at ``core.config.pace`` (module docstring): 1 is real time.
+
     Parameters
     ----------
     core : GatewayCore
@@ -319,15 +342,24 @@ def run_gateway(
     report : callable
         Receives one line per rate-limited error report.
     spin : float
-        Busy-wait margin before each deadline, s.
+        Busy-wait margin before each deadline, wall s.
     clock, sleep : callable
-        Monotonic clock and sleep, s; replaced by fakes in tests.
+        Monotonic clock and sleep, wall s; replaced by fakes in tests.
     observers : sequence of LoopObserver
         Told of the loop's progress after every tick and when it stops.
     """
     period = 1.0 / core.config.rate_hz
+    pacing = Pacing(core.config.pace, clock, sleep)
+    # From here on the loop's clock is simulated time (the wall clock when not paced).
+    clock = pacing.clock
     ticker = Ticker(
-        period, clock, sleep, spin=spin, stop=stop, run_late=True, lateness_capacity=LATENESS_WINDOW
+        period,
+        clock,
+        pacing.sleep,
+        spin=pacing.simulated(spin),
+        stop=stop,
+        run_late=True,
+        lateness_capacity=LATENESS_WINDOW,
     )
     received = sent = 0
     send_failed = _RateLimited("send", report)
@@ -362,7 +394,7 @@ def run_gateway(
             try:
                 msg = bus.recv(timeout=0)
             except can.CanError as err:
-                recv_failed(err, deadline)
+                recv_failed(err, pacing.wall(deadline))
                 break
             if msg is None:
                 break
@@ -400,17 +432,18 @@ def run_gateway(
         late_ticks.run(range(previous + 1, k), run_late)
         previous = k
         receive(now, deadline, deadline + RECEIVE_BUDGET * period)
+        wall = pacing.wall(deadline)
         drops = getattr(bus, "kernel_drops", 0)
         if drops > drops_told:
             told = dropped.tell(f"receive queue full: the kernel dropped {drops - drops_told} frames "
-                                f"({drops} so far, SO_RXQ_OVFL)", deadline)
+                                f"({drops} so far, SO_RXQ_OVFL)", wall)
             drops_told = drops if told else drops_told
         for out in core.tick(now):
-            send(out, deadline)
+            send(out, wall)
         if observers:
             update(k + 1)
             for observer in observers:
-                observer.on_tick(progress, deadline)
+                observer.on_tick(progress, wall)
     # Given back for a caller that runs on (a test, an embedding tool); an exception
     # leaving the loop only keeps them out of collection.
     gc.unfreeze()
@@ -418,10 +451,11 @@ def run_gateway(
     if deadline is None:
         # Stopped before the first tick: the stop frame carries the first deadline.
         deadline = ticker.t0
-    send(core.stop(now), deadline)
+    wall = pacing.wall(deadline)
+    send(core.stop(now), wall)
     update(ticker.scheduled)
     for observer in observers:
-        observer.on_stop(progress, deadline)
+        observer.on_stop(progress, wall)
     return GatewayRunSummary(
         ticker.ran,
         core.overruns,
@@ -434,4 +468,6 @@ def run_gateway(
         core.counts(),
         progress.bus_errors.counts(),
         late_ticks.ran,
+        ticker.busy,
+        pacing.factor,
     )

@@ -233,6 +233,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="where the solenoid currents come from: the scenario (default), or the bus: HIL mode, "
         "the TCU's TCU_SolenoidCommand, 0 A when it is missing, stale or fails E2E (docs/control.md)",
     )
+    p_run.add_argument(
+        "--pace",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="simulation pacing: F simulated s per wall s, 0 < F <= 1 (default 1, real time); every tick "
+        "is run and sent, 1/F times further apart, for a machine that cannot keep the 1 ms tick; "
+        "--duration and the summary's times are simulated",
+    )
     p_run.set_defaults(func=_cmd_run)
 
     p_plot = add_command(
@@ -381,11 +390,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import can
     import can.cli
 
+    from clutch_gateway.dbc.ticker import check_pace, describe_pace
     from clutch_gateway.plant.command_input import CommandInput
     from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.frames import RigFramer
     from clutch_gateway.plant.realtime import broadcast
 
+    try:
+        pace = check_pace(args.pace)
+    except ValueError as err:
+        raise PlantError(f"--pace {err}") from err
     rig, duration, faults = _prepared_rig(args)
     stop = threading.Event()
 
@@ -412,22 +426,27 @@ def _cmd_run(args: argparse.Namespace) -> int:
         framer_db = load_database()
         framer = RigFramer(framer_db, channel=str(getattr(args, "channel", None) or bus.channel_info))
         try:
-            print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s", flush=True)
+            paced = f"; {describe_pace(pace)}" if pace != 1.0 else ""
+            print(f"broadcasting {rig.scenario.name} on {bus.channel_info} for {duration:g} s{paced}",
+                  flush=True)
             command = CommandInput(framer_db) if args.command_source == "bus" else None
             if command is not None:
                 # The rig reads the command and nothing else: the kernel drops the rest.
                 bus.set_filters([{"can_id": command.frame_id, "can_mask": 0x7FF, "extended": False}])
-            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults, command=command)
+            s = broadcast(rig, framer, bus, duration, stop=stop, faults=faults, command=command, pace=pace)
         finally:
             bus.shutdown()
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
     p50, p99, worst = s.percentiles()
+    w50, w99, wmax = s.wall_work()
+    simulated = " (simulated time)" if pace != 1.0 else ""
     print(
         f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "
         f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
-        f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us"
+        f"max {worst * 1e6:.0f} us; drift {s.drift * 1e6:+.0f} us{simulated}; work per tick "
+        f"p50 {w50 * 1e6:.0f} us, p99 {w99 * 1e6:.0f} us, max {wmax * 1e6:.0f} us of wall time"
     )
     _print_faults(s.faults)
     if s.commands is not None:

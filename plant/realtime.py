@@ -13,6 +13,13 @@ tick the loop drains the bus into a
 at that tick's time, and applies what it gives (0 A, the safe state, for a command
 missing, stale or failing E2E). Ticks skipped in a stall apply what it gives at their
 own times: the command ages through them and the rig vents, as a valve driver would.
+
+Paced (``pace`` < 1, ``clutch-plant run --pace F``, :class:`~clutch_gateway.dbc.ticker.Pacing`)
+the rig runs the same ticks on simulated time, ``F`` simulated seconds per wall second:
+its deadlines are ``TICK / F`` apart on the wall clock, so a machine that cannot simulate
+a tick in 1 ms (an emulated guest) still sends every one. Its frames, their order and
+its HIL mode's bounds (in ticks) are those of a real-time run; only the bus sees them
+``1 / F`` times further apart.
 """
 
 from __future__ import annotations
@@ -21,12 +28,12 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import can
 import numpy as np
 
-from clutch_gateway.dbc.ticker import DEFAULT_SPIN, LatenessRecord, Ticker
+from clutch_gateway.dbc.ticker import DEFAULT_SPIN, REAL_TIME, LatenessRecord, Pacing, Ticker
 from clutch_gateway.plant.command_input import CommandCounts, CommandInput
 from clutch_gateway.plant.fault_injector import FaultCount, FaultInjector
 from clutch_gateway.plant.frames import RigFramer
@@ -34,7 +41,7 @@ from clutch_gateway.plant.rig import TICK, Rig, RigBlock
 
 LOG = logging.getLogger(__name__)
 
-#: A send failure (interface down, buffer full) is logged at most this often, s.
+#: A send failure (interface down, buffer full) is logged at most this often, wall s.
 SEND_ERROR_LOG_INTERVAL = 1.0
 #: The first deadline comes this long after the start, s: time to frame the first tick.
 START_DELAY = 10 * TICK
@@ -58,7 +65,11 @@ class BroadcastSummary:
 
     ``ticks`` counts the ticks simulated (sent or skipped); ``lateness`` holds, per sent
     tick, send start minus deadline in s; ``drift`` is the median lateness of the last
-    second minus that of the first; ``faults`` what each injected fault changed.
+    second minus that of the first; ``faults`` what each injected fault changed;
+    ``busy`` the work of each sent tick, from its send to the next wait (the ticks
+    skipped before it simulated, the next one framed). Times are simulated: in a paced
+    run (``pace`` < 1) ``x`` s is ``x / pace`` s of wall time, the same share of a tick
+    (:meth:`wall_work` gives the work on the wall, what a machine's speed sets).
     """
 
     ticks: int
@@ -70,10 +81,18 @@ class BroadcastSummary:
     faults: tuple[FaultCount, ...] = ()
     #: HIL mode: what the command receiver saw and did; None when the scenario gave the currents.
     commands: CommandCounts | None = None
+    #: Simulated s per wall s (1: real time).
+    pace: float = REAL_TIME
+    busy: LatenessRecord = field(default_factory=lambda: LatenessRecord(1))
 
     def percentiles(self) -> tuple[float, float, float]:
         """(p50, p99, max) lateness in s."""
         return self.lateness.percentiles()
+
+    def wall_work(self) -> tuple[float, float, float]:
+        """(p50, p99, max) work per sent tick in wall s: against ``TICK / pace``, the margin."""
+        p50, p99, worst = self.busy.percentiles()
+        return (p50 / self.pace, p99 / self.pace, worst / self.pace)
 
 
 def broadcast(
@@ -88,6 +107,7 @@ def broadcast(
     sleep: Callable[[float], None] = time.sleep,
     faults: FaultInjector | None = None,
     command: CommandInput | None = None,
+    pace: float = REAL_TIME,
 ) -> BroadcastSummary:
     """Send ``duration`` s of the rig's frames on ``bus`` at their DBC periods.
 
@@ -96,18 +116,32 @@ def broadcast(
     stop : threading.Event, optional
         Set it (from a signal handler, another thread) to end the run cleanly.
     spin : float
-        Busy-wait margin before each deadline, s.
+        Busy-wait margin before each deadline, wall s.
     clock, sleep : callable
-        Monotonic clock and sleep, s; replaced by fakes in tests.
+        Monotonic clock and sleep, wall s; replaced by fakes in tests.
     faults : FaultInjector, optional
         The injector the rig was built with: disturbs the sealed frames; a delayed
         frame is held back to the first tick at or after its later time.
     command : CommandInput, optional
         HIL mode: the solenoid currents come from ``TCU_SolenoidCommand`` frames read
         from ``bus`` (module docstring), not from the scenario.
+    pace : float
+        Simulated s per wall s, in (0, 1] (module docstring); ``duration`` is simulated.
+
+    Raises
+    ------
+    ValueError
+        If ``pace`` is not in (0, 1].
     """
+    pacing = Pacing(pace, clock, sleep)
     ticker = Ticker(
-        TICK, clock, sleep, spin=spin, start_delay=START_DELAY, ticks=round(duration / TICK), stop=stop
+        TICK,
+        pacing.clock,
+        pacing.sleep,
+        spin=pacing.simulated(spin),
+        start_delay=START_DELAY,
+        ticks=round(duration / TICK),
+        stop=stop,
     )
     frames_sent = send_errors = 0
     last_error_log = -np.inf
@@ -129,9 +163,10 @@ def broadcast(
                 frames_sent += 1
             except can.CanError as err:
                 send_errors += 1
-                if deadline - last_error_log >= SEND_ERROR_LOG_INTERVAL:
+                # At most once a wall second: the log is read by a person, paced or not.
+                if (wall := pacing.wall(deadline)) - last_error_log >= SEND_ERROR_LOG_INTERVAL:
                     LOG.warning("send failed (%d so far): %s", send_errors, err)
-                    last_error_log = deadline
+                    last_error_log = wall
         # The ticks the ticker skips are simulated but not sent.
         skipped_before = ticker.skipped
         next_k = ticker.plan_next()
@@ -153,4 +188,6 @@ def broadcast(
         drift,
         faults.counts() if faults is not None else (),
         command.counts() if command is not None else None,
+        pacing.factor,
+        ticker.busy,
     )

@@ -11,7 +11,15 @@ import threading
 import numpy as np
 import pytest
 
-from clutch_gateway.dbc.ticker import LATE_TICK_BUDGET, LatenessRecord, LateTicks, Ticker
+from clutch_gateway.dbc.ticker import (
+    LATE_TICK_BUDGET,
+    LatenessRecord,
+    LateTicks,
+    Pacing,
+    Ticker,
+    check_pace,
+    describe_pace,
+)
 
 PERIOD = 1e-3
 
@@ -210,3 +218,69 @@ def test_late_ticks_stop_running_once_they_cost_more_than_their_budget() -> None
     clock.cost = 1e-4
     assert late.run(range(8, 10), step) and stepped == [1, 2, 8, 9]
     assert late.run(range(12, 13), step) and (late.ran, late.passed) == (5, 1)
+
+
+@pytest.mark.parametrize("pace", [0.5, 0.02])
+def test_a_paced_tickers_deadlines_fall_on_the_wall_at_t0_plus_k_period_over_the_pace(pace: float) -> None:
+    clock = FakeClock()
+    pacing = Pacing(pace, clock, clock.sleep)
+    spin = 5e-6
+    ticker = Ticker(PERIOD, pacing.clock, pacing.sleep, spin=pacing.simulated(spin), ticks=50)
+    runs = _run(ticker, clock, {k: 0.6 * PERIOD for k in range(50)})
+    walls = np.array([started for _, _, started in runs])
+    deadlines = np.array([d for _, d, _ in runs])
+    assert [k for k, _, _ in runs] == list(range(50))
+    # Simulated time keeps the period; the wall clock 1 / pace of it, from the first deadline on.
+    np.testing.assert_allclose(deadlines - deadlines[0], np.arange(50) * PERIOD, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(walls - walls[0], np.arange(50) * PERIOD / pace, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(walls, [pacing.wall(d) for d in deadlines], rtol=0, atol=1e-8)
+    # The spin margin stays a wall margin: each wait sleeps the rest of the wall period
+    # after the tick's 0.6 ms of wall work, less the same margin as in real time.
+    assert all(s == pytest.approx(PERIOD / pace - 0.6 * PERIOD - spin, abs=1e-8) for s in clock.sleeps[1:])
+    # A wall stall of 0.6 ms is 0.6 * pace ms of simulated time: no tick is skipped, and
+    # the lateness is in simulated time.
+    assert ticker.skipped == 0 and ticker.lateness.maximum < 1e-9
+
+
+def test_a_wall_stall_costs_a_paced_ticker_pace_times_the_ticks() -> None:
+    # A 50 ms stall skips 50 ticks of a 1 ms real-time loop, and 2 at a pace of 0.05
+    # (2.5 ms of simulated time): a machine whose ticks cost more than a millisecond of
+    # wall time keeps its schedule once paced.
+    skipped = {}
+    for pace in (1.0, 0.05):
+        clock = FakeClock()
+        pacing = Pacing(pace, clock, clock.sleep)
+        ticker = Ticker(PERIOD, pacing.clock, pacing.sleep, spin=0.0, ticks=100)
+        _run(ticker, clock, {10: 50 * PERIOD})
+        skipped[pace] = ticker.skipped
+    assert skipped == {1.0: 50, 0.05: 2}
+
+
+def test_real_time_pacing_is_the_clock_and_sleep_themselves() -> None:
+    clock = FakeClock()
+    pacing = Pacing(1.0, clock, clock.sleep)
+    assert pacing.clock is clock and pacing.sleep == clock.sleep
+    assert not pacing.paced and pacing.wall(123.456) == 123.456 and pacing.simulated(2e-4) == 2e-4
+
+
+def test_paced_simulated_time_starts_at_the_wall_clock_and_converts_back() -> None:
+    clock = FakeClock(per_read=0.0)
+    pacing = Pacing(0.25, clock, clock.sleep)
+    assert pacing.clock() == pytest.approx(100.0)
+    pacing.sleep(1.0)
+    # One simulated second slept is four of the wall's.
+    assert clock.t == pytest.approx(104.0) and pacing.clock() == pytest.approx(101.0)
+    assert pacing.wall(101.0) == pytest.approx(104.0)
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.5, 1.5, float("nan"), float("inf")])
+def test_a_pace_outside_zero_to_one_is_refused(bad: float) -> None:
+    with pytest.raises(ValueError, match=r"in \(0, 1\]"):
+        check_pace(bad)
+    clock = FakeClock()
+    with pytest.raises(ValueError, match=r"in \(0, 1\]"):
+        Pacing(bad, clock, clock.sleep)
+
+
+def test_a_paced_run_says_how_much_slower_than_real_time_it_is() -> None:
+    assert describe_pace(0.02) == "paced at 0.02 simulated s per wall s, 50x slower than real time"

@@ -6,12 +6,15 @@ from pathlib import Path
 
 import pytest
 
-from clutch_gateway.gateway.config import DEFAULT_TIMEOUT_PERIODS, load_config
+from clutch_gateway.gateway.config import DEFAULT_PACE, DEFAULT_TIMEOUT_PERIODS, load_config
 from clutch_gateway.gateway.core import estimator_context
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.registry import BUILTIN, EstimatorSpec, Registry, spec_of_class
 
 from .conftest import EchoPS4
+
+#: What a pace out of range is told.
+_PACE = "must be a number of simulated seconds per wall second in (0, 1]"
 
 
 def _toml(tmp_path: Path, text: str) -> Path:
@@ -33,6 +36,19 @@ def test_each_layer_overrides_the_one_below(tmp_path: Path, echo: str) -> None:
     defaults = load_config({"estimator": "echo"}, {}, None)
     assert defaults.timeout_periods == DEFAULT_TIMEOUT_PERIODS
     assert defaults.origins["timeout_periods"] == "default"
+
+
+def test_the_pace_takes_the_same_precedence_and_defaults_to_real_time(tmp_path: Path, echo: str) -> None:
+    path = _toml(tmp_path, 'estimator = "echo"\npace = 0.1\n')
+    env = {"CLUTCH_GATEWAY_PACE": "0.05"}
+    assert load_config({"pace": 0.02}, env, path).pace == 0.02
+    assert load_config({"pace": None}, env, path).origins["pace"] == "environment CLUTCH_GATEWAY_PACE"
+    assert load_config({}, env, path).pace == 0.05
+    assert load_config({}, {}, path).pace == 0.1
+    default = load_config({"estimator": "echo"}, {}, None)
+    assert default.pace == DEFAULT_PACE == 1.0 and default.origins["pace"] == "default"
+    # An integer in the file is a pace too: 1 is real time.
+    assert load_config({}, {}, _toml(tmp_path, 'estimator = "echo"\npace = 1\n')).pace == 1.0
 
 
 def test_estimators_merge_clutch_by_clutch(tmp_path: Path, echo: str) -> None:
@@ -76,6 +92,12 @@ def test_boolean_from_the_environment(echo: str) -> None:
         ({}, {}, 'rate_hz = "fast"\n', "rate_hz: expected a float, got 'fast' (from file"),
         ({}, {}, "skip_bad = 1\n", "skip_bad: expected a bool, got 1 (from file"),
         ({}, {}, "nis_window = 0.0\n", "nis_window: 0.0 must be a positive number of seconds (from file"),
+        ({"pace": 0.0}, {}, None, f"pace: 0.0 {_PACE}"),
+        ({"pace": 2.0}, {}, None, f"pace: 2.0 {_PACE} (1 = real time) (from option --pace)"),
+        ({}, {"CLUTCH_GATEWAY_PACE": "nan"}, None, f"pace: nan {_PACE} (1 = real time) (from environment"),
+        ({}, {"CLUTCH_GATEWAY_PACE": "slow"}, None, "pace: expected a float, got 'slow' (from environment"),
+        ({}, {}, "pace = -0.1\n", f"pace: -0.1 {_PACE} (1 = real time) (from file"),
+        ({}, {}, "pace = inf\n", f"pace: inf {_PACE} (1 = real time) (from file"),
         (
             {},
             {"CLUTCH_GATEWAY_NIS_CONFIDENCE": "1.0"},

@@ -12,6 +12,7 @@ from typing import Any, cast
 
 import can
 import cantools
+import numpy as np
 import pytest
 
 from clutch_gateway.dbc.ticker import MAX_LATE_TICKS
@@ -297,8 +298,17 @@ def test_live_on_two_virtual_buses_stops_cleanly(db: cantools.database.can.Datab
         rig_bus.shutdown()
 
 
+@pytest.mark.parametrize(
+    ("extra", "paced"),
+    [([], ""), (["--pace", "0.5"], "; paced at 0.5 simulated s per wall s, 2x slower than real time")],
+)
 def test_cli_run_stops_on_sigterm_and_prints_a_summary(
-    db: cantools.database.can.Database, rig: RigFrames, echo: str, capsys: pytest.CaptureFixture[str]
+    db: cantools.database.can.Database,
+    rig: RigFrames,
+    echo: str,
+    capsys: pytest.CaptureFixture[str],
+    extra: list[str],
+    paced: str,
 ) -> None:
     channel = f"gw-cli-{uuid.uuid4().hex}"
     rig_bus = can.Bus(interface="virtual", channel=channel)
@@ -316,18 +326,129 @@ def test_cli_run_stops_on_sigterm_and_prints_a_summary(
     watcher = threading.Thread(target=watch)
     watcher.start()
     try:
-        code = main(["run", "--interface", "virtual", "--channel", channel, "--estimator", "echo"])
+        code = main(["run", "--interface", "virtual", "--channel", channel, "--estimator", "echo", *extra])
     finally:
         watcher.join(timeout=20)
         rig_bus.shutdown()
     assert seen.is_set() and not watcher.is_alive()
     assert code == 0
     out = capsys.readouterr().out
-    assert f"gateway on virtual:{channel} at 1000 Hz (A=echo, B=echo)" in out
+    assert f"gateway on virtual:{channel} at 1000 Hz (A=echo, B=echo){paced}\n" in out
     assert "ran " in out and "lateness p50" in out
+    # A paced run's lateness is simulated time, and says so.
+    assert ("us (simulated time); work per tick p50 " in out) == bool(paced)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_run_without_a_bus_is_one_error_line(echo: str, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--estimator", "echo"]) == 1
     assert capsys.readouterr().err.startswith("error: interface: not set")
+
+
+class WallWatch:
+    """An observer noting the ``now`` it is told at every tick and at the stop."""
+
+    def __init__(self) -> None:
+        self.now: list[float] = []
+
+    def on_tick(self, progress: object, now: float) -> None:
+        self.now.append(now)
+
+    def on_stop(self, progress: object, now: float) -> None:
+        self.now.append(now)
+
+
+def test_a_paced_loop_sends_the_same_frames_one_over_the_pace_apart_on_the_wall(
+    db: cantools.database.can.Database,
+) -> None:
+    pace, ticks = 0.05, 300
+    runs = {}
+    for f in (1.0, pace):
+        clock, stop = FakeClock(), threading.Event()
+        bus, watch = FakeBus(clock, stop, ticks=ticks), WallWatch()
+        summary = run_gateway(_core(db, pace=f), cast(can.BusABC, bus), stop=stop, clock=clock,
+                              sleep=clock.sleep, spin=0.0, observers=[watch])
+        assert summary.ticks == ticks and summary.overruns == 0
+        runs[f] = (bus, watch)
+    (real, real_watch), (paced, paced_watch) = runs[1.0], runs[pace]
+    # The same frames, stamped with the same loop (simulated) time: estimates, status and
+    # health every 0.1 s, the stop frame.
+    assert [(m.arbitration_id, bytes(m.data), m.timestamp) for m in paced.sent] == [
+        (m.arbitration_id, bytes(m.data), m.timestamp) for m in real.sent
+    ]
+    # The drains, a tick's start, come 1 / pace periods apart on the wall ...
+    np.testing.assert_allclose(np.diff(real.drains), PERIOD, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.diff(paced.drains), PERIOD / pace, rtol=0, atol=1e-7)
+    # ... and the observers are told wall time (systemd's watchdog is fed on the wall).
+    np.testing.assert_allclose(np.diff(paced_watch.now[:-1]), PERIOD / pace, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.diff(real_watch.now[:-1]), PERIOD, rtol=0, atol=1e-7)
+
+
+class RigOnTheWall:
+    """A bus on which the rig's tick n arrives at wall time ``start + n * every`` (the frames
+    of a rig paced so that its ticks are ``every`` apart); the loop stops after ``ticks`` drains."""
+
+    def __init__(
+        self, clock: FakeClock, stop: threading.Event, rig: RigFrames, every: float, ticks: int
+    ) -> None:
+        self.clock, self.stop, self.rig, self.every, self.ticks = clock, stop, rig, every, ticks
+        self.start = clock.t
+        self.next = 0
+        self.pending: list[can.Message] = []
+        self.drains = 0
+        self.sent: list[can.Message] = []
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        while self.start + self.next * self.every <= self.clock.t:
+            self.pending.extend(self.rig.tick(self.next, 0.0))
+            self.next += 1
+        if self.pending:
+            return self.pending.pop(0)
+        self.drains += 1
+        if self.drains == self.ticks:
+            self.stop.set()
+        return None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append(msg)
+
+
+@pytest.mark.parametrize("pace", [1.0, 0.05])
+def test_a_loop_paced_as_its_rig_keeps_its_inputs_fresh_in_simulated_time(
+    db: cantools.database.can.Database, rig: RigFrames, pace: float
+) -> None:
+    # The rig is paced at 0.05: its 1 ms ticks come 20 ms apart on the wall, as in the
+    # emulated guest. A gateway paced as it is sees a frame of every input each tick, as
+    # in real time; one running in real time times them out (5 ms) between two of them.
+    clock, stop = FakeClock(), threading.Event()
+    bus = RigOnTheWall(clock, stop, rig, every=PERIOD / 0.05, ticks=200)
+    summary = run_gateway(_core(db, pace=pace), cast(can.BusABC, bus), stop=stop, clock=clock,
+                          sleep=clock.sleep, spin=0.0)
+    est_a = db.get_message_by_name("TCU_EstimateA")
+    statuses = [est_a.decode(m.data, decode_choices=False)["Status"] for m in bus.sent
+                if m.arbitration_id == est_a.frame_id]
+    assert summary.ticks == 200 and len(statuses) == 200
+    ok = statuses.count(int(Status.OK))
+    if pace == 0.05:
+        # Every tick after the first drained the rig tick due at it.
+        assert ok == len(statuses) and summary.counts.inputs.timeouts == 0
+    else:
+        # Five ticks in twenty, after each rig tick, before PS4 times out.
+        assert ok <= len(statuses) // 3 and summary.counts.inputs.timeouts > 0
+
+
+def test_a_pace_out_of_range_is_one_error_line_before_the_bus_opens(
+    echo: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--interface", "virtual", "--channel", "x", "--estimator", "echo", "--pace", "0"]
+    assert main(args) == 1
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "error: pace: 0.0 must be a number of simulated seconds per wall second in (0, 1] (1 = real time) "
+        "(from option --pace)"
+    ]
+
+
+def test_a_pace_that_is_not_a_number_is_a_usage_error(echo: str) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--interface", "virtual", "--channel", "x", "--estimator", "echo", "--pace", "slow"])
+    assert exc.value.code == 2

@@ -296,3 +296,30 @@ def test_an_unknown_interface_is_a_usage_error() -> None:
     with pytest.raises(SystemExit) as exc:
         main(["run", "--interface", "bogus", "--channel", "x", "--scenario", "step"])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("bad", ["0", "-1", "1.5", "nan", "inf"])
+def test_run_refuses_a_pace_outside_zero_to_one_in_one_line(
+    bad: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["run", "--interface", "virtual", "--channel", "pace-bad", "--scenario", "step", "--pace", bad]
+    assert main(args) == 1
+    assert _error_line(capsys).startswith(
+        "error: --pace must be a number of simulated seconds per wall second in (0, 1] (1 = real time), got "
+    )
+
+
+def test_run_refuses_a_pace_that_is_not_a_number_as_a_usage_error() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["run", "--interface", "virtual", "--channel", "x", "--scenario", "step", "--pace", "slow"])
+    assert exc.value.code == 2
+
+
+def test_a_paced_run_says_so_and_gives_its_times_as_simulated(capsys: pytest.CaptureFixture[str]) -> None:
+    args = ["run", "--interface", "virtual", "--channel", "pace-ok", "--scenario", "step",
+            "--duration", "0.05", "--pace", "0.5"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "for 0.05 s; paced at 0.5 simulated s per wall s, 2x slower than real time\n" in out
+    m = re.search(r"sent \d+ frames in (\d+) ticks; .* us \(simulated time\); work per tick p50 \d+ us", out)
+    assert m and int(m[1]) == 50, out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import threading
 from collections import defaultdict
+from typing import cast
 
 import can
 import cantools
@@ -60,3 +61,74 @@ def test_stop_event_ends_the_run_early(buses, db: cantools.database.can.Database
     summary = broadcast(rig, RigFramer(db), tx, 30.0, stop=stop)
     timer.join()
     assert 0 < summary.ticks < 5000
+
+
+class FakeClock:
+    """Monotonic wall time that moves a nanosecond per reading and by what is slept."""
+
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        self.t += 1e-9
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.t += seconds
+
+
+class RecordingBus:
+    """Keeps what is sent, with the wall time it was sent at; a send costs ``per_send`` s
+    of the wall's; receives nothing."""
+
+    def __init__(self, clock: FakeClock, per_send: float = 0.0) -> None:
+        self.clock, self.per_send = clock, per_send
+        self.sent: list[tuple[int, bytes, float]] = []
+        self.walls: list[float] = []
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((msg.arbitration_id, bytes(msg.data), msg.timestamp))
+        self.walls.append(self.clock.t)
+        self.clock.t += self.per_send
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return None
+
+
+def test_a_paced_broadcast_sends_the_same_frames_spread_over_one_over_the_pace(
+    db: cantools.database.can.Database,
+) -> None:
+    ticks, pace, per_send = 200, 0.05, 1e-5
+    runs = {}
+    for f in (1.0, pace):
+        clock = FakeClock()
+        bus = RecordingBus(clock, per_send)
+        rig = Rig(load_scenario("step"), load_parameter_sets(), seed=3, noiseless=True)
+        summary = broadcast(
+            rig, RigFramer(db), cast(can.BusABC, bus), ticks * 1e-3, clock=clock, sleep=clock.sleep,
+            spin=0.0, pace=f,
+        )
+        assert summary.ticks == ticks and summary.skipped_ticks == 0 and summary.pace == f
+        # The work per tick on the wall, paced or not: most ticks send three frames.
+        assert summary.wall_work()[0] == pytest.approx(3 * per_send, abs=1e-7)
+        runs[f] = bus
+    real, paced = runs[1.0], runs[pace]
+    # The same frames (identifiers, payloads with their counters and CRCs, simulated
+    # timestamps), in the same order ...
+    assert len(real.sent) > 3 * ticks
+    assert paced.sent == real.sent
+    # ... sent 1 / pace times further apart on the wall: tick 0's first to tick 199's.
+    # (Within the last tick's sends.)
+    assert real.walls[-1] - real.walls[0] == pytest.approx((ticks - 1) * 1e-3, abs=5 * per_send)
+    assert paced.walls[-1] - paced.walls[0] == pytest.approx((ticks - 1) * 1e-3 / pace, abs=5 * per_send)
+
+
+@pytest.mark.parametrize("bad", [0.0, 1.5, float("nan")])
+def test_a_broadcast_refuses_a_pace_outside_zero_to_one(
+    db: cantools.database.can.Database, bad: float
+) -> None:
+    clock = FakeClock()
+    rig = Rig(load_scenario("step"), load_parameter_sets())
+    with pytest.raises(ValueError, match=r"in \(0, 1\]"):
+        broadcast(rig, RigFramer(db), cast(can.BusABC, RecordingBus(clock)), 0.01, clock=clock,
+                  sleep=clock.sleep, pace=bad)
