@@ -223,6 +223,9 @@ class LoopProgress:
         The largest lateness so far, s.
     bus_errors : BusErrorTracker
         The error frames decoded.
+    now : float
+        The loop time of the last tick run, s since the first deadline: the time the
+        core's inputs are judged at (an observer's own ``now`` is the wall clock's).
     """
 
     core: GatewayCore
@@ -236,6 +239,7 @@ class LoopProgress:
     lateness: float = 0.0
     max_lateness: float = 0.0
     bus_errors: BusErrorTracker = field(default_factory=BusErrorTracker)
+    now: float = 0.0
 
 
 class LoopObserver(Protocol):
@@ -368,8 +372,8 @@ def run_gateway(
     drops_told = overruns_told = 0
     progress = LoopProgress(core, bus_errors=BusErrorTracker(core.channel))
 
-    def update(scheduled: int) -> None:
-        progress.scheduled, progress.ticks = scheduled, ticker.ran
+    def update(scheduled: int, now: float) -> None:
+        progress.scheduled, progress.ticks, progress.now = scheduled, ticker.ran, now
         progress.frames_received, progress.frames_sent = received, sent
         progress.send_errors, progress.receive_errors = send_failed.count, recv_failed.count
         progress.kernel_drops = getattr(bus, "kernel_drops", None)
@@ -441,7 +445,7 @@ def run_gateway(
         for out in core.tick(now):
             send(out, wall)
         if observers:
-            update(k + 1)
+            update(k + 1, now)
             for observer in observers:
                 observer.on_tick(progress, wall)
     # Given back for a caller that runs on (a test, an embedding tool); an exception
@@ -453,7 +457,7 @@ def run_gateway(
         deadline = ticker.t0
     wall = pacing.wall(deadline)
     send(core.stop(now), wall)
-    update(ticker.scheduled)
+    update(ticker.scheduled, now)
     for observer in observers:
         observer.on_stop(progress, wall)
     return GatewayRunSummary(

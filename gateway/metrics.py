@@ -130,7 +130,8 @@ class MetricsExporter:
         messages = {
             m.name: MessageCounts(
                 m.frames, m.accepted, m.crc_errors, m.counter_errors, m.timeouts, m.malformed,
-                core.inputs.state(m, now)[0] is InputState.OK,
+                # On the core's time: the inputs were stamped on it, not on the wall's.
+                core.inputs.state(m, progress.now)[0] is InputState.OK,
             )
             for m in core.inputs.messages.values()
         }

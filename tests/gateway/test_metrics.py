@@ -145,6 +145,10 @@ def test_every_count_is_exported_and_matches_the_summary(
     assert m[("clutch_gateway_max_lateness_seconds", ())] == pytest.approx(summary.max_lateness)
     assert m[("clutch_gateway_estimate_pascals", (("clutch", "A"),))] == pytest.approx(0.8e6)
     assert m[("clutch_gateway_estimate_status", (("clutch", "A"),))] == 1
+    # The rig's frames came every tick to the end: every input valid at the last tick,
+    # though the fake clock's wall time (from 50 s) is far from the loop's.
+    for message in ("RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds"):
+        assert m[("clutch_gateway_input_valid", (("message", message),))] == 1, message
 
 
 def test_nothing_is_exported_before_the_first_tick_and_a_taken_port_is_an_error() -> None:
