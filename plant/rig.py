@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import NamedTuple, NoReturn
 
 import numpy as np
 from numba import njit
@@ -226,6 +226,7 @@ def _first_unsound(truth):  # type: ignore[no-untyped-def]
             v = truth[k, j]
             if not math.isfinite(v):
                 return k
+            # Columns 2-9 are the eight pressures, where _simulate writes them.
             if 2 <= j < 10 and not (lo <= v <= hi):
                 return k
     return -1
@@ -433,7 +434,7 @@ class Rig:
             faults.on_measured(times, measured)
         return RigBlock(ticks, times, commands, truth, measured)
 
-    def _diverged(self, time: float, truth: np.ndarray) -> None:
+    def _diverged(self, time: float, truth: np.ndarray) -> NoReturn:
         values = ", ".join(f"{name} {v / 1e6:.3g} MPa" if name.startswith("ps") else f"{name} {v:.3g}"
                            for name, v in zip(CHANNELS, truth.tolist(), strict=True)
                            if not math.isfinite(v) or name.startswith("ps"))

@@ -68,6 +68,10 @@ def test_the_results_command_makes_every_product_at_its_quick_setting(tmp_path: 
     text = readme.read_text()
     assert text.startswith("# A project\n\nbefore\n\n") and text.endswith("\n\nafter\n")
     assert "old block" not in text
+    # Every figure the run made is in the README's block too.
+    shown = {line.split("](", 1)[1].rstrip(")").rsplit("/", 1)[-1] for line in text.splitlines()
+             if line.startswith("![")}
+    assert shown == {p.name for p in out.glob("*.png")}, shown
     assert "](results/iss_shift_off_nominal.png)" in text and "| paper | what | theirs | ours |" in text
     assert "| what | ours | baseline (same run) | ratio |" in text
     assert "| scenario | window | oil °C |" in text

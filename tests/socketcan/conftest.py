@@ -113,8 +113,14 @@ def unavailable(reason: str) -> None:
     pytest.skip(reason)
 
 
+#: Its module runs last: it keeps two paced processes busy for minutes, and the tests of
+#: the gateway on played logs, whose timing the guest's speed sets, run before it.
+LAST_MODULE = "test_closed_loop_vcan.py"
+
+
 @pytest.hookimpl(trylast=True)  # after -k/-m/--deselect: the guest re-runs what is selected
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    items.sort(key=lambda item: item.path.name == LAST_MODULE)  # stable: the rest keep their order
     ours = [item for item in items if HERE in item.path.parents and item.path.name != HARNESS_TESTS]
     tests = [item for item in ours if GUEST_RUNNER_FIXTURE not in getattr(item, "fixturenames", ())]
     config.stash[_guest_nodeids] = [item.nodeid for item in tests]
