@@ -40,6 +40,8 @@ MAX_LATE_TICKS = 100
 LATE_TICK_BUDGET = 0.5
 #: Real time: one simulated second per wall second.
 REAL_TIME = 1.0
+#: What a pace must be (:func:`check_pace`), for the errors that refuse one.
+PACE_RULE = "must be a number of simulated seconds per wall second in (0, 1] (1 = real time)"
 
 
 def check_pace(factor: float) -> float:
@@ -48,9 +50,7 @@ def check_pace(factor: float) -> float:
     Faster than real time is refused: a live loop cannot run ahead of the bus it is on.
     """
     if not (math.isfinite(factor) and 0 < factor <= REAL_TIME):
-        raise ValueError(
-            f"must be a number of simulated seconds per wall second in (0, 1] (1 = real time), got {factor!r}"
-        )
+        raise ValueError(f"{PACE_RULE}, got {factor!r}")
     return float(factor)
 
 
@@ -158,6 +158,11 @@ class LatenessRecord:
         kept = self._samples[: min(self.count, self._samples.size)]
         p50, p99 = np.percentile(kept, [50, 99])
         return float(p50), float(p99), self.maximum
+
+    def wall_percentiles(self, pace: float) -> tuple[float, float, float]:
+        """:meth:`percentiles` of durations kept in simulated s, in wall s at ``pace`` (:class:`Pacing`)."""
+        p50, p99, worst = self.percentiles()
+        return (p50 / pace, p99 / pace, worst / pace)
 
 
 class Ticker:

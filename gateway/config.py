@@ -41,7 +41,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from clutch_gateway.dbc.ticker import REAL_TIME, check_pace
+from clutch_gateway.dbc.ticker import PACE_RULE, REAL_TIME, check_pace
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators.base import (
     CLUTCHES,
@@ -328,7 +328,7 @@ _CHECKS: Mapping[str, tuple[Callable[[Any], bool], str]] = MappingProxyType(
         "pressure_margin": (lambda v: math.isfinite(v) and v >= 0, "must be a non-negative pressure in Pa"),
         "nis_window": (lambda v: math.isfinite(v) and v > 0, "must be a positive number of seconds"),
         "nis_confidence": (lambda v: 0 < v < 1, "must be a probability strictly between 0 and 1"),
-        "pace": (_is_pace, "must be a number of simulated seconds per wall second in (0, 1] (1 = real time)"),
+        "pace": (_is_pace, PACE_RULE),
     }
 )
 

@@ -293,8 +293,7 @@ class GatewayRunSummary:
 
     def wall_work(self) -> tuple[float, float, float]:
         """(p50, p99, max) work per run tick in wall s: against ``1 / (rate_hz * pace)``, the margin."""
-        p50, p99, worst = self.busy.percentiles()
-        return (p50 / self.pace, p99 / self.pace, worst / self.pace)
+        return self.busy.wall_percentiles(self.pace)
 
 
 class _RateLimited:

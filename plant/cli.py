@@ -390,7 +390,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import can
     import can.cli
 
-    from clutch_gateway.dbc.ticker import check_pace, describe_pace
+    from clutch_gateway.dbc.ticker import REAL_TIME, check_pace, describe_pace
     from clutch_gateway.plant.command_input import CommandInput
     from clutch_gateway.plant.errors import PlantError
     from clutch_gateway.plant.frames import RigFramer
@@ -441,7 +441,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             signal.signal(signum, handler)
     p50, p99, worst = s.percentiles()
     w50, w99, wmax = s.wall_work()
-    simulated = " (simulated time)" if pace != 1.0 else ""
+    simulated = " (simulated time)" if pace != REAL_TIME else ""
     print(
         f"sent {s.frames_sent} frames in {s.ticks} ticks; skipped ticks {s.skipped_ticks}; "
         f"send errors {s.send_errors}; lateness p50 {p50 * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "

@@ -91,8 +91,7 @@ class BroadcastSummary:
 
     def wall_work(self) -> tuple[float, float, float]:
         """(p50, p99, max) work per sent tick in wall s: against ``TICK / pace``, the margin."""
-        p50, p99, worst = self.busy.percentiles()
-        return (p50 / self.pace, p99 / self.pace, worst / self.pace)
+        return self.busy.wall_percentiles(self.pace)
 
 
 def broadcast(
