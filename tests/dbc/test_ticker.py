@@ -21,24 +21,9 @@ from clutch_gateway.dbc.ticker import (
     describe_pace,
 )
 
+from ..fake_clock import FakeClock
+
 PERIOD = 1e-3
-
-
-class FakeClock:
-    """Monotonic time that advances ``per_read`` s a reading and by what is slept."""
-
-    def __init__(self, per_read: float = 1e-9) -> None:
-        self.t = 100.0
-        self.per_read = per_read
-        self.sleeps: list[float] = []
-
-    def __call__(self) -> float:
-        self.t += self.per_read
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.sleeps.append(seconds)
-        self.t += seconds
 
 
 def _run(ticker: Ticker, clock: FakeClock, stalls: dict[int, float]) -> list[tuple[int, float, float]]:
@@ -51,7 +36,7 @@ def _run(ticker: Ticker, clock: FakeClock, stalls: dict[int, float]) -> list[tup
 
 
 def test_deadlines_are_absolute_and_do_not_drift_with_slow_ticks() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=1000)
     # Each tick works 0.6 periods: a loop that slept a period after its work would end
     # 600 periods late; absolute deadlines keep every one on t0 + k * period.
@@ -63,7 +48,7 @@ def test_deadlines_are_absolute_and_do_not_drift_with_slow_ticks() -> None:
 
 
 def test_a_stall_skips_the_ticks_it_covers_and_waits_for_the_next_deadline() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=20)
     runs = _run(ticker, clock, {4: 3.5 * PERIOD})
     ks = [k for k, _, _ in runs]
@@ -76,7 +61,7 @@ def test_a_stall_skips_the_ticks_it_covers_and_waits_for_the_next_deadline() -> 
 
 
 def test_run_late_runs_the_newest_due_tick_at_once() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=20, run_late=True)
     runs = _run(ticker, clock, {4: 3.5 * PERIOD})
     ks = [k for k, _, _ in runs]
@@ -87,7 +72,7 @@ def test_run_late_runs_the_newest_due_tick_at_once() -> None:
 
 
 def test_sleeps_until_the_spin_margin_then_spins() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     spin = 2e-4
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=spin, start_delay=10 * PERIOD, ticks=3)
     _run(ticker, clock, {})
@@ -98,7 +83,7 @@ def test_sleeps_until_the_spin_margin_then_spins() -> None:
 
 
 def test_the_run_ends_at_its_length_even_after_a_stall_past_it() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=10)
     ks = [k for k, _, _ in _run(ticker, clock, {8: 50 * PERIOD})]
     assert ks == list(range(9))
@@ -106,7 +91,7 @@ def test_the_run_ends_at_its_length_even_after_a_stall_past_it() -> None:
 
 
 def test_a_body_may_plan_the_next_tick_before_the_wait() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=10)
     planned, ran = [], []
     for k, _ in ticker:
@@ -122,7 +107,7 @@ def test_a_body_may_plan_the_next_tick_before_the_wait() -> None:
 
 
 def test_stop_ends_the_iteration_before_the_next_wait() -> None:
-    clock, stop = FakeClock(), threading.Event()
+    clock, stop = FakeClock(100.0), threading.Event()
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, stop=stop, lateness_capacity=8)
     ks = []
     for k, _ in ticker:
@@ -135,7 +120,7 @@ def test_stop_ends_the_iteration_before_the_next_wait() -> None:
 
 
 def test_an_unbounded_ticker_needs_a_lateness_capacity() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     with pytest.raises(ValueError, match="lateness_capacity"):
         Ticker(PERIOD, clock, clock.sleep)
     with pytest.raises(ValueError, match="period"):
@@ -163,7 +148,7 @@ def test_the_lateness_record_keeps_the_last_samples_and_the_whole_run_maximum() 
 
 
 def test_the_work_of_each_tick_is_recorded_from_its_start_to_the_next_wait() -> None:
-    clock = FakeClock(per_read=0.0)
+    clock = FakeClock(100.0, per_read=0.0)
     ticker = Ticker(PERIOD, clock, clock.sleep, spin=0.0, ticks=5)
     _run(ticker, clock, {1: 0.3 * PERIOD, 3: 2.5 * PERIOD})
     # Tick 3 took 2.5 periods: tick 4, the last, is skipped; each tick that ran is recorded.
@@ -222,7 +207,7 @@ def test_late_ticks_stop_running_once_they_cost_more_than_their_budget() -> None
 
 @pytest.mark.parametrize("pace", [0.5, 0.02])
 def test_a_paced_tickers_deadlines_fall_on_the_wall_at_t0_plus_k_period_over_the_pace(pace: float) -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     pacing = Pacing(pace, clock, clock.sleep)
     spin = 5e-6
     ticker = Ticker(PERIOD, pacing.clock, pacing.sleep, spin=pacing.simulated(spin), ticks=50)
@@ -248,7 +233,7 @@ def test_a_wall_stall_costs_a_paced_ticker_pace_times_the_ticks() -> None:
     # wall time keeps its schedule once paced.
     skipped = {}
     for pace in (1.0, 0.05):
-        clock = FakeClock()
+        clock = FakeClock(100.0)
         pacing = Pacing(pace, clock, clock.sleep)
         ticker = Ticker(PERIOD, pacing.clock, pacing.sleep, spin=0.0, ticks=100)
         _run(ticker, clock, {10: 50 * PERIOD})
@@ -257,14 +242,14 @@ def test_a_wall_stall_costs_a_paced_ticker_pace_times_the_ticks() -> None:
 
 
 def test_real_time_pacing_is_the_clock_and_sleep_themselves() -> None:
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     pacing = Pacing(1.0, clock, clock.sleep)
     assert pacing.clock is clock and pacing.sleep == clock.sleep
     assert not pacing.paced and pacing.wall(123.456) == 123.456 and pacing.simulated(2e-4) == 2e-4
 
 
 def test_paced_simulated_time_starts_at_the_wall_clock_and_converts_back() -> None:
-    clock = FakeClock(per_read=0.0)
+    clock = FakeClock(100.0, per_read=0.0)
     pacing = Pacing(0.25, clock, clock.sleep)
     assert pacing.clock() == pytest.approx(100.0)
     pacing.sleep(1.0)
@@ -277,7 +262,7 @@ def test_paced_simulated_time_starts_at_the_wall_clock_and_converts_back() -> No
 def test_a_pace_outside_zero_to_one_is_refused(bad: float) -> None:
     with pytest.raises(ValueError, match=r"in \(0, 1\]"):
         check_pace(bad)
-    clock = FakeClock()
+    clock = FakeClock(100.0)
     with pytest.raises(ValueError, match=r"in \(0, 1\]"):
         Pacing(bad, clock, clock.sleep)
 

@@ -22,24 +22,11 @@ from clutch_gateway.gateway.core import GatewayCore, GatewayState
 from clutch_gateway.gateway.estimators.base import Status
 from clutch_gateway.gateway.live import open_bus, run_gateway
 
+from ..fake_clock import FakeClock
 from .conftest import EchoPS4, RigFrames
 
 RATE = 1000.0
 PERIOD = 1.0 / RATE
-
-
-class FakeClock:
-    """A monotonic clock that only moves when slept on, or a nanosecond per reading."""
-
-    def __init__(self, start: float = 50.0) -> None:
-        self.t = start
-
-    def __call__(self) -> float:
-        self.t += 1e-9
-        return self.t
-
-    def sleep(self, d: float) -> None:
-        self.t += d
 
 
 class FakeBus:

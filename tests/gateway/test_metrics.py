@@ -22,6 +22,7 @@ from clutch_gateway.gateway.core import GatewayCore
 from clutch_gateway.gateway.live import run_gateway
 from clutch_gateway.gateway.metrics import MetricsError, MetricsExporter
 
+from ..fake_clock import FakeClock
 from .conftest import EchoPS4, RigFrames, corrupted
 
 RATE = 1000.0
@@ -37,18 +38,6 @@ def scrape(port: int) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
         for family in text_string_to_metric_families(text)
         for s in family.samples
     }
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 50.0
-
-    def __call__(self) -> float:
-        self.t += 1e-9
-        return self.t
-
-    def sleep(self, d: float) -> None:
-        self.t += d
 
 
 class RigBus:

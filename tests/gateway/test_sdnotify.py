@@ -33,6 +33,7 @@ from clutch_gateway.gateway.sdnotify import (
     watchdog_interval,
 )
 
+from ..fake_clock import FakeClock
 from .conftest import EchoPS4
 
 RATE = 1000.0
@@ -94,18 +95,6 @@ def notify_socket() -> Iterator[NotifySocket]:
     yield sock
     sock.sock.close()
     path.unlink(missing_ok=True)
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.t = 50.0
-
-    def __call__(self) -> float:
-        self.t += 1e-9
-        return self.t
-
-    def sleep(self, d: float) -> None:
-        self.t += d
 
 
 class TickingBus:

@@ -19,6 +19,8 @@ from clutch_gateway.plant.realtime import broadcast
 from clutch_gateway.plant.rig import Rig
 from clutch_gateway.plant.scenario import load_scenario
 
+from ..fake_clock import FakeClock
+
 
 @pytest.fixture
 def buses() -> tuple[can.BusABC, can.BusABC]:
@@ -63,20 +65,6 @@ def test_stop_event_ends_the_run_early(buses, db: cantools.database.can.Database
     assert 0 < summary.ticks < 5000
 
 
-class FakeClock:
-    """Monotonic wall time that moves a nanosecond per reading and by what is slept."""
-
-    def __init__(self) -> None:
-        self.t = 1000.0
-
-    def __call__(self) -> float:
-        self.t += 1e-9
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        self.t += seconds
-
-
 class RecordingBus:
     """Keeps what is sent, with the wall time it was sent at; a send costs ``per_send`` s
     of the wall's; receives nothing."""
@@ -101,7 +89,7 @@ def test_a_paced_broadcast_sends_the_same_frames_spread_over_one_over_the_pace(
     ticks, pace, per_send = 200, 0.05, 1e-5
     runs = {}
     for f in (1.0, pace):
-        clock = FakeClock()
+        clock = FakeClock(1000.0)
         bus = RecordingBus(clock, per_send)
         rig = Rig(load_scenario("step"), load_parameter_sets(), seed=3, noiseless=True)
         summary = broadcast(
@@ -127,7 +115,7 @@ def test_a_paced_broadcast_sends_the_same_frames_spread_over_one_over_the_pace(
 def test_a_broadcast_refuses_a_pace_outside_zero_to_one(
     db: cantools.database.can.Database, bad: float
 ) -> None:
-    clock = FakeClock()
+    clock = FakeClock(1000.0)
     rig = Rig(load_scenario("step"), load_parameter_sets())
     with pytest.raises(ValueError, match=r"in \(0, 1\]"):
         broadcast(rig, RigFramer(db), cast(can.BusABC, RecordingBus(clock)), 0.01, clock=clock,

@@ -24,6 +24,10 @@ slower than the host. Choices made for it:
   behaviour (E2E, decoding, counts derived from what was sent, statuses, what a replay of
   the same inputs gives), none about accuracy or timing. Every wait polls for what it
   waits for, with a deadline far beyond what it needs.
+* The gateway can still be working through its socket's queue seconds after the bus went
+  silent. Its systemd notifications (``$NOTIFY_SOCKET``, bound here) say how many frames
+  it has read: a step that judges the gateway after a playback waits until it has read
+  them all.
 """
 
 from __future__ import annotations
@@ -34,8 +38,11 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
+import threading
 import time
+import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,6 +94,7 @@ _GW_COUNTS = re.compile(
     r"crc errors (\d+), counter errors (\d+), timeouts (\d+), malformed (\d+); unknown (\d+)"
 )
 _REPLAYED = re.compile(r"replayed .*: [\d.]+ s of log, (\d+) frames, (\d+) ticks, (\d+) gateway frames")
+_FRAMES_IN = re.compile(r"frames in (\d+),")
 
 
 @dataclass(frozen=True)
@@ -225,9 +233,69 @@ class Daemon:
         return self.proc.returncode
 
 
+class ServiceStatus:
+    """The gateway's ``STATUS=`` notifications (:data:`gateway.sdnotify.STATUS_INTERVAL`,
+    1 s apart), received on a ``$NOTIFY_SOCKET`` bound here as systemd binds it.
+
+    They say how many frames the gateway has read, which the bus does not: that is how
+    a test knows that the gateway has worked through its socket's queue. A thread reads
+    them as they come, so that the socket's queue (a few datagrams) never refuses one.
+    """
+
+    def __init__(self) -> None:
+        # AF_UNIX paths are limited to 108 bytes: pytest's folders can be longer.
+        self.path = Path("/tmp") / f"clutch-notify-{uuid.uuid4().hex[:12]}"
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._sock.bind(str(self.path))
+        self._sock.settimeout(0.25)
+        self._lock = threading.Lock()
+        self._frames_in: list[tuple[float, int]] = []
+        self._closed = threading.Event()
+        self._reader = threading.Thread(target=self._read, name="notify-socket", daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        while not self._closed.is_set():
+            try:
+                data = self._sock.recv(4096)
+            except TimeoutError:
+                continue
+            for line in data.decode(errors="replace").split("\n"):
+                m = _FRAMES_IN.search(line) if line.startswith("STATUS=") else None
+                if m:
+                    with self._lock:
+                        self._frames_in.append((time.time(), int(m[1])))
+
+    def mark(self) -> int:
+        """A position in the notifications: those after it came later."""
+        with self._lock:
+            return len(self._frames_in)
+
+    def drained_since(self, mark: int) -> float | None:
+        """When, after ``mark``, the gateway had read every frame queued for it (wall
+        clock, as candump stamps), or None if it has not yet.
+
+        Each notification goes out from a tick after that tick's reading, which reads
+        until the socket is empty or its time budget is spent, and at least once: two
+        in a row with the same count of frames read mean that the second one's tick found
+        the socket empty. Frames that were on the bus at ``mark`` were read by then (or
+        dropped by the kernel, which counts them).
+        """
+        with self._lock:
+            seen = self._frames_in[mark:]
+        return next((t for (_, a), (t, b) in itertools.pairwise(seen) if a == b), None)
+
+    def close(self) -> None:
+        self._closed.set()
+        self._reader.join()
+        self._sock.close()
+        self.path.unlink(missing_ok=True)
+
+
 @dataclass
 class Bench:
     gateway: Daemon
+    status: ServiceStatus
     #: The rig's traffic, recorded on the host: what canplayer plays (the step scenario,
     #: and its first second for the playback step).
     rig_log: Path
@@ -241,16 +309,18 @@ def bench(tools, tool_env, rig_logs: dict[str, Path], tmp_path_factory: pytest.T
     global _STARTED
     _STARTED = time.monotonic()
     folder = tmp_path_factory.mktemp("bench")
+    status = ServiceStatus()
     gateway = Daemon("gateway", [tools.clutch_gateway, "run", "--interface", "socketcan",
                                  "--channel", CHANNEL, "--estimator", ESTIMATOR, "--rate", str(RATE_HZ)],
-                     tool_env, folder)
+                     {**tool_env, "NOTIFY_SOCKET": str(status.path)}, folder)
     try:
         started = wait_for(lambda: not gateway.alive() or "gateway on " in gateway.stdout(), PROCESS_TIMEOUT)
         assert started and gateway.alive(), f"the gateway did not start\n{gateway.report()}"
         note("gateway running")
-        yield Bench(gateway, rig_logs["step"], rig_logs["step-1s"], folder)
+        yield Bench(gateway, status, rig_logs["step"], rig_logs["step-1s"], folder)
     finally:
         gateway.stop()
+        status.close()
 
 
 @dataclass(frozen=True)
@@ -266,22 +336,41 @@ class Played:
     frames: tuple[Frame, ...]
     #: Whether it went quiet (see :func:`is_quiet`) before the capture was stopped.
     quiet: bool
+    #: When the gateway had read every frame of the log (:meth:`ServiceStatus.drained_since`,
+    #: candump's clock); None if it had not before the capture was stopped.
+    drained_at: float | None
+
+    def settled(self) -> list[Frame]:
+        """The frames of the capture after the gateway had read every frame of the log."""
+        at = math.inf if self.drained_at is None else self.drained_at
+        return [f for f in self.frames if f.timestamp > at]
 
 
 def play_and_capture(name: str, log: Path, bench: Bench, start_candump, tools, tool_env  # type: ignore[no-untyped-def]
                      ) -> tuple[Played, Any]:
     """Play ``log`` while capturing everything, then wait until every frame of it is
-    captured and the gateway has gone quiet. The capture is still running on return."""
+    captured, the gateway has read them all (in the guest it can be seconds behind the
+    bus) and has gone quiet, with :data:`QUIET_STATUS_FRAMES` status frames after it had
+    read them. The capture is still running on return."""
     played = parse(log.read_text())
     dump = start_candump(name)
     play = run([tools.canplayer, "-I", str(log)], tool_env)
     wait_for(lambda: len(of(captured(dump), *RIG_IDS)) >= len(played))
-    quiet = wait_for(lambda: not bench.gateway.alive() or is_quiet(captured(dump)))
+    mark = bench.status.mark()
+
+    def settled() -> bool:
+        at = bench.status.drained_since(mark)
+        frames = captured(dump)
+        return (at is not None and is_quiet(frames)
+                and len([f for f in of(frames, STATUS) if f.timestamp > at]) >= QUIET_STATUS_FRAMES)
+
+    quiet = wait_for(lambda: not bench.gateway.alive() or settled())
+    drained_at = bench.status.drained_since(mark)
     text = dump.path.read_text()
     path = bench.folder / f"{name}.log"
     path.write_text(text[: text.rfind("\n") + 1])
     frames = tuple(parse(path.read_text()))
-    return Played(play.returncode, play.stderr, len(played), path, frames, quiet), dump
+    return Played(play.returncode, play.stderr, len(played), path, frames, quiet, drained_at), dump
 
 
 @pytest.fixture(scope="module")
@@ -482,21 +571,25 @@ def test_replay_of_the_live_capture_reproduces_the_live_estimates(live: Played, 
 
 def test_rig_silence_times_out_the_inputs_and_invalidates_the_estimates(live: Played) -> None:
     frames = list(live.frames)
-    assert live.quiet, ("the gateway's estimates still carry values after the playback ended:\n"
+    assert live.quiet, (f"the gateway read every frame at {live.drained_at} (None: not within {WAIT} s), "
+                        "or its estimates still carry values after the playback ended:\n"
                         f"{[(hex(f.can_id), f.decode()) for f in after_last_rig(frames)[-12:]]}")
     tail = quiet_tail(frames)
     before = [f.decode() for f in of(frames[: len(frames) - len(after_last_rig(frames))], STATUS)]
-    # From the second status frame of the quiet on, 100 ms of the gateway's schedule after
-    # the first, every input has timed out (RIG_Speeds, the slowest, 50 ms after its last
-    # frame; the currents' timeout is what made the estimates invalid).
-    quiet = [f.decode() for f in of(tail, STATUS)][1:]
-    assert before and len(quiet) >= QUIET_STATUS_FRAMES - 1, frames[-20:]
+    # The status frames once the gateway had read every frame of the log (in the guest
+    # seconds after the bus went silent; in the meantime its inputs time out and come
+    # back as it works through its queue a few frames a tick): its inputs timed out
+    # within two of its ticks after it read the last (RIG_Speeds, the slowest, 50 ms).
+    settled = [f.decode() for f in of(live.settled(), STATUS)]
+    assert before and len(settled) >= QUIET_STATUS_FRAMES, frames[-20:]
     # Each input times out once after its last frame, and is counted once per silence:
-    # the count rose from before the silence and then stays put.
-    print(f"timeouts before the silence {before[-1]['Timeouts']}, in it {[v['Timeouts'] for v in quiet]}")
-    timeouts = {v["Timeouts"] for v in quiet}
-    assert len(timeouts) == 1 and timeouts.pop() > before[-1]["Timeouts"], (before[-3:], quiet)
-    assert {v["State"] for v in quiet} == {STATE_DEGRADED}, quiet
+    # the count rose from before the silence and then stays put (counted on every tick
+    # it would rise by up to four per tick, 40 between two status frames).
+    print(f"timeouts before the silence {before[-1]['Timeouts']}, "
+          f"once the gateway had read every frame {[v['Timeouts'] for v in settled]}")
+    timeouts = {v["Timeouts"] for v in settled}
+    assert len(timeouts) == 1 and timeouts.pop() > before[-1]["Timeouts"], (before[-3:], settled)
+    assert {v["State"] for v in settled} == {STATE_DEGRADED}, settled
     # Without inputs no estimate carries a value: invalid, zero, the largest std.
     for frame_id in (EST_A, EST_B):
         late = [f.decode() for f in of(tail, frame_id)]
@@ -707,7 +800,8 @@ def test_canplayer_log_drives_the_gateway_and_bad_frames_are_counted(playback: P
                                                                      gateway_exit: GatewayExit,
                                                                      bench: Bench) -> None:
     assert playback.log.status == 0, playback.log.stderr
-    assert playback.log.quiet, f"the gateway did not go quiet after the log\n{bench.gateway.report()}"
+    assert playback.log.quiet, (f"the gateway did not read every frame (at {playback.log.drained_at}) and go "
+                                f"quiet after the log\n{bench.gateway.report()}")
     frames = list(playback.frames)
     assert len(of(frames, *RIG_IDS)) == playback.log.played + 2  # the log, the bad frames
     # The gateway estimates from the log: before it, after the silence of the earlier
