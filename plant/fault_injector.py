@@ -226,6 +226,9 @@ class FaultInjector:
         #: without such faults the rig skips the calls (and the views they take).
         self.has_command_faults = any(f.kind.layer is Layer.COMMAND for f in self.faults)
         self.has_sensor_faults = any(f.kind.layer is Layer.SENSOR for f in self.faults)
+        #: Whether :meth:`on_frames` can change a frame: without such faults a recording
+        #: writes its frames from blocks, never making them messages.
+        self.has_frame_faults = bool(self._senders)
 
     def _rows(self, tf: _TickFault, times: np.ndarray) -> np.ndarray:
         start = tf.fault.window.start

@@ -76,6 +76,8 @@ def record(
 
     ``faults`` (the injector the rig was built with) disturbs the sealed frames; frames
     it delays are written at their later timestamps, so the log stays in time order.
+    Without frame faults the frames are written from blocks (``RigFramer.block``), the
+    same lines as through messages, a third of the cost.
 
     ``stop``, when set, ends the recording at the next block of :data:`BLOCK_TICKS`
     ticks: what was simulated so far (and the frames the injector still delays) is
@@ -91,22 +93,23 @@ def record(
     if n_total < 1:
         raise OutputError(f"duration {duration!r} s is shorter than one tick")
     writer = open_log_writer(path)
+    framed = faults if faults is not None and faults.has_frame_faults else None
     started = time.perf_counter()
     done = 0
     try:
         while done < n_total and not (stop is not None and stop.is_set()):
             block = rig.run(min(BLOCK_TICKS, n_total - done))
-            if faults is None:
+            if framed is None:
                 writer.on_block(framer.block(block.ticks, block.measured, start_time + block.times))
             else:
                 msgs = framer.frames(block.ticks, block.measured, start_time + block.times)
                 horizon = start_time + float(block.times[-1]) + TICK
-                for msg in faults.on_frames(msgs, origin=start_time, horizon=horizon):
+                for msg in framed.on_frames(msgs, origin=start_time, horizon=horizon):
                     writer.on_message_received(msg)
             done += len(block.ticks)
             if progress is not None:
                 progress(done * TICK)
-        for msg in faults.flush() if faults is not None else ():
+        for msg in framed.flush() if framed is not None else ():
             writer.on_message_received(msg)
     finally:
         writer.stop()

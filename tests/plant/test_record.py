@@ -153,3 +153,32 @@ def test_a_stop_flag_ends_the_recording_at_a_block_with_the_log_complete(tmp_pat
     assert reached == [BLOCK_TICKS * TICK, 2 * BLOCK_TICKS * TICK]
     assert summary.duration == pytest.approx(2 * BLOCK_TICKS * TICK)
     assert len(_read(path)) == summary.frames == 2 * (3 * BLOCK_TICKS + BLOCK_TICKS // 10)
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc"])
+@pytest.mark.parametrize("sensor_faults", [(), ("offset:ps4_a=0.05MPa@0.5",)],
+                         ids=["no faults", "sensor fault"])
+def test_without_frame_faults_the_log_is_written_from_blocks_with_the_frames_messages_give(
+    tmp_path: Path, suffix: str, sensor_faults: tuple[str, ...]
+) -> None:
+    from clutch_gateway.dbc import load_database
+    from clutch_gateway.plant.fault_grammar import parse_faults
+    from clutch_gateway.plant.fault_injector import FaultInjector
+
+    # A frame fault whose window opens after the recording ends changes no frame, but
+    # sends every frame through a message: the oracle for the block path.
+    never = "drop:RIG_PressuresA@5.0"
+    assert not FaultInjector(parse_faults(sensor_faults), load_database()).has_frame_faults
+    assert FaultInjector(parse_faults((*sensor_faults, never)), load_database()).has_frame_faults
+    blocks, messages = tmp_path / f"blocks{suffix}", tmp_path / f"messages{suffix}"
+    record_scenario("step", blocks, duration=1.5, seed=3, mismatch=0.05, faults=sensor_faults)
+    record_scenario("step", messages, duration=1.5, seed=3, mismatch=0.05, faults=(*sensor_faults, never))
+    if suffix == ".log":
+        assert blocks.read_bytes() == messages.read_bytes()
+    else:
+        # An ASC file's header carries the time it was written.
+        def frames(path: Path) -> list[tuple[float, int, bytes]]:
+            return [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in _read(path)]
+
+        assert frames(blocks) == frames(messages)
+        assert len(frames(blocks)) == 3 * 1500 + 150
