@@ -76,8 +76,8 @@ def record(
 
     ``faults`` (the injector the rig was built with) disturbs the sealed frames; frames
     it delays are written at their later timestamps, so the log stays in time order.
-    Without frame faults the frames are written from blocks (``RigFramer.block``), the
-    same lines as through messages, a third of the cost.
+    Without frame faults the frames are written from blocks (``RigFramer.block``): the
+    same lines as through messages, framed and written in 10 µs a tick instead of 25.
 
     ``stop``, when set, ends the recording at the next block of :data:`BLOCK_TICKS`
     ticks: what was simulated so far (and the frames the injector still delays) is
