@@ -578,8 +578,9 @@ def test_rig_silence_times_out_the_inputs_and_invalidates_the_estimates(live: Pl
     before = [f.decode() for f in of(frames[: len(frames) - len(after_last_rig(frames))], STATUS)]
     # The status frames once the gateway had read every frame of the log (in the guest
     # seconds after the bus went silent; in the meantime its inputs time out and come
-    # back as it works through its queue a few frames a tick): its inputs timed out
-    # within two of its ticks after it read the last (RIG_Speeds, the slowest, 50 ms).
+    # back as it works through its queue a few frames a tick). It read the last one at
+    # least a second before (two notifications a second apart with the same count), so
+    # by then every input has timed out (RIG_Speeds, the slowest, 50 ms after its last).
     settled = [f.decode() for f in of(live.settled(), STATUS)]
     assert before and len(settled) >= QUIET_STATUS_FRAMES, frames[-20:]
     # Each input times out once after its last frame, and is counted once per silence:
