@@ -21,10 +21,11 @@ $(VENV)/.deps: $(BIN)/python pyproject.toml
 
 # numba keys a function's cached machine code on its own module's file only: a compiled
 # function whose callee in another module changed would load stale code, so a reinstall
-# drops the package's caches (the next run compiles, and says so).
+# drops the package's caches (the next run compiles, and says so), and the gateway's
+# kernels compiled ahead of time (named by their sources' hash: those would only pile up).
 $(VENV)/.installed: $(VENV)/.deps $(SOURCES)
 	$(BIN)/python -m pip install --quiet --no-deps --force-reinstall .
-	find $(VENV)/lib -path '*clutch_gateway*' \( -name '*.nbi' -o -name '*.nbc' \) -delete
+	find $(VENV)/lib -path '*clutch_gateway*' \( -name '*.nbi' -o -name '*.nbc' -o -name 'clutch_kernels_*' \) -prune -exec rm -rf {} +
 	touch $@
 
 venv: $(VENV)/.installed

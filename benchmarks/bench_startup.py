@@ -5,16 +5,18 @@ Usage::
     python benchmarks/bench_startup.py [--runs 7] [--cold]
 
 Times, as separate processes, each ``--runs`` times, and prints the median and the
-fastest: ``python -c pass`` (the interpreter's own start, the floor), ``clutch-plant
---help``, ``clutch-gateway --help``, and ``clutch-gateway -q replay`` of a 0.1 s ``step``
-log recorded first, with numba's cache filled by a first replay, and the floor under
-that replay: a process that imports what it cannot do without (numpy, numba, cantools,
-python-can) and calls one trivial numba function from numba's cache (numba then loads
-its own implementations, and checks for a BLAS by importing ``scipy.linalg``, whatever
-the function). Then what the replay's
-start-up imports cost, from ``python -X importtime`` (cumulative per module: those
-import each other, so they overlap). ``--cold`` also times one ``clutch-plant record``
-and one replay with an empty ``NUMBA_CACHE_DIR``, and shows the notes they printed.
+fastest: ``python -c pass`` (the interpreter's own start), ``clutch-plant --help``,
+``clutch-gateway --help``, and ``clutch-gateway -q replay`` of a 0.1 s ``step`` log recorded
+first, on the kernels compiled ahead of time (as the command runs by default; a first
+replay builds them) and with ``CLUTCH_KERNELS=jit`` (numba's cache filled by a first run),
+then two floors: a process that imports what a replay cannot do without (numpy, cantools,
+python-can), and the same calling one trivial numba function from numba's cache (numba
+then loads its own implementations, and checks for a BLAS by importing ``scipy.linalg``,
+whatever the function): what the replay paid before its kernels were compiled ahead of
+time. Then what the replay's start-up imports cost, from ``python -X importtime``
+(cumulative per module: those import each other, so they overlap). ``--cold`` also times
+one ``clutch-plant record`` and one replay with an empty ``NUMBA_CACHE_DIR``, and shows the
+notes they printed.
 Asserts nothing.
 """
 
@@ -29,6 +31,8 @@ import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from clutch_gateway.dbc.kernels import KERNELS_ENV
 
 #: Modules whose cumulative import time the replay's start-up shows.
 IMPORTS = (
@@ -51,8 +55,10 @@ FLOOR_MODULE = """from numba import njit
 def one(x):
     return x + 1.0
 """
-#: The floor: the imports a replay cannot do without, then that function from the cache.
-FLOOR = (
+#: The floor: the imports a replay cannot do without.
+FLOOR = "import numpy, cantools, can"
+#: The same, then that function from numba's cache.
+NUMBA_FLOOR = (
     "import sys; sys.path.insert(0, {path!r}); "
     "import numpy, cantools, can, floor_module; floor_module.one(1.0)"
 )
@@ -113,13 +119,18 @@ def main() -> None:
         timed(replay, env)
         (Path(tmp) / "floor_module.py").write_text(FLOOR_MODULE)
         floor_env = {**env, "NUMBA_CACHE_DIR": str(Path(tmp) / "floor-cache")}
-        floor = [sys.executable, "-c", FLOOR.format(path=tmp)]
-        timed(floor, floor_env)
+        floor = [sys.executable, "-c", FLOOR]
+        numba_floor = [sys.executable, "-c", NUMBA_FLOOR.format(path=tmp)]
+        timed(numba_floor, floor_env)
+        jit_env = {**env, KERNELS_ENV: "jit"}
+        timed(replay, jit_env)
         median_of("python -c pass", [sys.executable, "-c", "pass"], env, args.runs)
         median_of("clutch-plant --help", [*tool("clutch-plant"), "--help"], env, args.runs)
         median_of("clutch-gateway --help", [*tool("clutch-gateway"), "--help"], env, args.runs)
         median_of("clutch-gateway replay (0.1 s log)", replay, env, args.runs)
-        median_of("floor: imports, 1 cached numba call", floor, floor_env, args.runs)
+        median_of(f"  the same, {KERNELS_ENV}=jit", replay, jit_env, args.runs)
+        median_of("floor: numpy, cantools, can", floor, env, args.runs)
+        median_of("  and 1 cached numba call", numba_floor, floor_env, args.runs)
         found = import_times(["-m", "clutch_gateway.gateway", "-q", "replay", str(log)], env)
         print("replay's imports, cumulative: " + ", ".join(f"{m} {s:.2f} s" for m, s in found.items()))
         if args.cold:

@@ -14,12 +14,15 @@ tick's time is those ``on_frame`` calls plus the ``tick``, measured with
 ``time.perf_counter_ns``; what replay does beside the core (reading the log, writing
 one, its time series) is left out.
 
-Configurations, in one process: both clutches ``ukf`` as configured by default (the
-current code), both ``ukf`` with ``[options.ukf] backend = "<--backend>"`` (the
-reference; a line says so when this tree's UKF has no such option), and both clutches
-``model`` (the cheap open-loop estimator: what the tick costs beside the UKF). Each
-runs once over the first second of the log on a throw-away core first, so that first
-calls (numba's cache load, imports) are not in the figures.
+Configurations, in one process: both clutches ``ukf`` as configured by default, on the
+kernels numba compiles at run time (what a library user gets), both ``ukf`` with
+``[options.ukf] backend = "<--backend>"`` (the reference; a line says so when this
+tree's UKF has no such option), and both clutches ``model`` (the cheap open-loop
+estimator: what the tick costs beside the UKF). Each runs once over the first second of
+the log on a throw-away core first, so that first calls (numba's cache load, imports)
+are not in the figures. Last, both ``ukf`` again on the kernels compiled ahead of time,
+as ``clutch-gateway run`` and ``replay`` load them (:mod:`clutch_gateway.dbc.kernels`;
+its first run builds them).
 
 Prints mean, p50, p90, p99, p99.9 and max in µs, of the wall time and of the thread CPU
 time of each tick (a wall time well above the CPU time means the machine was busy with
@@ -36,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import logging
 import sys
 import tempfile
 import time
@@ -48,6 +52,7 @@ import can
 import numpy as np
 
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.kernels import load_ahead_of_time
 from clutch_gateway.gateway.config import GatewayConfig, load_config
 from clutch_gateway.gateway.core import GatewayCore
 from clutch_gateway.gateway.errors import ConfigError
@@ -55,6 +60,8 @@ from clutch_gateway.gateway.logs import MAX_GAP, LogFrames
 from clutch_gateway.plant.recorder import record_scenario
 
 TARGET_MEAN_US = 60.0
+#: The run on the kernels compiled ahead of time.
+AHEAD_LABEL = "both ukf (kernels ahead of time)"
 TARGET_P99_US = 150.0
 RATE_HZ = 1000.0
 #: Log time replayed on a throw-away core before each timed run, s.
@@ -262,7 +269,7 @@ def main() -> int:
         frames = read_frames(log)
         ticks = schedule(frames)
         runs: list[tuple[str, GatewayConfig | str, bool]] = [
-            ("both ukf (current default)", ukf_config(None), True)
+            ("both ukf (kernels by numba at run time)", ukf_config(None), True)
         ]
         toml = Path(tmp) / "reference.toml"
         toml.write_text(f'[options.ukf]\nbackend = "{args.backend}"\n')
@@ -277,11 +284,16 @@ def main() -> int:
         runs.append(("both ukf, control shift-1-2", load_config(control, {}, None), False))
         print(f"log: {what}; {len(frames)} frames, {len(ticks)} ticks at {RATE_HZ:g} Hz; gc {args.gc}")
         print(f"python {sys.version.split()[0]}; times per tick (on_frame of its frames + tick), µs")
+        # Last, as the commands run them: a core takes its kernels when it is built.
+        runs.append((AHEAD_LABEL, ukf_config(None), True))
         for label, config, targets in runs:
             if args.only is not None and not label.startswith(f"both {args.only}"):
                 continue
             if isinstance(config, str):
                 print(f"{label:<34} not measured: this tree does not know that option ({config})")
+                continue
+            if label == AHEAD_LABEL and not load_ahead_of_time(logging.getLogger("bench_tick")):
+                print(f"{label:<34} not measured: the kernels could not be compiled ahead of time")
                 continue
             report(run_core(label, config, ticks, args.gc), targets=targets)
     return 0

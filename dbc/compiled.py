@@ -26,10 +26,13 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
+
+from clutch_gateway.dbc.kernels import on_numba_import
 
 #: Package -> its warm-ups, run by :func:`warm_up` in the order registered.
 _WARM_UPS: dict[str, list[Callable[[], object]]] = {}
@@ -124,14 +127,32 @@ def compile_notice(
     watch
         ``compiled`` (functions compiled so far) and ``seconds`` (time spent compiling).
     """
-    from numba.core import event
-
-    # A virtual subclass of numba's listener base: defined as one, this module would
-    # import numba for every command that imports it.
-    event.Listener.register(_CompileWatch)
     watch = _CompileWatch(what, log, clock)
-    with event.install_listener("numba:compile", watch):
+    listening: list[Any] = []
+
+    def listen() -> None:
+        from numba.core import event
+
+        # A virtual subclass of numba's listener base: defined as one, this module would
+        # import numba for every command that imports it.
+        event.Listener.register(_CompileWatch)
+        if not listening:
+            event.register("numba:compile", watch)  # type: ignore[no-untyped-call]
+            listening.append(event)
+
+    # numba is not imported for a process that runs on kernels compiled ahead of time
+    # (clutch_gateway.dbc.kernels): listen from the moment a kernel imports it, if one does.
+    active = True
+    if "numba" in sys.modules:
+        listen()
+    else:
+        on_numba_import(lambda: listen() if active else None)
+    try:
         yield watch
+    finally:
+        active = False
+        for event in listening:
+            event.unregister("numba:compile", watch)
     if watch.compiled:
         log.info("... compiled %s in %.1f s", what, watch.seconds)
 

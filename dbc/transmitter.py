@@ -16,14 +16,14 @@ whose counter it shifted (:meth:`Transmitter.reseal`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 from cantools.database.can import Message
-from numba import njit
 
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.e2e import COUNTER_MODULO, CRC_INIT, CRC_TABLE, CRC_XOR_OUT, profile2_crc
+from clutch_gateway.dbc.kernels import compiled, njit
 
 #: Longest payload :func:`_seal_in_range` packs: its word is 64 bits.
 _WORD_BYTES = 8
@@ -99,6 +99,8 @@ class Transmitter:
             and bool(np.all(self._plan[:, 0] >= self._plan[:, 2]))
         )
         self._pad = (0.0,) * (_SEAL_WIDTH - len(self._plan))
+        # The ahead-of-time build when the command loaded one (clutch_gateway.dbc.kernels).
+        self._seal: Callable[..., tuple[bool, int]] = compiled(_seal_in_range)
         self._counter_start = self.codec.counter_start
         self._data_id = self.codec.data_id
         self.counter = 0
@@ -146,7 +148,7 @@ class Transmitter:
             return self._pack_clamped(values)
         # The common case, every value in range, in one compiled call (the 1 kHz estimate
         # frames: a third of the cost of the same in Python).
-        sealed, word = _seal_in_range(
+        sealed, word = self._seal(
             self._plan,
             (*map(float, values), *self._pad),
             (self.counter % COUNTER_MODULO) << self._counter_start,

@@ -618,8 +618,11 @@ def _check_replay_outputs(
 def _warm_up(db: Database, configs: Sequence[GatewayConfig]) -> None:
     """Load the compiled code of every estimator ``configs`` use; on a first run compile it, with a note."""
     from clutch_gateway.dbc.compiled import warm_up
+    from clutch_gateway.dbc.kernels import load_ahead_of_time
     from clutch_gateway.gateway.live import warm_up_core
 
+    # Before anything is built: each estimator and transmitter takes its kernel then.
+    load_ahead_of_time(log)
     with warm_up(("gateway",), "the estimators", log):
         for config in configs:
             warm_up_core(db, config)

@@ -753,7 +753,10 @@ def prepare(settings: DemoSettings) -> Demo:
         For settings that cannot be used (:class:`Demo`).
     """
     from clutch_gateway.dbc.compiled import warm_up
+    from clutch_gateway.dbc.kernels import load_ahead_of_time
 
+    # Before the gateway is built, which takes its kernels then; its replay of the capture too.
+    load_ahead_of_time(log)
     with warm_up(("plant", "gateway"), "the rig's model and the estimators", log):
         demo = Demo(settings)
         demo.warm_up()

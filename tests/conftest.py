@@ -48,8 +48,11 @@ def compiled_code() -> None:
     Without this, whichever test came first after an installation would pay the
     compilation (20-50 s on a 2-vCPU VM) and its command would print the first-run notes
     that the tests of its output do not expect. The notes themselves are tested with an
-    empty cache of their own (``tests/dbc/test_compiled.py``).
+    empty cache of their own (``tests/dbc/test_compiled.py``). The same for the gateway's
+    kernels compiled ahead of time, which its commands load (``tests/dbc/test_kernels.py``):
+    they are built here, and not loaded, so that this process runs numba's own.
     """
+    from clutch_gateway.dbc.kernels import build_ahead_of_time, module_path
     from clutch_gateway.gateway.config import load_config
     from clutch_gateway.gateway.estimators.registry import default_registry
     from clutch_gateway.gateway.live import warm_up_core
@@ -65,6 +68,8 @@ def compiled_code() -> None:
         assert spec is not None
         estimators = ",".join(f"{clutch}={name}" for clutch in sorted(spec.clutches))
         warm_up_core(db, load_config({"estimator": estimators}, {}, None))
+    if not module_path().exists():
+        build_ahead_of_time(module_path())
 
 
 @pytest.fixture(autouse=True)

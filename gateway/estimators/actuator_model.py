@@ -55,10 +55,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
 from clutch_gateway.calib.parameters import ParameterSet, packaged_parameters
+from clutch_gateway.dbc.kernels import compiled, njit
 from clutch_gateway.gateway.errors import ConfigError
 
 #: Models of the gateway's shipped parameter files (``gateway/params/<model>.toml``).
@@ -448,7 +448,7 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
     if z.ndim != 2 or z.shape[1] not in (4, 5, 6, 7):
         raise ValueError(f"expected states of shape (m, 4) to (m, 7), got {z.shape}")
     out = np.empty(z.shape)
-    _propagate(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
+    compiled(_propagate)(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
                float(fill_bounds[0]), float(fill_bounds[1]), float(kiss_bounds[0]), float(kiss_bounds[1]),
                float(kiss_hold), out)
     return out

@@ -50,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clutch_gateway.calib.parameters import ParameterSet
+from clutch_gateway.dbc.kernels import compiled
 from clutch_gateway.dbc.units import PA_PER_MPA
 from clutch_gateway.gateway.errors import ConfigError
 from clutch_gateway.gateway.estimators import ukf_kernel as k
@@ -423,6 +424,8 @@ class CompiledBackend:
         self.kiss_watch = _KissWatchView(st)
         # Held here as well as in the state: two attribute lookups less per tick.
         self._fb, self._ib = fb, ib
+        # The ahead-of-time build when the command loaded one (clutch_gateway.dbc.kernels).
+        self._ukf_step = compiled(k.ukf_step)
         self._counters = ib[k.I_REPAIRS:k.I_KISSES + 1]
         self._counted = self._counters.copy()
 
@@ -454,7 +457,7 @@ class CompiledBackend:
     def step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         """``UkfEstimator._step`` on this backend: one kernel call."""
         ps4 = inputs.ps4
-        pressure, std, status, model, counted = k.ukf_step(
+        pressure, std, status, model, counted = self._ukf_step(
             self._fb, self._ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is _INPUT_OK, dt)
         if counted:
             self._count()

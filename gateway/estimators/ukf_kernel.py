@@ -42,9 +42,9 @@ import math
 import time
 
 import numpy as np
-from numba import njit
 from numpy.typing import NDArray
 
+from clutch_gateway.dbc.kernels import njit
 from clutch_gateway.gateway.estimators.actuator_model import CLUTCH, OUTPUT, _propagate, wide_open_at
 
 #: Number of filter states: p_p, p_o, x_c, p_c, theta, p_s, xi.

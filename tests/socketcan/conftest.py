@@ -42,6 +42,8 @@ from pathlib import Path
 
 import pytest
 
+from clutch_gateway.dbc.kernels import build_ahead_of_time, module_path
+
 CHANNEL = "vcan0"
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
@@ -198,6 +200,10 @@ def guest_run(request: pytest.FixtureRequest) -> GuestRun:
     # The guest sees the host's root but has its own /tmp: the logs go in the checkout,
     # which it shares writable, and are removed after the run. Recording them also fills
     # numba's cache for the guest (GUEST_NUMBA_ENV).
+    # The gateway's commands load its kernels compiled ahead of time (portable code), from
+    # the environment the guest shares: built here, not in minutes of emulation there.
+    if not module_path().exists():
+        build_ahead_of_time(module_path())
     with tempfile.TemporaryDirectory(prefix=".socketcan-rig-logs-", dir=ROOT) as logs:
         record_rig_logs(Path(logs), str(Path(sys.executable).parent / "clutch-plant"), env)
         command = [str(ROOT / "deploy" / "vcan-vm"), "--timeout", str(GUEST_RUN_TIMEOUT - 60), "--",
