@@ -283,11 +283,8 @@ def _load(path: Path) -> None:
         _AHEAD[(export.module, export.function)] = getattr(module, export.symbol)
 
 
-def load_ahead_of_time(log: logging.Logger, clock: Callable[[], float] = time.perf_counter) -> bool:
-    """Load the kernels compiled ahead of time, building them first if this is the first run.
-
-    Call it before the estimators and transmitters are built: they take their kernels
-    from :func:`compiled` then.
+def ensure_ahead_of_time(log: logging.Logger, clock: Callable[[], float] = time.perf_counter) -> Path | None:
+    """The module's path, built first if it is not there yet (the first run), with two notes.
 
     Parameters
     ----------
@@ -298,17 +295,9 @@ def load_ahead_of_time(log: logging.Logger, clock: Callable[[], float] = time.pe
 
     Returns
     -------
-    bool
-        Whether the module is loaded; False with ``CLUTCH_KERNELS=jit``, or when it could
-        not be built (then numba compiles the kernels at run time).
+    Path or None
+        None when it could not be built (the warning says why).
     """
-    if _AHEAD:
-        return True
-    choice = os.environ.get(KERNELS_ENV, "ahead")
-    if choice == "jit":
-        return False
-    if choice != "ahead":
-        log.warning("%s=%s: expected 'ahead' or 'jit'; using 'ahead'", KERNELS_ENV, choice)
     try:
         path = module_path()
         if not path.exists():
@@ -317,12 +306,50 @@ def load_ahead_of_time(log: logging.Logger, clock: Callable[[], float] = time.pe
             started = clock()
             build_ahead_of_time(path)
             log.info("... compiled the gateway's kernels in %.1f s", clock() - started)
-        _load(path)
     except Exception as err:
         # Whatever a compiler or numba's pycc raises: the just-in-time kernels still work.
-        reason = " ".join(f"{type(err).__name__}: {err}".split())
-        log.warning("cannot compile the gateway's kernels ahead of time (%s); "
-                    "numba compiles them at run time", reason[:300])
+        _cannot(log, err)
+        return None
+    return path
+
+
+def _cannot(log: logging.Logger, err: Exception) -> None:
+    reason = " ".join(f"{type(err).__name__}: {err}".split())
+    log.warning("cannot compile the gateway's kernels ahead of time (%s); numba compiles them at run time",
+                reason[:300])
+
+
+def load_ahead_of_time(log: logging.Logger, clock: Callable[[], float] = time.perf_counter) -> bool:
+    """Load the kernels compiled ahead of time, building them first if this is the first run.
+
+    Call it before the estimators and transmitters are built: they take their kernels
+    from :func:`compiled` then.
+
+    Parameters
+    ----------
+    log, clock
+        As :func:`ensure_ahead_of_time`'s.
+
+    Returns
+    -------
+    bool
+        Whether the module is loaded; False with ``CLUTCH_KERNELS=jit``, or when it could
+        not be built or loaded (then numba compiles the kernels at run time).
+    """
+    if _AHEAD:
+        return True
+    choice = os.environ.get(KERNELS_ENV, "ahead")
+    if choice == "jit":
+        return False
+    if choice != "ahead":
+        log.warning("%s=%s: expected 'ahead' or 'jit'; using 'ahead'", KERNELS_ENV, choice)
+    path = ensure_ahead_of_time(log, clock)
+    if path is None:
+        return False
+    try:
+        _load(path)
+    except Exception as err:
+        _cannot(log, err)
         _AHEAD.clear()
         return False
     return True

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import logging
 import os
 import pty
 import struct
@@ -52,7 +53,7 @@ def compiled_code() -> None:
     kernels compiled ahead of time, which its commands load (``tests/dbc/test_kernels.py``):
     they are built here, and not loaded, so that this process runs numba's own.
     """
-    from clutch_gateway.dbc.kernels import build_ahead_of_time, module_path
+    from clutch_gateway.dbc.kernels import ensure_ahead_of_time
     from clutch_gateway.gateway.config import load_config
     from clutch_gateway.gateway.estimators.registry import default_registry
     from clutch_gateway.gateway.live import warm_up_core
@@ -68,8 +69,8 @@ def compiled_code() -> None:
         assert spec is not None
         estimators = ",".join(f"{clutch}={name}" for clutch in sorted(spec.clutches))
         warm_up_core(db, load_config({"estimator": estimators}, {}, None))
-    if not module_path().exists():
-        build_ahead_of_time(module_path())
+    # Without a C compiler it cannot be built: the commands then say so, and run numba's.
+    ensure_ahead_of_time(logging.getLogger(__name__))
 
 
 @pytest.fixture(autouse=True)

@@ -49,6 +49,16 @@ print(loaded, kernels.compiled(tiny_kernels._twice_plus_one)(1.0), "numba" in sy
 
 
 @pytest.fixture
+def built() -> None:
+    """The suite's fixture built the module: it cannot without a C compiler, which CI has."""
+    if not kernels.module_path().exists():
+        why = "the kernels could not be compiled ahead of time here (no C compiler or Python headers?)"
+        if os.environ.get("CI") == "true":
+            pytest.fail(f"{why}; .ci/run installs them", pytrace=False)
+        pytest.skip(why)
+
+
+@pytest.fixture
 def own_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
     """What a test loads ahead of time stays its own: the rest of the suite runs numba's kernels."""
     monkeypatch.setattr(kernels, "_AHEAD", {})
@@ -63,7 +73,8 @@ def _tiny(tmp_path: Path, cache: Path, **env: str) -> subprocess.CompletedProces
 
 
 @pytest.mark.slow
-def test_the_kernels_compiled_ahead_of_time_give_numbas_bytes(tmp_path: Path, own_kernels: None) -> None:
+def test_the_kernels_compiled_ahead_of_time_give_numbas_bytes(tmp_path: Path, built: None,
+                                                              own_kernels: None) -> None:
     logs = []
     for scenario in list_scenarios():
         log = tmp_path / f"{scenario.name}.log"
@@ -92,7 +103,7 @@ def test_the_kernels_compiled_ahead_of_time_give_numbas_bytes(tmp_path: Path, ow
         assert ahead[key][1] == counts, f"{key}: the counts differ"
 
 
-def test_a_replay_on_them_never_imports_numba(tmp_path: Path) -> None:
+def test_a_replay_on_them_never_imports_numba(tmp_path: Path, built: None) -> None:
     log = tmp_path / "step.log"
     record_scenario("step", log, duration=0.2)
     code = ("import sys; from clutch_gateway.gateway.cli import main; "
@@ -109,7 +120,9 @@ def test_a_replay_on_them_never_imports_numba(tmp_path: Path) -> None:
     assert jit.stdout.splitlines()[-1] == "0 True"
 
 
-def test_a_first_run_builds_them_and_says_so_and_a_later_one_loads_them_without_numba(tmp_path: Path) -> None:
+def test_a_first_run_builds_them_and_says_so_and_a_later_one_loads_them_without_numba(
+    tmp_path: Path, built: None
+) -> None:
     cache = tmp_path / "cache"
     first = _tiny(tmp_path, cache)
     note, done = first.stderr.splitlines()

@@ -27,6 +27,7 @@ this harness itself, which run where pytest runs, never in the guest.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import shutil
@@ -42,7 +43,7 @@ from pathlib import Path
 
 import pytest
 
-from clutch_gateway.dbc.kernels import build_ahead_of_time, module_path
+from clutch_gateway.dbc.kernels import ensure_ahead_of_time
 
 CHANNEL = "vcan0"
 HERE = Path(__file__).resolve().parent
@@ -202,8 +203,7 @@ def guest_run(request: pytest.FixtureRequest) -> GuestRun:
     # numba's cache for the guest (GUEST_NUMBA_ENV).
     # The gateway's commands load its kernels compiled ahead of time (portable code), from
     # the environment the guest shares: built here, not in minutes of emulation there.
-    if not module_path().exists():
-        build_ahead_of_time(module_path())
+    ensure_ahead_of_time(logging.getLogger(__name__))
     with tempfile.TemporaryDirectory(prefix=".socketcan-rig-logs-", dir=ROOT) as logs:
         record_rig_logs(Path(logs), str(Path(sys.executable).parent / "clutch-plant"), env)
         command = [str(ROOT / "deploy" / "vcan-vm"), "--timeout", str(GUEST_RUN_TIMEOUT - 60), "--",
