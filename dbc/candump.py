@@ -16,6 +16,7 @@ on ``vcan0``, a channel of digits is written ``can<N>``; an error frame is ID
 from __future__ import annotations
 
 import locale
+from collections.abc import Sequence
 from pathlib import Path
 
 import can
@@ -92,6 +93,68 @@ class CandumpWriter:
             line = f"({timestamp:f}) {channel} {ident}#{msg.data.hex().upper()}{eol}"
         lines = self._lines
         lines.append(line)
+        if len(lines) >= BLOCK_LINES:
+            self.flush()
+
+    def on_messages(self, messages: Sequence[can.Message]) -> None:
+        """Format each of ``messages`` as :meth:`on_message_received` does, the common frame inline.
+
+        Raises
+        ------
+        OSError
+            If writing a block fails (a full disk).
+        """
+        if not messages:
+            return
+        floor = self._floor
+        if floor is None:
+            floor = self._floor = messages[0].timestamp or 0.0
+        lines = self._lines
+        channels = self._channels
+        for msg in messages:
+            if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
+                self.on_message_received(msg)
+                continue
+            timestamp = msg.timestamp
+            if timestamp is None or timestamp < floor:
+                timestamp = floor
+            channel = msg.channel
+            try:
+                field = channels[channel]
+            except (KeyError, TypeError):
+                field = self._channel(channel)
+            lines.append(
+                f"({timestamp:f}) {field} {msg.arbitration_id:03X}#{msg.data.hex().upper()}"
+                f"{' R' if msg.is_rx else ' T'}\n"
+            )
+        if len(lines) >= BLOCK_LINES:
+            self.flush()
+
+    def write_frames(
+        self, stamp: float, channel: str | None, frames: Sequence[tuple[int, bytes]], is_rx: bool
+    ) -> None:
+        """Format ``(arbitration ID, payload)`` frames all stamped ``stamp`` on ``channel``.
+
+        Each line is the one :meth:`on_message_received` writes of the standard-ID
+        classic data frame ``can.Message(stamp, frame_id, False, False, False, channel,
+        len(payload), payload, False, is_rx)``.
+
+        Raises
+        ------
+        OSError
+            If writing a block fails (a full disk).
+        """
+        if not frames:
+            return
+        floor = self._floor
+        if floor is None:
+            floor = self._floor = stamp or 0.0
+        if stamp < floor:
+            stamp = floor
+        head = f"({stamp:f}) {self._channel(channel)} "
+        eol = " R\n" if is_rx else " T\n"
+        lines = self._lines
+        lines.extend(f"{head}{frame_id:03X}#{payload.hex().upper()}{eol}" for frame_id, payload in frames)
         if len(lines) >= BLOCK_LINES:
             self.flush()
 

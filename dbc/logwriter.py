@@ -28,7 +28,7 @@ from __future__ import annotations
 import gzip
 import sqlite3
 import struct
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import IO
@@ -240,6 +240,54 @@ class LogWriter:
         except (OSError, sqlite3.Error) as err:
             raise self._error(f"writing {self.path} failed: {err}") from err
         self.frames += 1
+
+    def on_messages(self, messages: Sequence[can.Message]) -> None:
+        """Write each of ``messages``, as :meth:`on_message_received` would one by one.
+
+        Raises
+        ------
+        Exception
+            ``error(message)`` if the write fails (a full disk).
+        """
+        sink = self._sink
+        try:
+            if isinstance(sink, CandumpWriter):
+                sink.on_messages(messages)
+            else:
+                for msg in messages:
+                    sink.on_message_received(msg)
+        except (OSError, sqlite3.Error) as err:
+            raise self._error(f"writing {self.path} failed: {err}") from err
+        self.frames += len(messages)
+
+    def on_frames(
+        self, stamp: float, channel: str | None, frames: Sequence[tuple[int, bytes]], *, is_rx: bool = False
+    ) -> None:
+        """Write ``(arbitration ID, payload)`` standard-ID data frames, all stamped ``stamp`` (s).
+
+        Each frame as :meth:`on_message_received` writes ``can.Message(stamp, frame_id,
+        False, False, False, channel, len(payload), payload, False, is_rx)``; a candump
+        log formats them without the message.
+
+        Raises
+        ------
+        Exception
+            ``error(message)`` if the write fails (a full disk).
+        """
+        sink = self._sink
+        try:
+            if isinstance(sink, CandumpWriter):
+                sink.write_frames(stamp, channel, frames, is_rx)
+            else:
+                for frame_id, payload in frames:
+                    sink.on_message_received(
+                        can.Message(
+                            stamp, frame_id, False, False, False, channel, len(payload), payload, False, is_rx
+                        )
+                    )
+        except (OSError, sqlite3.Error) as err:
+            raise self._error(f"writing {self.path} failed: {err}") from err
+        self.frames += len(frames)
 
     def on_block(self, block: FrameBlock) -> None:
         """Write every frame of ``block``: a candump log formats them from the block's lists.

@@ -240,8 +240,18 @@ class GatewayCore:
         lost frames), and the status slot left to the next tick sent, which sends one
         status frame for the slots missed.
         """
+        message = self._message
+        return [message(frame_id, payload, now) for frame_id, payload in self.tick_frames(now, send=send)]
+
+    def tick_frames(self, now: float, *, send: bool = True) -> list[tuple[int, bytes]]:
+        """:meth:`tick`, its frames as ``(arbitration ID, payload)``: standard-ID data frames, sent.
+
+        What a replay writes to its log without a ``can.Message`` for each (two to five
+        a tick); :meth:`tick` is this, each frame made a message stamped ``now`` on
+        :attr:`channel`.
+        """
         self.inputs.poll(now)
-        out = []
+        out: list[tuple[int, bytes]] = []
         ticks = self._ticks
         for clutch, est, every, tx in self._schedule:
             if ticks % every:
@@ -249,27 +259,27 @@ class GatewayCore:
             estimate = self._estimate(clutch, est, now)
             self.last_estimates[clutch] = estimate
             if send:
-                out.append(self._estimate_frame(tx, estimate, now))
+                out.append(self._estimate_frame(tx, estimate))
         self._ticks = ticks + 1
         controller = self.controller
         if controller is not None:
             # On this tick's estimates; first in ID order. A late tick steps it unsent.
             values = controller.step(now, self.last_estimates)
             if send and (command := self._command) is not None:
-                out.insert(0, self._message(command.frame_id, command.pack_values(values), now))
+                out.insert(0, (command.frame_id, command.pack_values(values)))
         self.state = self._judge()
         if send and self._status_due(now):
             # One reading of the counts for the three frames: the status tick is one in a
             # hundred, the slowest, and so the one that sets the 99th percentile.
             inputs = self.inputs.counts()
-            out.append(self._status_frame(self.state, inputs, now))
-            out.extend(self._health_frames(inputs, now))
+            out.append(self._status_frame(self.state, inputs))
+            out.extend(self._health_frames(inputs))
         return out
 
     def stop(self, now: float) -> can.Message:
         """The last status frame, state ``stopping``, for a clean shutdown at ``now``."""
         self.state = GatewayState.STOPPING
-        return self._status_frame(GatewayState.STOPPING, self.inputs.counts(), now)
+        return self._message(*self._status_frame(GatewayState.STOPPING, self.inputs.counts()), now)
 
     def counts(self) -> GatewayCounts:
         """Every count so far."""
@@ -318,7 +328,7 @@ class GatewayCore:
                 starting = True
         return _STARTING if starting else _RUNNING
 
-    def _estimate_frame(self, tx: Transmitter, e: Estimate, now: float) -> can.Message:
+    def _estimate_frame(self, tx: Transmitter, e: Estimate) -> tuple[int, bytes]:
         if math.isnan(e.pressure):
             # No estimate: zero pressure with the largest std the frame can carry, so a
             # receiver that ignores Status still sees that the value is worthless.
@@ -327,8 +337,7 @@ class GatewayCore:
             pressure, std = e.pressure / PA_PER_MPA, e.std / PA_PER_MPA
         # In the order of ESTIMATE_SIGNALS, which __init__ checked against the DBC.
         # Source and Status are IntEnums: their members encode as the numbers they are.
-        payload = tx.pack_values((pressure, std, e.source, e.status))
-        return self._message(tx.frame_id, payload, now)
+        return tx.frame_id, tx.pack_values((pressure, std, e.source, e.status))
 
     def _status_due(self, now: float) -> bool:
         # Slots on an absolute schedule from the first tick; after skipped ticks one frame
@@ -341,7 +350,7 @@ class GatewayCore:
         self._status_slot = math.floor((now - self._first_status) / self.status_period + TIME_TOLERANCE) + 1
         return True
 
-    def _status_frame(self, state: GatewayState, c: InputCounts, now: float) -> can.Message:
+    def _status_frame(self, state: GatewayState, c: InputCounts) -> tuple[int, bytes]:
         cap = self.count_max
         payload = self._status.pack(
             {
@@ -352,9 +361,9 @@ class GatewayCore:
                 "Overruns": min(self.overruns, cap),
             }
         )
-        return self._message(self._status.frame_id, payload, now)
+        return self._status.frame_id, payload
 
-    def _health_frames(self, inputs: InputCounts, now: float) -> list[can.Message]:
+    def _health_frames(self, inputs: InputCounts) -> list[tuple[int, bytes]]:
         total = self._stats_total()
         values = {
             "TCU_GatewayHealth": {
@@ -376,7 +385,7 @@ class GatewayCore:
             # Counts saturate at the signal's maximum (a saturation, not a clamp to count).
             counts = values[tx.name]
             capped = [min(counts[n], cap) for n, cap in zip(names, caps, strict=True)]
-            out.append(self._message(tx.frame_id, tx.pack_values(capped), now))
+            out.append((tx.frame_id, tx.pack_values(capped)))
         return out
 
     def _message(self, frame_id: int, payload: bytes, now: float) -> can.Message:

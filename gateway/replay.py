@@ -39,6 +39,7 @@ from fractions import Fraction
 from pathlib import Path
 from types import MappingProxyType
 
+import can
 import numpy as np
 from cantools.database.can import Database
 from numpy.typing import NDArray
@@ -243,21 +244,34 @@ def replay(
     pressures_of = [(f"RIG_Pressures{c}", s) for c in kept for s in ("PS3", "PS4")]
     read_pressures = core.inputs.value_reader(pressures_of)
     on_frame = core.on_frame
-    write = writer.on_message_received if writer is not None else None
+    tick = core.tick_frames
+    # The input frames read since the last tick, written in one call before its frames.
+    pending: list[can.Message] = []
+    keep = pending.append if writer is not None else None
+    write_frames = writer.on_frames if writer is not None else None
+    gateway_channel = core.channel
+
+    def flush_inputs() -> None:
+        if writer is not None and pending:
+            try:
+                writer.on_messages(pending)
+            finally:
+                pending.clear()
 
     def run_ticks_until(t_ns: int, inclusive: bool) -> None:
         nonlocal k, frames_out, next_tick_ns
+        flush_inputs()
         while next_tick_ns < t_ns or (inclusive and next_tick_ns == t_ns):
             # The core sees log time, s since the first frame: small floats whose
             # differences are exact whatever the log's epoch.
             now = next_tick_ns * 1e-9
             stamp = origin + now
-            sent = core.tick(now)
+            # core.tick's frames, as (ID, payload): the log gets each as the message
+            # tick would have built, stamped with the log's time of the tick.
+            sent = tick(now)
             frames_out += len(sent)
-            if write is not None:
-                for m in sent:
-                    m.timestamp = stamp
-                    write(m)
+            if write_frames is not None:
+                write_frames(stamp, gateway_channel, sent)
             pressures = read_pressures(now) if columns else ()
             for j, (clutch, (t_, ps3, ps4, p, sd), (st, src)) in enumerate(columns):
                 e = last[clutch]
@@ -286,13 +300,17 @@ def replay(
             if next_tick_ns < t_ns:
                 run_ticks_until(t_ns, inclusive=False)
             on_frame(msg, t_ns * 1e-9)
-            if write is not None:
-                write(msg)
+            if keep is not None:
+                keep(msg)
         if frames_in and not interrupted:
             run_ticks_until(latest_ns, inclusive=True)
     finally:
         if writer is not None:
-            writer.stop()
+            try:
+                # What was read before an error or a stop is kept, as it always was.
+                flush_inputs()
+            finally:
+                writer.stop()
     return ReplayResult(
         path=in_path,
         out_path=out_path,

@@ -177,3 +177,91 @@ def test_a_block_goes_to_other_formats_as_its_messages(tmp_path: Path) -> None:
         (m.arbitration_id, bytes(m.data)) for m in block.messages()
     ]
     assert writer.frames == 25
+
+
+def _in_chunks(path: Path, frames: list[can.Message], size: int) -> bytes:
+    writer = CandumpWriter(path)
+    for at in range(0, len(frames), size):
+        writer.on_messages(frames[at : at + size])
+    writer.on_messages([])
+    writer.stop()
+    return path.read_bytes()
+
+
+@pytest.mark.parametrize("size", [1, 3, len(KINDS)])
+def test_messages_written_together_are_written_as_python_can_writes_them(tmp_path: Path, size: int) -> None:
+    assert _in_chunks(tmp_path / "b.log", KINDS, size) == _python_can(tmp_path / "p.log", KINDS)
+
+
+@settings(max_examples=100)
+@given(frames=_frames, size=st.integers(1, 8))
+def test_any_messages_written_together_are_written_as_python_can_writes_them(
+    tmp_path_factory: pytest.TempPathFactory, frames: list[can.Message], size: int
+) -> None:
+    tmp = tmp_path_factory.mktemp("w")
+    assert _in_chunks(tmp / "b.log", frames, size) == _python_can(tmp / "p.log", frames)
+
+
+def _tick_frames(k: int) -> list[tuple[int, bytes]]:
+    return [(0x200 + 0x41 * j, bytes((k + j + i) % 256 for i in range(j % 9))) for j in range(k % 6)]
+
+
+def _frame_message(stamp: float, channel: str | None, frame: tuple[int, bytes], is_rx: bool) -> can.Message:
+    frame_id, payload = frame
+    return can.Message(stamp, frame_id, False, False, False, channel, len(payload), payload, False, is_rx)
+
+
+@pytest.mark.parametrize("channel", [None, "can1", "7"])
+@pytest.mark.parametrize("is_rx", [False, True])
+def test_frames_are_written_as_python_can_writes_their_messages(
+    tmp_path: Path, channel: str | None, is_rx: bool
+) -> None:
+    # Interleaved with messages; the first tick's stamp is below the first frame's, so
+    # its frames are written at that floor, as python-can writes them.
+    first = can.Message(timestamp=1.7e9 + 0.5, arbitration_id=0x123, is_extended_id=False, data=b"\x05")
+    ticks = [(1.7e9 + 0.25 if k == 0 else 1.7e9 + 0.5 + k * 1e-3, _tick_frames(k)) for k in range(40)]
+    expected = [first]
+    writer = LogWriter(tmp_path / "b.log")
+    writer.on_messages([first])
+    for stamp, frames in ticks:
+        writer.on_frames(stamp, channel, frames, is_rx=is_rx)
+        writer.on_message_received(first)
+        expected += [*(_frame_message(stamp, channel, f, is_rx) for f in frames), first]
+    writer.stop()
+    assert writer.frames == len(expected)
+    assert (tmp_path / "b.log").read_bytes() == _python_can(tmp_path / "p.log", expected)
+
+
+def test_frames_as_the_first_lines_set_the_floor(tmp_path: Path) -> None:
+    writer = CandumpWriter(tmp_path / "b.log")
+    writer.write_frames(3.0, None, [(0x10, b"\x01")], False)
+    writer.write_frames(2.0, None, [(0x11, b"")], False)
+    writer.stop()
+    assert (tmp_path / "b.log").read_bytes() == b"(3.000000) vcan0 010#01 T\n(3.000000) vcan0 011# T\n"
+
+
+@pytest.mark.parametrize("name", ["x.asc", "x.blf", "x.log.gz", "x.db"])
+def test_frames_and_messages_go_to_other_formats_as_the_messages(tmp_path: Path, name: str) -> None:
+    messages = [KINDS[0], KINDS[3], KINDS[9]]
+    ticks = [(6.0 + k * 1e-3, _tick_frames(k)) for k in range(20)]
+    with LogWriter(tmp_path / f"one-{name}") as one:
+        for m in messages:
+            one.on_message_received(m)
+        for stamp, frames in ticks:
+            for f in frames:
+                one.on_message_received(_frame_message(stamp, "can2", f, False))
+    with LogWriter(tmp_path / f"all-{name}") as together:
+        together.on_messages(messages)
+        for stamp, frames in ticks:
+            together.on_frames(stamp, "can2", frames)
+    assert together.frames == one.frames
+
+    def read(path: Path) -> list[tuple[object, ...]]:
+        with can.LogReader(str(path)) as reader:
+            return [
+                (m.timestamp, m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.is_fd, m.is_rx,
+                 m.channel, m.dlc, bytes(m.data))
+                for m in reader
+            ]  # fmt: skip
+
+    assert read(tmp_path / f"all-{name}") == read(tmp_path / f"one-{name}")

@@ -315,3 +315,33 @@ def test_a_contract_whose_health_signals_differ_is_refused() -> None:
     assert isinstance(other, cantools.database.can.Database)
     with pytest.raises(ValueError, match=r"TCU_EstimatorHealth: DBC signals .*'Restarts'.* differ from"):
         _core(other)
+
+
+@pytest.mark.parametrize("control", [None, "engage-disengage"])
+def test_tick_frames_are_the_frames_of_tick_without_their_messages(
+    db: cantools.database.can.Database, rig: RigFrames, control: str | None
+) -> None:
+    # Two cores on the same inputs, late ticks and a silence included: tick_frames gives
+    # each frame tick sends, as (ID, payload), and tick's messages are those frames.
+    plain = _core(db, control=control, status_period=0.01)
+    frames = _core(db, control=control, status_period=0.01)
+    plain.channel = frames.channel = "vcan3"
+    sent: list[can.Message] = []
+    raw: list[tuple[float, int, bytes]] = []
+    for k in range(120):
+        t = 1.0 + k * PERIOD
+        if not 40 <= k < 70:
+            for msg in rig.tick(k, t - PERIOD):
+                plain.on_frame(msg, msg.timestamp)
+                frames.on_frame(msg, msg.timestamp)
+        send = k % 17 != 5
+        sent.extend(plain.tick(t, send=send))
+        raw.extend((t, fid, payload) for fid, payload in frames.tick_frames(t, send=send))
+    names = ("TCU_EstimateA", "TCU_GatewayStatus", "TCU_EstimatorHealth")
+    assert {m.arbitration_id for m in sent} >= {db.get_message_by_name(n).frame_id for n in names}
+    assert [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in sent] == raw
+    for m in sent:
+        assert (m.channel, m.dlc, m.is_extended_id, m.is_rx) == ("vcan3", len(m.data), False, False)
+        assert not (m.is_remote_frame or m.is_error_frame or m.is_fd)
+    assert plain.counts() == frames.counts()
+    assert plain.stop(2.0).data == frames.stop(2.0).data

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gzip
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +13,7 @@ import cantools
 import numpy as np
 import pytest
 
+from clutch_gateway.gateway import replay as replay_module
 from clutch_gateway.gateway.cli import main
 from clutch_gateway.gateway.config import GatewayConfig
 from clutch_gateway.gateway.errors import LogError
@@ -97,12 +101,8 @@ def test_series_hold_truth_measurement_and_estimate(
     assert np.isnan(series.pressure[0]) and np.isnan(series.ps4[0])
 
 
-@pytest.mark.parametrize("suffix", [".log", ".blf"])
-def test_foreign_frames_are_counted_and_passed_through(
-    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str, suffix: str
-) -> None:
-    t = T0 + 0.0105
-    extra = [
+def _foreign(t: float) -> list[can.Message]:
+    return [
         can.Message(timestamp=t, arbitration_id=0x7FF, is_extended_id=False, data=bytes(8), channel="vcan0"),
         can.Message(timestamp=t, arbitration_id=0x1234, is_extended_id=True, data=bytes(8), channel="vcan0"),
         can.Message(timestamp=t, is_error_frame=True, channel="vcan0", dlc=8, data=bytes(8)),
@@ -118,8 +118,14 @@ def test_foreign_frames_are_counted_and_passed_through(
             channel="vcan0",
         ),
     ]
+
+
+@pytest.mark.parametrize("suffix", [".log", ".blf"])
+def test_foreign_frames_are_counted_and_passed_through(
+    tmp_path: Path, db: cantools.database.can.Database, rig: RigFrames, echo: str, suffix: str
+) -> None:
     src, out = tmp_path / f"in{suffix}", tmp_path / f"out{suffix}"
-    _rig_log(rig, src, extra)
+    _rig_log(rig, src, _foreign(T0 + 0.0105))
     result = replay(src, out, _config(), db=db)
     c = result.counts.inputs
     assert (c.unknown, c.error_frames, c.remote_frames, c.fd_frames) == (2, 1, 1, 1)
@@ -214,3 +220,36 @@ def test_a_replay_without_series_keeps_none_and_otherwise_runs_the_same(
     a = full.series["A"]
     assert a.time.dtype == a.pressure.dtype == np.float64 and a.status.dtype == a.source.dtype == np.int8
     assert len(a.time) == full.ticks
+
+
+@pytest.mark.parametrize("stop_after", [None, 40])
+def test_the_candump_output_is_what_python_cans_writer_writes_of_the_same_frames(
+    tmp_path: Path,
+    db: cantools.database.can.Database,
+    rig: RigFrames,
+    echo: str,
+    monkeypatch: pytest.MonkeyPatch,
+    stop_after: int | None,
+) -> None:
+    # A .log is written in blocks, from the core's (ID, payload) frames; a .log.gz by
+    # python-can's writer, from messages: the same bytes, interrupted or not.
+    src = tmp_path / "in.log"
+    _rig_log(rig, src, [*_foreign(T0 + 0.0105), *_foreign(T0 + 0.02)])
+    monkeypatch.setattr(replay_module, "PROGRESS_FRAMES", 1)
+    results = []
+    for name in ("out.log", "out.log.gz"):
+        stop = threading.Event()
+        calls = iter(range(1 << 30))
+
+        def progress(_: float, stop: threading.Event = stop, calls: Iterator[int] = calls) -> None:
+            if stop_after is not None and next(calls) >= stop_after:
+                stop.set()
+
+        results.append(replay(src, tmp_path / name, _config(), db=db, stop=stop, progress=progress))
+    blocks, plain = results
+    assert (blocks.interrupted, blocks.frames_in) == (plain.interrupted, plain.frames_in)
+    assert blocks.interrupted == (stop_after is not None)
+    written = (tmp_path / "out.log").read_bytes()
+    assert written == gzip.decompress((tmp_path / "out.log.gz").read_bytes())
+    assert written.count(b"\n") == blocks.frames_in + blocks.frames_out
+    assert b" T\n" in written and b"20000080#" in written
