@@ -545,6 +545,7 @@ class LogFrames:
         clock = self.clock
         names = self._names
         wanted = self.channel
+        message_channel = self._message_channel
         reader = self._open()
         try:
             while True:
@@ -579,8 +580,14 @@ class LogFrames:
                             if wanted is not None and name != wanted:
                                 self.other_channels += 1
                                 continue
-                            if wanted is None and self._is_rig_frame(msg):
-                                first = self._message_channel.setdefault(ident, name)
+                            # _is_rig_frame, inlined: this runs on every frame.
+                            if (
+                                wanted is None
+                                and not msg.is_error_frame
+                                and not (msg.is_remote_frame or msg.is_fd or msg.is_extended_id)
+                                and ident in self.rig_ids
+                            ):
+                                first = message_channel.setdefault(ident, name)
                                 if first != name:
                                     raise self._conflict(reader, ident, first, name)
                             t_ns = clock.advance(t)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import threading
 import time
 from array import array
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -49,6 +49,7 @@ from clutch_gateway.dbc.logwriter import LogWriter
 from clutch_gateway.gateway.config import GatewayConfig, load_config
 from clutch_gateway.gateway.core import GatewayCore, GatewayCounts
 from clutch_gateway.gateway.errors import LogError
+from clutch_gateway.gateway.estimators.base import Estimate
 from clutch_gateway.gateway.logs import MAX_GAP, LogFrames
 
 #: Input frames between two calls of ``replay``'s progress callback (about 0.2 s of rig log).
@@ -165,6 +166,56 @@ class _Series:
         return ClutchSeries(t, ps3, ps4, p, s, st, src)
 
 
+#: Ticks whose values the series hold as they came before putting them into the columns.
+SERIES_BATCH = 1024
+
+
+class _Recorder:
+    """Every clutch's series at the ticks: a tick's values kept as they come, in three calls,
+    and put into each clutch's :class:`_Series` :data:`SERIES_BATCH` ticks at a time.
+
+    Parameters
+    ----------
+    clutches : sequence of str
+        The clutches, in the order of the estimates ``estimates.values()`` gives.
+    """
+
+    def __init__(self, clutches: Sequence[str]) -> None:
+        self.series = {c: _Series() for c in clutches}
+        #: Each tick's stamp (s).
+        self.stamps: list[float] = []
+        #: Each tick's PS3 and PS4 of every clutch, in that order.
+        self.pressures: list[float] = []
+        #: Each tick's estimate of every clutch.
+        self.estimates: list[Estimate] = []
+
+    def flush(self) -> None:
+        """Put the ticks kept into the columns."""
+        stamps, pressures, estimates = self.stamps, self.pressures, self.estimates
+        if not stamps:
+            return
+        n = len(self.series)
+        for j, s in enumerate(self.series.values()):
+            t, ps3, ps4, p, sd = s.floats
+            status, source = s.codes
+            t.extend(stamps)
+            ps3.extend(pressures[2 * j :: 2 * n])
+            ps4.extend(pressures[2 * j + 1 :: 2 * n])
+            values, stds, sources, statuses = zip(*estimates[j::n], strict=True)
+            p.extend(values)
+            sd.extend(stds)
+            status.extend(statuses)
+            source.extend(sources)
+        stamps.clear()
+        pressures.clear()
+        estimates.clear()
+
+    def freeze(self) -> dict[str, ClutchSeries]:
+        """Every clutch's :class:`ClutchSeries` of the ticks so far."""
+        self.flush()
+        return {c: s.freeze() for c, s in self.series.items()}
+
+
 def _open_writer(path: Path) -> LogWriter:
     # clutch_gateway.dbc.logwriter, not can.Logger: python-can's SQLite writer drops what it still has
     # queued when stopped, and the writer's stop() checks the file holds every frame.
@@ -228,7 +279,9 @@ def replay(
     core = core or GatewayCore(db or load_database(), config)
     frames.rig_ids = frozenset(st.frame_id for st in core.inputs.messages.values())
     writer = _open_writer(out_path) if out_path is not None else None
-    kept = {c: _Series() for c in core.estimators} if series else {}
+    last = core.last_estimates
+    # In the order of last's values, which the recorder takes as they are each tick.
+    recorder = _Recorder(tuple(last)) if series else None
     # Tick k is k / rate_hz after the first frame, to the ns below: integers, so that the
     # frames a tick sees do not depend on where the log's clock started.
     tick_num, tick_den = (Fraction(10**9) / Fraction(config.rate_hz)).as_integer_ratio()
@@ -238,11 +291,15 @@ def replay(
     next_tick_ns = 0
     latest_ns = -1
 
-    last = core.last_estimates
-    # Per clutch: its columns; read_pressures gives the PS3 and PS4 of each, in that order.
-    columns = [(c, s.floats, s.codes) for c, s in kept.items()]
+    kept = recorder.series if recorder is not None else {}
+    # read_pressures gives the PS3 and PS4 of each clutch, in that order.
     pressures_of = [(f"RIG_Pressures{c}", s) for c in kept for s in ("PS3", "PS4")]
     read_pressures = core.inputs.value_reader(pressures_of)
+    estimates = last.values()
+    if recorder is not None:
+        stamps_kept = recorder.stamps
+        keep_stamp, keep_pressures = stamps_kept.append, recorder.pressures.extend
+        keep_estimates, flush_series = recorder.estimates.extend, recorder.flush
     on_frame = core.on_frame
     tick = core.tick_frames
     # The input frames read since the last tick, written in one call before its frames.
@@ -272,16 +329,12 @@ def replay(
             frames_out += len(sent)
             if write_frames is not None:
                 write_frames(stamp, gateway_channel, sent)
-            pressures = read_pressures(now) if columns else ()
-            for j, (clutch, (t_, ps3, ps4, p, sd), (st, src)) in enumerate(columns):
-                e = last[clutch]
-                t_.append(stamp)
-                ps3.append(pressures[2 * j])
-                ps4.append(pressures[2 * j + 1])
-                p.append(e.pressure)
-                sd.append(e.std)
-                st.append(e.status)
-                src.append(e.source)
+            if recorder is not None:
+                keep_stamp(stamp)
+                keep_pressures(read_pressures(now))
+                keep_estimates(estimates)
+                if len(stamps_kept) >= SERIES_BATCH:
+                    flush_series()
             k += 1
             next_tick_ns = k * tick_num // tick_den
 
@@ -325,7 +378,7 @@ def replay(
         truncated=frames.truncated,
         reordered=frames.clock.out_of_order,
         counts=core.counts(),
-        series=MappingProxyType({c: s.freeze() for c, s in kept.items()}),
+        series=MappingProxyType(recorder.freeze() if recorder is not None else {}),
         interrupted=interrupted,
         rig_frames=sum(st.frames for st in core.inputs.messages.values()),
         channel=channel,

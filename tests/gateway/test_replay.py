@@ -253,3 +253,29 @@ def test_the_candump_output_is_what_python_cans_writer_writes_of_the_same_frames
     assert written == gzip.decompress((tmp_path / "out.log.gz").read_bytes())
     assert written.count(b"\n") == blocks.frames_in + blocks.frames_out
     assert b" T\n" in written and b"20000080#" in written
+
+
+@pytest.mark.parametrize("batch", [1, 7])
+def test_the_series_are_the_same_whatever_the_batch_they_are_kept_in(
+    tmp_path: Path,
+    db: cantools.database.can.Database,
+    rig: RigFrames,
+    echo: str,
+    monkeypatch: pytest.MonkeyPatch,
+    batch: int,
+) -> None:
+    # One tick a batch is each tick's values put into the columns as the tick ends.
+    src = tmp_path / "in.log"
+    _rig_log(rig, src)
+    whole = replay(src, None, _config(), db=db)
+    assert whole.ticks < replay_module.SERIES_BATCH
+    monkeypatch.setattr(replay_module, "SERIES_BATCH", batch)
+    batched = replay(src, None, _config(), db=db)
+    assert list(batched.series) == list(whole.series) == ["A", "B"]
+    for clutch, s in whole.series.items():
+        for name in ("time", "ps3", "ps4", "pressure", "std", "status", "source"):
+            got, expected = getattr(batched.series[clutch], name), getattr(s, name)
+            assert got.dtype == expected.dtype and len(got) == whole.ticks
+            assert got.tobytes() == expected.tobytes(), (clutch, name)
+    a = whole.series["A"]
+    assert set(a.status) >= {int(Status.OK)} and np.isfinite(a.ps3[1:]).all()
