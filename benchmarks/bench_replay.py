@@ -13,7 +13,10 @@ Records ``--seconds`` of the scenario as ``clutch-plant record --scenario S --du
 2. :class:`~clutch_gateway.gateway.logs.LogFrames` reading it (the replay's input, in
    blocks for candump logs) with its checks and log time;
 3. ``clutch-gateway replay`` of it, both clutches ``ukf`` and ``--out`` a log of the
-   same format, and the same with both clutches ``model`` (the share that is not the UKF).
+   same format, and the same with both clutches ``model`` (the share that is not the UKF),
+   each after the command's warm-up of its estimators (numba's cache loaded, or the
+   code compiled), which the command does before its clock starts and which is printed
+   apart.
 
 Each replay is printed with its ratio to the floor against the target (at most 2x the
 floor, issue 13). ``--formats`` repeats the floor, the reading and the ``model`` replay
@@ -36,6 +39,7 @@ import can
 
 from clutch_gateway.dbc import load_database
 from clutch_gateway.gateway.config import load_config
+from clutch_gateway.gateway.live import warm_up_core
 from clutch_gateway.gateway.logs import LogFrames
 from clutch_gateway.gateway.replay import replay
 from clutch_gateway.plant.recorder import record_scenario
@@ -104,6 +108,7 @@ def main() -> None:
         n = sum(1 for _ in LogFrames(log, False))
         what = args.log or f"{args.scenario}, {args.seconds:g} s, seed {args.seed}"
         print(f"log: {what}, {n} frames; target: replay <= {TARGET:g}x the read + decode floor")
+        db = load_database()
         for suffix in args.formats.split(","):
             path = log if suffix == ".log" else Path(tmp) / f"bench{suffix}"
             if suffix != ".log":
@@ -119,6 +124,11 @@ def main() -> None:
             estimators = ("ukf", "model") if suffix == ".log" else ("model",)
             for estimator in estimators:
                 config = load_config({"estimator": estimator, "rate_hz": 1000.0}, {}, None)
+                # What the command does before its clock starts: the estimators' compiled
+                # code loaded from numba's cache (or compiled), outside the time it prints.
+                warm = time.perf_counter()
+                warm_up_core(db, config)
+                warm = time.perf_counter() - warm
                 out = Path(tmp) / f"out.{estimator}{suffix}"
                 cpu = time.process_time()
                 result = replay(path, out, config)
@@ -128,7 +138,8 @@ def main() -> None:
                 print(
                     f"{tag} replay, both clutches {estimator}, --out {suffix}: {result.wall_time:7.2f} s, "
                     f"{result.speed_factor:.1f}x real time, {ratio:.2f}x floor "
-                    f"({verdict} the {TARGET:g}x target); CPU {cpu:.2f} s, {cpu / floor_cpu:.2f}x the floor's"
+                    f"({verdict} the {TARGET:g}x target); CPU {cpu:.2f} s, "
+                    f"{cpu / floor_cpu:.2f}x the floor's; warm-up before it {warm:.2f} s"
                 )
             print(f"load average {_load()}")
 
