@@ -14,9 +14,9 @@ Records ``--seconds`` of the scenario as ``clutch-plant record --scenario S --du
    blocks for candump logs) with its checks and log time;
 3. ``clutch-gateway replay`` of it, both clutches ``ukf`` and ``--out`` a log of the
    same format, and the same with both clutches ``model`` (the share that is not the UKF),
-   each after the command's warm-up of its estimators (numba's cache loaded, or the
-   code compiled), which the command does before its clock starts and which is printed
-   apart.
+   each after the command's warm-up of its estimators, on the kernels the command
+   runs (compiled ahead of time, :mod:`clutch_gateway.dbc.kernels`; ``CLUTCH_KERNELS=jit``
+   numba's), which the command does before its clock starts and which is printed apart.
 
 Each replay is printed with its ratio to the floor against the target (at most 2x the
 floor, issue 13). ``--formats`` repeats the floor, the reading and the ``model`` replay
@@ -29,6 +29,7 @@ say how busy the machine was. Asserts nothing.
 from __future__ import annotations
 
 import argparse
+import logging
 import tempfile
 import time
 from collections.abc import Callable
@@ -38,6 +39,7 @@ from pathlib import Path
 import can
 
 from clutch_gateway.dbc import load_database
+from clutch_gateway.dbc.kernels import load_ahead_of_time
 from clutch_gateway.gateway.config import load_config
 from clutch_gateway.gateway.live import warm_up_core
 from clutch_gateway.gateway.logs import LogFrames
@@ -109,6 +111,9 @@ def main() -> None:
         what = args.log or f"{args.scenario}, {args.seconds:g} s, seed {args.seed}"
         print(f"log: {what}, {n} frames; target: replay <= {TARGET:g}x the read + decode floor")
         db = load_database()
+        # As the command does: its kernels compiled ahead of time (CLUTCH_KERNELS=jit: numba's).
+        ahead = load_ahead_of_time(logging.getLogger("bench_replay"))
+        print(f"kernels: {'compiled ahead of time' if ahead else 'numba at run time'}")
         for suffix in args.formats.split(","):
             path = log if suffix == ".log" else Path(tmp) / f"bench{suffix}"
             if suffix != ".log":
