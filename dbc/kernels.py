@@ -185,8 +185,9 @@ def _jit_all() -> None:
 def compiled(kernel: F) -> F:
     """What a call site should call for ``kernel``: its ahead-of-time build when loaded, else numba's.
 
-    A call site takes it once, when it is built (a transmitter, an estimator), so that its
-    calls go straight to the machine code.
+    A call site in a hot path takes it once, when it is built (a transmitter, an
+    estimator), so that its calls go straight to the machine code; a plain function asks
+    on each call (a dictionary lookup).
     """
     if _AHEAD:
         func = getattr(kernel, "py_func", kernel)

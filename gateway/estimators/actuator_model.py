@@ -448,9 +448,11 @@ def propagate(z: NDArray[np.float64], current: float, dt: float, p: NDArray[np.f
     if z.ndim != 2 or z.shape[1] not in (4, 5, 6, 7):
         raise ValueError(f"expected states of shape (m, 4) to (m, 7), got {z.shape}")
     out = np.empty(z.shape)
-    compiled(_propagate)(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
-               float(fill_bounds[0]), float(fill_bounds[1]), float(kiss_bounds[0]), float(kiss_bounds[1]),
-               float(kiss_hold), out)
+    # The ahead-of-time build when the command loaded one (clutch_gateway.dbc.kernels).
+    kernel = compiled(_propagate)
+    kernel(np.ascontiguousarray(z, dtype=np.float64), scale, float(current), float(dt), p,
+           float(fill_bounds[0]), float(fill_bounds[1]), float(kiss_bounds[0]), float(kiss_bounds[1]),
+           float(kiss_hold), out)
     return out
 
 
