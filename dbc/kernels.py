@@ -200,11 +200,6 @@ def compiled(kernel: F) -> F:
     return kernel
 
 
-def ahead_of_time_loaded() -> bool:
-    """Whether :func:`load_ahead_of_time` has loaded the module in this process."""
-    return bool(_AHEAD)
-
-
 def module_name() -> str:
     """The ahead-of-time module's name for these sources, this numba and this Python."""
     digest = hashlib.sha256()
@@ -234,10 +229,10 @@ def cache_directory() -> Path:
     return Path.home() / ".cache" / "clutch_gateway"
 
 
-def module_path(directory: Path | None = None) -> Path:
-    """The module's file in ``directory`` (:func:`cache_directory` by default)."""
+def module_path() -> Path:
+    """The module's file in :func:`cache_directory`."""
     suffix = importlib.machinery.EXTENSION_SUFFIXES[0]
-    return (directory or cache_directory()) / f"{module_name()}{suffix}"
+    return cache_directory() / f"{module_name()}{suffix}"
 
 
 def build_ahead_of_time(path: Path) -> None:
