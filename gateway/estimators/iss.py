@@ -20,7 +20,10 @@ Discretisation: forward Euler at the observer's rate (the paper's 100 Hz by defa
 is checked for each phase's gain over the design polytope at ``T_s = 1 / rate_hz``; a tick
 longer than T_s (inputs unusable for a while) is integrated in sub-steps no longer than
 T_s, so the guard holds for every step taken. When the phase, and with it l and y,
-changes, z is re-initialised so that P_hat is continuous. Run it at the speed frames'
+changes, the tick that sees the change runs on the valve model alone (its speed change
+since the previous sample straddles the two phases, and at the inertia phase's start A
+still holds part of the torque over it), and z is then re-initialised on that tick's
+speeds so that P_hat is continuous. Run it at the speed frames'
 period (10 ms): faster, z integrates the predicted speed change between two samples while
 l y holds still, and the estimate saw-tooths by l dy (up to 0.05 MPa at 1 kHz).
 
@@ -156,23 +159,29 @@ class SpeedObserver(Estimator):
             self._enter(Phase.BEFORE, w_t, w_c)
         phase = self.detector.update(u, w_t, w_c, dt)
         valve_std = self._valve_std.update(inputs.current.value, dt)
-        if phase is not self.phase:
-            # Re-initialised on the previous tick's speeds, so that this tick's step still
-            # takes in the speed change since then.
-            self._enter(phase, *self._previous)
+        changed = phase is not self.phase
+        if changed:
+            # The speeds since the previous sample straddle the change (at the inertia
+            # phase's start A still holds part of the torque for some of it): neither
+            # phase's speed model explains them, so this tick runs on the valve model
+            # alone and the new phase starts from this sample's speeds, below.
+            self._enter(None, *self._previous)
             self.phase = phase
         if phase in (Phase.BEFORE, Phase.FILL):
             self.offset = 0.0
         before = self.pressure
         n = max(1, math.ceil(dt / self.step_size - 1e-9))
         h = dt / n
+        learn = phase in SPEED_PHASES and not changed
         for _ in range(n):
             self.open_loop += h * self.model.valve_rate(self.open_loop, u)
             self.pressure = self._advance(u, w_e, w_t, w_c, h)
-            if phase in SPEED_PHASES:
+            if learn:
                 weight = min(h / self.offset_time_constant, 1.0)
                 self.offset += weight * (self.pressure - self.open_loop - self.offset)
         self._previous = (w_t, w_c)
+        if changed:
+            self._enter(phase, w_t, w_c)
         if not math.isfinite(self.pressure):
             # Only reachable through a model the inputs drove out of its range: restart
             # from the valve model rather than send nothing.
@@ -210,8 +219,12 @@ class SpeedObserver(Estimator):
         return self.model.valve_rate(pressure - shift, u)
 
     @abstractmethod
-    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
-        """Re-initialise the state for ``phase`` at the speeds of the last step, keeping ``self.pressure``."""
+    def _enter(self, phase: Phase | None, w_t: float, w_c: float) -> None:
+        """Re-initialise the state for ``phase`` at the speeds given, keeping ``self.pressure``.
+
+        ``None``: no speed model (the valve model alone) whatever the phase, for the tick
+        whose speeds straddle a phase change.
+        """
 
     @abstractmethod
     def _advance(self, u: float, w_e: float, w_t: float, w_c: float, h: float) -> float:
@@ -253,9 +266,9 @@ class IssEstimator(SpeedObserver):
     def _output(self, w_t: float, w_c: float) -> float:
         return 0.0 if self._y is None else self._gain * self._y.output(w_t, w_c)
 
-    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
-        self._y = self.speed_models.get(phase)
-        self._gain = self.gains[phase]
+    def _enter(self, phase: Phase | None, w_t: float, w_c: float) -> None:
+        self._y = None if phase is None else self.speed_models.get(phase)
+        self._gain = 0.0 if phase is None else self.gains[phase]
         self._ly = self._output(w_t, w_c)
         self._z = self.pressure - self._ly
 

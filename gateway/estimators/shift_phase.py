@@ -14,9 +14,13 @@ The thresholds are in ``gateway/params/observers.toml`` (:class:`PhaseThresholds
     kiss point 0.1 s after the prefill pulse starts), with the turbine/output ratio still
     within ``ratio_tolerance`` of the 1st-gear ratio i_1 = 1 + rho (A holds).
 ``TORQUE`` (or ``FILL``) -> ``INERTIA``
-    the ratio falls more than ``ratio_tolerance`` (1 %) below i_1: A has let go and B
-    pulls the turbine down. The relative measure is the one the plant's calibration uses
-    for the phase windows; the speed noise moves the ratio by 0.05 % only.
+    the ratio leaves i_1 by more than ``ratio_tolerance`` (1 %). Below: A has let go
+    and B pulls the turbine down, the relative measure the plant's calibration uses for
+    the phase windows. Above: the turbine flares, A having let go before B carries the
+    turbine's torque (a strong engine, a late fill). Either way A no longer holds, which
+    is the inertia phase's model (A open, B slipping), so the speeds correct the
+    pressure from then on rather than after the flare. The speed noise moves the ratio
+    by 0.05 % only.
 ``INERTIA`` -> ``LOCKED``
     the slip of B, w_t - w_c, falls below ``lock_slip`` (4 rad/s, 57 times the slip
     noise of 0.07 rad/s, so no debounce is needed). The threshold is set well above zero
@@ -95,12 +99,12 @@ class ShiftPhaseDetector:
             return self.phase
         self._since_on += dt
         ratio = w_t / w_c
-        below_first = ratio < self.first_gear_ratio * (1.0 - th.ratio_tolerance)
+        off_first = abs(ratio - self.first_gear_ratio) > self.first_gear_ratio * th.ratio_tolerance
         if self.phase is Phase.BEFORE:
             self.phase = Phase.FILL
-        if self.phase is Phase.FILL and self._since_on >= th.fill_time and not below_first:
+        if self.phase is Phase.FILL and self._since_on >= th.fill_time and not off_first:
             self.phase = Phase.TORQUE
-        if self.phase in (Phase.FILL, Phase.TORQUE) and below_first:
+        if self.phase in (Phase.FILL, Phase.TORQUE) and off_first:
             self.phase = Phase.INERTIA
         if self.phase is Phase.INERTIA and abs(w_t - w_c) < th.lock_slip:
             self.phase = Phase.LOCKED

@@ -82,8 +82,8 @@ class SmoEstimator(SpeedObserver):
         """The gain set's own std of the speed phases: ``smo_large_`` or ``smo_small_``."""
         return f"smo_{self.options.get('gains', GAIN_SETS[0])}_"
 
-    def _enter(self, phase: Phase, w_t: float, w_c: float) -> None:
-        self._y = self.speed_models.get(phase)
+    def _enter(self, phase: Phase | None, w_t: float, w_c: float) -> None:
+        self._y = None if phase is None else self.speed_models.get(phase)
         self._p_hat = self.pressure
         self._injection = 0.0
         if self._y is not None:

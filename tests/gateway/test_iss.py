@@ -35,6 +35,7 @@ from clutch_gateway.gateway.estimators.driveline_model import (
 )
 from clutch_gateway.gateway.estimators.iss_design import PHASE_KEYS, check_stability, design
 from clutch_gateway.gateway.estimators.registry import BUILTIN
+from clutch_gateway.gateway.estimators.shift_phase import PhaseThresholds, ShiftPhaseDetector
 from clutch_gateway.plant.effects import IDEAL
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -198,6 +199,52 @@ def test_long_gap_is_sub_stepped(obs: SimpleNamespace) -> None:
     out = est.step(_inputs(0.12, 250.0, w_t, 120.0), 5.0)
     assert est.phase is Phase.TORQUE
     assert out.pressure == pytest.approx(est.model.valve_target(0.12), rel=1e-6)
+
+
+def _thresholds_and_ratio() -> tuple[PhaseThresholds, float]:
+    return (PhaseThresholds.from_parameters(default_parameters("observers")),
+            DrivelineModel.from_parameters().i_1)
+
+
+def test_a_flare_starts_the_inertia_phase() -> None:
+    # A lets go before B carries the turbine: the ratio rises above i_1 (the off-nominal
+    # car's stronger engine does it). A no longer holds, so it is the inertia phase's model.
+    thresholds, i_1 = _thresholds_and_ratio()
+    flare, normal = ShiftPhaseDetector(thresholds, i_1), ShiftPhaseDetector(thresholds, i_1)
+    w_c = 100.0
+    for k in range(30):
+        normal_ratio = i_1 * (1.0 + 0.002 * (-1) ** k)
+        flare_ratio = normal_ratio if k < 20 else i_1 * (1.0 + 0.004 * (k - 17))
+        a = flare.update(0.3, w_c * flare_ratio, w_c, 0.01)
+        b = normal.update(0.3, w_c * normal_ratio, w_c, 0.01)
+        expected = Phase.FILL if k < 10 else Phase.TORQUE
+        assert b is expected
+        assert a is (Phase.INERTIA if k >= 20 and flare_ratio > i_1 * (1.0 + thresholds.ratio_tolerance)
+                     else expected)
+    assert flare.phase is Phase.INERTIA
+
+
+def test_the_tick_of_a_phase_change_runs_on_the_valve_model_alone(obs: SimpleNamespace) -> None:
+    # The speeds since the previous sample straddle the change: the ISS estimate is the
+    # valve model's on that tick (the torque phase's gain is 0), and the inertia gain acts
+    # from the next sample on, on the speed change since the change. Before, that tick
+    # applied the inertia gain to the whole straddling step, here 3 % of the ratio at once.
+    iss, valve = obs.Iss("B", 100.0, EstimatorContext()), obs.Valve("B", 100.0, EstimatorContext())
+    i_1, w_c = iss.model.i_1, 100.0
+    phases, changed_at = [], None
+    for k in range(40):
+        w_t = w_c * (i_1 if k < 25 else i_1 * 0.97 - 0.2 * (k - 25))
+        inputs = _inputs(0.3 if k < 3 else 0.14, 250.0, w_t, w_c)
+        a, b = iss.step(inputs, k * 0.01), valve.step(inputs, k * 0.01)
+        phases.append(iss.phase)
+        if changed_at is None and iss.phase is Phase.INERTIA:
+            changed_at = k
+            assert a.pressure == pytest.approx(b.pressure, abs=1e-6)
+            after_change = iss._z + iss._ly
+            assert after_change == pytest.approx(a.pressure, abs=1e-6)
+        elif changed_at is not None and k == changed_at + 1:
+            assert abs(a.pressure - b.pressure) > 1e3
+    assert changed_at == 25 and Phase.TORQUE in phases
 
 
 # --- on the recorded shift log --------------------------------------------------------------
