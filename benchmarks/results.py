@@ -911,9 +911,9 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
              "coil's lag (docs/rig-realism.md)"),
     *(PaperRow("ISS [B]", f"ISS against L = 0: {what} error in the inertia phase, {cond} condition",
                f"{100 * paper:.0f} % lower", "accuracy", _reduction(kind, cond, paper),
-               "the peaks sit at the phase's edges: its first samples, where the observer switches its gain "
-               "one speed frame after the ratio falls and starts from the valve model's error, and lock-up; "
-               "in between the speed model's own error, about 10 kPa, is the valve map's size "
+               "the peaks sit at the phase's edges: its first samples, before the ratio has fallen the 1 % "
+               "by which the observer knows the phase (there the estimate is the valve model's), and "
+               "lock-up; in between the speed model's own error, about 10 kPa, is the valve map's size "
                "(docs/estimators.md)" if cond == "nominal" else
                "the observer's speed model is the nominal car (1500 kg, level road, nominal engine map); "
                "off-nominal its model error grows, and [B] also finds its hard case degrades the estimate "
