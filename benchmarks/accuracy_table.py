@@ -5,7 +5,8 @@ the rig records a candump log as ``clutch-plant record --scenario S --seed N --m
 --condition C`` writes it (default sensor noise), and the gateway's own replay runs every
 estimator configuration below over it, on the decoded frames only, never PS3. Each
 estimate is compared with the PS3 its clutch's pressure frame carries (the rig's measured
-truth) on every tick where both are known, inside each window:
+truth) on every tick where both are known and the estimate is not ``init`` (which a TCU
+does not use), inside each window:
 
 - each of the scenario's ``[phases]``;
 - for a scenario whose oil temperature changes (``warm-up``, 30 -> 90 degC), each band of
@@ -322,7 +323,7 @@ class Bundle(_Estimator):
         self.faults: dict[str, str] = {}
         self._ticks = 0
         self._latest = {label: Estimate.empty(est.source, Status.INIT) for label, est, _ in self.members}
-        self._columns = {label: (array("d"), array("d")) for label, _, _ in self.members}
+        self._columns = {label: (array("d"), array("d"), array("b")) for label, _, _ in self.members}
 
     def step(self, inputs: ClutchInputs, now: float) -> Estimate:
         """Step the members due at this tick on ``inputs``; the first member's latest estimate."""
@@ -334,20 +335,22 @@ class Bundle(_Estimator):
                 except Exception as err:  # the core's rule: one failing estimator is out, the rest run
                     self.faults[label] = f"{type(err).__name__}: {err}"
                     self._latest[label] = Estimate.empty(est.source, Status.INVALID)
-            pressure, std = self._columns[label]
+            pressure, std, status = self._columns[label]
             latest = self._latest[label]
             pressure.append(latest.pressure)
             std.append(latest.std)
+            status.append(latest.status)
         self._ticks = ticks + 1
         return self._latest[self.members[0][0]]
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         raise TypeError("a Bundle is stepped through step(), which steps its members through theirs")
 
-    def series(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-        """Label -> (estimate, std) at every tick so far, Pa."""
-        return {label: (np.frombuffer(p, dtype=np.float64), np.frombuffer(sd, dtype=np.float64))
-                for label, (p, sd) in self._columns.items()}
+    def series(self) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Label -> (estimate Pa, std Pa, status code) at every tick so far."""
+        return {label: (np.frombuffer(p, dtype=np.float64), np.frombuffer(sd, dtype=np.float64),
+                        np.frombuffer(st, dtype=np.int8))
+                for label, (p, sd, st) in self._columns.items()}
 
 
 def replay_all(log: Path, configs: Mapping[str, GatewayConfig],
@@ -357,8 +360,8 @@ def replay_all(log: Path, configs: Mapping[str, GatewayConfig],
     Returns
     -------
     dict
-        Label -> clutch -> (tick time s, PS3 Pa, estimate Pa, std Pa), for the clutches
-        of ``clutches`` that :data:`RUNS` reports for the label.
+        Label -> clutch -> (tick time s, PS3 Pa, estimate Pa, std Pa, status code), for
+        the clutches of ``clutches`` that :data:`RUNS` reports for the label.
     """
     from clutch_gateway.dbc import load_database
     from clutch_gateway.gateway.core import GatewayCore, estimator_context
@@ -387,8 +390,8 @@ def replay_all(log: Path, configs: Mapping[str, GatewayConfig],
     out: dict[str, dict[str, tuple[np.ndarray, ...]]] = defaultdict(dict)
     for clutch, bundle in bundles.items():
         s = result.series[clutch]
-        for label, (pressure, std) in bundle.series().items():
-            out[label][clutch] = (s.time, s.ps3, pressure, std)
+        for label, (pressure, std, status) in bundle.series().items():
+            out[label][clutch] = (s.time, s.ps3, pressure, std, status)
     return dict(out)
 
 
@@ -420,9 +423,12 @@ def job_rows(job: Job, series: Mapping[str, Mapping[str, tuple[np.ndarray, ...]]
     """The rows of one log: per label of ``series``, clutch and window, the errors."""
     rows: list[dict[str, Any]] = []
     for label in RUNS:
-        for clutch, (time_s, ps3, pressure, std) in series.get(label, {}).items():
+        for clutch, (time_s, ps3, pressure, std, status) in series.get(label, {}).items():
+            # An estimate its frame marks init is one a TCU does not use (the UKF's first
+            # tens of ms, while it converges from an initial state it does not know).
+            used = status != int(Status.INIT)
             for order, w in enumerate(windows(job.scenario, time_s, speeds)):
-                e = errors(ps3, pressure, std, w.mask)
+                e = errors(ps3, pressure, std, w.mask & used)
                 rows.append({**asdict(job), "estimator": label, "clutch": clutch, "phase": w.name,
                              "window": w.kind, "oil_c": w.oil_c, "span": w.span, "phase_order": order,
                              **asdict(e)})

@@ -70,7 +70,9 @@ class ClutchSeries:
     ps4 : ndarray
         PS4 as the estimator saw it.
     pressure, std : ndarray
-        The estimate and its standard deviation, NaN when its status is init or invalid.
+        The estimate and its standard deviation, NaN when there is none (status invalid,
+        or init before the estimator's first value; a ``ukf`` converging from its initial
+        state sends values marked init, which a TCU does not use).
     status : ndarray of int8
         The estimate's :class:`~clutch_gateway.gateway.estimators.base.Status`.
     source : ndarray of int8

@@ -34,13 +34,36 @@ def test_one_replay_of_every_configuration_equals_a_replay_of_each(accuracy_tabl
         alone = replay(log, config=config)
         for clutch in accuracy_table.RUNS[label][2]:
             s = alone.series[clutch]
-            time_s, ps3, pressure, std = bundled[label][clutch]
+            time_s, ps3, pressure, std, status = bundled[label][clutch]
             assert np.array_equal(time_s, s.time) and np.array_equal(ps3, s.ps3, equal_nan=True)
             assert np.array_equal(pressure, s.pressure, equal_nan=True), (label, clutch)
             assert np.array_equal(std, s.std, equal_nan=True), (label, clutch)
+            assert np.array_equal(status, s.status), (label, clutch)
             assert np.count_nonzero(np.isfinite(pressure)) > 0.9 * pressure.size, (label, clutch)
             compared += 1
     assert compared == sum(len(clutches) for _, _, clutches in accuracy_table.RUNS.values())
+
+
+def test_an_estimate_marked_init_is_not_judged(accuracy_table: ModuleType) -> None:
+    # A TCU does not use an estimate its frame marks init: a 0.3 MPa error on such a tick is
+    # in no figure, while the same error on an ok or degraded tick is the window's peak.
+    from clutch_gateway.gateway.estimators.base import Status
+
+    t = np.arange(0, 3001) * 1e-3
+    truth = np.full(t.size, 0.5e6)
+    estimate = truth + 0.01e6
+    std = np.full(t.size, 0.02e6)
+    job = accuracy_table.Job("step", "default", "nominal", 0.05, 0)
+    for status, peak in ((Status.INIT, 0.01), (Status.OK, 0.3), (Status.DEGRADED, 0.3)):
+        codes = np.full(t.size, int(Status.OK), dtype=np.int8)
+        codes[1050] = int(status)
+        wrong = estimate.copy()
+        wrong[1050] = truth[1050] + 0.3e6
+        series = {"ukf": {"A": (t, truth, wrong, std, codes)}}
+        rows = [r for r in accuracy_table.job_rows(job, series) if r["phase"] == "fill_a"]
+        assert len(rows) == 1 and rows[0]["peak"] == pytest.approx(peak), status
+        in_fill = int(np.count_nonzero((t >= 1.0) & (t < 1.1)))
+        assert rows[0]["ticks"] == in_fill - (status is Status.INIT)
 
 
 def test_the_oil_bands_are_the_scenarios_own_oil_temperature(accuracy_table: ModuleType) -> None:
