@@ -83,6 +83,7 @@ from clutch_gateway.plant.errors import ParameterError
 from clutch_gateway.plant.integrator import (
     Workspace,
     fd_steps_into,
+    ros2_error_norm,
     ros2_first_stage_into,
     ros2_second_stage_into,
     ros2_stage_point_into,
@@ -136,6 +137,19 @@ N_STATES = len(STATE_NAMES)
 #: Within 0.7 kPa (PS3, PS4) and 2.1 kPa (PS2) of LSODA on the Fig. 11 step, about as
 #: close as 0.1 ms (0.4 and 2.0 kPa); docs/calibration.md has the figures.
 DEFAULT_STEP = 1.25e-4
+
+#: Local error a hydraulic step may make (:func:`~clutch_gateway.plant.integrator.ros2_error_norm`),
+#: per integrated state: 10 kPa on the pressures, 10 um on the positions; the velocities
+#: are left out (inf), their estimate being that of the stiff stop and pack contacts, which
+#: the L-stable step damps, and an error in them shows in the positions a step later. A
+#: step over the tolerance is made in halves, down to :data:`MAX_HALVINGS`. On the seed's
+#: Fig. 11 step and at rest no step exceeds it; as a spool runs back across its overlap
+#: after the current falls (20-30 ms, hot oil fastest) 0.125 ms steps do, by up to 800 kPa
+#: on PS4 against the converged solution, and one broke away (docs/rig-realism.md, "The
+#: fixed step at the spool's return").
+STEP_TOLERANCE: tuple[float, ...] = (1.0e4, 1.0e-5, math.inf, 1.0e4, 1.0e4, 1.0e-5, math.inf, 1.0e4)
+#: Halvings of a hydraulic step at most (16 parts of 7.8 us): bounds a tick's cost.
+MAX_HALVINGS = 4
 
 #: The rig's non-idealities, each switched by the parameter ``effect_<name>`` (1 on, 0 off):
 #: ``driver`` current-driver dead time and coil lag; ``hysteresis`` magnetic hysteresis of
@@ -1041,7 +1055,7 @@ def advance_into(
     for _ in range(n):
         if chain:
             target = _chain_step(x, current, p, phi, decay, dead)
-        _ros2_into(stiff, target, x[_ANCHOR], level, p, h, ws)
+        _ros2_controlled_into(stiff, target, x[_ANCHOR], level, p, h, ws)
         if friction:
             level = _friction_level(x[2], p)
             x[_ANCHOR] = solenoid.play(x[_ANCHOR], x[1], 2.0 * level / p[_KS])
@@ -1101,6 +1115,40 @@ def _chain_step(
         after = force
     x[_ARMATURE] = after
     return float(0.5 * (before + after))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _ros2_controlled_into(
+    x: np.ndarray, target: float, anchor: float, level: float, p: np.ndarray, h: float, ws: Workspace
+) -> None:
+    """One step ``h`` of :func:`rhs` in place, made in parts where its error estimate asks for them.
+
+    A ROS2 step whose estimate exceeds :data:`STEP_TOLERANCE` is undone and made as two
+    of half the length, each again as needed, down to ``h / 2**MAX_HALVINGS``, where a
+    part is taken as it is (the rig's soundness check still watches it); after a part
+    well inside the tolerance (a quarter: the estimate is of second order in the step),
+    ending where a part twice as long would, the next is twice as long. The parts tile
+    the step exactly, so the pilot target, the friction's anchor and level and the
+    operating point stay held over ``h``, as in one step: only the integration is finer.
+    A step within the tolerance is one :func:`_ros2_into`, bit for bit.
+    """
+    full = 1 << MAX_HALVINGS
+    depth = 0
+    done = 0
+    while done < full:
+        part = h / (1 << depth)
+        for i in range(_N):
+            ws.start[i] = x[i]
+        _ros2_into(x, target, anchor, level, p, part, ws)
+        norm = ros2_error_norm(ws.k1, ws.k2, part, STEP_TOLERANCE, _N)
+        if not norm <= 1.0 and depth < MAX_HALVINGS:
+            for i in range(_N):
+                x[i] = ws.start[i]
+            depth += 1
+            continue
+        done += full >> depth
+        if depth > 0 and norm <= 0.25 and done % (full >> (depth - 1)) == 0:
+            depth -= 1
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -39,6 +39,14 @@ give the same bits (``tests/plant/test_integrator.py`` checks it).
 Inputs are held constant over each step (zero-order hold). Callers align steps with the
 1 ms command grid so that every input step falls on a step boundary, which is the
 breakpoint handling an adaptive solver would otherwise need.
+
+ROS2 carries an embedded first-order solution, the linearly implicit Euler step
+``x + h k1`` (Verwer et al. 1999, §2), so the local error estimate
+``x_new - (x + h k1) = h/2 (k1 + k2)`` costs no right-hand side (:func:`ros2_error_norm`).
+A model may redo a step whose estimate exceeds its tolerance in halves, and those halves
+again, down to a fixed depth (``hydraulics._ros2_controlled_into``): every part ends on
+the step's own grid, so the inputs stay held over the step and a step the estimate accepts
+is the fixed step, bit for bit.
 """
 
 from __future__ import annotations
@@ -243,6 +251,22 @@ def ros2_second_stage_into(
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def ros2_error_norm(k1: np.ndarray, k2: np.ndarray, h: float, tolerance: tuple[float, ...], n: int) -> float:
+    """The ROS2 step's local error estimate ``h/2 (k1 + k2)`` against ``tolerance``, max over the ``n`` states.
+
+    ``tolerance[i]`` is the absolute local error state ``i`` may make in one step (its
+    unit); ``inf`` leaves a state out. Above 1 the step is too long. NaN (a step that
+    broke down) compares as too long with ``not norm <= 1``.
+    """
+    norm = 0.0
+    for i in range(n):
+        e = abs(0.5 * h * (k1[i] + k2[i])) / tolerance[i]
+        if not e <= norm:
+            norm = e
+    return norm
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def ros2_stage_point_into(x: np.ndarray, k1: np.ndarray, h: float, out: np.ndarray, n: int) -> None:
     """The point ``x + h k1`` (``n`` states) where the second stage evaluates the right-hand side."""
     for i in range(n):
@@ -253,7 +277,8 @@ class Workspace(NamedTuple):
     """Scratch arrays of a ROS2 step of an ``n``-state model: views of :func:`workspace`'s arrays.
 
     ``fs`` row ``j`` is the right-hand side at the ``j``-th perturbed point; ``w`` and
-    ``piv`` hold the LU factors of W.
+    ``piv`` hold the LU factors of W; ``start`` keeps the state a step started from, for a
+    step the error control redoes.
     """
 
     fs: np.ndarray
@@ -265,6 +290,7 @@ class Workspace(NamedTuple):
     k2: np.ndarray
     w: np.ndarray
     piv: np.ndarray
+    start: np.ndarray
 
 
 def workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +300,7 @@ def workspace(n: int) -> tuple[np.ndarray, np.ndarray]:
     argument in well under a microsecond, of a tuple of nine in tens of microseconds,
     which a call per 1 ms tick cannot afford. :func:`scratch` takes the views apart.
     """
-    return np.zeros((2 * n + 6, n)), np.zeros(n, dtype=np.int64)
+    return np.zeros((2 * n + 7, n)), np.zeros(n, dtype=np.int64)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -291,4 +317,5 @@ def scratch(rows: np.ndarray, piv: np.ndarray) -> Workspace:
         rows[2 * n + 5],
         rows[n : 2 * n],
         piv,
+        rows[2 * n + 6],
     )
