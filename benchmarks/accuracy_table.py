@@ -457,7 +457,7 @@ def diverged_markdown(rows: Sequence[Mapping[str, Any]]) -> str:
     if not failed:
         return ""
     lines = ["", f"Not judged: {len(failed)} of the logs, which the rig could not make (its model diverged;"
-             " docs/rig-realism.md, known defects):", ""]
+             " docs/rig-realism.md, integration soundness):", ""]
     lines += [f"- {r['scenario']}, {r['rig']} rig, {r['condition']}, mismatch {r['mismatch']:g},"
               f" seed {r['seed']}: {r['diverged']}" for r in failed]
     return "\n".join(lines) + "\n"

@@ -38,8 +38,9 @@ class OutputError(PlantError, OSError):
 class SimulationError(PlantError, ArithmeticError):
     """The rig's model left the physically possible: a failure of its numerical integration.
 
-    Example scenario: in hot, thin oil with a valve 10 % off its nominal parameters, the
-    spool of clutch B crosses its overlap at 0.35 m/s and the fixed-step integration of the
-    feedback chamber breaks away (docs/rig-realism.md, known defects). No frame of the tick
-    it happened in, or after, is sent or written.
+    The case it was made for: in hot, thin oil with a valve 10 % off its nominal parameters,
+    the spool of clutch B crossed its overlap at 0.35 m/s and the fixed-step integration of
+    the feedback chamber broke away, which the error-controlled step now integrates
+    (docs/rig-realism.md, integration soundness). No frame of the tick it happened in, or
+    after, is sent or written.
     """

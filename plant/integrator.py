@@ -252,7 +252,7 @@ def ros2_second_stage_into(
 
 @njit(cache=True, error_model="numpy", inline="always")
 def ros2_error_norm(k1: np.ndarray, k2: np.ndarray, h: float, tolerance: tuple[float, ...], n: int) -> float:
-    """The ROS2 step's local error estimate ``h/2 (k1 + k2)`` against ``tolerance``, max over the ``n`` states.
+    """The ROS2 step's local error estimate ``h/2 (k1 + k2)`` against ``tolerance``, max over ``n`` states.
 
     ``tolerance[i]`` is the absolute local error state ``i`` may make in one step (its
     unit); ``inf`` leaves a state out. Above 1 the step is too long. NaN (a step that

@@ -441,7 +441,7 @@ class Rig:
         raise SimulationError(
             f"the rig's model diverged at t = {time:.3f} s ({values}): its numerical integration failed "
             f"(scenario {self.scenario.name}, seed {self.seed}, mismatch {self.mismatch:g}; "
-            "docs/rig-realism.md, known defects)"
+            "docs/rig-realism.md, integration soundness)"
         )
 
     def _commands(self, n_ticks: int, first: int) -> np.ndarray:

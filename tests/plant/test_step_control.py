@@ -24,9 +24,18 @@ HOT_OIL = 363.15  # K, 90 degC: the warm-up's end
 
 @njit
 def _fixed_parts_into(
-    x: np.ndarray, current: float, p: np.ndarray, parts: int, rows: np.ndarray, piv: np.ndarray, out: np.ndarray
+    x: np.ndarray,
+    current: float,
+    p: np.ndarray,
+    parts: int,
+    rows: np.ndarray,
+    piv: np.ndarray,
+    out: np.ndarray,
 ) -> None:
-    """``len(out)`` steps of ``H`` as ``advance_into`` makes them, each in ``parts`` fixed ROS2 parts: the states after each."""
+    """``len(out)`` steps of ``H`` as ``advance_into`` makes them, each in ``parts`` fixed ROS2 parts.
+
+    Row ``k`` of ``out`` is the state after step ``k``.
+    """
     ws = scratch(rows, piv)
     stiff = x[:8]
     phi, decay, dead = hydraulics._chain_constants(p, H)
@@ -47,7 +56,7 @@ def _fixed_parts(x: np.ndarray, current: float, p: np.ndarray, n: int, parts: in
 
 
 def _return_case() -> tuple[np.ndarray, np.ndarray]:
-    """The shipped actuator in hot oil at 1.2 MPa supply, settled 1 s at 0.3 A (the spool open on its stop)."""
+    """The shipped actuator in hot oil at 1.2 MPa supply, settled 1 s at 0.3 A (spool open on its stop)."""
     p = hydraulics.pack(load_parameter_sets()["hydraulics"])
     hydraulics.set_operating_point(p, HOT_OIL, 1.2e6)
     x = hydraulics.advance(hydraulics.initial_state(p), 0.3, p, H, 8000)
