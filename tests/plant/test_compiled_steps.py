@@ -57,6 +57,21 @@ def _hydraulic_step(x: np.ndarray, current: float, p: np.ndarray, h: float) -> n
 
 
 @njit
+def _in_place_steps(
+    x: np.ndarray, current: float, p: np.ndarray, h: float, n: int, rows: np.ndarray, piv: np.ndarray
+) -> np.ndarray:
+    # The fixed step the rig's error-controlled one is made of (hydraulics._ros2_into), with
+    # the chain and the friction off as above; test_step_control checks that a step the
+    # control accepts is this one, bit for bit.
+    ws = scratch(rows, piv)
+    stiff = x[:8].copy()
+    target = hydraulics.pilot_target(current, p)
+    for _ in range(n):
+        hydraulics._ros2_into(stiff, target, stiff[1], 1.0, p, h, ws)
+    return stiff
+
+
+@njit
 def _powertrain_step(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float) -> np.ndarray:
     f0 = powertrain.rhs(y, u, p)
     ys, dy = fd_points(y, powertrain._SCALE)
@@ -173,7 +188,7 @@ def test_in_place_steps_follow_the_textbook_step_bit_for_bit(trajectory) -> None
             ref = x[:8].copy()
             for _ in range(40):
                 ref = _hydraulic_step(ref, current, p, h_h)
-            assert np.array_equal(_bits(hydraulics.advance(x, current, p, h_h, 40)[:8]), _bits(ref))
+            assert np.array_equal(_bits(_in_place_steps(x, current, p, h_h, 40, *workspace(8))), _bits(ref))
         u = np.array([hydraulics.pack_force(xa, rig._pa), hydraulics.pack_force(xb, rig._pb), *cmd[2:5]])
         ref = y.copy()
         for _ in range(20):
