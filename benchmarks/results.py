@@ -895,7 +895,8 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
     PaperRow("UKF [A]", "estimation error at 30-90 °C oil (the warm-up's bands; [A] tested at 40 °C)",
              "below 0.1 MPa", "accuracy", _bound("accuracy", "ukf_max/warm-up bands/nominal", 0.1),
              "the TCU's calibration is identified at 40 °C; viscosity, leakage, coil resistance and "
-             "clutch friction move with the oil (docs/rig-realism.md); not analysed further"),
+             "clutch friction move with the oil (docs/rig-realism.md); the excess is a few ticks at "
+             "kisses and at the ends of releases (benchmarks/ukf_excess.py, docs/estimators.md)"),
     PaperRow("UKF [A]", "estimation error while tracking the engage-disengage trajectory (Fig. 12)",
              "below 0.1 MPa", "tracking", _bound("tracking", "estimate_max", 0.1),
              "the fill and the release on the default rig, whose dead time and hysteresis the TCU's "
