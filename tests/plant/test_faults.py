@@ -515,7 +515,10 @@ def test_broadcast_sends_the_faulted_frames() -> None:
         rx.shutdown()
     did = data_id(db.get_message_by_name("RIG_Solenoid"))
     bad = sum(not check_profile2_crc(bytes(f.data), did) for f in _of(received, db, "RIG_Solenoid"))
-    speeds = [counter_of(f.data) for f in _of(received, db, "RIG_Speeds")]
+    # The framer's counters start at 0, so the -1 before the first frame shows a drop of
+    # the first speed frame framed: on a loaded machine the loop may skip every tick
+    # before 0.02 s, and the dropped frame is then the first one.
+    speeds = [-1, *(counter_of(f.data) for f in _of(received, db, "RIG_Speeds"))]
     crc, drop = summary.faults
     # Skipped ticks are never framed: they leave the counters continuous and cannot be
     # faulted, so what arrived is exactly what was injected, however the loop ran.
