@@ -146,7 +146,6 @@ class SpeedObserver(Estimator):
         self.pressure = math.nan
         self.open_loop = math.nan
         self.offset = 0.0
-        self._previous = (math.nan, math.nan)
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         u = min(max(inputs.current.value, 0.0), CURRENT_LIMIT)
@@ -155,7 +154,6 @@ class SpeedObserver(Estimator):
         status = Status.OK
         if not math.isfinite(self.pressure):
             self.pressure = self.open_loop = self.model.valve_target(u)
-            self._previous = (w_t, w_c)
             self._enter(Phase.BEFORE, w_t, w_c)
         phase = self.detector.update(u, w_t, w_c, dt)
         valve_std = self._valve_std.update(inputs.current.value, dt)
@@ -165,7 +163,7 @@ class SpeedObserver(Estimator):
             # phase's start A still holds part of the torque for some of it): neither
             # phase's speed model explains them, so this tick runs on the valve model
             # alone and the new phase starts from this sample's speeds, below.
-            self._enter(None, *self._previous)
+            self._enter(None, w_t, w_c)
             self.phase = phase
         if phase in (Phase.BEFORE, Phase.FILL):
             self.offset = 0.0
@@ -179,7 +177,6 @@ class SpeedObserver(Estimator):
             if learn:
                 weight = min(h / self.offset_time_constant, 1.0)
                 self.offset += weight * (self.pressure - self.open_loop - self.offset)
-        self._previous = (w_t, w_c)
         if changed:
             self._enter(phase, w_t, w_c)
         if not math.isfinite(self.pressure):
@@ -223,7 +220,7 @@ class SpeedObserver(Estimator):
         """Re-initialise the state for ``phase`` at the speeds given, keeping ``self.pressure``.
 
         ``None``: no speed model (the valve model alone) whatever the phase, for the tick
-        whose speeds straddle a phase change.
+        whose speeds straddle a phase change; the speeds are then not used.
         """
 
     @abstractmethod
