@@ -144,9 +144,9 @@ DEFAULT_STEP = 1.25e-4
 #: the L-stable step damps, and an error in them shows in the positions a step later. A
 #: step over the tolerance is made in halves, down to :data:`MAX_HALVINGS`. At rest, on the
 #: sine and on the ideal valve no step or almost none exceeds it; with the rig's effects the
-#: spool's run back across its overlap after the current falls does, where 0.125 ms steps
-#: were off the converged solution by up to 800 kPa on PS4 and once broke away
-#: (docs/rig-realism.md, "Integration soundness").
+#: spool's runs across its overlap after a current steps to or from 0 A do (most at the
+#: return, where 0.125 ms steps were off the converged solution by up to 800 kPa on PS4
+#: and once broke away; docs/rig-realism.md, "Integration soundness").
 STEP_TOLERANCE: tuple[float, ...] = (1.0e4, 1.0e-5, math.inf, 1.0e4, 1.0e4, 1.0e-5, math.inf, 1.0e4)
 #: Halvings of a hydraulic step at most (16 parts of 7.8 us): bounds a tick's cost.
 MAX_HALVINGS = 4

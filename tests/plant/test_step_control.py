@@ -94,8 +94,9 @@ def test_the_spools_return_in_hot_oil_follows_the_converged_solution() -> None:
 
 
 def test_a_settled_actuator_steps_exactly_as_the_fixed_step() -> None:
-    # At rest and on the seed's step (the rig's every log until a current falls) no step
-    # is over the tolerance: the controlled step is the fixed one, bit for bit.
+    # Settled, with the spool on its stop, no step is over the tolerance: the controlled
+    # step is the fixed one, bit for bit (a log differs from the fixed step's only from
+    # the first current step to or from 0 A on, where the spool crosses its overlap).
     x0, p = _return_case()
     fixed = _fixed_parts(x0.copy(), 0.3, p, 400, 1)
     x = x0.copy()
