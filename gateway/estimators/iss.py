@@ -167,7 +167,7 @@ class SpeedObserver(Estimator):
             self.phase = phase
         if phase in (Phase.BEFORE, Phase.FILL):
             self.offset = 0.0
-        before = self.pressure
+        before, open_before = self.pressure, self.open_loop
         n = max(1, math.ceil(dt / self.step_size - 1e-9))
         h = dt / n
         learn = phase in SPEED_PHASES and not changed
@@ -188,13 +188,24 @@ class SpeedObserver(Estimator):
             status = Status.DEGRADED
         if self.phase not in self._std:
             std = self._valve_std.with_lag(valve_std, (self.pressure - before) / dt if dt > 0.0 else 0.0)
-        elif self._valve_std.transient_left > 0.0:
-            # The speed phases start from the valve model's estimate: its fill error stays
-            # in theirs until the speeds correct it, so the transient's std bounds theirs.
-            std = max(self._std[self.phase], valve_std)
         else:
             std = self._std[self.phase]
+            if self._valve_std.transient_left > 0.0:
+                # The speed phases start from the valve model's estimate: its fill error stays
+                # in theirs until the speeds correct it, so the transient's std bounds theirs.
+                std = max(std, valve_std)
+            if not self.corrected():
+                std = max(std, self._valve_std.with_lag(
+                    valve_std, (self.open_loop - open_before) / dt if dt > 0.0 else 0.0))
         return StepOutput(self.pressure, std, status)
+
+    def corrected(self) -> bool:
+        """Whether the speeds hold the estimate to the phase's calibrated std.
+
+        The ISS observer's error is bounded by its design (the offset bound of
+        docs/estimators.md) from the phase's first sample on: always True here.
+        """
+        return True
 
     def std_prefix(self) -> str:
         """Prefix of this observer's std parameters of the speed phases (see :func:`_std_by_phase`)."""

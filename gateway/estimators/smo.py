@@ -29,6 +29,10 @@ discrete loop overshoots, the injection limit-cycles between the saturation boun
 the estimate chatters, which is the behaviour the paper reports and the reason it lowered
 its discrete gains. The small set has T_s k_1 / Phi = 0.3.
 
+The std sent in the torque and inertia phases is the gain set's calibrated one while the
+speed error is inside the boundary layer, and at least the valve model's outside it
+(:meth:`SmoEstimator.corrected`).
+
 Options (``[options.smo]``): ``gains = "large"`` (default) or ``"small"``; ``readout =
 "state"`` (default) or ``"injection"``; ``carry_offset`` as for the ISS observer.
 """
@@ -77,15 +81,29 @@ class SmoEstimator(SpeedObserver):
         self._y_hat = 0.0
         self._p_hat = math.nan
         self._injection = 0.0
+        #: (y - y_hat) / Phi after the last step: inside the boundary layer below 1 in magnitude.
+        self._surface = 0.0
 
     def std_prefix(self) -> str:
         """The gain set's own std of the speed phases: ``smo_large_`` or ``smo_small_``."""
         return f"smo_{self.options.get('gains', GAIN_SETS[0])}_"
 
+    def corrected(self) -> bool:
+        """Whether the observer is inside its boundary layer, |y - y_hat| < Phi.
+
+        Outside it (the reaching phase) P_hat is the valve model's estimate plus a
+        correction at the bounded rate k_2: its error is still the valve model's, and so
+        is the std it reports (at least). On the default rig the speed error leaves the
+        layer for most of the inertia phase wherever the speed model or the valve map is
+        off by more than k_1 / |g| (docs/estimators.md, "SMO baseline").
+        """
+        return abs(self._surface) < 1.0
+
     def _enter(self, phase: Phase | None, w_t: float, w_c: float) -> None:
         self._y = None if phase is None else self.speed_models.get(phase)
         self._p_hat = self.pressure
         self._injection = 0.0
+        self._surface = 0.0
         if self._y is not None:
             self._y_hat = self._y.output(w_t, w_c)
 
@@ -95,7 +113,8 @@ class SmoEstimator(SpeedObserver):
             self._p_hat = self._clip(self._p_hat + h * valve)
             return self._p_hat
         phi, g = self.model.phi_g(self._y, w_e, w_t, w_c)
-        sat = min(max((self._y.output(w_t, w_c) - self._y_hat) / self.layer, -1.0), 1.0)
+        self._surface = (self._y.output(w_t, w_c) - self._y_hat) / self.layer
+        sat = min(max(self._surface, -1.0), 1.0)
         k2 = self.pressure_gains[self._y.phase]
         self._y_hat += h * (phi + g * self._p_hat + self.speed_gain * sat)
         self._p_hat = self._clip(self._p_hat + h * (valve + math.copysign(k2, g) * sat))

@@ -247,6 +247,34 @@ def test_the_tick_of_a_phase_change_runs_on_the_valve_model_alone(obs: SimpleNam
     assert changed_at == 25 and Phase.TORQUE in phases
 
 
+def test_an_smo_outside_its_boundary_layer_reports_the_valve_models_std(obs: SimpleNamespace) -> None:
+    # In the inertia phase the turbine decelerates faster than the nominal car's model
+    # says: the small set's speed error leaves its boundary layer (|y - y_hat| >= Phi) and
+    # P_hat is the valve model's plus a rate-bounded correction, so the std sent is at
+    # least the valve model's. Inside the layer it is the phase's calibrated std; the ISS
+    # observer, whose error its design bounds, keeps its phase std throughout.
+    smo = obs.Smo("B", 100.0, EstimatorContext(options={"gains": "small"}))
+    iss = obs.Iss("B", 100.0, EstimatorContext())
+    settings = smo.settings
+    layer_std, valve_std = (settings.scalar(n) for n in ("smo_small_std_inertia_phase", "std_valve_model"))
+    i_1, w_c = smo.model.i_1, 100.0
+    inside = outside = 0
+    for k in range(60):
+        w_t = w_c * (i_1 if k < 25 else i_1 * 0.97 - 0.004 * (k - 25)) - (15.0 if k >= 45 else 0.0)
+        inputs = _inputs(0.3 if k < 3 else 0.14, 250.0, w_t, w_c)
+        a, b = smo.step(inputs, k * 0.01), iss.step(inputs, k * 0.01)
+        if smo.phase is not Phase.INERTIA:
+            continue
+        assert b.std == settings.scalar("std_inertia_phase")
+        if smo.corrected():
+            inside += 1
+            assert a.std == layer_std
+        else:
+            outside += 1
+            assert a.std >= valve_std > layer_std
+    assert inside >= 3 and outside >= 20
+
+
 # --- on the recorded shift log --------------------------------------------------------------
 
 def _first(trace: object, phase: Phase) -> float:
