@@ -159,6 +159,12 @@ class UkfSetup:
     kiss_threshold, kiss_stroke, kiss_watch_from, kiss_lead, kiss_detection_std : float
         The step threshold (MPa), the nominal stroke to the kiss (mm), the fraction of it
         past which a fill is watched, the hold's lead (mm), the kiss's std as a measurement.
+    release_current_off, release_current_on, release_flow_threshold, release_hold_max, spring_pressure : float
+        The release watch's current below which the valve vents and at which it feeds
+        again (A), the PS4 at which the retraction has ended (MPa), the longest it holds its
+        floor (s), and the nominal
+        return spring's preload over the piston area (MPa)
+        (:mod:`~clutch_gateway.gateway.estimators.release_watch`).
     """
 
     model: ActuatorModel
@@ -190,6 +196,11 @@ class UkfSetup:
     kiss_watch_from: float
     kiss_lead: float
     kiss_detection_std: float
+    release_current_off: float
+    release_current_on: float
+    release_flow_threshold: float
+    release_hold_max: float
+    spring_pressure: float
 
     @classmethod
     def from_tuning(cls, t: ParameterSet, actuator: ParameterSet, rate_hz: float,
@@ -232,6 +243,12 @@ class UkfSetup:
             kiss_stroke=params.scalar("kiss_stroke") / FILTER_SCALE[_PISTON],
             kiss_watch_from=t.scalar("kiss_watch_from"), kiss_lead=t.scalar("kiss_hold_lead"),
             kiss_detection_std=t.scalar("kiss_detection_std"),
+            release_current_off=t.scalar("release_current_off"),
+            release_current_on=t.scalar("release_current_on"),
+            release_flow_threshold=t.scalar("release_flow_threshold"),
+            release_hold_max=t.scalar("release_hold_max"),
+            spring_pressure=(params.scalar("return_spring_preload") / params.scalar("piston_area")
+                             / PA_PER_MPA),
         )
 
 
@@ -399,7 +416,11 @@ class CompiledBackend:
             "PRIOR_VAR": float(s.P0[_KISS, _KISS]), "THRESHOLD": s.kiss_threshold,
             "NIS_BOUND": chi2_quantile(s.nis_confidence, s.nis_window),
             "NIS_CLIP": chi2_quantile(s.nis_confidence, 1), "MODEL_STD": ModelEstimator.model_std,
-            "REPORT_VAR": s.reported_model_variance,
+            "REPORT_VAR": s.reported_model_variance, "RELEASE_OFF": s.release_current_off,
+            "RELEASE_ON": s.release_current_on,
+            "RELEASE_FLOW": s.release_flow_threshold, "RELEASE_MAX": s.release_hold_max,
+            "SPRING": s.spring_pressure,
+            "RELEASE_LEVEL": s.spring_pressure,
         }
         for name, value in scalars.items():
             fb[k.FLOAT_FIELDS[name]] = value
@@ -453,6 +474,11 @@ class CompiledBackend:
     def forced(self) -> bool:
         """Whether the last sample failed the gate and was taken in nevertheless."""
         return bool(self.state.ib[k.I_FORCED])
+
+    @property
+    def release_held(self) -> bool:
+        """Whether the release watch raised the last estimate to its floor."""
+        return bool(self.state.ib[k.I_RELEASE_HELD])
 
     def step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         """``UkfEstimator._step`` on this backend: one kernel call."""
@@ -525,6 +551,10 @@ class UkfEstimator(Estimator):
     kiss_watch
         The watch of regulated fills (``hold``, ``seen``); each kiss taken in counts in
         ``stats.kiss_points``.
+    release_held : bool
+        Whether the last estimate was raised to the release watch's floor: after a
+        release, while PS4 shows the piston still retracting but the filter's piston is on
+        its stop (:mod:`~clutch_gateway.gateway.estimators.release_watch`).
     monitor
         The NIS window (``window``, ``bound``, ``clip``, ``samples``, ``total``, ``outliers``).
     mode : Mode
@@ -602,6 +632,11 @@ class UkfEstimator(Estimator):
     def forced(self) -> bool:
         """Whether the last sample failed the gate but was taken in."""
         return self._impl.forced
+
+    @property
+    def release_held(self) -> bool:
+        """Whether the release watch raised the last estimate to its floor (docs/estimators.md)."""
+        return self._impl.release_held
 
     def propagate_sigmas(self, sigmas: NDArray[np.float64], dt: float, current: float) -> NDArray[np.float64]:
         """Process model fx on all sigma points at once (shape (2n + 1, n), filter units)."""

@@ -41,9 +41,10 @@ from clutch_gateway.gateway.estimators.base import (
     Status,
     StepOutput,
 )
-from clutch_gateway.gateway.estimators.kiss_detector import KissStepDetector, KissWatch
+from clutch_gateway.gateway.estimators.kiss_detector import REARM_FRACTION, KissStepDetector, KissWatch
 from clutch_gateway.gateway.estimators.model import ModelEstimator
 from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
+from clutch_gateway.gateway.estimators.release_watch import ReleaseWatch
 from clutch_gateway.gateway.estimators.supervisor import ConsistencySupervisor, Mode
 from clutch_gateway.gateway.estimators.ukf_kernel import ASYMMETRY_TOLERANCE, AT_STOP, merwe_sigmas
 
@@ -141,6 +142,8 @@ class FilterpyBackend:
         As :class:`~clutch_gateway.gateway.estimators.ukf.UkfEstimator` describes them.
     kiss_watch : KissWatch
         The watch of regulated fills.
+    release_watch : ReleaseWatch
+        The floor under the estimate while PS4 shows the piston retracting.
     supervisor : ConsistencySupervisor
         The NIS window, the frozen-PS4 check, the rollback point and the fallback.
     """
@@ -168,6 +171,9 @@ class FilterpyBackend:
             detector, stroke=s.kiss_stroke, watch_from=s.kiss_watch_from, lead=s.kiss_lead,
             gain_max=s.kiss_bounds[1], detection_std=s.kiss_detection_std,
             prior_variance=float(s.P0[_KISS, _KISS]), piston=_PISTON, kiss=_KISS)
+        self.release_watch = ReleaseWatch(
+            s.release_current_off, s.release_current_on, s.release_flow_threshold, s.spring_pressure,
+            REARM_FRACTION * s.kiss_watch_from * s.kiss_stroke, s.release_hold_max)
         self._skips = 0
         self._previous_current: float | None = None
         self.innovation = math.nan
@@ -178,6 +184,11 @@ class FilterpyBackend:
     def mode(self) -> Mode:
         """What the estimator is doing (the supervisor's mode)."""
         return self.supervisor.mode
+
+    @property
+    def release_held(self) -> bool:
+        """Whether the release watch raised the last estimate to its floor."""
+        return self.release_watch.held
 
     def step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         """``UkfEstimator._step`` on this backend."""
@@ -207,7 +218,8 @@ class FilterpyBackend:
             return self._enter_fallback()
         status = self.supervisor.status(flagged)
         reported = math.sqrt(std * std + self._setup.reported_model_variance)
-        return StepOutput(clutch_pressure(f.x) * PA_PER_MPA, reported * PA_PER_MPA, status)
+        pressure = self.release_watch.update(current, z, float(f.x[_PISTON]), clutch_pressure(f.x), dt)
+        return StepOutput(pressure * PA_PER_MPA, reported * PA_PER_MPA, status)
 
     def _filter_step(self, held: float, dt: float, z: float | None) -> bool:
         """Predict with ``held`` over ``dt``, update with ``z`` (MPa) unless None or gated.

@@ -21,7 +21,9 @@ formulas (docs/estimators.md, "Backends"):
   taken in at the step's onset and the ticks since run again;
 * the NIS window, the frozen-PS4 count, the rollback point with its pending ticks, the
   open-loop fallback and the restart;
-* the estimate's projection at the retracted stop (``UkfEstimator._clutch_pressure``).
+* the estimate's projection at the retracted stop (``UkfEstimator._clutch_pressure``) and
+  the release watch's floor under it
+  (:class:`~clutch_gateway.gateway.estimators.release_watch.ReleaseWatch`).
 
 All of an estimator's state, constants and scratch space live in two flat buffers, one
 float64 (:data:`FLOAT_FIELDS`) and one int64 (:data:`INT_FIELDS`), built once by :class:`KernelState`: a numba
@@ -46,6 +48,7 @@ from numpy.typing import NDArray
 
 from clutch_gateway.dbc.kernels import njit
 from clutch_gateway.gateway.estimators.actuator_model import CLUTCH, OUTPUT, _propagate, wide_open_at
+from clutch_gateway.gateway.estimators.release_watch import STROKING
 
 #: Number of filter states: p_p, p_o, x_c, p_c, theta, p_s, xi.
 N = 7
@@ -79,10 +82,11 @@ _FO = _offsets(
     # constants
     "C_SIGMA R GATE FLOOR CONVERGED MAX_TRACE MODEL_VAR FILL_MIN FILL_MAX KISS_MIN KISS_MAX "
     "STROKE WATCH_FROM REARM_BELOW LEAD GAIN_MAX DETECTION_VAR PRIOR_VAR THRESHOLD NIS_BOUND "
-    "NIS_CLIP MODEL_STD REPORT_VAR WM WC QD X0 P0 LOWER UPPER SCALE "
+    "NIS_CLIP MODEL_STD REPORT_VAR RELEASE_OFF RELEASE_ON RELEASE_FLOW RELEASE_MAX SPRING "
+    "WM WC QD X0 P0 LOWER UPPER SCALE "
     # scalar state
     "PREV_CURRENT INNOVATION INNOVATION_VAR HOLD TRUSTED_VAR FALLBACK_VAR NIS_TOTAL REPEAT_LAST "
-    "HEIGHT RISE MISFIT "
+    "HEIGHT RISE MISFIT RELEASE_LEVEL RELEASE_HELD_FOR "
     # vector state and scratch
     "X P TRUSTED MODEL SIG SIGF SIGP XPRIOR PPRIOR GAIN PXZ PARTIALS",
     {"WM": NS, "WC": NS, "QD": N, "X0": N, "P0": N * N, "LOWER": N, "UPPER": N, "SCALE": 4, "X": N,
@@ -92,7 +96,7 @@ _FO = _offsets(
 _IO = _offsets(
     # state
     "HAVE_PREV MODE SKIPS GATED FORCED SEEN NIS_NEXT NIS_SAMPLES NIS_OUTLIERS REPEAT_RUN "
-    "DET_COUNT DET_HEAD REC_COUNT REC_HEAD PEND_COUNT "
+    "DET_COUNT DET_HEAD REC_COUNT REC_HEAD PEND_COUNT RELEASE RELEASE_HELD "
     # counters, in the order of COUNTERS
     "REPAIRS REJECTIONS ALARMS REINITS KISSES "
     # constants and the offsets of the variable parts of the float buffer
@@ -118,6 +122,9 @@ F_STROKE, F_WATCH_FROM, F_REARM_BELOW, F_LEAD, F_GAIN_MAX = (_FO[k] for k in (
 F_DETECTION_VAR, F_PRIOR_VAR, F_THRESHOLD, F_NIS_BOUND, F_NIS_CLIP, F_MODEL_STD = (_FO[k] for k in (
     "DETECTION_VAR", "PRIOR_VAR", "THRESHOLD", "NIS_BOUND", "NIS_CLIP", "MODEL_STD"))
 F_REPORT_VAR = _FO["REPORT_VAR"]
+F_RELEASE_OFF, F_RELEASE_ON, F_RELEASE_FLOW, F_RELEASE_MAX, F_SPRING = (_FO[k] for k in (
+    "RELEASE_OFF", "RELEASE_ON", "RELEASE_FLOW", "RELEASE_MAX", "SPRING"))
+F_RELEASE_LEVEL, F_RELEASE_HELD_FOR = _FO["RELEASE_LEVEL"], _FO["RELEASE_HELD_FOR"]
 F_WM, F_WC, F_QD, F_X0, F_P0, F_LOWER, F_UPPER, F_SCALE = (_FO[k] for k in (
     "WM", "WC", "QD", "X0", "P0", "LOWER", "UPPER", "SCALE"))
 F_PREV_CURRENT, F_INNOVATION, F_INNOVATION_VAR, F_HOLD = (_FO[k] for k in (
@@ -137,6 +144,7 @@ I_NIS_NEXT, I_NIS_SAMPLES, I_NIS_OUTLIERS, I_REPEAT_RUN = (_IO[k] for k in (
     "NIS_NEXT", "NIS_SAMPLES", "NIS_OUTLIERS", "REPEAT_RUN"))
 I_DET_COUNT, I_DET_HEAD, I_REC_COUNT, I_REC_HEAD, I_PEND_COUNT = (_IO[k] for k in (
     "DET_COUNT", "DET_HEAD", "REC_COUNT", "REC_HEAD", "PEND_COUNT"))
+I_RELEASE, I_RELEASE_HELD = (_IO[k] for k in ("RELEASE", "RELEASE_HELD"))
 I_REPAIRS, I_REJECTIONS, I_ALARMS, I_REINITS, I_KISSES = (_IO[k] for k in (
     "REPAIRS", "REJECTIONS", "ALARMS", "REINITS", "KISSES"))
 I_MAX_SKIPS, I_FROZEN_LIMIT, I_NIS_WINDOW, I_MAX_PENDING, I_FIT, I_STEP = (_IO[k] for k in (
@@ -836,14 +844,38 @@ def ukf_step(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: 
         if flagged < 0:
             out = _reinitialise(fb, ib)
         else:
-            out = _judge(fb, ib, held, dt, sampled, frozen, flagged != 0)
+            out = _judge(fb, ib, held, dt, current, z, sampled, frozen, flagged != 0)
     after = ib[I_REPAIRS] + ib[I_REJECTIONS] + ib[I_ALARMS] + ib[I_REINITS] + ib[I_KISSES]
     return out[0], out[1], out[2], out[3], after != before
 
 
 @njit(cache=True)
-def _judge(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt: float, sampled: bool,
-           frozen: bool, flagged: bool) -> tuple[float, float, int, bool]:
+def _release_floor(fb: NDArray[np.float64], ib: NDArray[np.int64], current: float, z: float, sampled: bool,
+                   piston: float, pressure: float, dt: float) -> float:
+    """``ReleaseWatch.update``: the estimate to send (MPa) for the filter's ``pressure``."""
+    if current >= fb[F_RELEASE_ON]:
+        ib[I_RELEASE] = 0
+    elif current < fb[F_RELEASE_OFF] and piston > fb[F_REARM_BELOW] and ib[I_RELEASE] == 0:
+        ib[I_RELEASE] = 1
+        fb[F_RELEASE_LEVEL] = fb[F_SPRING]
+        fb[F_RELEASE_HELD_FOR] = 0.0
+    ib[I_RELEASE_HELD] = 0
+    if ib[I_RELEASE] == 0:
+        return pressure
+    if (sampled and z <= fb[F_RELEASE_FLOW]) or fb[F_RELEASE_HELD_FOR] > fb[F_RELEASE_MAX]:
+        ib[I_RELEASE] = 0
+        return pressure
+    if piston > STROKING:
+        fb[F_RELEASE_LEVEL] = min(pressure, fb[F_SPRING])
+        return pressure
+    fb[F_RELEASE_HELD_FOR] += dt
+    ib[I_RELEASE_HELD] = int(pressure < fb[F_RELEASE_LEVEL])
+    return max(pressure, float(fb[F_RELEASE_LEVEL]))
+
+
+@njit(cache=True)
+def _judge(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt: float, current: float, z: float,
+           sampled: bool, frozen: bool, flagged: bool) -> tuple[float, float, int, bool]:
     """The end of a filter tick: divergence, convergence, the supervisor's watch, status, estimate."""
     x = fb[F_X:F_X + N]
     trace = 0.0
@@ -888,6 +920,7 @@ def _judge(fb: NDArray[np.float64], ib: NDArray[np.int64], held: float, dt: floa
     pressure = x[CLUTCH]
     if x[_PISTON] <= AT_STOP:
         pressure = min(x[CLUTCH], x[OUTPUT])
+    pressure = _release_floor(fb, ib, current, z, sampled, x[_PISTON], pressure, dt)
     return pressure * _PA_PER_MPA, math.sqrt(std * std + fb[F_REPORT_VAR]) * _PA_PER_MPA, status, False
 
 

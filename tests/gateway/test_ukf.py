@@ -226,7 +226,8 @@ def test_the_estimate_at_the_retracted_stop_is_never_above_the_output_pressure(
     for tk, c, z, truth in zip(t, cur, ps4, ps3, strict=True):
         out = est.step(inputs(float(c), float(z)), 1.0 + float(tk))
         x = est.filter.x
-        if est.mode is Mode.FILTER and x[2] <= 1e-4:
+        # Unless the release watch holds the floor: PS4 says that the rig's piston still retracts.
+        if est.mode is Mode.FILTER and x[2] <= 1e-4 and not est.release_held:
             assert out.pressure <= x[1] * 1e6
         if 1.0 <= tk < 1.02:
             onset.append(abs(out.pressure - truth) / 1e6)

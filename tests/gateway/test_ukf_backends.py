@@ -4,11 +4,11 @@ Each log is recorded from the rig as ``clutch-plant record`` writes it (every sh
 scenario, and runs with the PS4 faults of docs/faults.md) and replayed through the
 gateway's core with both clutches on a twin estimator: one ``ukf`` of each backend, fed
 the very inputs and interval the core hands the twin. Every tick, both must take the same
-decisions (status, source, gated, forced, mode, and the counts of repairs, rejections,
-alarms, re-initialisations and kiss points) and give estimates within 1e-6 MPa (pressure
-and std). The faulted runs (clutch A's PS4; clutch B on the open-loop model there) are chosen to
-exercise every decision, and the test checks that they did, so that it cannot pass on runs
-in which nothing happens.
+decisions (status, source, gated, forced, mode, the release watch's floor, and the counts
+of repairs, rejections, alarms, re-initialisations and kiss points) and give estimates
+within 1e-6 MPa (pressure and std). The faulted runs (clutch A's PS4; clutch B on the
+open-loop model there) are chosen to exercise every decision, and the test checks that they
+did, so that it cannot pass on runs in which nothing happens.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class Twin(Estimator):
     def _decisions(self, est: UkfEstimator, out: StepOutput) -> tuple[object, ...]:
         counts = tuple(getattr(est.stats, name) for name in _COUNTS)
         return (out.status, out.source, est.gated, est.forced, est.mode, est.kiss_watch.hold,
-                *counts)
+                est.release_held, *counts)
 
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:
         a = self.compiled._step(inputs, dt)
@@ -107,6 +107,7 @@ class Twin(Estimator):
         t.decisions["recovering"] += int(self.compiled.mode is Mode.RECOVERING)
         t.decisions["settling"] += int(self.compiled.mode is Mode.SETTLING)
         t.decisions["source model"] += int(a.source is Source.MODEL)
+        t.decisions["release held"] += int(self.compiled.release_held)
         return a
 
     def counts(self) -> dict[str, int]:
@@ -161,6 +162,9 @@ def test_the_backends_agree_on_every_shipped_scenario(tmp_path: Path, scenario: 
     clutches, duration = _SHIPPED[scenario], _DURATION.get(scenario)
     tally, counts = _twin_run(tmp_path, scenario, clutches=clutches, duration=duration)
     _assert_agree(tally)
+    if scenario == "shift-1-2":
+        # Clutch A's release after the upshift: the model's piston reaches its stop first.
+        assert tally.decisions["release held"] > 0, tally.decisions
     print(f"{scenario}: {tally.ticks} ticks, largest difference {tally.largest:.2e} Pa, {counts}")
 
 
