@@ -16,7 +16,7 @@ Prints:
 
 Run::
 
-    .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR] [--backends-only]
+    .venv/bin/python benchmarks/bench_ukf.py [--seeds 3] [--out DIR] [--backends-only] [--ideal]
 
 The logs are read back with python-can's ``LogReader`` and decoded with cantools, one
 estimator step per 1 ms tick, as the gateway's replay would.
@@ -48,6 +48,7 @@ from clutch_gateway.gateway.estimators.base import (
 )
 from clutch_gateway.gateway.estimators.model import ModelEstimator
 from clutch_gateway.gateway.estimators.ukf import Mode, UkfEstimator, measure
+from clutch_gateway.plant.effects import ALL_EFFECTS, IDEAL
 from clutch_gateway.plant.recorder import record_scenario
 
 #: Settling window left out of the metrics, s (the issue's "after 0.2 s").
@@ -65,9 +66,9 @@ class ClutchLog:
     ps3: np.ndarray
 
 
-def record_log(scenario: str, path: Path, *, mismatch: float, seed: int) -> Path:
-    """Record ``scenario`` to ``path`` as ``clutch-plant record --mismatch M --seed S`` does."""
-    record_scenario(scenario, path, seed=seed, mismatch=mismatch)
+def record_log(scenario: str, path: Path, *, mismatch: float, seed: int, ideal: bool = False) -> Path:
+    """Record ``scenario`` to ``path`` as ``clutch-plant record --mismatch M --seed S [--ideal]`` does."""
+    record_scenario(scenario, path, seed=seed, mismatch=mismatch, effects=IDEAL if ideal else ALL_EFFECTS)
     return path
 
 
@@ -237,10 +238,13 @@ def bench_cost(repeat: int = 2000) -> None:
     print(f"  the same in its open-loop fallback: {t_fallback * 1e6:6.1f} us  (frozen PS4)")
 
 
-def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Path) -> None:
+def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Path, *,
+                   ideal: bool = False) -> None:
     """Print the accuracy table (MPa, after SETTLE) over scenarios, mismatches and seeds."""
     config = EstimatorContext()
-    print(f"\nAccuracy against PS3, clutch A, after {SETTLE} s (MPa); RMS / max; ratio = RMS ukf / RMS model")
+    rig = "ideal" if ideal else "default"
+    print(f"\nAccuracy against PS3, clutch A, after {SETTLE} s (MPa), {rig} rig; RMS / max; "
+          "ratio = RMS ukf / RMS model")
     print(
         f"{'scenario':8s} {'mism':>5s} {'seed':>4s} | {'ukf rms':>8s} {'ukf max':>8s} | "
         f"{'model rms':>9s} {'model max':>9s} | {'PS4 rms':>8s} {'PS4 max':>8s} | {'ratio':>5s}"
@@ -248,9 +252,8 @@ def bench_accuracy(seeds: Sequence[int], mismatches: Sequence[float], outdir: Pa
     for scenario in ("step", "sine"):
         for mismatch in mismatches:
             for seed in seeds:
-                path = record_log(
-                    scenario, outdir / f"{scenario}_{mismatch:g}_{seed}.log", mismatch=mismatch, seed=seed
-                )
+                path = record_log(scenario, outdir / f"{scenario}_{mismatch:g}_{seed}.log", mismatch=mismatch,
+                                  seed=seed, ideal=ideal)
                 log = read_log(path, "A")
                 u_rms, u_max = errors(run_estimator(UkfEstimator("A", 1000.0, config), log), log)
                 m_rms, m_max = errors(run_estimator(ModelEstimator("A", 1000.0, config), log), log)
@@ -270,6 +273,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--no-cost", action="store_true", help="skip the timing")
     parser.add_argument("--backends-only", action="store_true",
                         help="only the per-backend cost of Estimator.step")
+    parser.add_argument("--ideal", action="store_true",
+                        help="the accuracy on the ideal rig (clutch-plant record --ideal), not the default")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         outdir = args.out or Path(tmp)
@@ -279,7 +284,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             if args.backends_only:
                 return
             bench_cost()
-        bench_accuracy(range(args.seeds), args.mismatch, outdir)
+        bench_accuracy(range(args.seeds), args.mismatch, outdir, ideal=args.ideal)
 
 
 if __name__ == "__main__":

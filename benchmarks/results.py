@@ -885,8 +885,8 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
     PaperRow("UKF [A]", "estimation error in the step test, nominal condition", "below 0.1 MPa", "accuracy",
              _bound("accuracy", "ukf_max/step/nominal", 0.1),
              "the default rig's valve (driver dead time, hysteresis, friction, leakage, rippling line) "
-             "is not in the TCU's reduced model; on the ideal rig the same seeds stay under 0.1 MPa "
-             "(docs/rig-realism.md)"),
+             "is not in the TCU's reduced model; the excess is a few ticks at the kiss; on the ideal rig "
+             "the same seeds stay under 0.1 MPa (docs/rig-realism.md, benchmarks/ukf_excess.py)"),
     PaperRow("UKF [A]", "estimation error in the sine test, nominal condition", "below 0.1 MPa", "accuracy",
              _bound("accuracy", "ukf_max/sine/nominal", 0.1),
              "the sine's slow fills are regulated, and their kiss must be seen as a step in PS4 under the "
@@ -896,7 +896,8 @@ PAPER_ROWS: tuple[PaperRow, ...] = (
              "below 0.1 MPa", "accuracy", _bound("accuracy", "ukf_max/warm-up bands/nominal", 0.1),
              "the TCU's calibration is identified at 40 °C; viscosity, leakage, coil resistance and "
              "clutch friction move with the oil (docs/rig-realism.md); the excess is a few ticks at "
-             "kisses and at the ends of releases (benchmarks/ukf_excess.py, docs/estimators.md)"),
+             "kisses, which PS4 shows only some ms after they happen (benchmarks/ukf_excess.py, "
+             "docs/estimators.md)"),
     PaperRow("UKF [A]", "estimation error while tracking the engage-disengage trajectory (Fig. 12)",
              "below 0.1 MPa", "tracking", _bound("tracking", "estimate_max", 0.1),
              "the fill and the release on the default rig, whose dead time and hysteresis the TCU's "
@@ -942,7 +943,7 @@ def papers_table(values: Mapping[str, Mapping[str, Any]]) -> str:
         "means over the seeds; the inertia phase is the one the rig's speeds show (`inertia (speeds)`). "
         "[A] the UKF paper, [B] the ISS paper (`docs/models.md` §1.1).",
         "",
-        "| paper | what | theirs | ours | where ours falls short, and why |",
+        "| paper | what | theirs | ours | verdict, and why ours fails where it does |",
         "|---|---|---|---|---|",
     ]
     for row in PAPER_ROWS:
@@ -953,7 +954,7 @@ def papers_table(values: Mapping[str, Mapping[str, Any]]) -> str:
             verdict = "not measured"
         else:
             ours, short = got
-            verdict = f"**short**: {row.why}" if short else "meets it"
+            verdict = f"**fails**: {row.why}" if short else "meets it"
         out.append(f"| {row.paper} | {row.claim} | {row.theirs} | {ours} | {verdict} |")
     return "\n".join(out) + "\n"
 

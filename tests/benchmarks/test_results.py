@@ -57,9 +57,9 @@ def test_the_results_command_makes_every_product_at_its_quick_setting(tmp_path: 
     step = max(r["peak"] for r in rows if r["estimator"] == "ukf" and r["scenario"] == "step"
                and r["condition"] == "nominal" and r["window"] == "phase" and r["ticks"])
     step_line = next(line for line in lines if "step test" in line)
-    assert ("**short**" in step_line) == (step > 0.1), step_line
+    assert ("**fails**" in step_line) == (step > 0.1), step_line
     measured = [line for line in lines if "sine" not in line and "30-90 °C" not in line]
-    assert all("meets it" in line or "**short**" in line for line in measured), measured
+    assert all("meets it" in line or "**fails**" in line for line in measured), measured
     # Each benchmark ran to its end, and the table found every figure it looks for.
     performance = page.split("### Performance", 1)[1]
     assert performance.count("#### ") == len(results.PERFORMANCE) and "(exit " not in performance
@@ -103,7 +103,7 @@ def test_whether_ours_falls_short_is_computed_from_the_numbers(results: ModuleTy
         table = results.papers_table(values)
         return next(line for line in table.splitlines() if "step test" in line)
 
-    assert "meets it" in verdict(0.099) and "**short**" in verdict(0.101)
+    assert "meets it" in verdict(0.099) and "**fails**" in verdict(0.101)
     empty = results.papers_table({}).splitlines()
     assert "not measured" in next(line for line in empty if "step test" in line)
 
