@@ -1,4 +1,4 @@
-"""Release watch: the clutch pressure held at the return spring's while PS4 shows the retraction (UKF).
+"""Release watch: a floor under the UKF's estimate while PS4 shows the piston retracting.
 
 When the solenoid current falls through its dead band the valve vents the clutch, and the
 return spring pushes the piston back to its stop. While it moves the chamber stays near
@@ -13,7 +13,7 @@ UKF's sigma points are clamped on the stop, its piston std collapses and it cann
 the piston back: p_c, and the estimate, drop to zero while the rig's chamber is still at
 the spring's 0.1 MPa (docs/estimators.md, "Release watch"). PS4 tells the difference:
 while it stays above ``flow_threshold`` the piston is still retracting, whatever the
-model's says.
+model's piston does.
 
 So once the current is below the dead band with the piston stroked, the watch keeps the
 last estimate the filter made while its piston was still off its stop (at most the nominal

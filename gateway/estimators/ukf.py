@@ -162,8 +162,7 @@ class UkfSetup:
     release_current_off, release_current_on, release_flow_threshold, release_hold_max, spring_pressure : float
         The release watch's current below which the valve vents and at which it feeds
         again (A), the PS4 at which the retraction has ended (MPa), the longest it holds its
-        floor (s), and the nominal
-        return spring's preload over the piston area (MPa)
+        floor (s), and the nominal return spring's preload over the piston area (MPa)
         (:mod:`~clutch_gateway.gateway.estimators.release_watch`).
     """
 
@@ -417,9 +416,8 @@ class CompiledBackend:
             "NIS_BOUND": chi2_quantile(s.nis_confidence, s.nis_window),
             "NIS_CLIP": chi2_quantile(s.nis_confidence, 1), "MODEL_STD": ModelEstimator.model_std,
             "REPORT_VAR": s.reported_model_variance, "RELEASE_OFF": s.release_current_off,
-            "RELEASE_ON": s.release_current_on,
-            "RELEASE_FLOW": s.release_flow_threshold, "RELEASE_MAX": s.release_hold_max,
-            "SPRING": s.spring_pressure,
+            "RELEASE_ON": s.release_current_on, "RELEASE_FLOW": s.release_flow_threshold,
+            "RELEASE_MAX": s.release_hold_max, "SPRING": s.spring_pressure,
             "RELEASE_LEVEL": s.spring_pressure,
         }
         for name, value in scalars.items():
@@ -505,8 +503,10 @@ class UkfEstimator(Estimator):
     Each tick predicts over ``dt`` with the previous tick's current (the rig applies a
     command over the millisecond after it reports it) and updates with this tick's PS4.
     The estimate is p_c (at the retracted piston stop at most p_o:
-    :func:`~clutch_gateway.gateway.estimators.ukf_filterpy.clutch_pressure`) with std
-    sqrt(P_cc), both in Pa.
+    :func:`~clutch_gateway.gateway.estimators.ukf_filterpy.clutch_pressure`; after a
+    release, while PS4 shows the piston still retracting, at least the release watch's
+    floor: :mod:`~clutch_gateway.gateway.estimators.release_watch`) with std sqrt(P_cc),
+    both in Pa.
 
     The filter watches its own innovations (docs/estimators.md, "Faults"): a single
     PS4 sample far outside the prediction is gated (not used, counted in
