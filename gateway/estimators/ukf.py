@@ -201,6 +201,15 @@ class UkfSetup:
     release_hold_max: float
     spring_pressure: float
 
+    @property
+    def rearm_below(self) -> float:
+        """Piston position (mm) below which a piston is back from its fill.
+
+        The kiss watch re-arms there, and the release watch watches only a release from
+        beyond it: ``REARM_FRACTION`` of the stroke from which a fill is watched.
+        """
+        return REARM_FRACTION * (self.kiss_watch_from * self.kiss_stroke)
+
     @classmethod
     def from_tuning(cls, t: ParameterSet, actuator: ParameterSet, rate_hz: float,
                     context: EstimatorContext) -> UkfSetup:
@@ -410,7 +419,7 @@ class CompiledBackend:
             "FILL_MIN": s.fill_bounds[0], "FILL_MAX": s.fill_bounds[1], "KISS_MIN": s.kiss_bounds[0],
             "KISS_MAX": s.kiss_bounds[1], "STROKE": s.kiss_stroke,
             "WATCH_FROM": s.kiss_watch_from * s.kiss_stroke,
-            "REARM_BELOW": REARM_FRACTION * (s.kiss_watch_from * s.kiss_stroke), "LEAD": s.kiss_lead,
+            "REARM_BELOW": s.rearm_below, "LEAD": s.kiss_lead,
             "GAIN_MAX": s.kiss_bounds[1], "DETECTION_VAR": s.kiss_detection_std**2,
             "PRIOR_VAR": float(s.P0[_KISS, _KISS]), "THRESHOLD": s.kiss_threshold,
             "NIS_BOUND": chi2_quantile(s.nis_confidence, s.nis_window),

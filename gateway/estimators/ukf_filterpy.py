@@ -41,7 +41,7 @@ from clutch_gateway.gateway.estimators.base import (
     Status,
     StepOutput,
 )
-from clutch_gateway.gateway.estimators.kiss_detector import REARM_FRACTION, KissStepDetector, KissWatch
+from clutch_gateway.gateway.estimators.kiss_detector import KissStepDetector, KissWatch
 from clutch_gateway.gateway.estimators.model import ModelEstimator
 from clutch_gateway.gateway.estimators.monitor import NisMonitor, RepeatCounter
 from clutch_gateway.gateway.estimators.release_watch import ReleaseWatch
@@ -173,7 +173,7 @@ class FilterpyBackend:
             prior_variance=float(s.P0[_KISS, _KISS]), piston=_PISTON, kiss=_KISS)
         self.release_watch = ReleaseWatch(
             s.release_current_off, s.release_current_on, s.release_flow_threshold, s.spring_pressure,
-            REARM_FRACTION * s.kiss_watch_from * s.kiss_stroke, s.release_hold_max)
+            s.rearm_below, s.release_hold_max)
         self._skips = 0
         self._previous_current: float | None = None
         self.innovation = math.nan
