@@ -11,6 +11,10 @@ written at that first timestamp; the floor never moves); a frame without a chann
 on ``vcan0``, a channel of digits is written ``can<N>``; an error frame is ID
 ``20000080`` with no direction; a remote frame is ``id#R`` (no DLC); CAN FD is
 ``id##<flags>data``; every other line ends with ``R`` (received) or ``T`` (sent).
+
+A frame read from a candump log can carry its own line (:class:`CandumpLine`): when
+the reader knows the line is the one these rules give back, a replay's output takes
+it as it is instead of formatting the frame again.
 """
 
 from __future__ import annotations
@@ -32,6 +36,20 @@ _ERROR_ID = f"{CAN_ERR_FLAG | CAN_ERR_BUSERROR:08X}"
 
 #: python-can's channel of a frame that has none.
 DEFAULT_CHANNEL = "vcan0"
+
+
+class CandumpLine(can.Message):
+    """A frame read from a candump log, with its record when writing the frame gives that record back.
+
+    Attributes
+    ----------
+    line : str or None
+        The record, newline included, byte for byte what :class:`CandumpWriter` writes of
+        this frame when it is stamped at or after the writer's floor; None when the reader
+        could not tell (the writer then formats the frame).
+    """
+
+    __slots__ = ("line",)
 
 
 def _channel_field(channel: object) -> str:
@@ -99,6 +117,9 @@ class CandumpWriter:
     def on_messages(self, messages: Sequence[can.Message]) -> None:
         """Format each of ``messages`` as :meth:`on_message_received` does, the common frame inline.
 
+        A :class:`CandumpLine` with its ``line``, stamped at or after the floor, is written
+        as that line (the same bytes, not formatted again).
+
         Raises
         ------
         OSError
@@ -112,6 +133,10 @@ class CandumpWriter:
         lines = self._lines
         channels = self._channels
         for msg in messages:
+            # A replay's input frames: their own lines, unless the floor restamps them.
+            if type(msg) is CandumpLine and (line := msg.line) is not None and msg.timestamp >= floor:
+                lines.append(line)
+                continue
             if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
                 self.on_message_received(msg)
                 continue

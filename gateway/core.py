@@ -49,7 +49,7 @@ from clutch_gateway.gateway.estimators.base import (
     Status,
 )
 from clutch_gateway.gateway.estimators.registry import Registry, default_registry
-from clutch_gateway.gateway.inputs import TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor
+from clutch_gateway.gateway.inputs import TIME_TOLERANCE, FrameKind, InputCounts, InputMonitor, Prechecked
 
 #: Name of the estimate message of each clutch.
 ESTIMATE_MESSAGES: Mapping[str, str] = {c: f"TCU_Estimate{c}" for c in CLUTCHES}
@@ -215,9 +215,10 @@ class GatewayCore:
                     f"{list(COMMAND_SIGNALS)}"
                 )
 
-    def on_frame(self, msg: can.Message, now: float) -> FrameKind:
-        """Feed one received frame, received at ``now`` (s), to the input checks."""
-        return self.inputs.on_frame(msg, now)
+    def on_frame(self, msg: can.Message, now: float, checked: Prechecked | None = None) -> FrameKind:
+        """Feed one received frame, received at ``now`` (s), to the input checks
+        (``checked``: :meth:`InputMonitor.precheck`'s of it, if computed)."""
+        return self.inputs.on_frame(msg, now, checked)
 
     @property
     def range_clamps(self) -> int:

@@ -56,9 +56,13 @@ class E2EReceiver:
 
     def check(self, payload: bytes | bytearray) -> E2EStatus:
         """Classify ``payload`` and, if its CRC holds, take its counter as the last one."""
-        # crc_ok and counter_of, inlined: this runs on every received frame.
+        # crc_ok, inlined: this runs on every received frame.
         if len(payload) < 2 or profile2_crc(payload, self.data_id) != payload[0]:
             return _WRONG_CRC
+        return self.check_counter(payload)
+
+    def check_counter(self, payload: bytes | bytearray) -> E2EStatus:
+        """:meth:`check` of a payload whose CRC is known to hold: its counter alone."""
         counter = payload[1] & 0x0F
         last, self.last_counter = self.last_counter, counter
         if last is None:

@@ -38,9 +38,11 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 import can
+import numpy as np
 from cantools.database.can import Database
 
 from clutch_gateway.dbc.codec import MessageCodec
+from clutch_gateway.dbc.e2e import profile2_crc_block
 from clutch_gateway.dbc.units import PA_PER_MPA, RAD_S_PER_RPM
 from clutch_gateway.gateway.e2e import E2EReceiver, E2EStatus
 from clutch_gateway.gateway.estimators.base import CLUTCHES, ClutchInputs, InputState, Measurement
@@ -94,6 +96,9 @@ _NAN = math.nan
 _REJECTED = FrameKind.REJECTED
 #: Builds a named tuple from a tuple of its fields: what its constructor does, without the call.
 _new = tuple.__new__
+
+#: :meth:`InputMonitor.precheck`'s of one frame: whether its CRC holds, and its values (SI).
+Prechecked = tuple[bool, list[float]]
 
 
 class _Unpacker:
@@ -216,8 +221,55 @@ class InputMonitor:
         #: Time of the hold in ``_held``; NaN when a frame may have changed it since.
         self._held_at = math.nan
 
-    def on_frame(self, msg: can.Message, now: float) -> FrameKind:
-        """Check one received frame and, if it passes, take its values as the latest."""
+    def precheck(self, msgs: Sequence[can.Message]) -> list[Prechecked | None]:
+        """What :meth:`on_frame` would compute of each of ``msgs`` from its payload alone, for all at once.
+
+        A replay knows its frames ahead: the CRC of every rig frame and the values it
+        would give are computed here per message, over arrays (the CRC table-driven, the
+        decoding the same shift, mask and two roundings as :meth:`on_frame`'s, so the
+        same floats), and handed to :meth:`on_frame` with each frame. What depends on the
+        frames before (the counter, the timeouts, the counts) is still judged there, frame
+        by frame in order: the state after each frame is the one :meth:`on_frame` alone
+        gives.
+
+        Returns
+        -------
+        list
+            Per frame, ``(crc_ok, values)``, or None for a frame that is not a rig
+            message's data frame of its length (:meth:`on_frame` then checks it whole).
+        """
+        out: list[Prechecked | None] = [None] * len(msgs)
+        ids = np.fromiter((m.arbitration_id for m in msgs), dtype=np.int64, count=len(msgs))
+        for st in self._polled:
+            mine = [
+                i
+                for i in np.flatnonzero(ids == st.frame_id).tolist()
+                if not ((m := msgs[i]).is_error_frame or m.is_remote_frame or m.is_fd or m.is_extended_id)
+                and len(m.data) == st.length
+            ]
+            if not mine:
+                continue
+            payloads = np.frombuffer(b"".join([msgs[i].data for i in mine]), dtype=np.uint8)
+            payloads = payloads.reshape(len(mine), st.length)
+            crc_ok = (profile2_crc_block(payloads, st.receiver.data_id) == payloads[:, 0]).tolist()
+            padded = np.zeros((len(mine), 8), dtype=np.uint8)
+            padded[:, : st.length] = payloads
+            word = padded.view("<u8")[:, 0]
+            columns = [
+                (((word >> np.uint64(start)) & np.uint64(mask)).astype(np.float64) * scale + offset) * factor
+                for start, mask, scale, offset, factor in st.unpacker.layout
+            ]
+            values = np.column_stack(columns).tolist()
+            for i, ok, v in zip(mine, crc_ok, values, strict=True):
+                out[i] = (ok, v)
+        return out
+
+    def on_frame(self, msg: can.Message, now: float, checked: Prechecked | None = None) -> FrameKind:
+        """Check one received frame and, if it passes, take its values as the latest.
+
+        ``checked`` is :meth:`precheck`'s of this frame, if it was computed: the CRC's
+        verdict and the values, which are then not computed again.
+        """
         if msg.is_error_frame or msg.is_remote_frame or msg.is_fd or msg.is_extended_id:
             return self._other(msg)
         st = self._by_id.get(msg.arbitration_id)
@@ -234,7 +286,12 @@ class InputMonitor:
         if len(data) != st.length:
             st.malformed += 1
             return _REJECTED
-        status = st.receiver.check(data)
+        if checked is None:
+            status = st.receiver.check(data)
+        elif checked[0]:
+            status = st.receiver.check_counter(data)
+        else:
+            status = _WRONG_CRC
         # Identity tests, the common case first: an enum member hashes in Python.
         if status is not _E2E_OK and status is not _E2E_INITIAL and status is not _E2E_OK_SOME_LOST:
             if status is _WRONG_CRC:
@@ -245,11 +302,14 @@ class InputMonitor:
             return _REJECTED
         if st.counter_score:
             st.counter_score -= 1
-        word = int.from_bytes(data, "little")
-        st.values = [
-            (((word >> start) & mask) * scale + offset) * factor
-            for start, mask, scale, offset, factor in st.unpacker.layout
-        ]
+        if checked is None:
+            word = int.from_bytes(data, "little")
+            st.values = [
+                (((word >> start) & mask) * scale + offset) * factor
+                for start, mask, scale, offset, factor in st.unpacker.layout
+            ]
+        else:
+            st.values = checked[1]
         st.last_accepted = now
         st.timed_out = False
         st.accepted += 1

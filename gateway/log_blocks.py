@@ -11,6 +11,14 @@ becomes frames directly, each the very :class:`can.Message` python-can builds fr
 that line (same fields, same types: ``channel`` an ``int`` for a channel of digits,
 ``data`` a ``bytearray``, error frames with python-can's defaults).
 
+The common frame (a standard ID's classic data frame) comes as a
+:class:`~clutch_gateway.dbc.candump.CandumpLine`, that message with its line when the
+line is the one python-can's writer would give back: a timestamp of exactly six
+decimals that a float holds to the µs (at most ten digits before the point, ten only
+up to 1999999999, no leading zero), upper-case hex, a channel that is not a number
+(python-can writes those ``can<N>``) and a direction ``R`` or ``T``. A replay then
+writes the input frames' own lines.
+
 Any other block goes line by line: each is checked as before (``check``: a record cut
 off, a line that is not a candump record, each a :class:`~clutch_gateway.gateway.errors.LogError`
 naming its line or, with ``skip_bad``, a count), a plain record is built as above, and
@@ -33,6 +41,7 @@ from typing import IO, cast
 import can
 from can.io.canutils import CAN_ERR_BUSERROR, CAN_ERR_FLAG, CANFD_BRS, CANFD_ESI
 
+from clutch_gateway.dbc.candump import CandumpLine
 from clutch_gateway.gateway.errors import LogError
 
 #: Lines read and matched at once: about 150 kB of a rig log, a few ms of work.
@@ -52,9 +61,10 @@ _ID_MASK = 0x1FFFFFFF
 _Row = tuple[str, str, str, str, str, str, str, str]
 
 
-def _channel(name: str) -> int | str:
-    # python-can's rule: a channel of digits is a number.
-    return int(name) if name.isdigit() else name
+def _channel(name: str) -> tuple[int | str, bool]:
+    """The message's channel of ``name``, and whether a candump writer writes it as ``name``."""
+    # python-can's rule: a channel of digits is a number (written back as can<N>).
+    return (int(name), False) if name.isdigit() else (name, True)
 
 
 def _rare_frame(row: _Row, channel: int | str) -> can.Message:
@@ -117,31 +127,47 @@ class CandumpBlocks:
         self.bad = 0
         #: The file itself failed (a corrupt gzip stream): no line after it can be read.
         self.broken = False
-        self._rows: Iterator[_Row] = iter(())
+        self._rows: Iterator[tuple[_Row, str]] = iter(())
         self._lines: Iterator[str] = iter(())
         self._read_error: Exception | None = None
-        self._channels: dict[str, int | str] = {}
+        #: Channel name -> the message's channel, and whether the writer writes it as the name.
+        self._channels: dict[str, tuple[int | str, bool]] = {}
 
     def __iter__(self) -> Iterator[can.Message]:
-        message = can.Message
+        message = CandumpLine
         fromhex = bytearray.fromhex
         channels = self._channels
         while True:
             # Shared iterators: a generator abandoned at an exception leaves them where it was.
-            for row in self._rows:
+            for row, line in self._rows:
                 self.lineno += 1
                 stamp, name, ident, fd_flags, _, remote, data, direction = row
-                channel = channels.get(name)
-                if channel is None:
-                    channel = channels[name] = _channel(name)
+                known = channels.get(name)
+                if known is None:
+                    known = channels[name] = _channel(name)
+                channel, named = known
                 if fd_flags or remote or len(ident) > 3:
                     yield _rare_frame(row, channel)
                 else:
                     # The common frame inline: a standard ID is never an error frame.
-                    yield message(
+                    msg = message(
                         float(stamp), int(ident, 16), False, False, False, channel, len(data) // 2,
                         fromhex(data), False, direction not in ("T", "t"),
                     )  # fmt: skip
+                    # The module docstring's rules for a line the writer gives back.
+                    n = len(stamp)
+                    msg.line = (
+                        line
+                        if named
+                        and (direction == "R" or direction == "T")
+                        and stamp[-7:-6] == "."
+                        and (n <= 16 or (n == 17 and stamp[0] == "1"))
+                        and (stamp[0] != "0" or n == 8)
+                        and ident == ident.upper()
+                        and data == data.upper()
+                        else None
+                    )
+                    yield msg
             for line in self._lines:
                 self.lineno += 1
                 msg = self._line(line)
@@ -165,9 +191,10 @@ class CandumpBlocks:
         return next(iter(can.CanutilsLogReader(file=io.StringIO(line))), None)
 
     def _frame(self, row: _Row) -> can.Message:
-        channel = self._channels.get(row[1])
-        if channel is None:
-            channel = self._channels[row[1]] = _channel(row[1])
+        known = self._channels.get(row[1])
+        if known is None:
+            known = self._channels[row[1]] = _channel(row[1])
+        channel = known[0]
         if row[3] or row[5] or len(row[2]) > 3:
             return _rare_frame(row, channel)
         return can.Message(
@@ -191,7 +218,7 @@ class CandumpBlocks:
         # One match per line at most, so as many matches as lines means every line is plain;
         # the file's last line must also be whole (a cut-off record is a bad one).
         if len(rows) == len(lines) and lines[-1].endswith("\n"):
-            self._rows = iter(rows)
+            self._rows = iter(zip(rows, lines, strict=True))
         else:
             self._lines = iter(lines)
         return True

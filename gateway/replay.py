@@ -12,6 +12,14 @@ have sent them (the first frame's timestamp plus the tick's time), in any format
 python-can writes (by suffix; candump ``.log`` files in blocks, byte for byte as
 python-can writes them: :mod:`clutch_gateway.dbc.candump`).
 
+The frames are read :data:`PRECHECK_FRAMES` at a time, and what the input checks compute
+of each payload alone (its CRC, its values) is computed for all of them at once
+(:meth:`~clutch_gateway.gateway.inputs.InputMonitor.precheck`); the frames then go to the
+core one by one, between the ticks, as before, and the core's state after each is the
+one the live loop's frame-by-frame checks give. A candump input's frames written to a
+candump output are their own lines when python-can would write them back so
+(:class:`~clutch_gateway.dbc.candump.CandumpLine`).
+
 Frames the DBC does not know, error, remote and CAN FD frames are counted and passed
 through. A record python-can cannot read, a line that is malformed or cut off, a
 timestamp that is not a time or comes more than :data:`MAX_GAP` after the frames
@@ -33,7 +41,7 @@ from __future__ import annotations
 import threading
 import time
 from array import array
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -54,6 +62,30 @@ from clutch_gateway.gateway.logs import MAX_GAP, LogFrames
 
 #: Input frames between two calls of ``replay``'s progress callback (about 0.2 s of rig log).
 PROGRESS_FRAMES = 1024
+
+#: Input frames read ahead and prechecked together (:meth:`InputMonitor.precheck`).
+PRECHECK_FRAMES = 1024
+
+
+def _chunks(
+    pairs: Iterator[tuple[int, can.Message]], size: int
+) -> Iterator[list[tuple[int, can.Message]]]:
+    """``pairs`` in lists of ``size``; at a :class:`LogError`, the frames read before it first."""
+    chunk: list[tuple[int, can.Message]] = []
+    try:
+        for pair in pairs:
+            chunk.append(pair)
+            if len(chunk) == size:
+                yield chunk
+                chunk = []
+    except LogError as err:
+        error: LogError | None = err
+    else:
+        error = None
+    if chunk:
+        yield chunk
+    if error is not None:
+        raise error
 
 
 @dataclass(frozen=True)
@@ -340,23 +372,28 @@ def replay(
             k += 1
             next_tick_ns = k * tick_num // tick_den
 
+    precheck = core.inputs.precheck
     interrupted = False
     try:
-        for t_ns, msg in frames.timed():
-            if stop is not None and stop.is_set():
-                interrupted = True
+        for chunk in _chunks(frames.timed(), PRECHECK_FRAMES):
+            checks = precheck([msg for _, msg in chunk])
+            for (t_ns, msg), checked in zip(chunk, checks, strict=True):
+                if stop is not None and stop.is_set():
+                    interrupted = True
+                    break
+                if frames_in == 0:
+                    origin = msg.timestamp
+                frames_in += 1
+                if progress is not None and frames_in % PROGRESS_FRAMES == 0:
+                    progress(latest_ns * 1e-9)
+                latest_ns = t_ns
+                if next_tick_ns < t_ns:
+                    run_ticks_until(t_ns, inclusive=False)
+                on_frame(msg, t_ns * 1e-9, checked)
+                if keep is not None:
+                    keep(msg)
+            if interrupted:
                 break
-            if frames_in == 0:
-                origin = msg.timestamp
-            frames_in += 1
-            if progress is not None and frames_in % PROGRESS_FRAMES == 0:
-                progress(latest_ns * 1e-9)
-            latest_ns = t_ns
-            if next_tick_ns < t_ns:
-                run_ticks_until(t_ns, inclusive=False)
-            on_frame(msg, t_ns * 1e-9)
-            if keep is not None:
-                keep(msg)
         if frames_in and not interrupted:
             run_ticks_until(latest_ns, inclusive=True)
     finally:

@@ -235,3 +235,64 @@ def test_frames_that_are_not_rig_inputs_are_counted(
         1,
     )
     assert mon.messages["RIG_Solenoid"].last_accepted is None
+
+
+def _faulty_stream(rig: RigFrames, rng: np.random.Generator, ticks: int) -> list[can.Message]:
+    """Rig frames of random values, one in five made faulty: every way a frame can fail or not belong."""
+    ranges = {"CurrentA": 1.5, "CurrentB": 1.5, "EngineSpeed": 6000.0, "TurbineSpeed": 6000.0}
+    ranges |= {"OutputSpeed": 4000.0} | {f"PS{k}": 2.0 for k in range(1, 5)}
+    out: list[can.Message] = []
+    for n in range(ticks):
+        t = n * 1e-3
+        names = [m for m in ("RIG_Solenoid", "RIG_PressuresA", "RIG_PressuresB", "RIG_Speeds")
+                 if m != "RIG_Speeds" or n % 10 == 0]  # fmt: skip
+        for name in names:
+            codec = rig.codecs[name]
+            values = {s: float(rng.uniform(0.0, ranges[s])) for s in codec.signal_names}
+            counter = int(rng.integers(16)) if rng.random() < 0.05 else None
+            msg = rig.frame(name, t, values, counter=counter)
+            fault = rng.integers(12) if rng.random() < 0.2 else None
+            if fault == 0:
+                msg = corrupted(msg, byte=int(rng.integers(1, len(msg.data))))
+            elif fault == 1:
+                msg.data = msg.data[:-1]
+                msg.dlc = len(msg.data)
+            elif fault == 2:
+                msg.is_extended_id = True
+            elif fault == 3:
+                msg = can.Message(timestamp=t, arbitration_id=msg.arbitration_id, is_extended_id=False,
+                                  is_remote_frame=True, dlc=8)  # fmt: skip
+            elif fault == 4:
+                msg = can.Message(timestamp=t, is_error_frame=True)
+            elif fault == 5:
+                msg = can.Message(timestamp=t, arbitration_id=0x7FF, is_extended_id=False, data=bytes(8))
+            out.append(msg)
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_prechecked_frames_leave_the_state_on_frame_alone_leaves(
+    db: cantools.database.can.Database, seed: int
+) -> None:
+    # A replay's precheck computes the CRCs and values of a chunk ahead; fed with them,
+    # the monitor must go through exactly the states it goes through alone: the same
+    # verdict for every frame, and the same values, to the bit, and counts after each chunk.
+    msgs = _faulty_stream(RigFrames(db), np.random.default_rng(seed), 600)
+    alone, ahead = _monitor(db, max_bad=3), _monitor(db, max_bad=3)
+    chunk = 97  # not a divisor of anything here: chunks end anywhere in a tick
+    for start in range(0, len(msgs), chunk):
+        part = msgs[start : start + chunk]
+        checks = ahead.precheck(part)
+        for msg, checked in zip(part, checks, strict=True):
+            assert ahead.on_frame(msg, msg.timestamp, checked) is alone.on_frame(msg, msg.timestamp)
+            for name, st in alone.messages.items():
+                other = ahead.messages[name]
+                assert np.array_equal(np.array(st.values), np.array(other.values), equal_nan=True)
+                assert (st.last_accepted, st.counter_score, st.receiver.last_counter) == (
+                    other.last_accepted, other.counter_score, other.receiver.last_counter)  # fmt: skip
+        assert ahead.counts() == alone.counts()
+    counts = alone.counts()
+    # The stream did exercise every check.
+    assert min(counts.crc_errors, counts.counter_errors, counts.malformed, counts.unknown) > 0
+    assert min(counts.remote_frames, counts.error_frames) > 0
+    assert sum(1 for c in checks if c is not None) > 0

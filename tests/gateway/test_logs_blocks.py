@@ -16,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from clutch_gateway.dbc.candump import CandumpWriter
 from clutch_gateway.gateway import log_blocks
 from clutch_gateway.gateway.errors import LogError
 from clutch_gateway.gateway.log_blocks import PLAIN_LINE
@@ -222,3 +223,57 @@ def test_any_mix_of_records_across_block_boundaries_reads_as_with_python_can(
         _same_both_ways(src)
     finally:
         log_blocks.BLOCK_LINES = previous
+
+
+#: Lines of the block path whose frames python-can's writer writes back as they are, and
+#: some it writes otherwise (short or long timestamps, lower case, no direction, a
+#: channel of digits, a leading zero, ten digits before the point from 2000000000 on).
+REUSABLE_LINES = (
+    "(0.000000) can0 7FF# T\n",
+    "(1.000000) vcan0 100#0011223344556677 R\n",
+    "(123456789.000001) can-x_(1)# 1AB#FF00 R\n",
+    "(1999999999.999999) vcan0 100#00 R\n",
+)
+REWRITTEN_LINES = (
+    "(1.5) vcan0 100#00 R\n",
+    "(1.0000001) vcan0 100#00 R\n",
+    "(01.000000) vcan0 100#00 R\n",
+    "(2000000000.000001) vcan0 100#00 R\n",
+    "(4000000000.000001) vcan0 100#00 R\n",
+    "(1.000000) vcan0 1ab#00 R\n",
+    "(1.000000) vcan0 100#ab R\n",
+    "(1.000000) vcan0 100#00 r\n",
+    "(1.000000) vcan0 100#00\n",
+    "(1.000000) 1 100#00 R\n",
+)
+
+
+def test_a_replay_writes_a_frames_own_line_only_where_python_can_writes_that_line(tmp_path: Path) -> None:
+    # The block reader hands the writer a frame's own line to copy (no formatting): each
+    # must be exactly what python-can's writer makes of the frame, and the lines it would
+    # write differently must be formatted again.
+    src = tmp_path / "in.log"
+    src.write_text("".join(REUSABLE_LINES + REWRITTEN_LINES))
+    msgs = list(LogFrames(src, False, None))  # the timestamps jump: no gap check
+    kept = [getattr(m, "line", None) for m in msgs]
+    assert kept == list(REUSABLE_LINES) + [None] * len(REWRITTEN_LINES)
+    ours, theirs = tmp_path / "ours.log", tmp_path / "theirs.log"
+    writer = CandumpWriter(ours)
+    writer.on_messages(msgs)
+    writer.stop()
+    _write(theirs, msgs)
+    assert ours.read_bytes() == theirs.read_bytes()
+    assert ours.read_text().splitlines(keepends=True)[: len(REUSABLE_LINES)] == list(REUSABLE_LINES)
+
+
+def test_a_frame_stamped_below_the_writers_floor_is_not_written_as_its_line(tmp_path: Path) -> None:
+    src = tmp_path / "in.log"
+    src.write_text("(2.000000) vcan0 100#00 R\n(1.000000) vcan0 100#01 R\n")
+    msgs = list(LogFrames(src, False))
+    assert all(getattr(m, "line", None) is not None for m in msgs)
+    ours, theirs = tmp_path / "ours.log", tmp_path / "theirs.log"
+    writer = CandumpWriter(ours)
+    writer.on_messages(msgs)
+    writer.stop()
+    _write(theirs, msgs)
+    assert ours.read_text() == theirs.read_text() == "(2.000000) vcan0 100#00 R\n(2.000000) vcan0 100#01 R\n"
