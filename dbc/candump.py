@@ -50,6 +50,7 @@ class CandumpLine(can.Message):
     """
 
     __slots__ = ("line",)
+    line: str | None
 
 
 def _channel_field(channel: object) -> str:

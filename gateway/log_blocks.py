@@ -170,9 +170,9 @@ class CandumpBlocks:
                     yield msg
             for line in self._lines:
                 self.lineno += 1
-                msg = self._line(line)
-                if msg is not None:
-                    yield msg
+                frame = self._line(line)
+                if frame is not None:
+                    yield frame
             if not self._fill():
                 return
 
