@@ -177,10 +177,16 @@ class CandumpWriter:
             floor = self._floor = stamp or 0.0
         if stamp < floor:
             stamp = floor
-        head = f"({stamp:f}) {self._channel(channel)} "
+        try:
+            field = self._channels[channel]
+        except (KeyError, TypeError):
+            field = self._channel(channel)
+        head = f"({stamp:f}) {field} "
         eol = " R\n" if is_rx else " T\n"
         lines = self._lines
-        lines.extend(f"{head}{frame_id:03X}#{payload.hex().upper()}{eol}" for frame_id, payload in frames)
+        # A loop, not a generator: two to five frames a call, once per tick of a replay.
+        for frame_id, payload in frames:
+            lines.append(f"{head}{frame_id:03X}#{payload.hex().upper()}{eol}")
         if len(lines) >= BLOCK_LINES:
             self.flush()
 
