@@ -120,6 +120,8 @@ class InputState(enum.IntEnum):
 # 0.2 µs each: the per-tick checks name the members they test once, here.
 _OK = InputState.OK
 _STATUS_OK, _STATUS_INVALID = Status.OK, Status.INVALID
+#: Builds a named tuple from a tuple of all its fields: what its constructor does, without the call.
+_new = tuple.__new__
 
 
 # Measurement, ClutchInputs and Estimate are named tuples, immutable and built in a
@@ -362,7 +364,10 @@ class Estimator(ABC):
         if not 0.0 <= pressure <= self.pressure_max:
             self.stats.clamps += 1
             pressure = min(max(pressure, 0.0), self.pressure_max)
-        return Estimate(pressure, std, source, status if floor is _STATUS_OK else worst(status, floor))
+        if floor is not _STATUS_OK:
+            status = worst(status, floor)
+        # tuple.__new__: the named tuple's constructor without its Python frame (every tick).
+        return _new(Estimate, (pressure, std, source, status))
 
     @abstractmethod
     def _step(self, inputs: ClutchInputs, dt: float) -> StepOutput:

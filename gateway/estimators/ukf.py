@@ -99,6 +99,8 @@ _MODES: tuple[Mode, ...] = (Mode.STARTING, Mode.FILTER, Mode.FALLBACK, Mode.RECO
 _STATUSES: tuple[Status, ...] = tuple(Status(code) for code in range(len(Status)))
 # Enum members named once for the per-tick wrapper (a member lookup costs some 0.2 µs).
 _INPUT_OK, _SOURCE_MODEL = InputState.OK, Source.MODEL
+#: Builds a named tuple from a tuple of all its fields: what its constructor does, without the call.
+_new = tuple.__new__
 
 
 def measure(z: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -494,7 +496,8 @@ class CompiledBackend:
             self._fb, self._ib, inputs.current.value, ps4.value / PA_PER_MPA, ps4.state is _INPUT_OK, dt)
         if counted:
             self._count()
-        return StepOutput(pressure, std, _STATUSES[status], _SOURCE_MODEL if model else None)
+        # tuple.__new__: the named tuple's constructor without its Python frame (every tick).
+        return _new(StepOutput, (pressure, std, _STATUSES[status], _SOURCE_MODEL if model else None))
 
     def _count(self) -> None:
         """Add what the kernel counted since the last call to the estimator's stats."""
