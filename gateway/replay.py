@@ -289,7 +289,8 @@ def replay(
         :func:`clutch_gateway.gateway.logs.channel_name` names it); the others are counted, not written.
     stop : threading.Event, optional
         When set, the replay ends before the next input frame: the output log holds
-        what was read and sent until then, and the result says ``interrupted``.
+        the frames replayed and sent until then (not those read ahead for the
+        precheck), and the result says ``interrupted``.
     progress : callable, optional
         Called every :data:`PROGRESS_FRAMES` input frames with the log time replayed, s
         (since the first frame).
