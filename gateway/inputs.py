@@ -105,6 +105,8 @@ class _Unpacker:
     """How to get the physical values (SI) of a message's data signals from one payload."""
 
     def __init__(self, codec: MessageCodec, factors: Mapping[str, float]) -> None:
+        #: The message's codec, whose block decoding :meth:`InputMonitor.precheck` uses.
+        self.codec = codec
         self.names = codec.signal_names
         if set(self.names) != set(factors):
             raise ValueError(f"{codec.name}: DBC signals {sorted(self.names)} differ from {sorted(factors)}")
@@ -226,8 +228,9 @@ class InputMonitor:
 
         A replay knows its frames ahead: the CRC of every rig frame and the values it
         would give are computed here per message, over arrays (the CRC table-driven, the
-        decoding the same shift, mask and two roundings as :meth:`on_frame`'s, so the
-        same floats), and handed to :meth:`on_frame` with each frame. What depends on the
+        values by :meth:`MessageCodec.decode <clutch_gateway.dbc.codec.MessageCodec.decode>`
+        and the unit factor: the same shift, mask and two roundings as :meth:`on_frame`'s,
+        so the same floats), and handed to :meth:`on_frame` with each frame. What depends on the
         frames before (the counter, the timeouts, the counts) is still judged there, frame
         by frame in order: the state after each frame is the one :meth:`on_frame` alone
         gives.
@@ -252,12 +255,12 @@ class InputMonitor:
             payloads = np.frombuffer(b"".join([msgs[i].data for i in mine]), dtype=np.uint8)
             payloads = payloads.reshape(len(mine), st.length)
             crc_ok = (profile2_crc_block(payloads, st.receiver.data_id) == payloads[:, 0]).tolist()
-            padded = np.zeros((len(mine), 8), dtype=np.uint8)
-            padded[:, : st.length] = payloads
-            word = padded.view("<u8")[:, 0]
+            unpacker = st.unpacker
+            # The codec's raw * scale + offset, then the unit factor: on_frame's two roundings.
+            decoded = unpacker.codec.decode(payloads)
             columns = [
-                (((word >> np.uint64(start)) & np.uint64(mask)).astype(np.float64) * scale + offset) * factor
-                for start, mask, scale, offset, factor in st.unpacker.layout
+                decoded[name] * factor
+                for name, (*_, factor) in zip(unpacker.names, unpacker.layout, strict=True)
             ]
             values = np.column_stack(columns).tolist()
             for i, ok, v in zip(mine, crc_ok, values, strict=True):
