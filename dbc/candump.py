@@ -177,11 +177,7 @@ class CandumpWriter:
             floor = self._floor = stamp or 0.0
         if stamp < floor:
             stamp = floor
-        try:
-            field = self._channels[channel]
-        except (KeyError, TypeError):
-            field = self._channel(channel)
-        head = f"({stamp:f}) {field} "
+        head = f"({stamp:f}) {self._channel(channel)} "
         eol = " R\n" if is_rx else " T\n"
         lines = self._lines
         # A loop, not a generator: two to five frames a call, once per tick of a replay.
