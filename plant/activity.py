@@ -174,10 +174,12 @@ def _run_into(
     for j in range(n):
         states[0, j] = x[j]
     k = 0
+    # An int64, not the literal 1: numba would compile the step again for a Literal[int](1).
+    one = np.int64(1)
     for i in range(currents.size):
         _H.set_operating_point(p, oil[i], p[_H._LINE])
         for _ in range(sub):
-            _H.advance_into(x, currents[i], p, h, 1, rows, piv)
+            _H.advance_into(x, currents[i], p, h, one, rows, piv)
             k += 1
             for j in range(n):
                 states[k, j] = x[j]

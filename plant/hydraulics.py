@@ -935,7 +935,10 @@ def _rhs_stops_into(
     return (a_in, a_ex, q_in, q_ex, q_1, q_2, b_o, b_f, b_c, friction), (sv_low, sv_high, sc_low, sc_high)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+# A call, not inlined as the step's other parts are: numba types an inlined function's
+# body again at each call site, and inlined here it made the step take 30 s to compile
+# instead of 17 s, for the same time per step.
+@njit(cache=True, error_model="numpy")
 def _perturbed_rows(
     x: np.ndarray,
     target: float,
@@ -1031,7 +1034,13 @@ def advance(x: np.ndarray, current: float, p: np.ndarray, h: float, n: int) -> n
 
 @njit(cache=True, error_model="numpy")
 def advance_into(
-    x: np.ndarray, current: float, p: np.ndarray, h: float, n: int, rows: np.ndarray, piv: np.ndarray
+    x: np.ndarray,
+    current: float,
+    p: np.ndarray,
+    h: float,
+    n: int | np.int64,
+    rows: np.ndarray,
+    piv: np.ndarray,
 ) -> None:
     """:func:`advance` in place in ``x``, with the scratch arrays of ``integrator.workspace(8)``.
 

@@ -517,7 +517,7 @@ def _brake(w_w: float, u: np.ndarray, p: np.ndarray) -> float:
     return float(u[3] * math.tanh(w_w / p[_W0]))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _rhs_into(
     y: np.ndarray, u: np.ndarray, p: np.ndarray, dy: np.ndarray
 ) -> tuple[float, float, float, float, float, float, float, float, float]:
@@ -546,7 +546,7 @@ def _rhs_into(
     return t_e, t_t, t_a, t_b, t_s, f_x, road, brake, normal
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _perturbed_rows(
     y: np.ndarray,
     u: np.ndarray,
@@ -630,7 +630,13 @@ def advance(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int) -> np
 
 @njit(cache=True, error_model="numpy")
 def advance_into(
-    y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, n: int, rows: np.ndarray, piv: np.ndarray
+    y: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    h: float,
+    n: int | np.int64,
+    rows: np.ndarray,
+    piv: np.ndarray,
 ) -> None:
     """:func:`advance` in place in ``y``, with the scratch arrays of ``integrator.workspace(6)``."""
     ws = scratch(rows, piv)
@@ -638,7 +644,7 @@ def advance_into(
         _ros2_into(y, u, p, h, ws)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _ros2_into(y: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, ws: Workspace) -> None:
     """One ROS2 step of :func:`rhs` in place (spelt out as :mod:`clutch_gateway.plant.integrator` says)."""
     parts = _rhs_into(y, u, p, ws.f0)

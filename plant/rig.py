@@ -52,6 +52,9 @@ _P_SUB = round(TICK / powertrain.DEFAULT_STEP)
 if _H_SUB * hydraulics.DEFAULT_STEP != TICK or _P_SUB * powertrain.DEFAULT_STEP != TICK or _H_SUB % _P_SUB:
     raise ImportError("the model steps must divide the 1 ms tick, the hydraulic one the powertrain one")
 _H_PER_P = _H_SUB // _P_SUB
+# Step counts and indices go to compiled callees as np.int64: numba types a global or literal int
+# argument as a Literal and compiles the callee once more for it, and the hydraulic step
+# took 35 s to compile (the powertrain's 6 s) beside the int64 one the Python callers have.
 
 _N_TRUTH = len(CHANNELS)
 
@@ -103,7 +106,7 @@ def _advance_actuator(x, current, oil, line, operating, p, wh, wh_piv, still, i,
     if operating:
         hydraulics.set_operating_point(p, oil, line)
     before[:] = x
-    hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, _H_PER_P, wh, wh_piv)
+    hydraulics.advance_into(x, current, p, hydraulics.DEFAULT_STEP, np.int64(_H_PER_P), wh, wh_piv)
     fixed = True
     for j in range(x.shape[0]):
         if not _same(x[j], before[j]):
@@ -139,6 +142,7 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
     u = np.zeros(5)
     before = np.empty(xa.shape[0])
     h_p = powertrain.DEFAULT_STEP
+    one, a, b = np.int64(1), np.int64(0), np.int64(1)
     line_a = set_a
     line_b = set_b
     for k in range(commands.shape[0]):
@@ -173,11 +177,11 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
                 line_pressure.advance(line_state, demand, y[0], h_p, lp)
                 line_a = line_pressure.line_pressure(line_state, set_a, lp)
                 line_b = line_pressure.line_pressure(line_state, set_b, lp)
-            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, 0, before)
-            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, 1, before)
+            _advance_actuator(xa, commands[k, 0], oil_h, line_a, operating, pa, wh, wh_piv, still, a, before)
+            _advance_actuator(xb, commands[k, 1], oil_h, line_b, operating, pb, wh, wh_piv, still, b, before)
             u[0] = hydraulics.pack_force(xa, pa)
             u[1] = hydraulics.pack_force(xb, pb)
-            powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, 1, wp, wp_piv)
+            powertrain.advance_into(y, u, pp, powertrain.DEFAULT_STEP, one, wp, wp_piv)
 
 
 @njit(cache=True, error_model="numpy")
