@@ -13,13 +13,16 @@ Records ``--seconds`` of the scenario as ``clutch-plant record --scenario S --du
 2. :class:`~clutch_gateway.gateway.logs.LogFrames` reading it (the replay's input, in
    blocks for candump logs) with its checks and log time;
 3. ``clutch-gateway replay`` of it, both clutches ``ukf`` and ``--out`` a log of the
-   same format, and the same with both clutches ``model`` (the share that is not the UKF),
+   same format (the call the command makes: no per-tick series, which it keeps only for
+   ``--report``, ``--compare`` and ``--plot``), and the same with both clutches ``model``
+   (the share that is not the UKF),
    each after the command's warm-up of its estimators, on the kernels the command
    runs (compiled ahead of time, :mod:`clutch_gateway.dbc.kernels`; ``CLUTCH_KERNELS=jit``
    numba's), which the command does before its clock starts and which is printed apart.
 
 Each replay is printed with its ratio to the floor against the target (at most 2x the
-floor, issue 13). ``--formats`` repeats the floor, the reading and the ``model`` replay
+floor, issue 13), timed as the floor is: the whole call, the fastest of ``--repeat``.
+``--formats`` repeats the floor, the reading and the ``model`` replay
 for the log converted to each format (the ``ukf`` replay runs on the ``.log`` only).
 Timings on a shared machine are noisy: compare the ratios of one run; the CPU times
 (this process's, of the fastest run) and the load average, printed before and after,
@@ -31,10 +34,12 @@ from __future__ import annotations
 import argparse
 import logging
 import tempfile
+import threading
 import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
+from typing import TypeVar
 
 import can
 
@@ -46,18 +51,20 @@ from clutch_gateway.gateway.logs import LogFrames
 from clutch_gateway.gateway.replay import replay
 from clutch_gateway.plant.recorder import record_scenario
 
+T = TypeVar("T")
+
 #: Issue 13's target: the replay in at most this many times the read + decode floor.
 TARGET = 2.0
 
 
-def _best(repeat: int, run: Callable[[], object]) -> tuple[float, float]:
-    """The fastest of ``repeat`` runs: its wall time and this process's CPU time, s."""
-    times = []
+def _best(repeat: int, run: Callable[[], T]) -> tuple[float, float, T]:
+    """The fastest of ``repeat`` runs: its wall time, this process's CPU time (s), and what it returned."""
+    runs = []
     for _ in range(repeat):
         started, cpu = time.perf_counter(), time.process_time()
-        run()
-        times.append((time.perf_counter() - started, time.process_time() - cpu))
-    return min(times)
+        value = run()
+        runs.append((time.perf_counter() - started, time.process_time() - cpu, value))
+    return min(runs, key=lambda r: r[0])
 
 
 def _load() -> str:
@@ -100,7 +107,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=5)
     parser.add_argument("--log", type=Path, help="replay this candump log instead of recording one")
     parser.add_argument("--formats", default=".log", help="comma-separated: .log,.asc,.blf")
-    parser.add_argument("--repeat", type=int, default=1, help="best of N for the floor and reading")
+    parser.add_argument("--repeat", type=int, default=1, help="best of N of each timing")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         log = args.log
@@ -119,9 +126,9 @@ def main() -> None:
             if suffix != ".log":
                 _convert(log, path)
             print(f"load average {_load()}")
-            floor, floor_cpu = _best(args.repeat, partial(_read_decode, path))
-            read, _ = _best(args.repeat, partial(_read, path))
-            frames, _ = _best(args.repeat, partial(_frames, path))
+            floor, floor_cpu, _ = _best(args.repeat, partial(_read_decode, path))
+            read, _, _ = _best(args.repeat, partial(_read, path))
+            frames, _, _ = _best(args.repeat, partial(_frames, path))
             tag = f"[{suffix}]"
             print(f"{tag} floor, python-can read + cantools decode: {floor:7.2f} s (CPU {floor_cpu:.2f} s)")
             print(f"{tag}   python-can read alone:        {read:7.2f} s  ({read / floor:.2f}x floor)")
@@ -135,14 +142,17 @@ def main() -> None:
                 warm_up_core(db, config)
                 warm = time.perf_counter() - warm
                 out = Path(tmp) / f"out.{estimator}{suffix}"
-                cpu = time.process_time()
-                result = replay(path, out, config)
-                cpu = time.process_time() - cpu
-                ratio = result.wall_time / floor
+                # As `clutch-gateway replay LOG --out OUT` calls it: a stop event (its Ctrl-C),
+                # no progress bar off a terminal, and no per-tick series, which the command
+                # keeps only for --report, --compare and --plot. Timed as the floor is: the
+                # whole call, the fastest of --repeat.
+                run = partial(replay, path, out, config, db=db, stop=threading.Event(), series=False)
+                wall, cpu, result = _best(args.repeat, run)
+                ratio = wall / floor
                 verdict = "within" if ratio <= TARGET else "above"
                 print(
-                    f"{tag} replay, both clutches {estimator}, --out {suffix}: {result.wall_time:7.2f} s, "
-                    f"{result.speed_factor:.1f}x real time, {ratio:.2f}x floor "
+                    f"{tag} replay, both clutches {estimator}, --out {suffix}: {wall:7.2f} s, "
+                    f"{(result.end - result.start) / wall:.1f}x real time, {ratio:.2f}x floor "
                     f"({verdict} the {TARGET:g}x target); CPU {cpu:.2f} s, "
                     f"{cpu / floor_cpu:.2f}x the floor's; warm-up before it {warm:.2f} s"
                 )

@@ -19,6 +19,11 @@ up to 1999999999, no leading zero), upper-case hex, a channel that is not a numb
 (python-can writes those ``can<N>``) and a direction ``R`` or ``T``. A replay then
 writes the input frames' own lines.
 
+A block of lines in the writer's own form (:data:`WRITTEN_LINE`: those timestamps,
+upper-case hex, standard IDs, a direction) is matched by a simpler expression first,
+about half the cost; a line of it whose data is not whole bytes, or more than 64, is
+not a plain record and goes the way of the lines below.
+
 Any other block goes line by line: each is checked as before (``check``: a record cut
 off, a line that is not a candump record, each a :class:`~clutch_gateway.gateway.errors.LogError`
 naming its line or, with ``skip_bad``, a count), a plain record is built as above, and
@@ -57,8 +62,18 @@ PLAIN_LINE = re.compile(
     re.MULTILINE,
 )
 
+#: The records of a standard ID's data frame in python-can's writer's form, data of any
+#: length. Groups: timestamp, channel, ID, data, direction. A line it matches whose data is
+#: 0-64 whole bytes is one :data:`PLAIN_LINE` matches, with the same groups (the others
+#: are not plain records); it is matched in half the time (no alternatives, no repeated
+#: group).
+WRITTEN_LINE = re.compile(
+    r"^\(((?:0|[1-9][0-9]{0,9})\.[0-9]{6})\) ([!-~]+) ([0-9A-F]{3})#([0-9A-F]*) ([RT])$", re.MULTILINE
+)
+
 _ID_MASK = 0x1FFFFFFF
 _Row = tuple[str, str, str, str, str, str, str, str]
+_WrittenRow = tuple[str, str, str, str, str]
 
 
 def _channel(name: str) -> tuple[int | str, bool]:
@@ -128,6 +143,9 @@ class CandumpBlocks:
         #: The file itself failed (a corrupt gzip stream): no line after it can be read.
         self.broken = False
         self._rows: Iterator[tuple[_Row, str]] = iter(())
+        self._written: Iterator[tuple[_WrittenRow, str]] = iter(())
+        #: Whether the next block is tried against WRITTEN_LINE: until one is not all of its form.
+        self._try_written = True
         self._lines: Iterator[str] = iter(())
         self._read_error: Exception | None = None
         #: Channel name -> the message's channel, and whether the writer writes it as the name.
@@ -139,6 +157,26 @@ class CandumpBlocks:
         channels = self._channels
         while True:
             # Shared iterators: a generator abandoned at an exception leaves them where it was.
+            for (stamp, name, ident, data, direction), line in self._written:
+                self.lineno += 1
+                known = channels.get(name)
+                if known is None:
+                    known = channels[name] = _channel(name)
+                channel, named = known
+                size = len(data)
+                if size % 2 or size > 128:
+                    # Not whole bytes, or more than 64: not a plain record.
+                    frame = self._line(line)
+                    if frame is not None:
+                        yield frame
+                    continue
+                msg = message(
+                    float(stamp), int(ident, 16), False, False, False, channel, size // 2, fromhex(data),
+                    False, direction == "R",
+                )  # fmt: skip
+                # The form is the writer's: only the channel and a ten-digit second remain to check.
+                msg.line = line if named and (len(stamp) < 17 or stamp[0] == "1") else None
+                yield msg
             for row, line in self._rows:
                 self.lineno += 1
                 stamp, name, ident, fd_flags, _, remote, data, direction = row
@@ -214,10 +252,19 @@ class CandumpBlocks:
             self._read_error = err
         if not lines:
             return self._fill() if self._read_error is not None else False
-        rows = PLAIN_LINE.findall("".join(lines))
-        # One match per line at most, so as many matches as lines means every line is plain;
-        # the file's last line must also be whole (a cut-off record is a bad one).
-        if len(rows) == len(lines) and lines[-1].endswith("\n"):
+        text = "".join(lines)
+        # Every match is within one line, so as many matches as lines means every line
+        # matched; the file's last line must also be whole (a cut-off record is a bad one).
+        whole = lines[-1].endswith("\n")
+        if self._try_written and whole:
+            written = WRITTEN_LINE.findall(text)
+            if len(written) == len(lines):
+                self._written = iter(zip(written, lines, strict=True))
+                return True
+            # A log not (all) in the writer's form: one block matched twice, not every block.
+            self._try_written = False
+        rows = PLAIN_LINE.findall(text)
+        if len(rows) == len(lines) and whole:
             self._rows = iter(zip(rows, lines, strict=True))
         else:
             self._lines = iter(lines)

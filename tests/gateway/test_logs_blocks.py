@@ -9,6 +9,7 @@ error's one line) must be the same.
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import can
@@ -182,6 +183,22 @@ def test_each_bad_record_fails_or_counts_as_with_python_can(tmp_path: Path, line
     assert lenient[0] != "error"
 
 
+@pytest.mark.parametrize("data", ["0", "00" * 65], ids=["half a byte", "65 bytes"])
+def test_a_line_in_the_writers_form_that_is_not_a_plain_record_is_checked_as_one(
+    tmp_path: Path, data: str
+) -> None:
+    # WRITTEN_LINE takes data of any length: such a line, amid lines it matches, must still
+    # fail (or be counted) as python-can's reader has it.
+    src = tmp_path / "in.log"
+    good = [f"({10 + k}.000000) vcan0 100#{k:02X} R\n" for k in range(4)]
+    lines = [*good[:2], f"(11.500000) vcan0 100#{data} R\n", *good[2:]]
+    assert all(log_blocks.WRITTEN_LINE.match(line) for line in lines)
+    src.write_text("".join(lines))
+    strict, lenient = _same_both_ways(src)
+    assert strict[0] == "error" and "line 3" in str(strict[1])
+    assert lenient[1] == 1 and len(lenient[0]) == 4
+
+
 def test_a_record_cut_off_at_the_end_of_the_file_is_bad_in_both_readers(tmp_path: Path) -> None:
     src = tmp_path / "in.log"
     src.write_text("(1.000000) vcan0 100#00 R\n(1.000100) vcan0 100#0011 R")
@@ -264,6 +281,18 @@ def test_a_replay_writes_a_frames_own_line_only_where_python_can_writes_that_lin
     _write(theirs, msgs)
     assert ours.read_bytes() == theirs.read_bytes()
     assert ours.read_text().splitlines(keepends=True)[: len(REUSABLE_LINES)] == list(REUSABLE_LINES)
+
+
+@pytest.mark.parametrize("line", REUSABLE_LINES + REWRITTEN_LINES)
+def test_a_line_is_kept_by_either_block_expression_by_the_same_rules(tmp_path: Path, line: str) -> None:
+    # Alone after a line in the writer's form, each line is matched by WRITTEN_LINE when it
+    # is of that form too, by PLAIN_LINE otherwise: the frame keeps its line alike.
+    src = tmp_path / "in.log"
+    src.write_text("(0.000000) vcan0 100#00 R\n" + line)
+    reader = LogFrames(src, False, None)
+    msgs = list(reader)
+    assert getattr(msgs[1], "line", None) == (line if line in REUSABLE_LINES else None)
+    assert _fields(msgs[1]) == _fields(next(iter(can.CanutilsLogReader(file=io.StringIO(line)))))
 
 
 def test_a_frame_stamped_below_the_writers_floor_is_not_written_as_its_line(tmp_path: Path) -> None:
