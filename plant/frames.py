@@ -15,6 +15,7 @@ tick instead of the tens a ``Transmitter.pack`` per frame costs;
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from types import MappingProxyType
 
@@ -162,10 +163,21 @@ class RigFramer:
         self._crc = _crc_table()
         self._frame_ids = [db.get_message_by_name(name).frame_id for name, _ in self._names]
         self._lengths = [int(row[_LENGTH]) for row in messages[:-1]]
-        self._layouts = list(zip(self._frame_ids, self._lengths, strict=True))
         #: Per message: next E2E counter, values clamped so far.
         self._state = np.zeros((len(self._names), 2), dtype=np.int64)
         self._slot = frame_bits(8, worst_case_stuffing=False) / bitrate
+        # The frames of a tick depend only on its phase in the messages' common period:
+        # per phase, each due frame's row in the tick's data, ID, length and delay, in the
+        # order _frame_block writes them (by frame ID, its tick a multiple of its period).
+        periods = [row[_PERIOD] for row in messages[:-1]]
+        self._hyper = math.lcm(*periods)
+        self._due = [
+            tuple(
+                (8 * i, self._frame_ids[m], self._lengths[m], (i + 1) * self._slot)
+                for i, m in enumerate(m for m, period in enumerate(periods) if phase % period == 0)
+            )
+            for phase in range(self._hyper)
+        ]
         # One tick's output, reused by the live loop's one-tick calls.
         self._tick_data = np.zeros((len(self._names), 8), dtype=np.uint8)
         self._tick_meta = np.zeros((len(self._names), 3), dtype=np.int64)
@@ -221,27 +233,14 @@ class RigFramer:
     def _tick_frames(self, tick: int, measured: np.ndarray, time: float) -> list[can.Message]:
         """:meth:`frames` of one tick (the live loop's case): no allocation but the messages'."""
         self._tick[0] = tick
-        n = self._frame(self._tick, measured, self._tick_data, self._tick_meta)
+        self._frame(self._tick, measured, self._tick_data, self._tick_meta)
         blob = self._tick_data.tobytes()
-        slot = self._slot
         channel = self.channel
-        layouts = self._layouts
         out = []
-        for offset, (_, m, position) in zip(range(0, 8 * n, 8), self._tick_meta[:n].tolist(), strict=True):
-            frame_id, length = layouts[m]
-            # Positional, as in FrameBlock.messages.
-            out.append(
-                can.Message(
-                    time + position * slot,
-                    frame_id,
-                    False,
-                    False,
-                    False,
-                    channel,
-                    length,
-                    bytearray(blob[offset : offset + length]),
-                )
-            )
+        for offset, frame_id, length, delay in self._due[tick % self._hyper]:
+            # Positional, as in FrameBlock.messages; the delay is the position's, as block() adds it.
+            data = bytearray(blob[offset : offset + length])
+            out.append(can.Message(time + delay, frame_id, False, False, False, channel, length, data))
         return out
 
     def _frame(self, ticks: np.ndarray, measured: np.ndarray, data: np.ndarray, meta: np.ndarray) -> int:

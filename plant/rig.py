@@ -216,6 +216,78 @@ def _simulate_and_measure(  # type: ignore[no-untyped-def]
     return _first_unsound(truth)
 
 
+#: The rig's float arrays the compiled tick works on, in the order of its buffer (:class:`_Packed`).
+_PACKED = (
+    "xa", "xb", "y", "pa", "pb", "pp", "wh", "wp", "still",
+    "scalars", "line_state", "line_params", "drift_a", "drift_b",
+    "noise", "offset", "resolution",
+)  # fmt: skip
+_XA, _XB, _Y, _PA, _PB, _PP, _WH, _WP, _STILL, _SCALARS, _LINE_STATE, _LINE_PARAMS = range(12)
+_DRIFT_A, _DRIFT_B, _NOISE, _OFFSET, _RESOLUTION = range(12, 17)
+
+
+class _Packed(NamedTuple):
+    """Float arrays held one after another in one buffer, each then a view of it.
+
+    numba's dispatcher types and unboxes every argument of a call, about 0.1 µs an array:
+    the rig's 24 arrays were a fifth of a live tick's Python. The compiled tick now takes
+    the buffer and ``layout`` (per array: offset, rows, columns; rows 0 for a vector), and
+    the rig works on the views, so that both see one state.
+    """
+
+    buffer: np.ndarray
+    layout: np.ndarray
+    views: tuple[np.ndarray, ...]
+
+    @classmethod
+    def of(cls, arrays: tuple[np.ndarray, ...]) -> _Packed:
+        sizes = [a.size for a in arrays]
+        buffer = np.empty(sum(sizes))
+        layout = np.zeros((len(arrays), 3), dtype=np.int64)
+        views = []
+        at = 0
+        for i, (a, size) in enumerate(zip(arrays, sizes, strict=True)):
+            if a.ndim not in (1, 2) or a.dtype != np.float64:
+                raise ValueError(f"{_PACKED[i]}: not a float64 vector or matrix ({a.dtype}, {a.shape})")
+            view = buffer[at : at + size].reshape(a.shape)
+            view[...] = a
+            layout[i] = (at, a.shape[0] if a.ndim == 2 else 0, a.shape[-1])
+            views.append(view)
+            at += size
+        return cls(buffer, layout, tuple(views))
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _vector(buffer, layout, i):  # type: ignore[no-untyped-def]
+    return buffer[layout[i, 0] : layout[i, 0] + layout[i, 2]]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _matrix(buffer, layout, i):  # type: ignore[no-untyped-def]
+    at, rows, cols = layout[i, 0], layout[i, 1], layout[i, 2]
+    return buffer[at : at + rows * cols].reshape((rows, cols))
+
+
+@njit(cache=True, error_model="numpy")
+def _run_packed(buffer, layout, wh_piv, wp_piv, commands, tick0, truth, normals, measured):  # type: ignore[no-untyped-def]
+    """:func:`_simulate_and_measure` on the arrays of a :class:`_Packed` buffer (in place)."""
+    v, m = _vector, _matrix
+    effects = (
+        v(buffer, layout, _SCALARS),
+        v(buffer, layout, _LINE_STATE),
+        v(buffer, layout, _LINE_PARAMS),
+        m(buffer, layout, _DRIFT_A),
+        m(buffer, layout, _DRIFT_B),
+    )
+    return _simulate_and_measure(
+        v(buffer, layout, _XA), v(buffer, layout, _XB), v(buffer, layout, _Y), commands, tick0,
+        v(buffer, layout, _PA), v(buffer, layout, _PB), v(buffer, layout, _PP), truth,
+        m(buffer, layout, _WH), wh_piv, m(buffer, layout, _WP), wp_piv, m(buffer, layout, _STILL), effects,
+        normals, v(buffer, layout, _NOISE), v(buffer, layout, _OFFSET), v(buffer, layout, _RESOLUTION),
+        measured,
+    )  # fmt: skip
+
+
 #: Pressures, Pa, the rig's model can reach while its integration is sound: a fifth of
 #: the way to vacuum below the tank and twice the supply above it. A diverging
 #: integration passes them within a tick (-52 MPa in the one seen).
@@ -342,7 +414,7 @@ class Rig:
         scalars[_E_OIL_REF] = oil_ref
         scalars[_E_DRIFT_TAU] = self.drift[0].time_constant
         scalars[_E_OIL_HYD] = bool(self.effects & HYDRAULIC_TEMPERATURE_EFFECTS)
-        # Arrays only: numba types a tuple of arrays at each call far faster than one with scalars.
+        # Arrays only, one buffer's views below, gathered again by the compiled tick (_run_packed).
         self._effects = (
             scalars,
             line_pressure.initial_state(),
@@ -367,6 +439,19 @@ class Rig:
         self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         self._still = np.full((2, 3), np.nan)
+        scalars, line_state, line_params, drift_a, drift_b = self._effects
+        sensors = self.sensors
+        self._packed = _Packed.of((
+            self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
+            scalars, line_state, line_params, drift_a, drift_b,
+            sensors.noise, sensors.offset, sensors.resolution,
+        ))  # fmt: skip
+        (
+            self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
+            scalars, line_state, line_params, drift_a, drift_b, noise, offset, resolution,
+        ) = self._packed.views  # fmt: skip
+        self._effects = (scalars, line_state, line_params, drift_a, drift_b)
+        self.sensors = SensorModel(noise, offset, resolution)
         self.tick = 0
         # Ticks, times, commands and noise made ahead, and the rows truth and measured
         # go to; row self._next is tick self.tick.
@@ -408,29 +493,11 @@ class Rig:
         faults = self.faults
         if faults is not None and faults.has_command_faults:
             faults.on_commands(times, {name: commands[:, j] for j, name in enumerate(INPUT_NAMES)})
-        sensors = self.sensors
-        unsound = _simulate_and_measure(
-            self._xa,
-            self._xb,
-            self._y,
-            commands,
-            self.tick,
-            self._pa,
-            self._pb,
-            self._pp,
-            truth,
-            self._wh,
-            self._wh_piv,
-            self._wp,
-            self._wp_piv,
-            self._still,
-            self._effects,
-            normals,
-            sensors.noise,
-            sensors.offset,
-            sensors.resolution,
+        packed = self._packed
+        unsound = _run_packed(
+            packed.buffer, packed.layout, self._wh_piv, self._wp_piv, commands, self.tick, truth, normals,
             measured,
-        )
+        )  # fmt: skip
         if unsound >= 0:
             self._diverged(float(times[unsound]), truth[unsound])
         self.tick += n_ticks

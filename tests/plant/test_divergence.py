@@ -65,21 +65,22 @@ def test_the_warm_up_that_broke_away_runs_through_the_spools_return(name: str, f
 
 
 def _poisoned_from(tick: int) -> Any:
-    """``rig._simulate_and_measure`` with clutch B's feedback pressure set to -52 MPa from ``tick`` on:
+    """``rig._run_packed`` with clutch B's feedback pressure set to -52 MPa from ``tick`` on:
     a forced divergence the compiled check must report, as it did the fixed step's."""
-    original = rig_module._simulate_and_measure
+    original = rig_module._run_packed
 
-    def run(xa: np.ndarray, xb: np.ndarray, *args: Any) -> int:
-        tick0 = args[2]
+    def run(buffer: np.ndarray, layout: np.ndarray, *args: Any) -> int:
+        tick0 = args[3]
         if tick0 >= tick:
-            xb[4] = -52e6
-        return int(original(xa, xb, *args))
+            # x_b's entry 4 (p_f) in the rig's buffer.
+            buffer[layout[rig_module._XB, 0] + 4] = -52e6
+        return int(original(buffer, layout, *args))
 
     return run
 
 
 def test_the_rig_stops_at_the_tick_its_model_diverges(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(rig_module, "_simulate_and_measure", _poisoned_from(2000))
+    monkeypatch.setattr(rig_module, "_run_packed", _poisoned_from(2000))
     rig = Rig(load_scenario("step"), load_parameter_sets(), seed=2, mismatch=0.10)
     rig.run(1000)
     rig.run(1000)
@@ -92,7 +93,7 @@ def test_the_rig_stops_at_the_tick_its_model_diverges(monkeypatch: pytest.Monkey
 def test_record_ends_with_one_error_line_and_keeps_what_it_wrote(tmp_path: Path,
                                                                  capsys: pytest.CaptureFixture[str],
                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(rig_module, "_simulate_and_measure", _poisoned_from(2000))
+    monkeypatch.setattr(rig_module, "_run_packed", _poisoned_from(2000))
     out = tmp_path / "w.log"
     args = ["record", "--scenario", "step", "--seed", "2", "--mismatch", "0.10", "--out", str(out)]
     assert main(args) == 1
