@@ -61,7 +61,7 @@ _N_TRUTH = len(CHANNELS)
 #: Ticks of commands and sensor noise made at a time (:meth:`Rig.run` slices them).
 AHEAD_TICKS = 1000
 
-# Entries of the effects' scalars (Rig._effects[0]): switches (1 on, 0 off), then values.
+# Entries of the effects' scalars (the rig's buffer, "scalars"): switches (1 on, 0 off), then values.
 _E_OPERATING = 0  # the hydraulics' operating point is written (any effect on)
 _E_LINE = 1
 _E_FRICTION = 2
@@ -123,7 +123,7 @@ def _simulate(xa, xb, y, commands, tick0, pa, pb, pp, truth, wh, wh_piv, wp, wp_
     ``wh, wh_piv`` and ``wp, wp_piv`` are the scratch arrays
     (:func:`clutch_gateway.plant.integrator.workspace`) of the hydraulic and powertrain steps;
     ``still`` the currents and operating points at which actuators A and B rest
-    (:func:`_advance_actuator`). ``effects`` is the tuple ``Rig._effects``:
+    (:func:`_advance_actuator`). ``effects`` is the tuple :func:`_run_packed` gathers:
     the switches and scalars (:data:`_E_OPERATING` ...), the line's state and parameters
     and the drift's tables; ``tick0`` is the index of the first tick.
     """
@@ -222,8 +222,10 @@ _PACKED = (
     "scalars", "line_state", "line_params", "drift_a", "drift_b",
     "noise", "offset", "resolution",
 )  # fmt: skip
-_XA, _XB, _Y, _PA, _PB, _PP, _WH, _WP, _STILL, _SCALARS, _LINE_STATE, _LINE_PARAMS = range(12)
-_DRIFT_A, _DRIFT_B, _NOISE, _OFFSET, _RESOLUTION = range(12, 17)
+(
+    _XA, _XB, _Y, _PA, _PB, _PP, _WH, _WP, _STILL, _SCALARS, _LINE_STATE, _LINE_PARAMS,
+    _DRIFT_A, _DRIFT_B, _NOISE, _OFFSET, _RESOLUTION,
+) = range(len(_PACKED))  # fmt: skip
 
 
 class _Packed(NamedTuple):
@@ -414,14 +416,6 @@ class Rig:
         scalars[_E_OIL_REF] = oil_ref
         scalars[_E_DRIFT_TAU] = self.drift[0].time_constant
         scalars[_E_OIL_HYD] = bool(self.effects & HYDRAULIC_TEMPERATURE_EFFECTS)
-        # Arrays only, one buffer's views below, gathered again by the compiled tick (_run_packed).
-        self._effects = (
-            scalars,
-            line_pressure.initial_state(),
-            line_pressure.pack(self.powertrain),
-            self.drift[0].table(),
-            self.drift[1].table(),
-        )
         first = self._commands(1, 0)[0]
         if self.effects:
             # Settled at the first tick's operating point, the regulator's set pressure.
@@ -439,7 +433,9 @@ class Rig:
         self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
         self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         self._still = np.full((2, 3), np.nan)
-        scalars, line_state, line_params, drift_a, drift_b = self._effects
+        # The effects' arrays live in the buffer alone: the compiled tick gathers them (_run_packed).
+        line_state, line_params = line_pressure.initial_state(), line_pressure.pack(self.powertrain)
+        drift_a, drift_b = self.drift[0].table(), self.drift[1].table()
         sensors = self.sensors
         self._packed = _Packed.of((
             self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
@@ -448,9 +444,8 @@ class Rig:
         ))  # fmt: skip
         (
             self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
-            scalars, line_state, line_params, drift_a, drift_b, noise, offset, resolution,
+            _, _, _, _, _, noise, offset, resolution,
         ) = self._packed.views  # fmt: skip
-        self._effects = (scalars, line_state, line_params, drift_a, drift_b)
         self.sensors = SensorModel(noise, offset, resolution)
         self.tick = 0
         # Ticks, times, commands and noise made ahead, and the rows truth and measured
