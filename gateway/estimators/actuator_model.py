@@ -39,7 +39,7 @@ the plate pack (``b_c/k_pack`` = 0.1 ms) are 10-1000 times faster than the 1 ms 
 step: explicit Euler (the seed's choice) would need thousands of sub-steps. The solenoid
 lag is linear with the current held, so ``p_p`` is updated exactly (exponential). The
 output node takes a backward-Euler sub-step solved exactly (safeguarded Newton on its
-monotone flow balance, :func:`_solve_output`); the clutch pair (x_c, p_c) then takes a
+monotone flow balance, :func:`_solve_outputs`); the clutch pair (x_c, p_c) then takes a
 linearly implicit (Rosenbrock-Euler) sub-step ``(I - h J) dx = h f`` with the analytic
 Jacobian. Both are L-stable, so the fast modes relax to their quasi-static values
 instead of oscillating, while the slow fill and pack dynamics (10-100 ms) are followed
@@ -299,45 +299,78 @@ def _output_flow(pp: float, po: float, pc: float, g2: float, ps: float,
     return flow, dflow
 
 
-@njit(cache=True)
-def _solve_output(pp: float, po: float, pc: float, g2: float, ps: float, h: float,
-                  p: NDArray[np.float64]) -> float:
-    """Backward-Euler step of the output node, ``(V/beta)(p_new - p_o)/h = Q_net(p_new)``.
+#: Rows of :func:`_propagate`'s per-sigma-point scratch: p_p, p_o, x_c, p_c, g_2 theta, p_s,
+#: x_kiss, and the output node's Newton iterate and bracket.
+_ROW_FIELDS = 10
+
+
+# Inlined into its one caller: as a call, with its eleven arguments, _propagate took 0.2-0.4 us more.
+@njit(cache=True, inline="always")
+def _solve_outputs(pp: NDArray[np.float64], po: NDArray[np.float64], pc: NDArray[np.float64],
+                   g2: NDArray[np.float64], ps: NDArray[np.float64], h: float, p: NDArray[np.float64],
+                   x: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64],
+                   pending: NDArray[np.bool_]) -> None:
+    """Backward-Euler step of every row's output node, ``(V/beta)(p_new - p_o)/h = Q_net(p_new)``, into ``x``.
 
     The net flow falls strictly with p_o (the inlet closes, the exhaust and orifice 2
     open), so the residual rises strictly and has one root in ``[0, limit]`` (or sits at
     a bound); Newton steps leaving the bracket are replaced by bisection. A linearised
     step instead overshoots where the spool changes land, the kink in Q_net, and the
     clip to 0 then looks like an output pressure that falls as the pilot rises.
+
+    The rows are solved in lockstep, one Newton step of every row still pending per
+    round, each row by the same iterates as alone. One row at a time, every step waits
+    on its own chain of square roots and divisions; rows side by side are independent,
+    so the processor overlaps them. A row whose inputs equal row 0's (a sigma point
+    apart from the mean only in states the node does not see: xi in the first sub-step,
+    and in the next while the piston is off the pack) takes row 0's root instead of
+    solving again.
     """
     cap = p[_VO] / (p[_BETA] * h)
-    lo, hi = 0.0, p[_PLIM]
-    x = min(max(po, lo), hi)
+    plim = p[_PLIM]
+    rows = pp.shape[0]
+    left = rows
+    for r in range(rows):
+        x[r] = min(max(po[r], 0.0), plim)
+        lo[r] = 0.0
+        hi[r] = plim
+        pending[r] = True
+    for r in range(1, rows):
+        if pp[r] == pp[0] and po[r] == po[0] and pc[r] == pc[0] and g2[r] == g2[0] and ps[r] == ps[0]:
+            pending[r] = False
+            left -= 1
     for _ in range(60):
-        flow, dflow = _output_flow(pp, x, pc, g2, ps, p)
-        r = cap * (x - po) - flow
-        if r > 0.0:
-            hi = x
-        else:
-            lo = x
-        nxt = x - r / (cap - dflow)
-        if not lo < nxt < hi:
-            nxt = 0.5 * (lo + hi)
-        if abs(nxt - x) < 1e-2 or hi - lo < 1e-2:
-            return float(nxt)
-        x = nxt
-    return float(x)
+        for r in range(rows):
+            if not pending[r]:
+                continue
+            xr = x[r]
+            flow, dflow = _output_flow(pp[r], xr, pc[r], g2[r], ps[r], p)
+            res = cap * (xr - po[r]) - flow
+            if res > 0.0:
+                hi[r] = xr
+            else:
+                lo[r] = xr
+            nxt = xr - res / (cap - dflow)
+            if not lo[r] < nxt < hi[r]:
+                nxt = 0.5 * (lo[r] + hi[r])
+            if abs(nxt - xr) < 1e-2 or hi[r] - lo[r] < 1e-2:
+                pending[r] = False
+                left -= 1
+            x[r] = nxt
+        if left == 0:
+            break
+    for r in range(1, rows):
+        if pp[r] == pp[0] and po[r] == po[0] and pc[r] == pc[0] and g2[r] == g2[0] and ps[r] == ps[0]:
+            x[r] = x[0]
 
 
 @njit(cache=True)
-def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, xkiss: float, h: float,
-              p: NDArray[np.float64]) -> tuple[float, float, float]:
-    """One sub-step: the output node by backward Euler, then (x_c, p_c) by Rosenbrock-Euler.
+def _clutch_step(po: float, xc: float, pc: float, g2: float, xkiss: float, h: float,
+                 p: NDArray[np.float64]) -> tuple[float, float]:
+    """(x_c, p_c) after one Rosenbrock-Euler sub-step ``(I - h J) dx = h f`` at output pressure ``po``.
 
-    The clutch pair sees the new output pressure; ``(I - h J) dx = h f`` with the analytic
-    2 x 2 Jacobian of (x_c, p_c).
+    The clutch pair sees the new output pressure; J is the analytic 2 x 2 Jacobian of (x_c, p_c).
     """
-    po = _solve_output(pp, po, pc, g2, ps, h, p)
     beta = p[_BETA]
     q_c, dq_c = _orifice(po - pc, p[_DPTR2])
     q2 = g2 * q_c
@@ -353,54 +386,65 @@ def _sub_step(pp: float, po: float, xc: float, pc: float, g2: float, ps: float, 
     a21 = h * kc * p[_AC] * (net_c / vol + dv_dx)
     a22 = 1.0 + h * kc * (dq2 + p[_AC] * dv_dp)
     det = a11 * a22 - a12 * a21
-    return po, xc + (b1 * a22 - a12 * b2) / det, pc + (a11 * b2 - a21 * b1) / det
+    return xc + (b1 * a22 - a12 * b2) / det, pc + (a11 * b2 - a21 * b1) / det
 
 
 @njit(cache=True)
 def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: float, dt: float,
                p: NDArray[np.float64], fill_min: float, fill_max: float, kiss_min: float, kiss_max: float,
                kiss_hold: float, out: NDArray[np.float64]) -> None:
-    """Advance every row of ``z`` by ``dt`` into ``out`` (see :func:`propagate`)."""
+    """Advance every row of ``z`` by ``dt`` into ``out`` (see :func:`propagate`).
+
+    Each sub-step takes the output node by backward Euler (:func:`_solve_outputs`, all
+    rows at once), then the clutch pair by Rosenbrock-Euler (:func:`_clutch_step`).
+    """
     n_sub = max(1, math.ceil(dt / p[_HMAX] - 1e-9))
     h = dt / n_sub
     target = pilot_target(current, p)
     decay = math.exp(-h / p[_TAU])
     plim, xmax = p[_PLIM], p[_XCMAX]
-    ncol = z.shape[1]
-    for r in range(z.shape[0]):
+    rows, ncol = z.shape
+    scratch = np.empty((_ROW_FIELDS, rows))
+    pp, po, xc, pc, g2, ps, xkiss, x, lo, hi = scratch
+    pending = np.empty(rows, dtype=np.bool_)
+    for r in range(rows):
         # Constraints hold on entry too: a sigma point drawn outside the physical set
         # (a negative pressure) would otherwise meet sqrt of a negative drop.
-        pp = min(max(z[r, 0] * scale[0], 0.0), plim)
-        po = min(max(z[r, 1] * scale[1], 0.0), plim)
-        xc = min(max(z[r, 2] * scale[2], 0.0), xmax)
-        pc = min(max(z[r, 3] * scale[3], 0.0), plim)
+        pp[r] = min(max(z[r, 0] * scale[0], 0.0), plim)
+        po[r] = min(max(z[r, 1] * scale[1], 0.0), plim)
+        xc[r] = min(max(z[r, 2] * scale[2], 0.0), xmax)
+        pc[r] = min(max(z[r, 3] * scale[3], 0.0), plim)
         theta = 1.0
         if ncol > 4:
             theta = min(max(z[r, 4], fill_min), fill_max)
             out[r, 4] = theta
-        ps = p[_LINE]
+        ps[r] = p[_LINE]
         if ncol > 5:
             # As far below the nominal line pressure as the limit is above it: the relief
             # valve's tolerance both ways. A learnt p_s outside that band is a sensor's
             # fault explained away, and pinning it there lets the innovations show it.
-            ps = min(max(z[r, 5] * scale[1], 2.0 * p[_LINE] - plim, 0.0), plim)
-            out[r, 5] = ps / scale[1]
-        xkiss = p[_XKISS]
+            ps[r] = min(max(z[r, 5] * scale[1], 2.0 * p[_LINE] - plim, 0.0), plim)
+            out[r, 5] = ps[r] / scale[1]
+        xkiss[r] = p[_XKISS]
         if ncol > 6:
             xi = min(max(z[r, 6], kiss_min), kiss_max)
             out[r, 6] = xi
-            xkiss *= max(xi, kiss_hold)
-        g2 = p[_G2] * theta
-        for _ in range(n_sub):
-            pp = target + (pp - target) * decay
-            po, xc, pc = _sub_step(pp, po, xc, pc, g2, ps, xkiss, h, p)
-            po = min(max(po, 0.0), plim)
-            pc = min(max(pc, 0.0), plim)
-            xc = min(max(xc, 0.0), xmax)
-        out[r, 0] = pp / scale[0]
-        out[r, 1] = po / scale[1]
-        out[r, 2] = xc / scale[2]
-        out[r, 3] = pc / scale[3]
+            xkiss[r] *= max(xi, kiss_hold)
+        g2[r] = p[_G2] * theta
+    for _ in range(n_sub):
+        for r in range(rows):
+            pp[r] = target + (pp[r] - target) * decay
+        _solve_outputs(pp, po, pc, g2, ps, h, p, x, lo, hi, pending)
+        for r in range(rows):
+            xc_new, pc_new = _clutch_step(x[r], xc[r], pc[r], g2[r], xkiss[r], h, p)
+            po[r] = min(max(x[r], 0.0), plim)
+            pc[r] = min(max(pc_new, 0.0), plim)
+            xc[r] = min(max(xc_new, 0.0), xmax)
+    for r in range(rows):
+        out[r, 0] = pp[r] / scale[0]
+        out[r, 1] = po[r] / scale[1]
+        out[r, 2] = xc[r] / scale[2]
+        out[r, 3] = pc[r] / scale[3]
 
 
 _UNIT_SCALE = np.ones(len(STATE_NAMES))

@@ -35,6 +35,7 @@ def _random_states(rng: np.random.Generator, m: int, columns: int) -> np.ndarray
         rng.uniform(0.0, 1.3, m),
         rng.uniform(0.7, 1.3, m),
         rng.uniform(1.0, 1.3, m),
+        rng.uniform(0.7, 1.4, m),
     ])
     return z[:, :columns]
 
@@ -49,7 +50,7 @@ def test_nominal_values_are_the_rigs() -> None:
             assert par.note.startswith("nominal, as plant/params/hydraulics.toml")
 
 
-@pytest.mark.parametrize("columns", [4, 5, 6])
+@pytest.mark.parametrize("columns", [4, 5, 6, 7])
 def test_vectorised_propagation_equals_a_loop_over_rows(model: ActuatorModel, columns: int) -> None:
     rng = np.random.default_rng(1)
     z = _random_states(rng, 13, columns)
@@ -58,6 +59,26 @@ def test_vectorised_propagation_equals_a_loop_over_rows(model: ActuatorModel, co
         one_by_one = np.vstack([model.propagate(row[np.newaxis, :], current, 1e-3, scale=STATE_SCALE,
                                                 fill_bounds=(0.7, 1.3)) for row in z])
         np.testing.assert_array_equal(together, one_by_one)
+
+
+def test_rows_alike_at_the_output_node_are_each_propagated_as_alone(model: ActuatorModel) -> None:
+    # Sigma points apart from the mean only in xi meet the output node with the mean's
+    # inputs, and take its root there instead of solving again (_solve_outputs). Their
+    # piston is past the kiss point here, on the pack by as much as xi says, so xi moves
+    # each one's chamber pressure in the first sub-step, and the second sub-step's output
+    # node sees them apart.
+    kiss = default_parameters("actuator").scalar("kiss_stroke") * 1e3
+    mean = np.array([0.35, 0.55, 1.2 * kiss, 0.2, 1.0, 1.2, 1.0])
+    z = np.vstack([mean, mean, mean, mean, mean])
+    z[1:4, 6] = (0.9, 1.1, 1.3)
+    z[4, 0] += 1e-9
+    for current in (0.12, 0.17, 0.3):
+        together = model.propagate(z, current, 1e-3, scale=STATE_SCALE, fill_bounds=(0.7, 1.3),
+                                   kiss_bounds=(0.7, 1.4))
+        one_by_one = np.vstack([model.propagate(row[np.newaxis, :], current, 1e-3, scale=STATE_SCALE,
+                                                fill_bounds=(0.7, 1.3), kiss_bounds=(0.7, 1.4)) for row in z])
+        np.testing.assert_array_equal(together, one_by_one)
+        assert len({together[i, OUTPUT] for i in range(4)}) == 4
 
 
 def test_a_held_kiss_point_lets_the_piston_stroke_on_past_xi(model: ActuatorModel) -> None:
