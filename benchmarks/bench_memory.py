@@ -13,7 +13,9 @@ prints its peak resident set (``VmHWM``) and, for logs up to ``--tracemalloc-min
 long, the peak of Python's own allocations (tracemalloc, which slows it 2-3x; its own
 run, so that the RSS figure is not inflated by it), and the wall and CPU seconds of the
 run itself (``time.process_time``: what the length of the log costs whatever else runs on
-the machine). Modes:
+the machine). The runs load the gateway's kernels as its commands do (compiled ahead of
+time, ``clutch_gateway.dbc.kernels``), after one untimed run that compiles them on an empty
+cache. Modes:
 
 ``io``
     the replay's input and output alone: :class:`~clutch_gateway.gateway.logs.LogFrames`
@@ -42,11 +44,15 @@ from clutch_gateway.plant.recorder import record_scenario
 
 #: One run, in a fresh interpreter: argv = mode, log, out, estimator, tracemalloc (0/1).
 _CHILD = r"""
-import sys, time, tracemalloc
+import logging, sys, time, tracemalloc
 from pathlib import Path
 mode, log, out, estimator, trace = sys.argv[1:6]
 if trace == "1":
     tracemalloc.start()
+if mode != "io":
+    # As `clutch-gateway replay` does before it builds anything: the kernels compiled ahead of time.
+    from clutch_gateway.dbc.kernels import load_ahead_of_time
+    load_ahead_of_time(logging.getLogger("bench_memory"))
 from clutch_gateway.dbc.logwriter import LogWriter
 from clutch_gateway.gateway.config import load_config
 from clutch_gateway.gateway.logs import LogFrames
@@ -118,6 +124,9 @@ def main() -> None:
             logs[m] = Path(tmp) / f"{m:g}min.log"
             _make_log(base, logs[m], m)
         out = Path(tmp) / "out.log"
+        # Untimed, its figures not kept: on an empty cache (a fresh install) this run
+        # compiles the kernels, and the figures are of runs that load them, as a service's are.
+        _run("replay", logs[minutes[0]], out, args.estimator, trace=False)
         for mode in args.modes.split(","):
             print(f"mode {mode}" + ("" if mode == "io" else f", both clutches {args.estimator}"))
             print("  minutes    frames     ticks    wall s     cpu s   VmHWM MB  tracemalloc peak MB")
