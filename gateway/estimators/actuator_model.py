@@ -304,12 +304,12 @@ def _output_flow(pp: float, po: float, pc: float, g2: float, ps: float,
 _ROW_FIELDS = 10
 
 
-# Inlined into its one caller: as a call, with its eleven arguments, _propagate took 0.2-0.4 us more.
+# Inlined into its one caller: as a call, with its twelve arguments, _propagate took 0.2-0.4 us more.
 @njit(cache=True, inline="always")
 def _solve_outputs(pp: NDArray[np.float64], po: NDArray[np.float64], pc: NDArray[np.float64],
                    g2: NDArray[np.float64], ps: NDArray[np.float64], h: float, p: NDArray[np.float64],
                    x: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64],
-                   pending: NDArray[np.bool_]) -> None:
+                   pending: NDArray[np.bool_], alike: NDArray[np.bool_]) -> None:
     """Backward-Euler step of every row's output node, ``(V/beta)(p_new - p_o)/h = Q_net(p_new)``, into ``x``.
 
     The net flow falls strictly with p_o (the inlet closes, the exhaust and orifice 2
@@ -335,8 +335,10 @@ def _solve_outputs(pp: NDArray[np.float64], po: NDArray[np.float64], pc: NDArray
         lo[r] = 0.0
         hi[r] = plim
         pending[r] = True
+    alike[0] = False
     for r in range(1, rows):
-        if pp[r] == pp[0] and po[r] == po[0] and pc[r] == pc[0] and g2[r] == g2[0] and ps[r] == ps[0]:
+        alike[r] = pp[r] == pp[0] and po[r] == po[0] and pc[r] == pc[0] and g2[r] == g2[0] and ps[r] == ps[0]
+        if alike[r]:
             pending[r] = False
             left -= 1
     for _ in range(60):
@@ -360,7 +362,7 @@ def _solve_outputs(pp: NDArray[np.float64], po: NDArray[np.float64], pc: NDArray
         if left == 0:
             break
     for r in range(1, rows):
-        if pp[r] == pp[0] and po[r] == po[0] and pc[r] == pc[0] and g2[r] == g2[0] and ps[r] == ps[0]:
+        if alike[r]:
             x[r] = x[0]
 
 
@@ -406,7 +408,7 @@ def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: floa
     rows, ncol = z.shape
     scratch = np.empty((_ROW_FIELDS, rows))
     pp, po, xc, pc, g2, ps, xkiss, x, lo, hi = scratch
-    pending = np.empty(rows, dtype=np.bool_)
+    pending, alike = np.empty((2, rows), dtype=np.bool_)
     for r in range(rows):
         # Constraints hold on entry too: a sigma point drawn outside the physical set
         # (a negative pressure) would otherwise meet sqrt of a negative drop.
@@ -434,7 +436,7 @@ def _propagate(z: NDArray[np.float64], scale: NDArray[np.float64], current: floa
     for _ in range(n_sub):
         for r in range(rows):
             pp[r] = target + (pp[r] - target) * decay
-        _solve_outputs(pp, po, pc, g2, ps, h, p, x, lo, hi, pending)
+        _solve_outputs(pp, po, pc, g2, ps, h, p, x, lo, hi, pending, alike)
         for r in range(rows):
             xc_new, pc_new = _clutch_step(x[r], xc[r], pc[r], g2[r], xkiss[r], h, p)
             po[r] = min(max(x[r], 0.0), plim)
