@@ -322,9 +322,9 @@ def _solve_outputs(pp: NDArray[np.float64], po: NDArray[np.float64], pc: NDArray
     round, each row by the same iterates as alone. One row at a time, every step waits
     on its own chain of square roots and divisions; rows side by side are independent,
     so the processor overlaps them. A row whose inputs equal row 0's (a sigma point
-    apart from the mean only in states the node does not see: xi in the first sub-step,
-    and in the next while the piston is off the pack) takes row 0's root instead of
-    solving again.
+    apart from the mean only in states the node does not see, xi or the piston position:
+    in the first sub-step, and in the next while they have not moved the chamber
+    pressure apart) takes row 0's root instead of solving again.
     """
     cap = p[_VO] / (p[_BETA] * h)
     plim = p[_PLIM]
