@@ -124,10 +124,12 @@ def main() -> None:
             logs[m] = Path(tmp) / f"{m:g}min.log"
             _make_log(base, logs[m], m)
         out = Path(tmp) / "out.log"
-        # Untimed, its figures not kept: on an empty cache (a fresh install) this run
-        # compiles the kernels, and the figures are of runs that load them, as a service's are.
-        _run("replay", logs[minutes[0]], out, args.estimator, trace=False)
-        for mode in args.modes.split(","):
+        modes = args.modes.split(",")
+        if any(mode != "io" for mode in modes):
+            # Untimed, its figures not kept: on an empty cache (a fresh install) this run
+            # compiles the kernels, and the figures are of runs that load them, as a service's are.
+            _run("replay", logs[minutes[0]], out, args.estimator, trace=False)
+        for mode in modes:
             print(f"mode {mode}" + ("" if mode == "io" else f", both clutches {args.estimator}"))
             print("  minutes    frames     ticks    wall s     cpu s   VmHWM MB  tracemalloc peak MB")
             rows = []

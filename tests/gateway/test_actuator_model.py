@@ -66,7 +66,7 @@ def test_rows_alike_at_the_output_node_are_each_propagated_as_alone(model: Actua
     # inputs, and take its root there instead of solving again (_solve_outputs). Their
     # piston is past the kiss point here, on the pack by as much as xi says, so xi moves
     # each one's chamber pressure in the first sub-step, and the second sub-step's output
-    # node sees them apart.
+    # node sees them apart. Row 4 is 1e-9 MPa of pilot pressure off the mean: its own solve.
     kiss = default_parameters("actuator").scalar("kiss_stroke") * 1e3
     mean = np.array([0.35, 0.55, 1.2 * kiss, 0.2, 1.0, 1.2, 1.0])
     z = np.vstack([mean, mean, mean, mean, mean])
