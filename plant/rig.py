@@ -239,24 +239,29 @@ class _Packed(NamedTuple):
 
     buffer: np.ndarray
     layout: np.ndarray
-    views: tuple[np.ndarray, ...]
+    #: Name in :data:`_PACKED` -> the view of that array.
+    views: Mapping[str, np.ndarray]
 
     @classmethod
-    def of(cls, arrays: tuple[np.ndarray, ...]) -> _Packed:
-        sizes = [a.size for a in arrays]
+    def of(cls, arrays: Mapping[str, np.ndarray]) -> _Packed:
+        """The arrays named in :data:`_PACKED` (every one, no other), copied into one buffer in its order."""
+        if set(arrays) != set(_PACKED):
+            raise ValueError(f"expected the arrays {list(_PACKED)}, got {list(arrays)}")
+        sizes = [arrays[name].size for name in _PACKED]
         buffer = np.empty(sum(sizes))
-        layout = np.zeros((len(arrays), 3), dtype=np.int64)
-        views = []
+        layout = np.zeros((len(_PACKED), 3), dtype=np.int64)
+        views = {}
         at = 0
-        for i, (a, size) in enumerate(zip(arrays, sizes, strict=True)):
+        for i, (name, size) in enumerate(zip(_PACKED, sizes, strict=True)):
+            a = arrays[name]
             if a.ndim not in (1, 2) or a.dtype != np.float64:
-                raise ValueError(f"{_PACKED[i]}: not a float64 vector or matrix ({a.dtype}, {a.shape})")
+                raise ValueError(f"{name}: not a float64 vector or matrix ({a.dtype}, {a.shape})")
             view = buffer[at : at + size].reshape(a.shape)
             view[...] = a
             layout[i] = (at, a.shape[0] if a.ndim == 2 else 0, a.shape[-1])
-            views.append(view)
+            views[name] = view
             at += size
-        return cls(buffer, layout, tuple(views))
+        return cls(buffer, layout, views)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -430,23 +435,22 @@ class Rig:
             hydraulics.initial_state(self._pb), first[1], self._pb, hydraulics.DEFAULT_STEP, n_settle
         )
         self._y = powertrain.initial_state(self._pp, scenario.vehicle_speed, scenario.gear)
-        self._wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
-        self._wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
-        self._still = np.full((2, 3), np.nan)
-        # The effects' arrays live in the buffer alone: the compiled tick gathers them (_run_packed).
-        line_state, line_params = line_pressure.initial_state(), line_pressure.pack(self.powertrain)
-        drift_a, drift_b = self.drift[0].table(), self.drift[1].table()
+        wh, self._wh_piv = workspace(hydraulics.STATE_SCALE.size)
+        wp, self._wp_piv = workspace(powertrain.STATE_SCALE.size)
         sensors = self.sensors
-        self._packed = _Packed.of((
-            self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
-            scalars, line_state, line_params, drift_a, drift_b,
-            sensors.noise, sensors.offset, sensors.resolution,
-        ))  # fmt: skip
-        (
-            self._xa, self._xb, self._y, self._pa, self._pb, self._pp, self._wh, self._wp, self._still,
-            _, _, _, _, _, noise, offset, resolution,
-        ) = self._packed.views  # fmt: skip
-        self.sensors = SensorModel(noise, offset, resolution)
+        # The scratch and the effects' arrays live in the buffer alone: the compiled tick
+        # gathers them (_run_packed); the rig keeps views of what it reads itself.
+        self._packed = _Packed.of({
+            "xa": self._xa, "xb": self._xb, "y": self._y, "pa": self._pa, "pb": self._pb, "pp": self._pp,
+            "wh": wh, "wp": wp, "still": np.full((2, 3), np.nan), "scalars": scalars,
+            "line_state": line_pressure.initial_state(), "line_params": line_pressure.pack(self.powertrain),
+            "drift_a": self.drift[0].table(), "drift_b": self.drift[1].table(),
+            "noise": sensors.noise, "offset": sensors.offset, "resolution": sensors.resolution,
+        })  # fmt: skip
+        views = self._packed.views
+        self._xa, self._xb, self._y = views["xa"], views["xb"], views["y"]
+        self._pa, self._pb, self._pp, self._still = views["pa"], views["pb"], views["pp"], views["still"]
+        self.sensors = SensorModel(views["noise"], views["offset"], views["resolution"])
         self.tick = 0
         # Ticks, times, commands and noise made ahead, and the rows truth and measured
         # go to; row self._next is tick self.tick.
