@@ -55,14 +55,17 @@ import sqlite3
 import struct
 import zlib
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping
+from itertools import chain
 from pathlib import Path
 from types import MappingProxyType
 from typing import IO, TextIO, TypeGuard, cast
 
 import can
+import numpy as np
 from can.io.asc import ASC_MESSAGE_REGEX
 from can.io.blf import BLFParseError
 
+from clutch_gateway.dbc.candump import CandumpLine
 from clutch_gateway.gateway.errors import LogError
 from clutch_gateway.gateway.log_blocks import CandumpBlocks
 
@@ -117,6 +120,12 @@ _CUT_OFF = "truncated record (no end of line)"
 
 #: Arbitration IDs a CAN controller delivers are below this (29 bits).
 _ID_LIMIT = 1 << 29
+
+#: Frames read and judged at once by :meth:`LogFrames.timed_chunks` unless asked otherwise.
+CHUNK_FRAMES = 1024
+
+#: The type of each frame of a chunk judged at once: the block reader's common frame.
+_PLAIN_TYPES = {CandumpLine}
 
 
 def _is_number(value: object) -> TypeGuard[float]:
@@ -449,9 +458,11 @@ class LogFrames:
         """The channels of the frames read so far, as :func:`channel_name` names them."""
         return sorted(self._seen, key=lambda c: (len(c), c))
 
-    def _where(self, index: int, *, after: bool) -> str:
+    def _where(self, index: int, *, after: bool, lineno: int | None = None) -> str:
         if self._lines is not None:
-            return f"{self.path}, line {self._lines.lineno + (1 if self._lines.broken else 0)}"
+            if lineno is None:
+                lineno = self._lines.lineno + (1 if self._lines.broken else 0)
+            return f"{self.path}, line {lineno}"
         return f"{self.path}, {'after frame' if after else 'frame'} {index}"
 
     def _open(self) -> can.io.generic.MessageReader | CandumpBlocks:
@@ -515,7 +526,7 @@ class LogFrames:
 
     def _conflict(
         self,
-        reader: can.io.generic.MessageReader | CandumpBlocks,
+        reader: Iterable[can.Message],
         ident: int,
         first: str | None,
         second: str | None,
@@ -540,90 +551,198 @@ class LogFrames:
 
     def timed(self) -> Iterator[tuple[int, can.Message]]:
         """Each frame with its log time, ns since the first frame (:class:`LogClock`)."""
-        index = 0
-        taken = 0
-        clock = self.clock
-        names = self._names
-        wanted = self.channel
-        message_channel = self._message_channel
+        for times, msgs in self.timed_chunks():
+            yield from zip(times, msgs, strict=True)
+
+    def timed_chunks(self, size: int = CHUNK_FRAMES) -> Iterator[tuple[list[int], list[can.Message]]]:
+        """:meth:`timed` in chunks of at most ``size`` frames: their log times, and the frames.
+
+        The frames are read ``size`` at a time and judged together where each is plain
+        (:meth:`_take_plain`), else one by one (:meth:`_take_each`), with the same times,
+        counts and errors either way. At an error, the frames read before it come first.
+        """
+        self._index = self._taken = 0
         reader = self._open()
         try:
+            frames = iter(reader)
             while True:
-                try:
-                    for msg in reader:
-                        index += 1
-                        t = msg.timestamp
-                        ident, dlc = msg.arbitration_id, msg.dlc
-                        # _invalid's rules, without its calls, for the frames every reader
-                        # gives: a float timestamp, integer ID and DLC.
-                        if (
-                            type(t) is float
-                            and -MAX_TIMESTAMP <= t <= MAX_TIMESTAMP
-                            and (
-                                msg.is_error_frame
-                                or (
-                                    type(ident) is int
-                                    and 0 <= ident < _ID_LIMIT
-                                    and type(dlc) is int
-                                    and 0 <= dlc <= 64
-                                )
-                            )
-                        ):
-                            problem = None
-                        else:
-                            problem = self._invalid(msg)
-                        if problem is None:
-                            channel = msg.channel
-                            name = names[channel] if channel in names else self._name(channel)
-                            if name is not None:
-                                self._seen.add(name)
-                            if wanted is not None and name != wanted:
-                                self.other_channels += 1
-                                continue
-                            # _is_rig_frame, inlined: this runs on every frame.
-                            if (
-                                wanted is None
-                                and not msg.is_error_frame
-                                and not (msg.is_remote_frame or msg.is_fd or msg.is_extended_id)
-                                and ident in self.rig_ids
-                            ):
-                                first = message_channel.setdefault(ident, name)
-                                if first != name:
-                                    raise self._conflict(reader, ident, first, name)
-                            t_ns = clock.advance(t)
-                            if t_ns is not None:
-                                taken += 1
-                                yield t_ns, msg
-                                continue
-                            problem = clock.problem(t)
-                        if not self.skip_bad:
-                            raise LogError(f"{self._where(index, after=False)}: {problem}")
-                        self._bad_records += 1
-                    break
-                except LogError:
-                    raise
-                except READ_ERRORS as err:
-                    where = self._where(index, after=True)
-                    if not self.skip_bad:
-                        detail = str(err) or type(err).__name__
-                        raise LogError(f"{where}: unreadable record: {detail}") from err
-                    if self.suffix != ".log" or self._lines is None or self._lines.broken:
-                        self._ended_early("unreadable record")
+                batch, linenos, failure, ended = _pull(frames, size, self._lines)
+                if batch:
+                    taken = self._take_plain(batch)
+                    if taken is not None:
+                        yield taken
+                    else:
+                        times, msgs, error = self._take_each(batch, linenos, reader)
+                        if msgs:
+                            yield times, msgs
+                        if error is not None:
+                            raise error
+                if failure is None:
+                    if ended:
                         break
-                    self._bad_records += 1
-                    # The candump readers hold no state between lines: the block reader
-                    # iterated again, or a new python-can reader on the same line
-                    # iterator, resumes after the bad line.
-                    if not isinstance(reader, CandumpBlocks):
-                        reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
+                    continue
+                if isinstance(failure, LogError) or not isinstance(failure, READ_ERRORS):
+                    raise failure
+                where = self._where(self._index, after=True)
+                if not self.skip_bad:
+                    detail = str(failure) or type(failure).__name__
+                    raise LogError(f"{where}: unreadable record: {detail}") from failure
+                if self.suffix != ".log" or self._lines is None or self._lines.broken:
+                    self._ended_early("unreadable record")
+                    break
+                self._bad_records += 1
+                # The candump readers hold no state between lines: the block reader
+                # iterated again, or a new python-can reader on the same line
+                # iterator, resumes after the bad line.
+                if not isinstance(reader, CandumpBlocks):
+                    reader = can.CanutilsLogReader(file=cast("TextIO", self._lines))
+                frames = iter(reader)
             if isinstance(reader, _BLFReader) and (early := reader.ended_early()) is not None:
                 self._ended_early(early)
         finally:
             reader.stop()
-        if index == 0 and self.bad_records == 0:
+        if self._index == 0 and self.bad_records == 0:
             raise LogError(f"{self.path} holds no CAN frames")
-        if self.channel is not None and taken == 0 and self.other_channels:
+        if self.channel is not None and self._taken == 0 and self.other_channels:
             raise LogError(
                 f"{self.path} holds no frames on channel {self.channel} "
                 f"(its channels: {', '.join(self.channels)})"
             )
+
+    def _take_plain(self, batch: list[can.Message]) -> tuple[list[int], list[can.Message]] | None:
+        """The times of ``batch``, its frames judged at once; None, taking nothing, unless each is plain.
+
+        Plain: a frame the block reader builds of a standard ID's data frame (a
+        :class:`~clutch_gateway.dbc.candump.CandumpLine`: a float timestamp, an ID and a
+        DLC in range), within :data:`MAX_TIMESTAMP`, all of them on one channel, with no
+        ``channel`` to choose, no rig message on a second channel and no gap beyond the
+        clock's limit. :meth:`_take_each` would take each of them; :class:`LogClock`'s
+        arithmetic is done elementwise here, the same operations (``np.rint`` rounds
+        half to even, as ``round`` does), so the same times.
+        """
+        if self.channel is not None or set(map(type, batch)) != _PLAIN_TYPES:
+            return None
+        stamps = [m.timestamp for m in batch]
+        if not (min(stamps) >= -MAX_TIMESTAMP and max(stamps) <= MAX_TIMESTAMP):
+            return None
+        channels = {m.channel for m in batch}
+        if len(channels) != 1:
+            return None
+        (channel,) = channels
+        name = self._names[channel] if channel in self._names else self._name(channel)
+        rig = self.rig_ids.intersection({m.arbitration_id for m in batch})
+        owners = self._message_channel
+        if any(owners.get(ident, name) != name for ident in rig):
+            return None
+        clock = self.clock
+        origin = stamps[0] if clock.origin is None else clock.origin
+        us = np.rint((np.array(stamps) - origin) * 1e6).astype(np.int64)
+        # The latest time with each frame, and before it.
+        latest = np.maximum(np.maximum.accumulate(us), clock._latest_us)
+        before = np.concatenate(([clock._latest_us], latest[:-1]))
+        if clock.max_gap_us is not None and np.any(us - before > clock.max_gap_us):
+            return None
+        clock.origin = origin
+        clock.out_of_order += int(np.count_nonzero(us < before))
+        clock._latest_us = int(latest[-1])
+        if name is not None:
+            self._seen.add(name)
+        for ident in rig:
+            owners.setdefault(ident, name)
+        self._index += len(batch)
+        self._taken += len(batch)
+        return (latest * TIME_RESOLUTION_NS).tolist(), batch
+
+    def _take_each(
+        self,
+        batch: list[can.Message],
+        linenos: list[int],
+        reader: can.io.generic.MessageReader | CandumpBlocks,
+    ) -> tuple[list[int], list[can.Message], LogError | None]:
+        """The frames of ``batch`` judged one by one: their times, those taken, the error that stopped them.
+
+        ``linenos`` holds the line of each frame of a text log (empty for others), which
+        the errors name; ``reader`` is read on after ``batch`` for the channels a
+        conflict names.
+        """
+        times: list[int] = []
+        msgs: list[can.Message] = []
+        clock = self.clock
+        names = self._names
+        wanted = self.channel
+        message_channel = self._message_channel
+        for at, msg in enumerate(batch):
+            self._index += 1
+            t = msg.timestamp
+            ident, dlc = msg.arbitration_id, msg.dlc
+            # _invalid's rules, without its calls, for the frames every reader gives: a
+            # float timestamp, integer ID and DLC.
+            if (
+                type(t) is float
+                and -MAX_TIMESTAMP <= t <= MAX_TIMESTAMP
+                and (
+                    msg.is_error_frame
+                    or (type(ident) is int and 0 <= ident < _ID_LIMIT and type(dlc) is int and 0 <= dlc <= 64)
+                )
+            ):
+                problem = None
+            else:
+                problem = self._invalid(msg)
+            if problem is None:
+                channel = msg.channel
+                name = names[channel] if channel in names else self._name(channel)
+                if name is not None:
+                    self._seen.add(name)
+                if wanted is not None and name != wanted:
+                    self.other_channels += 1
+                    continue
+                # _is_rig_frame, inlined: this runs on every frame of a log in another format.
+                if (
+                    wanted is None
+                    and not msg.is_error_frame
+                    and not (msg.is_remote_frame or msg.is_fd or msg.is_extended_id)
+                    and ident in self.rig_ids
+                ):
+                    first = message_channel.setdefault(ident, name)
+                    if first != name:
+                        return times, msgs, self._conflict(chain(batch[at + 1 :], reader), ident, first, name)
+                t_ns = clock.advance(t)
+                if t_ns is not None:
+                    self._taken += 1
+                    times.append(t_ns)
+                    msgs.append(msg)
+                    continue
+                problem = clock.problem(t)
+            if not self.skip_bad:
+                where = self._where(self._index, after=False, lineno=linenos[at] if linenos else None)
+                return times, msgs, LogError(f"{where}: {problem}")
+            self._bad_records += 1
+        return times, msgs, None
+
+
+def _pull(
+    frames: Iterator[can.Message], size: int, lines: _Lines | CandumpBlocks | None
+) -> tuple[list[can.Message], list[int], Exception | None, bool]:
+    """Up to ``size`` more frames of ``frames``, their lines, what stopped the reading, whether it ended.
+
+    The lines are each frame's ``lines.lineno`` after it was read (none without
+    ``lines``). An exception of the reader is returned, not raised: the frames read
+    before it are taken first.
+    """
+    batch: list[can.Message] = []
+    linenos: list[int] = []
+    try:
+        if lines is None:
+            for msg in frames:
+                batch.append(msg)
+                if len(batch) == size:
+                    return batch, linenos, None, False
+        else:
+            for msg in frames:
+                batch.append(msg)
+                linenos.append(lines.lineno)
+                if len(batch) == size:
+                    return batch, linenos, None, False
+    except Exception as err:
+        return batch, linenos, err, False
+    return batch, linenos, None, True

@@ -41,7 +41,7 @@ from __future__ import annotations
 import threading
 import time
 from array import array
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -65,27 +65,6 @@ PROGRESS_FRAMES = 1024
 
 #: Input frames read ahead and prechecked together (:meth:`InputMonitor.precheck`).
 PRECHECK_FRAMES = 1024
-
-
-def _chunks(
-    pairs: Iterator[tuple[int, can.Message]], size: int
-) -> Iterator[list[tuple[int, can.Message]]]:
-    """``pairs`` in lists of ``size``; at a :class:`LogError`, the frames read before it first."""
-    chunk: list[tuple[int, can.Message]] = []
-    try:
-        for pair in pairs:
-            chunk.append(pair)
-            if len(chunk) == size:
-                yield chunk
-                chunk = []
-    except LogError as err:
-        error: LogError | None = err
-    else:
-        error = None
-    if chunk:
-        yield chunk
-    if error is not None:
-        raise error
 
 
 @dataclass(frozen=True)
@@ -376,9 +355,8 @@ def replay(
     precheck = core.inputs.precheck
     interrupted = False
     try:
-        for chunk in _chunks(frames.timed(), PRECHECK_FRAMES):
-            checks = precheck([msg for _, msg in chunk])
-            for (t_ns, msg), checked in zip(chunk, checks, strict=True):
+        for times, msgs in frames.timed_chunks(PRECHECK_FRAMES):
+            for t_ns, msg, checked in zip(times, msgs, precheck(msgs), strict=True):
                 if stop is not None and stop.is_set():
                     interrupted = True
                     break

@@ -306,3 +306,84 @@ def test_a_frame_stamped_below_the_writers_floor_is_not_written_as_its_line(tmp_
     writer.stop()
     _write(theirs, msgs)
     assert ours.read_text() == theirs.read_text() == "(2.000000) vcan0 100#00 R\n(2.000000) vcan0 100#01 R\n"
+
+
+#: Steps between the timestamps of consecutive lines, s: a frame a µs or a ms on, one
+#: stamped earlier (out of order), one beyond the clock's limit (a bad record), the same time.
+STEPS = (1e-3, 1e-6, 0.0, -2e-3, 61.0, 0.25)
+
+
+def _chunked(path: Path, *, blocks: bool, skip_bad: bool, size: int, channel: str | None) -> Outcome:
+    frames = LogFrames(path, skip_bad, channel=channel, rig_ids=frozenset({0x100, 0x110}), blocks=blocks)
+    got: list[tuple[int, tuple[object, ...]]] = []
+    try:
+        for times, msgs in frames.timed_chunks(size):
+            assert len(times) == len(msgs) <= size
+            got.extend((t, _fields(m)) for t, m in zip(times, msgs, strict=True))
+    except LogError as err:
+        return ("error", str(err), frames.bad_records, len(got))
+    return (got, frames.bad_records, frames.clock.out_of_order, frames.other_channels, frames.channels)
+
+
+@settings(max_examples=150)
+@given(
+    start=st.sampled_from([0.0, 10.5, 1.7e9]),
+    steps=st.lists(st.sampled_from(STEPS), min_size=1, max_size=40),
+    on_second=st.sets(st.integers(0, 39), max_size=3),
+    idents=st.lists(st.sampled_from([0x100, 0x110, 0x7FF]), min_size=40, max_size=40),
+    size=st.integers(1, 8),
+    channel=st.sampled_from([None, "vcan0"]),
+)
+def test_chunks_judged_at_once_give_the_frames_times_and_errors_of_each_judged_alone(
+    tmp_path_factory: pytest.TempPathFactory,
+    start: float,
+    steps: list[float],
+    on_second: set[int],
+    idents: list[int],
+    size: int,
+    channel: str | None,
+) -> None:
+    # Lines in the writer's form: the block reader's plain frames, which a chunk judges at
+    # once unless one of them must be judged alone (a jump, a rig ID on a second channel).
+    src = tmp_path_factory.mktemp("chunks") / "in.log"
+    t = start
+    lines = []
+    for k, step in enumerate(steps):
+        t = max(t + step, 0.0)
+        bus = "vcan1" if k in on_second else "vcan0"
+        lines.append(f"({t:.6f}) {bus} {idents[k]:03X}#{k:02X} R\n")
+    src.write_text("".join(lines))
+    for skip_bad in (False, True):
+        reference = _chunked(src, blocks=False, skip_bad=skip_bad, size=size, channel=channel)
+        assert _chunked(src, blocks=True, skip_bad=skip_bad, size=size, channel=channel) == reference
+
+
+def test_a_chunk_of_plain_frames_is_judged_at_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Without this the test above could pass with every chunk judged frame by frame.
+    src = tmp_path / "in.log"
+    src.write_text("".join(f"({1.0 + k * 1e-3:.6f}) vcan0 100#{k % 256:02X} R\n" for k in range(300)))
+    alone: list[int] = []
+    each = LogFrames._take_each
+
+    def counted(self: LogFrames, batch: list[can.Message], *args: object) -> object:
+        alone.append(len(batch))
+        return each(self, batch, *args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(LogFrames, "_take_each", counted)
+    chunks = list(LogFrames(src, False, rig_ids=frozenset({0x100})).timed_chunks(128))
+    assert [len(msgs) for _, msgs in chunks] == [128, 128, 44]
+    assert alone == []
+    assert chunks[0][0][:3] == [0, 1_000_000, 2_000_000]
+
+
+@pytest.mark.parametrize("size", [1, 2, 3])
+def test_a_rig_message_on_a_second_channel_is_refused_when_a_chunk_of_it_is_judged_at_once(
+    tmp_path: Path, size: int
+) -> None:
+    # Chunks of two: the second holds the rig message on can1 alone, one channel, plain.
+    src = tmp_path / "in.log"
+    src.write_text("(1.0) can0 100#00 R\n(1.1) can0 7FF#00 R\n(1.2) can1 100#00 R\n(1.3) can1 100#01 R\n")
+    for skip_bad in (False, True):
+        reference = _chunked(src, blocks=False, skip_bad=skip_bad, size=size, channel=None)
+        assert reference[0] == "error" and "on 2 channels: can0, can1" in str(reference[1])
+        assert _chunked(src, blocks=True, skip_bad=skip_bad, size=size, channel=None) == reference
