@@ -200,6 +200,15 @@ def compiled(kernel: F) -> F:
     return kernel
 
 
+def is_ahead_of_time(func: Callable[..., Any]) -> bool:
+    """Whether ``func``, what :func:`compiled` gave, is a function of the ahead-of-time module.
+
+    Its arguments are then converted as its signature says (a tuple of float64 takes an
+    ``int`` as ``float()`` does), where numba's dispatcher types them as they come.
+    """
+    return any(func is found for found in _AHEAD.values())
+
+
 def module_name() -> str:
     """The ahead-of-time module's name for these sources, this numba and this Python."""
     digest = hashlib.sha256()

@@ -23,7 +23,7 @@ from cantools.database.can import Message
 
 from clutch_gateway.dbc.codec import MessageCodec
 from clutch_gateway.dbc.e2e import COUNTER_MODULO, CRC_INIT, CRC_TABLE, CRC_XOR_OUT, profile2_crc
-from clutch_gateway.dbc.kernels import compiled, njit
+from clutch_gateway.dbc.kernels import compiled, is_ahead_of_time, njit
 
 #: Longest payload :func:`_seal_in_range` packs: its word is 64 bits.
 _WORD_BYTES = 8
@@ -101,6 +101,9 @@ class Transmitter:
         self._pad = (0.0,) * (_SEAL_WIDTH - len(self._plan))
         # The ahead-of-time build when the command loaded one (clutch_gateway.dbc.kernels).
         self._seal: Callable[..., tuple[bool, int]] = compiled(_seal_in_range)
+        # numba's dispatcher would type values with an int among them (an IntEnum: Source,
+        # Status) as another tuple, of mixed types; the ahead-of-time build converts each.
+        self._as_floats = not is_ahead_of_time(self._seal)
         self._counter_start = self.codec.counter_start
         self._data_id = self.codec.data_id
         self.counter = 0
@@ -150,7 +153,7 @@ class Transmitter:
         # frames: a third of the cost of the same in Python).
         sealed, word = self._seal(
             self._plan,
-            (*map(float, values), *self._pad),
+            (*map(float, values), *self._pad) if self._as_floats else (*values, *self._pad),
             (self.counter % COUNTER_MODULO) << self._counter_start,
             self.length,
             self._data_id,

@@ -344,20 +344,29 @@ class Estimator(ABC):
         return self._checked_step(inputs, now, Status.DEGRADED if degraded else Status.OK)
 
     def _checked_step(self, inputs: ClutchInputs, now: float, floor: Status) -> Estimate:
-        dt = 1.0 / self.rate_hz if self._last_step is None else now - self._last_step
+        last = self._last_step
+        dt = 1.0 / self.rate_hz if last is None else now - last
         if not dt > 0:
             raise ValueError(f"clutch {self.clutch}: tick at {now!r} s is not after the previous one")
         self._last_step = now
         self.stats.steps += 1
-        out = self._hook(inputs, min(dt, MAX_STEP_INTERVAL))
-        source = self.source if out.source is None else out.source
+        # min(dt, MAX_STEP_INTERVAL) without the call: dt > 0, so not NaN.
+        out = self._hook(inputs, dt if dt < MAX_STEP_INTERVAL else MAX_STEP_INTERVAL)
+        source = out.source
+        if source is None:
+            source = self.source
         status = out.status
         if type(status) is not Status:
             # A hook may give the plain number of the DBC's value table.
             status = Status(status)
         if status is _STATUS_INVALID:
             return Estimate.empty(source, _STATUS_INVALID)
-        pressure, std = float(out.pressure), float(out.std)
+        pressure, std = out.pressure, out.std
+        # float() of a float is itself: called only for another type (numpy's float64).
+        if type(pressure) is not float:
+            pressure = float(pressure)
+        if type(std) is not float:
+            std = float(std)
         if not (math.isfinite(pressure) and math.isfinite(std) and std >= 0.0):
             self.stats.rejected_outputs += 1
             return Estimate.empty(source, _STATUS_INVALID)
