@@ -44,6 +44,11 @@ With ``channel`` given, frames on other channels are counted (``other_channels``
 not read; without it, frames of one of the rig's messages on more than one channel are
 an error naming the channels, since one message's counters from two buses interleaved
 are nothing but counter errors.
+
+:meth:`LogFrames.timed_chunks` gives the frames with their log times a chunk at a time,
+what ``replay`` reads. A chunk of the block reader's common frames on one channel is
+judged at once, by the same rules and arithmetic (the times, counts and errors are those
+of the frames judged one by one); any other chunk frame by frame.
 """
 
 from __future__ import annotations
