@@ -440,6 +440,9 @@ class LogFrames:
         #: Standard IDs of the rig's messages, which must not come on two channels.
         self.rig_ids = frozenset(rig_ids)
         self._bad_records = 0
+        #: Frames read, and frames taken, by the iteration under way.
+        self._index = 0
+        self._taken = 0
         self._blocks = blocks
         self._lines: _Lines | CandumpBlocks | None = None
         self._names: dict[object, str | None] = {}
