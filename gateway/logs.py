@@ -130,7 +130,7 @@ _ID_LIMIT = 1 << 29
 CHUNK_FRAMES = 1024
 
 #: The type of each frame of a chunk judged at once: the block reader's common frame.
-_PLAIN_TYPES = {CandumpLine}
+_PLAIN_TYPES = frozenset({CandumpLine})
 
 
 def _is_number(value: object) -> TypeGuard[float]:
@@ -234,6 +234,27 @@ class LogClock:
                 return None
             self._latest_us = latest = us
         return latest * TIME_RESOLUTION_NS
+
+    def advance_all(self, stamps: list[float]) -> list[int] | None:
+        """:meth:`advance` of each of ``stamps`` in turn (times, as there), or None, taking
+        nothing, when it would be None for one of them.
+
+        The same arithmetic, elementwise (``np.rint`` rounds half to even, as ``round``
+        does), so the same times and count.
+        """
+        latest0 = self._latest_us
+        origin = stamps[0] if self.origin is None else self.origin
+        us = np.rint((np.array(stamps) - origin) * 1e6).astype(np.int64)
+        # The latest time with each frame, and before it.
+        latest = np.maximum(np.maximum.accumulate(us), latest0)
+        before = np.concatenate(([latest0], latest[:-1]))
+        if self.max_gap_us is not None and np.any(us - before > self.max_gap_us):
+            return None
+        self.origin = origin
+        self.out_of_order += int(np.count_nonzero(us < before))
+        self._latest_us = int(latest[-1])
+        times: list[int] = (latest * TIME_RESOLUTION_NS).tolist()
+        return times
 
     def timed(self, frames: Iterable[can.Message]) -> Iterator[tuple[int, can.Message]]:
         """``(log time ns, frame)`` of frames whose timestamps are known to be times."""
@@ -624,9 +645,8 @@ class LogFrames:
         :class:`~clutch_gateway.dbc.candump.CandumpLine`: a float timestamp, an ID and a
         DLC in range), within :data:`MAX_TIMESTAMP`, all of them on one channel, with no
         ``channel`` to choose, no rig message on a second channel and no gap beyond the
-        clock's limit. :meth:`_take_each` would take each of them; :class:`LogClock`'s
-        arithmetic is done elementwise here, the same operations (``np.rint`` rounds
-        half to even, as ``round`` does), so the same times.
+        clock's limit (:meth:`LogClock.advance_all`). :meth:`_take_each` would take each
+        of them, with the same times.
         """
         if self.channel is not None or set(map(type, batch)) != _PLAIN_TYPES:
             return None
@@ -642,24 +662,16 @@ class LogFrames:
         owners = self._message_channel
         if any(owners.get(ident, name) != name for ident in rig):
             return None
-        clock = self.clock
-        origin = stamps[0] if clock.origin is None else clock.origin
-        us = np.rint((np.array(stamps) - origin) * 1e6).astype(np.int64)
-        # The latest time with each frame, and before it.
-        latest = np.maximum(np.maximum.accumulate(us), clock._latest_us)
-        before = np.concatenate(([clock._latest_us], latest[:-1]))
-        if clock.max_gap_us is not None and np.any(us - before > clock.max_gap_us):
+        times = self.clock.advance_all(stamps)
+        if times is None:
             return None
-        clock.origin = origin
-        clock.out_of_order += int(np.count_nonzero(us < before))
-        clock._latest_us = int(latest[-1])
         if name is not None:
             self._seen.add(name)
         for ident in rig:
             owners.setdefault(ident, name)
         self._index += len(batch)
         self._taken += len(batch)
-        return (latest * TIME_RESOLUTION_NS).tolist(), batch
+        return times, batch
 
     def _take_each(
         self,
@@ -740,17 +752,12 @@ def _pull(
     batch: list[can.Message] = []
     linenos: list[int] = []
     try:
-        if lines is None:
-            for msg in frames:
-                batch.append(msg)
-                if len(batch) == size:
-                    return batch, linenos, None, False
-        else:
-            for msg in frames:
-                batch.append(msg)
+        for msg in frames:
+            batch.append(msg)
+            if lines is not None:
                 linenos.append(lines.lineno)
-                if len(batch) == size:
-                    return batch, linenos, None, False
+            if len(batch) == size:
+                return batch, linenos, None, False
     except Exception as err:
         return batch, linenos, err, False
     return batch, linenos, None, True

@@ -180,3 +180,39 @@ def test_advance_is_problem_then_take_in_one_call(
             two.out_of_order,
             two._latest_us,
         )
+
+
+@settings(max_examples=200)
+@given(
+    start=st.sampled_from([0.0, 1.0, 1.7e9]),
+    first=st.lists(st.sampled_from([0.0, 1e-6, 1e-3, -1e-3]), max_size=5),
+    steps=st.lists(
+        st.sampled_from([0.0, 1e-6, 1e-3, -1e-3, -5.0, 59.999999, 60.0, 60.000001, 61.0]),
+        min_size=1,
+        max_size=40,
+    ),
+    max_gap=st.sampled_from([None, MAX_GAP, 0.5]),
+)
+def test_advance_all_is_advance_of_each_or_takes_nothing(
+    start: float, first: list[float], steps: list[float], max_gap: float | None
+) -> None:
+    # What a chunk of the replay's frames is judged by at once: each frame's advance, or
+    # None, leaving the clock as it was, when one of them would be None.
+    one, each = LogClock(max_gap), LogClock(max_gap)
+    stamps = np.cumsum([start, *first]).tolist()
+    for t in stamps[: len(first)]:
+        assert one.advance(t) == each.advance(t) is not None
+    chunk = np.cumsum([stamps[-1], *steps]).tolist()[1:]
+    state = (one.origin, one.out_of_order, one._latest_us)
+    got = one.advance_all(chunk)
+    expected = [each.advance(t) for t in chunk]
+    if None in expected:
+        assert got is None
+        assert (one.origin, one.out_of_order, one._latest_us) == state
+    else:
+        assert got == expected
+        assert (one.origin, one.out_of_order, one._latest_us) == (
+            each.origin,
+            each.out_of_order,
+            each._latest_us,
+        )
